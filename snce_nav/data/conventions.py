@@ -1,0 +1,50 @@
+"""How simulator quantities map onto ROS 2 messages: topic names, frame, and action <-> Twist.
+
+Actions are (T, 2) arrays. Their meaning depends on the robot's kinematics (CrowdNav's two action spaces):
+
+- holonomic: (vx, vy), a world-frame velocity. On `geometry_msgs/Twist` this is
+  linear.x = vx, linear.y = vy (world frame `map`, not `base_link`), angular.z = 0.
+- unicycle: (v, rotation), forward speed and the heading change over one step (rad).
+  On Twist: linear.x = v, linear.y = 0, angular.z = rotation / dt (rad/s).
+"""
+from __future__ import annotations
+
+from enum import Enum
+
+import numpy as np
+
+TOPIC_CROWD_STATE = "/crowd/state"
+TOPIC_CMD_VEL = "/cmd_vel"
+TOPIC_EXPERT_CMD_VEL = "/expert/cmd_vel"
+TOPIC_EPISODE_STATUS = "/episode/status"
+FRAME_ID = "map"
+# Where a bag keeps snce_nav's JSON metadata: metadata.yaml custom_data[CUSTOM_DATA_KEY] and a sidecar file.
+CUSTOM_DATA_KEY = "snce_nav"
+SIDECAR_NAME = "snce_nav_meta.json"
+
+
+class Kinematics(str, Enum):
+    """The robot's action space."""
+
+    HOLONOMIC = "holonomic"
+    UNICYCLE = "unicycle"
+
+
+def actions_to_twists(actions: np.ndarray, kinematics: Kinematics | str, dt: float) -> np.ndarray:
+    """actions: (T, 2) -> (T, 3) columns (linear.x, linear.y, angular.z)."""
+    actions = np.asarray(actions, dtype=np.float64)
+    twists = np.zeros((len(actions), 3))
+    if Kinematics(kinematics) is Kinematics.HOLONOMIC:
+        twists[:, 0:2] = actions
+    else:
+        twists[:, 0] = actions[:, 0]
+        twists[:, 2] = actions[:, 1] / dt
+    return twists
+
+
+def twists_to_actions(twists: np.ndarray, kinematics: Kinematics | str, dt: float) -> np.ndarray:
+    """twists: (T, 3) columns (linear.x, linear.y, angular.z) -> actions (T, 2); inverse of actions_to_twists."""
+    twists = np.asarray(twists, dtype=np.float64).reshape(-1, 3)
+    if Kinematics(kinematics) is Kinematics.HOLONOMIC:
+        return twists[:, 0:2].copy()
+    return np.stack([twists[:, 0], twists[:, 2] * dt], axis=1)

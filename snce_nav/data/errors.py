@@ -1,0 +1,18 @@
+"""Exceptions raised by snce_nav.data; each message says what was wrong and where (file, topic, field)."""
+from __future__ import annotations
+
+
+class BagError(Exception):
+    """Base class of every error raised by snce_nav.data."""
+
+
+class MessageDefinitionError(BagError):
+    """The snce_nav_msgs .msg/.srv text could not be found or parsed."""
+
+
+class BagWriteError(BagError):
+    """A bag could not be written, or an episode was refused because it holds bad values."""
+
+
+class BagReadError(BagError):
+    """A bag is unreadable, truncated, or not a snce_nav crowd bag."""

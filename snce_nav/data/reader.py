@@ -1,0 +1,403 @@
+"""Read crowd bags back into per-episode arrays.
+
+The MCAP files are read front to back (no index needed), so the same code reads a finished bag, a bag
+directory without metadata.yaml, and, with `allow_partial=True`, a file cut short by a crash. Messages are
+decoded with the schemas embedded in the bag. An episode is the run of `/crowd/state` messages from step 0
+to the `/episode/status` with a final outcome; `/cmd_vel` (and `/expert/cmd_vel`) messages received after
+state t and before state t+1 are action t, exactly one per step. A command after the final state is ignored.
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path, PurePath
+from typing import Any
+
+import numpy as np
+from mcap.records import Channel, DataEnd, Message, Schema
+from mcap.stream_reader import StreamReader
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+from rosbags.typesys.store import Typestore
+from ruamel.yaml import YAML
+
+from snce_nav.data import messages as m
+from snce_nav.data.conventions import (
+    CUSTOM_DATA_KEY,
+    SIDECAR_NAME,
+    TOPIC_CMD_VEL,
+    TOPIC_CROWD_STATE,
+    TOPIC_EPISODE_STATUS,
+    TOPIC_EXPERT_CMD_VEL,
+    Kinematics,
+    twists_to_actions,
+)
+from snce_nav.data.errors import BagReadError
+
+UNFINISHED = "unfinished"
+_TOPIC_TYPES: dict[str, tuple[str, ...]] = {
+    TOPIC_CROWD_STATE: (m.CROWD_STATE,),
+    TOPIC_CMD_VEL: (m.TWIST, m.TWIST_STAMPED),
+    TOPIC_EXPERT_CMD_VEL: (m.TWIST, m.TWIST_STAMPED),
+    TOPIC_EPISODE_STATUS: (m.EPISODE_STATUS,),
+}
+
+
+@dataclass
+class BagEpisode:
+    """One episode read from a bag. T = steps, N = humans; positions/velocities in the `map` frame."""
+
+    seed: int
+    episode_id: int
+    phase: str
+    outcome: str  # "success" | "collision" | "timeout" | "unfinished"
+    time: float  # s of sim time at the end (steps * dt when unfinished)
+    ret: float  # discounted return; NaN when unfinished
+    min_separation: float  # m; NaN when unfinished
+    dt: float  # s, from the state stamps; NaN for a zero-step episode
+    start_time_ns: int  # stamp of the first state
+    robot_pos: np.ndarray  # (T+1, 2)
+    robot_vel: np.ndarray  # (T+1, 2)
+    robot_theta: np.ndarray  # (T+1,)
+    robot_goal: np.ndarray  # (2,)
+    robot_radius: float
+    robot_v_pref: float
+    human_pos: np.ndarray  # (T+1, N, 2)
+    human_vel: np.ndarray  # (T+1, N, 2)
+    human_radius: np.ndarray  # (N,)
+    human_goals: np.ndarray  # (N, 2), from the first state
+    actions: np.ndarray  # (T, 2), same convention as EpisodeRecord.actions
+    labels: np.ndarray | None = None  # (T, 2) expert labels when the bag has /expert/cmd_vel
+
+    @property
+    def steps(self) -> int:
+        return int(len(self.actions))
+
+
+# -- files and metadata ----------------------------------------------------------------------------
+def _load_yaml(path: Path) -> dict[str, Any]:
+    try:
+        data = YAML(typ="safe").load(path.read_text(encoding="utf-8"))
+        return dict(data["rosbag2_bagfile_information"])
+    except Exception as err:  # unreadable, not YAML, or not a rosbag2 metadata file
+        raise BagReadError(f"{path}: not a rosbag2 metadata file: {err}") from err
+
+
+def _bag_files(path: Path) -> tuple[list[Path], dict[str, Any] | None]:
+    """The bag's MCAP files in order and its metadata.yaml content (None when there is none)."""
+    if path.is_file():
+        return [path], None
+    if not path.is_dir():
+        raise BagReadError(f"{path}: no such bag")
+    meta_path = path / "metadata.yaml"
+    if not meta_path.exists():
+        files = sorted(path.glob("*.mcap"))
+        if not files:
+            raise BagReadError(f"{path}: not a bag: no metadata.yaml and no .mcap file")
+        return files, None
+    info = _load_yaml(meta_path)
+    storage = info.get("storage_identifier")
+    if storage != "mcap":
+        raise BagReadError(f"{meta_path}: storage {storage!r} is not supported, only 'mcap'")
+    if info.get("compression_mode", "") not in ("", "none", "NONE", None):
+        raise BagReadError(f"{meta_path}: compression mode {info['compression_mode']!r} is not supported")
+    files = [path / PurePath(name).name for name in info.get("relative_file_paths", [])]
+    missing = [str(x) for x in files if not x.exists()]
+    if missing or not files:
+        raise BagReadError(f"{meta_path}: storage files missing: {missing or 'none listed'}")
+    return files, info
+
+
+def read_metadata(path: Path | str) -> dict[str, Any]:
+    """The JSON metadata stored by BagWriter (metadata.yaml custom_data, else the sidecar); {} if none."""
+    path = Path(path)
+    if not path.exists():
+        raise BagReadError(f"{path}: no such bag")
+    bag_dir = path if path.is_dir() else path.parent
+    meta_path = bag_dir / "metadata.yaml"
+    if meta_path.exists():
+        custom = _load_yaml(meta_path).get("custom_data") or {}
+        if CUSTOM_DATA_KEY in custom:
+            try:
+                return dict(json.loads(custom[CUSTOM_DATA_KEY]))
+            except ValueError as err:
+                raise BagReadError(f"{meta_path}: custom_data[{CUSTOM_DATA_KEY!r}] is not JSON: {err}") from err
+    sidecar = bag_dir / SIDECAR_NAME
+    if sidecar.exists():
+        try:
+            return dict(json.loads(sidecar.read_text(encoding="utf-8")))
+        except ValueError as err:
+            raise BagReadError(f"{sidecar}: not JSON: {err}") from err
+    return {}
+
+
+# -- MCAP scanning ---------------------------------------------------------------------------------
+class _Truncated(Exception):
+    pass
+
+
+class _ExactFile:
+    """A file whose short reads raise, so a record cut by truncation is never parsed from partial bytes."""
+
+    def __init__(self, handle: Any) -> None:
+        self._handle = handle
+
+    def read(self, size: int = -1) -> bytes:
+        data = self._handle.read(size)
+        if size > 0 and len(data) < size:
+            raise _Truncated(f"file ends inside a record ({len(data)} of {size} bytes)")
+        return data
+
+
+@dataclass
+class _Scan:
+    schemas: dict[int, Schema] = field(default_factory=dict)
+    channels: dict[int, Channel] = field(default_factory=dict)
+    messages: list[tuple[int, int, int, bytes]] = field(default_factory=list)  # (log_time, seq, channel, data)
+    complete: bool = True
+    problem: str = ""
+
+
+def _scan(files: list[Path]) -> _Scan:
+    """Every record readable from `files`, front to back; stops at the first damaged file."""
+    scan = _Scan()
+    for file in files:
+        seen_end = False
+        try:
+            with file.open("rb") as handle:
+                for record in StreamReader(_ExactFile(handle), record_size_limit=2**32).records:
+                    if isinstance(record, Message):
+                        scan.messages.append((record.log_time, len(scan.messages), record.channel_id, record.data))
+                    elif isinstance(record, Channel):
+                        scan.channels.setdefault(record.id, record)
+                    elif isinstance(record, Schema):
+                        scan.schemas.setdefault(record.id, record)
+                    elif isinstance(record, DataEnd):
+                        seen_end = True
+                        break  # the summary section repeats schemas/channels; nothing new after here
+        except Exception as err:  # mcap raises struct/EOF/magic/decompression errors on damaged bytes
+            scan.complete, scan.problem = False, f"{file}: unreadable after byte offset: {err!r}"
+            return scan
+        if not seen_end:
+            scan.complete, scan.problem = False, f"{file}: ends before the MCAP data-end record"
+            return scan
+    return scan
+
+
+# -- decoding --------------------------------------------------------------------------------------
+def _decoder(scan: _Scan, channels: dict[str, Channel], where: str) -> Typestore:
+    """A typestore built from the schemas embedded in the bag (the project's own when none are)."""
+    schemas = [scan.schemas.get(c.schema_id) for c in channels.values()]
+    if not schemas or any(s is None or s.encoding != "ros2msg" or not s.data for s in schemas):
+        return m.typestore()
+    store = get_typestore(Stores.EMPTY)
+    try:
+        for schema in schemas:
+            assert schema is not None
+            store.register(get_types_from_msg(schema.data.decode("utf-8"), schema.name))
+    except Exception as err:
+        raise BagReadError(f"{where}: cannot parse the embedded message schemas: {err}") from err
+    return store
+
+
+def _outcome_names() -> dict[int, str]:
+    Status = m.typestore().types[m.EPISODE_STATUS]
+    return {Status.SUCCESS: "success", Status.COLLISION: "collision", Status.TIMEOUT: "timeout"}
+
+
+@dataclass
+class _Pending:
+    """An episode being assembled from its messages."""
+
+    episode_id: int
+    seed: int
+    stamps: list[int] = field(default_factory=list)
+    robot: list[list[float]] = field(default_factory=list)  # per state: px, py, vx, vy, theta
+    humans: list[list[list[float]]] = field(default_factory=list)  # per state, per human: px, py, vx, vy
+    first: Any = None  # the decoded step-0 CrowdState (radii, goals)
+    twists: dict[int, list[float]] = field(default_factory=dict)
+    labels: dict[int, list[float]] = field(default_factory=dict)
+
+
+def _twist_row(msg: Any) -> list[float]:
+    twist = getattr(msg, "twist", msg)  # TwistStamped or Twist
+    return [twist.linear.x, twist.linear.y, twist.angular.z]
+
+
+class _Assembler:
+    def __init__(self, where: str, kinematics: Kinematics) -> None:
+        self.where = where
+        self.kinematics = kinematics
+        self.outcomes = _outcome_names()
+        self.pending: _Pending | None = None
+        self.episodes: list[BagEpisode] = []
+
+    def fail(self, topic: str, text: str) -> BagReadError:
+        return BagReadError(f"{self.where}: topic {topic}: {text}")
+
+    def on_state(self, msg: Any) -> None:
+        cur = self.pending
+        if msg.step == 0:
+            if cur is not None:
+                self.episodes.append(self.finish(cur, None))
+            cur = self.pending = _Pending(int(msg.episode_id), int(msg.seed), first=msg)
+        elif cur is None:
+            return  # recording began mid-episode: skip to the next reset
+        elif msg.episode_id != cur.episode_id or msg.step != len(cur.stamps):
+            raise self.fail(
+                TOPIC_CROWD_STATE,
+                f"episode {cur.episode_id} (seed {cur.seed}) expected step {len(cur.stamps)}, "
+                f"got episode {msg.episode_id} step {msg.step}",
+            )
+        if len(msg.humans) != len(cur.first.humans):
+            raise self.fail(TOPIC_CROWD_STATE, f"seed {cur.seed} step {msg.step}: field 'humans' changed length")
+        stamp = msg.header.stamp
+        cur.stamps.append(int(stamp.sec) * 10**9 + int(stamp.nanosec))
+        r = msg.robot
+        cur.robot.append([r.position.x, r.position.y, r.velocity.x, r.velocity.y, r.theta])
+        cur.humans.append([[h.position.x, h.position.y, h.velocity.x, h.velocity.y] for h in msg.humans])
+
+    def on_twist(self, topic: str, msg: Any) -> None:
+        cur = self.pending
+        if cur is None:
+            return
+        target = cur.twists if topic == TOPIC_CMD_VEL else cur.labels
+        step = len(cur.stamps) - 1
+        if step in target:
+            raise self.fail(topic, f"seed {cur.seed}: two commands for step {step}")
+        target[step] = _twist_row(msg)
+
+    def on_status(self, msg: Any) -> None:
+        if msg.outcome not in self.outcomes:
+            return  # RUNNING: progress report, not an episode end
+        cur = self.pending
+        if cur is None or msg.episode_id != cur.episode_id or msg.seed != cur.seed:
+            raise self.fail(TOPIC_EPISODE_STATUS, f"status of episode {msg.episode_id} (seed {msg.seed}) has no states")
+        if msg.steps != len(cur.stamps) - 1:
+            raise self.fail(
+                TOPIC_EPISODE_STATUS,
+                f"seed {cur.seed}: field 'steps' = {msg.steps} but {len(cur.stamps)} states were recorded",
+            )
+        self.episodes.append(self.finish(cur, msg))
+        self.pending = None
+
+    def finish(self, cur: _Pending, status: Any) -> BagEpisode:
+        steps = len(cur.stamps) - 1
+        missing = [t for t in range(steps) if t not in cur.twists]
+        if missing:
+            raise self.fail(TOPIC_CMD_VEL, f"seed {cur.seed}: no command for steps {missing[:5]}")
+        dt_ns = (cur.stamps[-1] - cur.stamps[0]) / steps if steps else math.nan
+        dt = dt_ns / 1e9
+        twists = np.array([cur.twists[t] for t in range(steps)], dtype=np.float64).reshape(steps, 3)
+        labels = None
+        if cur.labels:
+            absent = [t for t in range(steps) if t not in cur.labels]
+            if absent:
+                raise self.fail(TOPIC_EXPERT_CMD_VEL, f"seed {cur.seed}: no label for steps {absent[:5]}")
+            rows = np.array([cur.labels[t] for t in range(steps)], dtype=np.float64).reshape(steps, 3)
+            labels = twists_to_actions(rows, self.kinematics, dt)
+        first = cur.first
+        n = len(first.humans)
+        robot = np.array(cur.robot, dtype=np.float64)
+        humans = np.array(cur.humans, dtype=np.float64).reshape(steps + 1, n, 4)
+        if status is None:
+            outcome, phase, time, ret, min_sep = UNFINISHED, "", steps * dt if steps else 0.0, math.nan, math.nan
+        else:
+            outcome, phase = self.outcomes[status.outcome], str(status.phase)
+            time, ret, min_sep = float(status.time), float(status.discounted_return), float(status.min_separation)
+        return BagEpisode(
+            seed=cur.seed,
+            episode_id=cur.episode_id,
+            phase=phase,
+            outcome=outcome,
+            time=time,
+            ret=ret,
+            min_separation=min_sep,
+            dt=dt,
+            start_time_ns=cur.stamps[0],
+            robot_pos=robot[:, 0:2].copy(),
+            robot_vel=robot[:, 2:4].copy(),
+            robot_theta=robot[:, 4].copy(),
+            robot_goal=np.array([first.robot.goal.x, first.robot.goal.y]),
+            robot_radius=float(first.robot.radius),
+            robot_v_pref=float(first.robot.v_pref),
+            human_pos=humans[..., 0:2].copy(),
+            human_vel=humans[..., 2:4].copy(),
+            human_radius=np.array([h.radius for h in first.humans], dtype=np.float64),
+            human_goals=np.array([[h.goal.x, h.goal.y] for h in first.humans], dtype=np.float64).reshape(n, 2),
+            actions=twists_to_actions(twists, self.kinematics, dt),
+            labels=labels,
+        )
+
+
+def read_bag(path: Path | str, allow_partial: bool = False) -> list[BagEpisode]:
+    """Episodes of a crowd bag (directory or .mcap file), in recording order.
+
+    A bag cut short (crash, copy in progress) raises BagReadError unless `allow_partial`, which returns
+    the episodes that ended in the readable part. A finished bag whose last episode has no final status
+    returns it with outcome "unfinished". Bags without a /crowd/state topic raise BagReadError.
+    """
+    path = Path(path)
+    files, info = _bag_files(path)
+    if info is not None:
+        listed = [t["topic_metadata"]["name"] for t in info.get("topics_with_message_count", [])]
+        if TOPIC_CROWD_STATE not in listed:
+            raise BagReadError(f"{path}: not a snce_nav crowd bag: no {TOPIC_CROWD_STATE} topic (topics: {listed})")
+    scan = _scan(files)
+    if not scan.complete and not allow_partial:
+        raise BagReadError(f"{path}: bag is truncated or damaged ({scan.problem}); allow_partial=True reads the rest")
+
+    by_topic: dict[str, Channel] = {}
+    for channel in scan.channels.values():
+        if channel.topic not in _TOPIC_TYPES:
+            continue
+        schema = scan.schemas.get(channel.schema_id)
+        msgtype = schema.name if schema is not None else ""
+        if msgtype not in _TOPIC_TYPES[channel.topic]:
+            raise BagReadError(f"{path}: topic {channel.topic}: type {msgtype!r} is not one of {_TOPIC_TYPES[channel.topic]}")
+        if channel.message_encoding != "cdr":
+            raise BagReadError(f"{path}: topic {channel.topic}: encoding {channel.message_encoding!r} is not cdr")
+        by_topic[channel.topic] = channel
+    if TOPIC_CROWD_STATE not in by_topic:
+        if not scan.complete:
+            return []
+        found = sorted({c.topic for c in scan.channels.values()})
+        raise BagReadError(f"{path}: not a snce_nav crowd bag: no {TOPIC_CROWD_STATE} topic (topics: {found})")
+
+    if info is not None and scan.complete:
+        counted: dict[int, int] = {}
+        for _, _, cid, _ in scan.messages:
+            counted[cid] = counted.get(cid, 0) + 1
+        for entry in info.get("topics_with_message_count", []):
+            topic = entry["topic_metadata"]["name"]
+            have = sum(n for cid, n in counted.items() if scan.channels[cid].topic == topic)
+            if have != entry["message_count"]:
+                raise BagReadError(
+                    f"{path}: topic {topic}: metadata.yaml lists {entry['message_count']} messages, "
+                    f"the storage holds {have}"
+                )
+
+    kinematics = Kinematics(read_metadata(path).get("bag", {}).get("kinematics", Kinematics.HOLONOMIC))
+    store = _decoder(scan, by_topic, str(path))
+    channel_topics = {c.id: (c.topic, scan.schemas[c.schema_id].name) for c in by_topic.values()}
+    assembler = _Assembler(str(path), kinematics)
+    for log_time, seq, cid, data in sorted(scan.messages, key=lambda x: (x[0], x[1])):
+        if cid not in channel_topics:
+            continue
+        topic, msgtype = channel_topics[cid]
+        try:
+            msg = store.deserialize_cdr(data, msgtype)
+        except Exception as err:
+            raise BagReadError(f"{path}: topic {topic}: message at {log_time} ns does not decode: {err}") from err
+        try:
+            if topic == TOPIC_CROWD_STATE:
+                assembler.on_state(msg)
+            elif topic == TOPIC_EPISODE_STATUS:
+                assembler.on_status(msg)
+            else:
+                assembler.on_twist(topic, msg)
+        except AttributeError as err:
+            raise BagReadError(f"{path}: topic {topic}: {msgtype} in this bag has no field {err.name!r}") from err
+    if assembler.pending is not None and scan.complete:
+        assembler.episodes.append(assembler.finish(assembler.pending, None))
+    return assembler.episodes

@@ -1,0 +1,377 @@
+"""Write EpisodeRecords as one rosbag2 bag (version 9, MCAP storage, CDR, schemas embedded).
+
+Per episode of T steps the bag holds, stamped with simulation time:
+
+- `/crowd/state` (snce_nav_msgs/msg/CrowdState): T+1 messages, step t = the state before action t,
+  stamped start + t*dt; the last (step = T) is the final state.
+- `/cmd_vel` (geometry_msgs/msg/Twist): T messages, action t stamped with state t (see `conventions`).
+- `/expert/cmd_vel` (Twist): the clean expert label of step t, only for records with labels.
+- `/episode/status` (snce_nav_msgs/msg/EpisodeStatus): one message with the outcome, stamped with the
+  final state.
+
+Episode k+1 starts one dt after the final state of episode k, so stamps grow across the bag. Each episode
+is sealed in its own MCAP chunk and flushed, so a writer killed mid-run leaves every finished episode
+readable (`read_bag(..., allow_partial=True)`). Bag-level metadata (generator, policy, seeds, config) is
+stored as JSON in metadata.yaml's custom_data["snce_nav"] and in a sidecar `snce_nav_meta.json` that is
+written when the bag opens.
+"""
+from __future__ import annotations
+
+import json
+from collections.abc import Iterable, Mapping
+from dataclasses import asdict, is_dataclass
+from enum import Enum
+from pathlib import Path
+from types import TracebackType
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
+from rosbags.rosbag2.storage_mcap import McapWriter
+
+from snce_nav.data import messages as m
+from snce_nav.data.conventions import (
+    CUSTOM_DATA_KEY,
+    FRAME_ID,
+    SIDECAR_NAME,
+    TOPIC_CMD_VEL,
+    TOPIC_CROWD_STATE,
+    TOPIC_EPISODE_STATUS,
+    TOPIC_EXPERT_CMD_VEL,
+    Kinematics,
+    actions_to_twists,
+)
+from snce_nav.data.errors import BagWriteError
+
+if TYPE_CHECKING:  # records are duck-typed at runtime so data never imports eval (imports run eval -> data)
+    from snce_nav.eval.records import EpisodeRecord
+
+BAG_FORMAT = "snce_nav_crowd/1"
+ROSBAG2_VERSION = 9
+_INT64 = (-(2**63), 2**63 - 1)
+
+
+def validate_record(record: EpisodeRecord) -> None:
+    """Raise BagWriteError (naming the episode seed and field) unless `record` can be stored faithfully."""
+    where = f"episode seed={record.seed}"
+
+    def fail(text: str) -> None:
+        raise BagWriteError(f"{where}: {text}")
+
+    if not isinstance(record.seed, (int, np.integer)) or not _INT64[0] <= int(record.seed) <= _INT64[1]:
+        fail(f"field 'seed' must be an int64, got {record.seed!r}")
+    if _outcome_name(record.outcome) not in ("SUCCESS", "COLLISION", "TIMEOUT"):
+        fail(f"field 'outcome' must be success, collision or timeout, got {record.outcome!r}")
+    if record.actions is None:
+        fail("field 'actions' is None; a bag stores the executed commands")
+    steps = len(record.actions)
+    if steps < 1:
+        fail("field 'actions' is empty; an episode needs at least one step")
+    humans = np.shape(record.human_paths)[1] if np.ndim(record.human_paths) == 3 else -1
+    if humans < 0:
+        fail(f"field 'human_paths' must be (T+1, N, 2), got shape {np.shape(record.human_paths)}")
+    expected: dict[str, tuple[int, ...]] = {
+        "actions": (steps, 2),
+        "robot_path": (steps + 1, 2),
+        "human_paths": (steps + 1, humans, 2),
+        "human_goals": (humans, 2),
+        "human_radius": (humans,),
+        "robot_goal": (2,),
+        "robot_vel": (steps + 1, 2),
+        "robot_theta": (steps + 1,),
+        "human_vel": (steps + 1, humans, 2),
+        "labels": (steps, 2),
+    }
+    for name, shape in expected.items():
+        value = getattr(record, name)
+        if value is None:
+            continue
+        if np.shape(value) != shape:
+            fail(f"field {name!r} must have shape {shape}, got {np.shape(value)}")
+        array = np.asarray(value, dtype=np.float64)
+        if not np.all(np.isfinite(array)):
+            bad = np.argwhere(~np.isfinite(array))[0]
+            fail(f"field {name!r} holds a non-finite value at index {tuple(int(i) for i in bad)}")
+    for name in ("robot_radius", "v_pref", "dt", "time", "ret"):
+        if not np.isfinite(float(getattr(record, name))):
+            fail(f"field {name!r} is not finite: {getattr(record, name)!r}")
+    if float(record.dt) <= 0:
+        fail(f"field 'dt' must be positive, got {record.dt!r}")
+    if round(float(record.dt) * 1e9) < 1:
+        fail(f"field 'dt' is below one nanosecond: {record.dt!r}")
+    if not np.isfinite(np.asarray(record.extra.get("human_v_pref", 0.0), dtype=np.float64)).all():
+        fail("field extra['human_v_pref'] is not finite")
+    if np.isnan(record.min_separation):
+        fail("field 'd_min' holds NaN")
+
+
+def _outcome_name(outcome: Any) -> str:
+    """Outcome enum member or its string value -> the EpisodeStatus constant name."""
+    return str(getattr(outcome, "value", outcome)).upper()
+
+
+def _velocities(pos: np.ndarray, vel: np.ndarray | None, dt: float) -> np.ndarray:
+    """vel if given, else the velocity that produced each position (0 at the start): (T+1, ..., 2)."""
+    if vel is not None:
+        return np.asarray(vel, dtype=np.float64)
+    derived = np.zeros_like(pos, dtype=np.float64)
+    derived[1:] = np.diff(pos, axis=0) / dt
+    return derived
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, Enum):
+        return value.value
+    if isinstance(value, Path):
+        return str(value)
+    if is_dataclass(value) and not isinstance(value, type):
+        return asdict(value)
+    raise TypeError(f"{type(value).__name__} is not JSON serializable")
+
+
+def _dump_json(data: Mapping[str, Any], where: str, indent: int | None = None) -> str:
+    try:
+        return json.dumps(data, default=_jsonable, sort_keys=True, indent=indent)
+    except (TypeError, ValueError) as err:
+        raise BagWriteError(f"{where}: metadata is not JSON serializable: {err}") from err
+
+
+class BagWriter:
+    """Stream EpisodeRecords into one bag as episodes finish; use as a context manager.
+
+    `path` is the bag directory and must not exist. `metadata` is any JSON-serializable mapping
+    (generator, policy, seeds, config); the key "bag" is reserved for facts the writer adds
+    (format, kinematics, frame, episode count and seeds).
+    """
+
+    def __init__(
+        self,
+        path: Path | str,
+        metadata: Mapping[str, Any] | None = None,
+        *,
+        kinematics: Kinematics | str = Kinematics.HOLONOMIC,
+        start_time_ns: int = 0,
+    ) -> None:
+        self.path = Path(path)
+        self.kinematics = Kinematics(kinematics)
+        self.metadata = dict(metadata or {})
+        if "bag" in self.metadata:
+            raise BagWriteError(f"{self.path}: metadata key 'bag' is reserved for the writer")
+        _dump_json(self.metadata, str(self.path))  # fail before anything touches the disk
+        self.episode_seeds: list[int] = []
+        self._clock_ns = int(start_time_ns)
+        self._store = m.typestore()
+        self._writer: Writer | None = None
+        self._connections: dict[str, Any] = {}
+
+    # -- lifecycle -------------------------------------------------------------------------------
+    def open(self) -> None:
+        """Create the bag directory, its topics and the metadata sidecar."""
+        if self.path.exists():
+            raise BagWriteError(f"{self.path}: exists already, not overwriting")
+        writer = Writer(self.path, version=ROSBAG2_VERSION, storage_plugin=StoragePlugin.MCAP)
+        try:
+            writer.open()
+        except (WriterError, OSError) as err:
+            raise BagWriteError(f"{self.path}: cannot create bag: {err}") from err
+        self._writer = writer
+        self._connect(TOPIC_CROWD_STATE, m.CROWD_STATE)
+        self._connect(TOPIC_CMD_VEL, m.TWIST)
+        self._connect(TOPIC_EPISODE_STATUS, m.EPISODE_STATUS)
+        self._write_sidecar()
+
+    def close(self) -> Path:
+        """Finish the bag (MCAP summary, metadata.yaml) and return its directory."""
+        if self._writer is None:
+            raise BagWriteError(f"{self.path}: bag is not open")
+        writer, self._writer = self._writer, None
+        text = self._write_sidecar()
+        try:
+            writer.set_custom_data(CUSTOM_DATA_KEY, text)
+            writer.close()
+        except (WriterError, OSError) as err:
+            raise BagWriteError(f"{self.path}: cannot finish bag: {err}") from err
+        return self.path
+
+    def __enter__(self) -> BagWriter:
+        self.open()
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        # Close even on error: every episode written so far is complete and worth keeping.
+        if self._writer is not None:
+            self.close()
+
+    # -- writing ---------------------------------------------------------------------------------
+    def write_record(self, record: EpisodeRecord) -> int:
+        """Validate and append one finished episode; returns its episode_id."""
+        if self._writer is None:
+            raise BagWriteError(f"{self.path}: bag is not open")
+        validate_record(record)
+        episode_id = len(self.episode_seeds)
+        dt_ns = round(float(record.dt) * 1e9)
+        # Twist rates use the dt the stamps carry, so a reader recovers the actions exactly.
+        dt = dt_ns / 1e9
+        start_ns = self._clock_ns
+        steps = len(record.actions)
+        types = self._store.types
+        if record.labels is not None and TOPIC_EXPERT_CMD_VEL not in self._connections:
+            self._connect(TOPIC_EXPERT_CMD_VEL, m.TWIST)
+
+        robot_pos = np.asarray(record.robot_path, dtype=np.float64)
+        human_pos = np.asarray(record.human_paths, dtype=np.float64)
+        robot_vel = _velocities(robot_pos, record.robot_vel, float(record.dt)).tolist()
+        human_vel = _velocities(human_pos, record.human_vel, float(record.dt)).tolist()
+        theta = np.zeros(steps + 1) if record.robot_theta is None else np.asarray(record.robot_theta)
+        theta_list = theta.astype(np.float64).tolist()
+        robot_goal = types["geometry_msgs/msg/Point"](*map(float, record.robot_goal), 0.0)
+        human_goals = [types["geometry_msgs/msg/Point"](float(x), float(y), 0.0) for x, y in record.human_goals]
+        human_radius = np.asarray(record.human_radius, dtype=np.float64).tolist()
+        # one v_pref per human (a scalar applies to all)
+        human_v_pref = np.broadcast_to(np.asarray(record.extra.get("human_v_pref", 0.0), dtype=np.float64),
+                                       (len(human_radius),)).tolist()
+        robot_pos_list, human_pos_list = robot_pos.tolist(), human_pos.tolist()
+        twists = actions_to_twists(record.actions, self.kinematics, dt).tolist()
+        labels = None if record.labels is None else actions_to_twists(record.labels, self.kinematics, dt).tolist()
+
+        Point, Vector3 = types["geometry_msgs/msg/Point"], types["geometry_msgs/msg/Vector3"]
+        Agent = types[m.AGENT_STATE]
+        for t in range(steps + 1):
+            stamp = start_ns + t * dt_ns
+            robot = Agent(
+                id=0,
+                position=Point(*robot_pos_list[t], 0.0),
+                velocity=Vector3(*robot_vel[t], 0.0),
+                radius=float(record.robot_radius),
+                v_pref=float(record.v_pref),
+                theta=theta_list[t],
+                goal=robot_goal,
+            )
+            humans = [
+                Agent(
+                    id=i + 1,
+                    position=Point(*human_pos_list[t][i], 0.0),
+                    velocity=Vector3(*human_vel[t][i], 0.0),
+                    radius=human_radius[i],
+                    v_pref=human_v_pref[i],
+                    theta=0.0,
+                    goal=human_goals[i],
+                )
+                for i in range(len(human_radius))
+            ]
+            state = types[m.CROWD_STATE](
+                header=self._header(stamp),
+                episode_id=episode_id,
+                step=t,
+                seed=int(record.seed),
+                robot=robot,
+                humans=humans,
+            )
+            self._write(TOPIC_CROWD_STATE, m.CROWD_STATE, state, stamp)
+            if t < steps:
+                self._write(TOPIC_CMD_VEL, m.TWIST, self._twist(twists[t]), stamp)
+                if labels is not None:
+                    self._write(TOPIC_EXPERT_CMD_VEL, m.TWIST, self._twist(labels[t]), stamp)
+
+        final_ns = start_ns + steps * dt_ns
+        Status = types[m.EPISODE_STATUS]
+        status = Status(
+            header=self._header(final_ns),
+            episode_id=episode_id,
+            seed=int(record.seed),
+            phase=str(record.phase),
+            outcome=int(getattr(Status, _outcome_name(record.outcome))),
+            time=float(record.time),
+            discounted_return=float(record.ret),
+            min_separation=float(record.min_separation),
+            steps=steps,
+        )
+        self._write(TOPIC_EPISODE_STATUS, m.EPISODE_STATUS, status, final_ns)
+        self._seal_chunk()
+        self._clock_ns = final_ns + dt_ns
+        self.episode_seeds.append(int(record.seed))
+        return episode_id
+
+    # -- helpers ---------------------------------------------------------------------------------
+    def _connect(self, topic: str, msgtype: str) -> None:
+        assert self._writer is not None
+        self._connections[topic] = self._writer.add_connection(topic, msgtype, typestore=self._store)
+
+    def _write(self, topic: str, msgtype: str, msg: object, stamp_ns: int) -> None:
+        assert self._writer is not None
+        try:
+            self._writer.write(self._connections[topic], stamp_ns, self._store.serialize_cdr(msg, msgtype))
+        except (WriterError, OSError) as err:
+            raise BagWriteError(f"{self.path}: topic {topic}: cannot write message: {err}") from err
+
+    def _header(self, stamp_ns: int) -> object:
+        types = self._store.types
+        sec, nanosec = divmod(stamp_ns, 10**9)
+        return types["std_msgs/msg/Header"](
+            stamp=types["builtin_interfaces/msg/Time"](sec=sec, nanosec=nanosec), frame_id=FRAME_ID
+        )
+
+    def _twist(self, twist: list[float]) -> object:
+        Vector3 = self._store.types["geometry_msgs/msg/Vector3"]
+        return self._store.types[m.TWIST](
+            linear=Vector3(twist[0], twist[1], 0.0), angular=Vector3(0.0, 0.0, twist[2])
+        )
+
+    def _seal_chunk(self) -> None:
+        """End the pending MCAP chunk and flush it, so the finished episode survives a crash.
+
+        rosbags buffers up to 1 MiB per chunk and writes nothing readable until then; its MCAP storage
+        object exposes close_chunk(), which we call at each episode boundary.
+        """
+        storage = self._writer.storage if self._writer is not None else None
+        if isinstance(storage, McapWriter):
+            if storage.chunk.bio.tell():
+                storage.close_chunk()
+            storage.bio.flush()
+
+    def _bag_facts(self) -> dict[str, Any]:
+        return {
+            "format": BAG_FORMAT,
+            "kinematics": self.kinematics.value,
+            "frame_id": FRAME_ID,
+            "episodes": len(self.episode_seeds),
+            "episode_seeds": list(self.episode_seeds),
+        }
+
+    def _write_sidecar(self) -> str:
+        """Write the sidecar JSON; returns the compact form for metadata.yaml's custom_data."""
+        data = {**self.metadata, "bag": self._bag_facts()}
+        try:
+            (self.path / SIDECAR_NAME).write_text(_dump_json(data, str(self.path), 1) + "\n", encoding="utf-8")
+        except OSError as err:
+            raise BagWriteError(f"{self.path / SIDECAR_NAME}: cannot write metadata: {err}") from err
+        return _dump_json(data, str(self.path))
+
+
+def write_episodes(
+    out_dir: Path | str,
+    records: Iterable[EpisodeRecord],
+    metadata: Mapping[str, Any] | None = None,
+    *,
+    kinematics: Kinematics | str = Kinematics.HOLONOMIC,
+) -> Path:
+    """Write `records` as one bag at directory `out_dir` (must not exist); returns the bag directory.
+
+    Every record is validated first, so bad input raises BagWriteError before anything is written.
+    """
+    records = list(records)
+    for record in records:
+        validate_record(record)
+    with BagWriter(out_dir, metadata, kinematics=kinematics) as writer:
+        for record in records:
+            writer.write_record(record)
+    return Path(out_dir)

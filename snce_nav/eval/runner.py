@@ -1,0 +1,133 @@
+"""The in-process backend: run a batched policy on the batched simulator and record every episode."""
+from __future__ import annotations
+
+from typing import Callable, Iterator, Sequence
+
+import numpy as np
+
+from snce_nav.eval.records import EpisodeRecord, Outcome
+from snce_nav.policies.base import Policy
+from snce_nav.sim import rules
+from snce_nav.sim.config import SimConfig
+from snce_nav.sim.crowd_sim import CrowdSim
+
+_OUTCOMES = {rules.OUTCOME_SUCCESS: Outcome.SUCCESS, rules.OUTCOME_COLLISION: Outcome.COLLISION,
+             rules.OUTCOME_TIMEOUT: Outcome.TIMEOUT}
+
+
+def discounted_return(rewards: np.ndarray, gamma: float, dt: float, v_pref: float) -> float:
+    """CrowdNav's reported reward: sum_t gamma^(t * dt * v_pref) * r_t, t the step index."""
+    t = np.arange(len(rewards))
+    return float(np.sum(np.power(gamma, t * dt * v_pref) * rewards))
+
+
+def run_batch(
+    policy: Policy,
+    config: SimConfig,
+    seeds: Sequence[int],
+    *,
+    noise: float = 0.0,
+    rng: np.random.Generator | None = None,
+    phase: str = "test",
+    on_finished: Callable[[int], None] | None = None,
+) -> list[EpisodeRecord]:
+    """Run len(seeds) episodes at once until all are done; one record per seed, in seed order.
+
+    ``noise`` > 0 adds U(-noise, noise) per axis to the executed action and records the clean
+    action as the label (demonstrations with exploration noise). ``on_finished(n)`` is called with
+    the number of episodes that ended at each step (progress bars).
+    """
+    sim = CrowdSim(config)
+    obs = sim.reset(seeds)
+    B, N, T = len(seeds), config.human_num, config.max_steps
+    policy.reset(config, B)
+    robot_pos = np.full((T + 1, B, 2), np.nan)
+    robot_vel = np.full((T + 1, B, 2), np.nan)
+    robot_theta = np.full((T + 1, B), np.nan)
+    human_pos = np.full((T + 1, B, N, 2), np.nan)
+    human_vel = np.full((T + 1, B, N, 2), np.nan)
+    actions = np.full((T, B, 2), np.nan)
+    labels = np.full((T, B, 2), np.nan) if noise > 0 else None
+    rewards = np.zeros((T, B))
+    d_min = np.full((T, B), np.inf)
+    rng = rng if rng is not None else np.random.default_rng(0)
+
+    def snapshot(k: int, mask: np.ndarray) -> None:
+        robot_pos[k, mask] = obs.robot_pos[mask]
+        robot_vel[k, mask] = obs.robot_vel[mask]
+        robot_theta[k, mask] = obs.robot_theta[mask]
+        human_pos[k, mask] = obs.human_pos[mask]
+        human_vel[k, mask] = obs.human_vel[mask]
+
+    snapshot(0, np.ones(B, dtype=bool))
+    k = 0
+    while not sim.done.all():
+        if k >= T:  # cannot happen with a valid config: timeout ends every episode
+            raise RuntimeError(f"episodes still running after {T} steps")
+        clean = np.asarray(policy.act(obs), dtype=np.float64)
+        executed = clean
+        if noise > 0:
+            executed = clean + rng.uniform(-noise, noise, size=clean.shape)
+            labels[k] = clean
+        run = obs.active
+        executed = np.where(run[:, None], executed, 0.0)
+        actions[k] = executed
+        obs, info = sim.step(executed)
+        rewards[k] = info.reward
+        d_min[k] = info.d_min
+        snapshot(k + 1, info.stepped)
+        k += 1
+        if on_finished is not None:
+            on_finished(int((info.stepped & info.done).sum()))
+
+    records = []
+    for b in range(B):
+        n = int(sim.steps[b])
+        r = rewards[:n, b].copy()
+        records.append(EpisodeRecord(
+            seed=int(seeds[b]), outcome=_OUTCOMES[int(sim.outcome[b])], time=float(sim.time[b]),
+            ret=discounted_return(r, config.gamma, config.dt, float(sim.robot_v_pref[b])),
+            rewards=r, d_min=d_min[:n, b].copy(), robot_path=robot_pos[: n + 1, b].copy(),
+            human_paths=human_pos[: n + 1, b].copy(), human_starts=sim.human_starts[b].copy(),
+            human_goals=sim.human_goal[b].copy(), robot_goal=sim.robot_goal[b].copy(),
+            robot_radius=float(sim.robot_radius[b]), human_radius=sim.human_radius[b].copy(), dt=config.dt,
+            v_pref=float(sim.robot_v_pref[b]), robot_vel=robot_vel[: n + 1, b].copy(),
+            robot_theta=robot_theta[: n + 1, b].copy(), human_vel=human_vel[: n + 1, b].copy(),
+            actions=actions[:n, b].copy(), labels=None if labels is None else labels[:n, b].copy(), phase=phase,
+            extra={"human_v_pref": sim.human_v_pref[b].copy()}))
+    return records
+
+
+def iter_episodes(
+    policy: Policy,
+    config: SimConfig,
+    seeds: Sequence[int],
+    *,
+    batch_size: int = 500,
+    noise: float = 0.0,
+    noise_seed: int = 0,
+    phase: str = "test",
+    progress: bool = False,
+) -> Iterator[EpisodeRecord]:
+    """Yield records for ``seeds`` in order, running ``batch_size`` episodes at a time."""
+    seeds = [int(s) for s in seeds]
+    if batch_size < 1:
+        raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=len(seeds), unit="ep", desc=f"{getattr(policy, 'name', 'policy')} {phase}")
+    try:
+        for start in range(0, len(seeds), batch_size):
+            chunk = seeds[start:start + batch_size]
+            rng = np.random.default_rng([noise_seed, start])
+            yield from run_batch(policy, config, chunk, noise=noise, rng=rng, phase=phase,
+                                 on_finished=bar.update if bar is not None else None)
+    finally:
+        if bar is not None:
+            bar.close()
+
+
+def run_episodes(policy: Policy, config: SimConfig, seeds: Sequence[int], **kwargs) -> list[EpisodeRecord]:
+    """All records of ``iter_episodes`` as a list."""
+    return list(iter_episodes(policy, config, seeds, **kwargs))

@@ -1,0 +1,122 @@
+"""Simulator settings: CrowdNav's env.config defaults, validated."""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+from enum import Enum
+from typing import Any
+
+from snce_nav.sim.errors import ConfigError
+
+
+class Scenario(str, Enum):
+    CIRCLE_CROSSING = "circle_crossing"
+    SQUARE_CROSSING = "square_crossing"
+
+
+class Kinematics(str, Enum):
+    HOLONOMIC = "holonomic"
+    UNICYCLE = "unicycle"
+
+
+class Phase(str, Enum):
+    TRAIN = "train"
+    VAL = "val"
+    TEST = "test"
+
+
+# CrowdNav: counter_offset = {train: val+test capacity, val: 0, test: val capacity}
+SEED_OFFSETS = {Phase.VAL: 0, Phase.TEST: 1000, Phase.TRAIN: 2000}
+CASE_COUNTS = {Phase.VAL: 100, Phase.TEST: 500}
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """One crowd-navigation environment. Defaults are CrowdNav's (env.config, invisible robot)."""
+
+    dt: float = 0.25  # s per step
+    time_limit: float = 25.0  # s; timeout once the time before a step is >= time_limit - 1
+    human_num: int = 5
+    scenario: Scenario = Scenario.CIRCLE_CROSSING
+    circle_radius: float = 4.0  # m
+    square_width: float = 10.0  # m
+    human_radius: float = 0.3  # m
+    human_v_pref: float = 1.0  # m/s
+    randomize_attributes: bool = False  # humans: v_pref ~ U[0.5, 1.5], radius ~ U[0.3, 0.5]
+    robot_radius: float = 0.3
+    robot_v_pref: float = 1.0
+    robot_visible: bool = False  # humans react to the robot only when visible
+    kinematics: Kinematics = Kinematics.HOLONOMIC
+    rotation_limit: float = math.pi / 4  # unicycle: |rotation per step| <= this
+    discomfort_dist: float = 0.2  # m
+    discomfort_penalty_factor: float = 0.5
+    success_reward: float = 1.0
+    collision_penalty: float = -0.25
+    gamma: float = 0.9  # discount of the reported return: gamma^(t*dt*v_pref)
+    # Humans' ORCA (crowd_nav/policy/orca.py)
+    orca_neighbor_dist: float = 10.0
+    orca_max_neighbors: int = 10
+    orca_time_horizon: float = 5.0
+    orca_time_horizon_obst: float = 5.0
+    human_safety_space: float = 0.0
+
+    def __post_init__(self) -> None:
+        try:
+            object.__setattr__(self, "scenario", Scenario(self.scenario))
+        except ValueError:
+            raise ConfigError("scenario", self.scenario,
+                              f"unknown scenario; choose one of {[s.value for s in Scenario]}") from None
+        try:
+            object.__setattr__(self, "kinematics", Kinematics(self.kinematics))
+        except ValueError:
+            raise ConfigError("kinematics", self.kinematics,
+                              f"unknown kinematics; choose one of {[k.value for k in Kinematics]}") from None
+        positive = ("dt", "time_limit", "circle_radius", "square_width", "human_radius", "human_v_pref",
+                    "robot_radius", "robot_v_pref", "orca_neighbor_dist", "orca_time_horizon",
+                    "orca_time_horizon_obst", "rotation_limit")
+        for name in positive:
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ConfigError(name, value, "must be a finite number")
+            if value <= 0:
+                raise ConfigError(name, value, "must be > 0")
+        for name in ("human_num", "orca_max_neighbors"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ConfigError(name, value, "must be an integer")
+            if value < 0:
+                raise ConfigError(name, value, "must be >= 0")
+        for name in ("discomfort_dist", "discomfort_penalty_factor", "human_safety_space"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+                raise ConfigError(name, value, "must be a finite number >= 0")
+        if not 0 < self.gamma <= 1:
+            raise ConfigError("gamma", self.gamma, "must be in (0, 1]")
+        if self.time_limit < 1 + self.dt:
+            raise ConfigError("time_limit", self.time_limit, "must leave at least one step (>= 1 + dt)")
+
+    @property
+    def max_steps(self) -> int:
+        """Upper bound on the number of steps of an episode."""
+        return int(math.ceil((self.time_limit - 1) / self.dt)) + 1
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["scenario"] = self.scenario.value
+        d["kinematics"] = self.kinematics.value
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "SimConfig":
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ConfigError(unknown[0], d[unknown[0]], f"unknown field; known fields: {sorted(known)}")
+        return cls(**d)
+
+
+def phase_seeds(phase: Phase | str, episodes: int, seed_offset: int | None = None) -> list[int]:
+    """CrowdNav's case seeds: episode i of a phase uses offset[phase] + i."""
+    phase = Phase(phase)
+    offset = SEED_OFFSETS[phase] if seed_offset is None else int(seed_offset)
+    return [offset + i for i in range(int(episodes))]

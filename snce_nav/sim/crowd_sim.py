@@ -1,0 +1,230 @@
+"""Batch-first CrowdSim: B episodes of a robot crossing ORCA-driven humans, stepped together.
+
+Semantics follow CrowdNav's CrowdSim (see shared/CROWDSIM.md): same scenarios for the same seed,
+same step order, swept-segment collision check, goal check, termination order and reward.
+Finished episodes stay frozen (masked) until they are reset.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from snce_nav.sim import rules
+from snce_nav.sim.config import Kinematics, SimConfig
+from snce_nav.sim.errors import ActionError, SimError
+from snce_nav.sim.orca import OrcaParams, crowd_orca_velocities
+from snce_nav.sim.scenarios import generate_scenario
+
+
+@dataclass
+class CrowdObservation:
+    """What a policy sees at one step, for B episodes with N humans (copies, safe to keep).
+
+    ``human_next_vel`` is privileged: the velocities the humans will take in the coming step
+    (exact, because they depend only on the current state). CrowdNav's SARL uses it through
+    ``env.onestep_lookahead``; deployable policies must not.
+    """
+
+    robot_pos: np.ndarray  # (B, 2) world frame, m
+    robot_vel: np.ndarray  # (B, 2) m/s
+    robot_theta: np.ndarray  # (B,) rad
+    robot_goal: np.ndarray  # (B, 2)
+    robot_radius: np.ndarray  # (B,)
+    robot_v_pref: np.ndarray  # (B,)
+    human_pos: np.ndarray  # (B, N, 2)
+    human_vel: np.ndarray  # (B, N, 2)
+    human_radius: np.ndarray  # (B, N)
+    human_mask: np.ndarray  # (B, N) bool: human present
+    time: np.ndarray  # (B,) s, before the coming step
+    active: np.ndarray  # (B,) bool: episode still running
+    human_next_vel: np.ndarray | None = None  # (B, N, 2) privileged
+
+    @property
+    def batch_size(self) -> int:
+        return int(self.robot_pos.shape[0])
+
+    def select(self, idx: np.ndarray) -> "CrowdObservation":
+        """The observation of a subset of episodes."""
+        return CrowdObservation(**{k: (None if v is None else v[idx]) for k, v in self.__dict__.items()})
+
+
+@dataclass
+class StepInfo:
+    """Result of one batched step. Episodes that were already done get reward 0 and keep their outcome."""
+
+    reward: np.ndarray  # (B,)
+    done: np.ndarray  # (B,) bool, after this step
+    outcome: np.ndarray  # (B,) int: rules.OUTCOME_*
+    d_min: np.ndarray  # (B,) closest body distance during the step (inf when not stepped)
+    stepped: np.ndarray  # (B,) bool: the episode was running before this step
+
+
+class CrowdSim:
+    """B CrowdSim episodes at once. ``reset(seeds)`` starts them; ``step(actions)`` advances them."""
+
+    def __init__(self, config: SimConfig | None = None) -> None:
+        self.config = config or SimConfig()
+        c = self.config
+        self.orca_params = OrcaParams(c.orca_neighbor_dist, c.orca_max_neighbors, c.orca_time_horizon,
+                                      c.orca_time_horizon_obst, c.dt)
+        self.holonomic = c.kinematics is Kinematics.HOLONOMIC
+        self.batch_size = 0
+
+    # ------------------------------------------------------------------ reset
+    def reset(self, seeds: Sequence[int]) -> CrowdObservation:
+        """Start len(seeds) episodes, each generated from its case seed."""
+        seeds = np.asarray(seeds, dtype=np.int64).reshape(-1)
+        B, N = len(seeds), self.config.human_num
+        self.batch_size = B
+        self.seeds = seeds.copy()
+        self.robot_pos = np.zeros((B, 2))
+        self.robot_vel = np.zeros((B, 2))
+        self.robot_theta = np.zeros(B)
+        self.robot_goal = np.zeros((B, 2))
+        self.robot_radius = np.full(B, float(self.config.robot_radius))
+        self.robot_v_pref = np.full(B, float(self.config.robot_v_pref))
+        self.human_pos = np.zeros((B, N, 2))
+        self.human_vel = np.zeros((B, N, 2))
+        self.human_goal = np.zeros((B, N, 2))
+        self.human_radius = np.zeros((B, N))
+        self.human_v_pref = np.zeros((B, N))
+        self.human_mask = np.ones((B, N), dtype=bool)
+        self.human_starts = np.zeros((B, N, 2))
+        self.time = np.zeros(B)
+        self.steps = np.zeros(B, dtype=np.int64)
+        self.done = np.zeros(B, dtype=bool)
+        self.outcome = np.zeros(B, dtype=np.int64)
+        self.human_next_vel = np.zeros((B, N, 2))
+        self.reset_episodes(np.arange(B), seeds)
+        return self.observe()
+
+    def reset_episodes(self, idx: Sequence[int] | np.ndarray, seeds: Sequence[int] | np.ndarray) -> None:
+        """Restart the episodes at batch indices ``idx`` with new case seeds (auto-reset for training)."""
+        idx = np.asarray(idx, dtype=np.int64).reshape(-1)
+        seeds = np.asarray(seeds, dtype=np.int64).reshape(-1)
+        if len(idx) != len(seeds):
+            raise ValueError(f"reset_episodes: {len(idx)} indices but {len(seeds)} seeds")
+        for b, seed in zip(idx, seeds):
+            sc = generate_scenario(self.config, int(seed))
+            self.seeds[b] = seed
+            self.robot_pos[b] = sc.robot_start
+            self.robot_goal[b] = sc.robot_goal
+            self.robot_theta[b] = sc.robot_theta
+            self.human_pos[b] = sc.human_start
+            self.human_starts[b] = sc.human_start
+            self.human_goal[b] = sc.human_goal
+            self.human_radius[b] = sc.human_radius
+            self.human_v_pref[b] = sc.human_v_pref
+        self.robot_vel[idx] = 0.0
+        self.human_vel[idx] = 0.0
+        self.time[idx] = 0.0
+        self.steps[idx] = 0
+        self.done[idx] = False
+        self.outcome[idx] = rules.OUTCOME_RUNNING
+        self._update_human_next_vel(idx)
+
+    # ------------------------------------------------------------------ humans
+    def _update_human_next_vel(self, idx: np.ndarray) -> None:
+        """Humans' ORCA velocities for the coming step (simultaneous update from the current state)."""
+        c = self.config
+        N = c.human_num
+        if len(idx) == 0 or N == 0:
+            return
+        if len(idx) == self.batch_size:
+            idx = slice(None)
+        pos, vel, goal = self.human_pos[idx], self.human_vel[idx], self.human_goal[idx]
+        radius, valid, vmax = self.human_radius[idx], self.human_mask[idx], self.human_v_pref[idx]
+        solve = valid
+        if c.robot_visible:  # the robot is one more agent, last in the humans' observation
+            pos = np.concatenate([pos, self.robot_pos[idx][:, None]], axis=1)
+            vel = np.concatenate([vel, self.robot_vel[idx][:, None]], axis=1)
+            goal = np.concatenate([goal, self.robot_goal[idx][:, None]], axis=1)
+            radius = np.concatenate([radius, self.robot_radius[idx][:, None]], axis=1)
+            E = len(pos)
+            valid = np.concatenate([valid, np.ones((E, 1), dtype=bool)], axis=1)
+            solve = np.concatenate([solve, np.zeros((E, 1), dtype=bool)], axis=1)
+            vmax = np.concatenate([vmax, self.robot_v_pref[idx][:, None]], axis=1)
+        safety = np.full(radius.shape, c.human_safety_space)
+        new = crowd_orca_velocities(pos, vel, goal, radius, valid, solve, vmax, safety, self.orca_params)[:, :N]
+        if not np.isfinite(new).all():
+            bad = np.arange(self.batch_size)[idx][~np.isfinite(new).all(axis=(1, 2))]
+            raise SimError(f"ORCA gave a non-finite human velocity in episode(s) at batch index {bad.tolist()[:10]} "
+                           f"(seeds {self.seeds[bad].tolist()[:10]}): two humans at exactly the same place?")
+        self.human_next_vel[idx] = new
+
+    # ------------------------------------------------------------------ step
+    def step(self, actions: np.ndarray) -> tuple[CrowdObservation, StepInfo]:
+        """Advance every running episode by one dt with its action.
+
+        actions: (B, 2). Holonomic: world-frame (vx, vy). Unicycle: (v, rotation).
+        Actions of finished episodes are ignored (they may be NaN).
+        """
+        c = self.config
+        B = self.batch_size
+        actions = np.asarray(actions, dtype=np.float64)
+        if actions.shape != (B, 2):
+            raise ActionError(f"actions must have shape ({B}, 2), got {actions.shape}")
+        run = ~self.done
+        bad = run & ~np.isfinite(actions).all(axis=1)
+        if bad.any():
+            where = np.flatnonzero(bad)
+            raise ActionError(
+                f"non-finite action for episode(s) at batch index {where.tolist()[:10]} "
+                f"(seeds {self.seeds[where].tolist()[:10]}): {actions[where[0]].tolist()}")
+        # a slice (a view, no copies) when every episode runs, else the running indices
+        idx = slice(None) if run.all() else np.flatnonzero(run)
+        self._check_state(run)
+        reward = np.zeros(B)
+        d_min = np.full(B, np.inf)
+        stepped = run.copy()
+        if run.any():
+            a = actions[idx]
+            r, outcome, dm = rules.step_outcome(
+                c, self.time[idx], self.robot_pos[idx], self.robot_goal[idx], self.robot_theta[idx],
+                self.robot_radius[idx], a, self.human_pos[idx], self.human_vel[idx], self.human_radius[idx],
+                self.human_mask[idx])
+            reward[idx] = r
+            d_min[idx] = dm
+            # update: robot with its action, humans with their ORCA velocities, then the clock
+            # position from the unwrapped heading theta + r, velocity from the wrapped one (Agent.step)
+            vel = rules.robot_velocity(a, self.robot_theta[idx], self.holonomic)
+            self.robot_pos[idx] = self.robot_pos[idx] + vel * c.dt
+            if self.holonomic:
+                self.robot_vel[idx] = vel
+            else:
+                th = (self.robot_theta[idx] + a[:, 1]) % (2 * np.pi)
+                self.robot_theta[idx] = th
+                self.robot_vel[idx] = np.stack([a[:, 0] * np.cos(th), a[:, 0] * np.sin(th)], axis=1)
+            nv = self.human_next_vel[idx]
+            self.human_pos[idx] = self.human_pos[idx] + nv * c.dt
+            self.human_vel[idx] = nv
+            self.time[idx] += c.dt
+            self.steps[idx] += 1
+            self.outcome[idx] = outcome
+            self.done[idx] = outcome != rules.OUTCOME_RUNNING
+            self._update_human_next_vel(np.flatnonzero(~self.done))
+        info = StepInfo(reward=reward, done=self.done.copy(), outcome=self.outcome.copy(), d_min=d_min,
+                        stepped=stepped)
+        return self.observe(), info
+
+    def _check_state(self, run: np.ndarray) -> None:
+        """A non-finite state (set from outside, or a broken solver) is an error, never propagated."""
+        ok = (np.isfinite(self.robot_pos).all(axis=1) & np.isfinite(self.robot_vel).all(axis=1)
+              & np.isfinite(self.human_pos).all(axis=(1, 2)) & np.isfinite(self.human_vel).all(axis=(1, 2))
+              & np.isfinite(self.human_next_vel).all(axis=(1, 2)))
+        bad = np.flatnonzero(run & ~ok)
+        if len(bad):
+            raise SimError(f"non-finite simulator state in episode(s) at batch index {bad.tolist()[:10]} "
+                           f"(seeds {self.seeds[bad].tolist()[:10]})")
+
+    # ------------------------------------------------------------------ observe
+    def observe(self) -> CrowdObservation:
+        return CrowdObservation(
+            robot_pos=self.robot_pos.copy(), robot_vel=self.robot_vel.copy(), robot_theta=self.robot_theta.copy(),
+            robot_goal=self.robot_goal.copy(), robot_radius=self.robot_radius.copy(),
+            robot_v_pref=self.robot_v_pref.copy(), human_pos=self.human_pos.copy(),
+            human_vel=self.human_vel.copy(), human_radius=self.human_radius.copy(),
+            human_mask=self.human_mask.copy(), time=self.time.copy(), active=~self.done,
+            human_next_vel=self.human_next_vel.copy())

@@ -1,0 +1,19 @@
+"""Errors raised by the simulator, each naming what was wrong and where."""
+from __future__ import annotations
+
+
+class SimError(Exception):
+    """Base class of simulator errors."""
+
+
+class ConfigError(SimError, ValueError):
+    """An invalid simulator setting; the message names the field."""
+
+    def __init__(self, field: str, value: object, why: str) -> None:
+        self.field = field
+        self.value = value
+        super().__init__(f"invalid sim config field '{field}' = {value!r}: {why}")
+
+
+class ActionError(SimError, ValueError):
+    """An action that cannot be executed (wrong shape, NaN or inf); names the episodes."""

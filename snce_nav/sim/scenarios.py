@@ -1,0 +1,114 @@
+"""Scenario generation, draw for draw as CrowdNav's CrowdSim.generate_*_human.
+
+CrowdNav seeds numpy's global legacy generator with the case seed and then draws. A legacy
+``RandomState(seed)`` yields the same stream without touching global state.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from snce_nav.sim.config import Scenario, SimConfig
+
+
+@dataclass
+class EpisodeInit:
+    """Initial condition of one episode. Shapes: (N, 2) for positions, (N,) for attributes."""
+
+    seed: int
+    robot_start: np.ndarray  # (2,)
+    robot_goal: np.ndarray  # (2,)
+    robot_theta: float
+    human_start: np.ndarray  # (N, 2)
+    human_goal: np.ndarray  # (N, 2)
+    human_radius: np.ndarray  # (N,)
+    human_v_pref: np.ndarray  # (N,)
+
+
+def _norm(x: float, y: float) -> float:
+    return math.sqrt(x * x + y * y)
+
+
+class _UniformStream:
+    """The case's stream of U[0, 1) draws, read in blocks (same values as one call at a time)."""
+
+    def __init__(self, seed: int, rs: np.random.RandomState, block: int = 64) -> None:
+        rs.seed(int(seed))  # re-seeding one generator is ~100x cheaper than constructing one
+        self._rs, self._block = rs, block
+        self._buf = rs.random_sample(block)
+        self._i = 0
+
+    def take(self, n: int) -> np.ndarray:
+        if self._i + n > len(self._buf):
+            self._buf = np.concatenate([self._buf[self._i:], self._rs.random_sample(self._block + n)])
+            self._i = 0
+        out = self._buf[self._i:self._i + n]
+        self._i += n
+        return out
+
+
+_RS = np.random.RandomState()
+
+
+def generate_scenario(config: SimConfig, seed: int) -> EpisodeInit:
+    """Robot at (0, -R) heading pi/2 towards (0, R); humans placed as the reference places them."""
+    stream = _UniformStream(seed, _RS)
+    R = config.circle_radius
+    # placed agents: (px, py, gx, gy, radius); the robot first
+    placed: list[tuple[float, float, float, float, float]] = [(0.0, -R, 0.0, R, config.robot_radius)]
+    starts, goals, radii, v_prefs = [], [], [], []
+    for _ in range(config.human_num):
+        radius, v_pref = config.human_radius, config.human_v_pref
+        if config.randomize_attributes:  # Agent.sample_random_attributes: uniform = low + (high-low)*U
+            v_pref = 0.5 + (1.5 - 0.5) * float(stream.take(1)[0])
+            radius = 0.3 + (0.5 - 0.3) * float(stream.take(1)[0])
+        if config.scenario is Scenario.CIRCLE_CROSSING:
+            while True:
+                u = stream.take(3)
+                angle = float(u[0]) * np.pi * 2
+                px_noise = (float(u[1]) - 0.5) * v_pref
+                py_noise = (float(u[2]) - 0.5) * v_pref
+                px = float(R * np.cos(angle) + px_noise)
+                py = float(R * np.sin(angle) + py_noise)
+                collide = False
+                for apx, apy, agx, agy, ar in placed:
+                    min_dist = radius + ar + config.discomfort_dist
+                    if _norm(px - apx, py - apy) < min_dist or _norm(px - agx, py - agy) < min_dist:
+                        collide = True
+                        break
+                if not collide:
+                    break
+            gx, gy = -px, -py
+        else:
+            sign = -1 if stream.take(1)[0] > 0.5 else 1
+            W = config.square_width
+            while True:
+                u = stream.take(2)
+                px = float(u[0]) * W * 0.5 * sign
+                py = (float(u[1]) - 0.5) * W
+                if all(_norm(px - a[0], py - a[1]) >= radius + a[4] + config.discomfort_dist for a in placed):
+                    break
+            while True:
+                u = stream.take(2)
+                gx = float(u[0]) * W * 0.5 * -sign
+                gy = (float(u[1]) - 0.5) * W
+                if all(_norm(gx - a[2], gy - a[3]) >= radius + a[4] + config.discomfort_dist for a in placed):
+                    break
+        placed.append((px, py, gx, gy, float(radius)))
+        starts.append((px, py))
+        goals.append((gx, gy))
+        radii.append(radius)
+        v_prefs.append(v_pref)
+    n = config.human_num
+    return EpisodeInit(
+        seed=int(seed),
+        robot_start=np.array([0.0, -R]),
+        robot_goal=np.array([0.0, R]),
+        robot_theta=np.pi / 2,
+        human_start=np.array(starts, dtype=np.float64).reshape(n, 2),
+        human_goal=np.array(goals, dtype=np.float64).reshape(n, 2),
+        human_radius=np.array(radii, dtype=np.float64).reshape(n),
+        human_v_pref=np.array(v_prefs, dtype=np.float64).reshape(n),
+    )
