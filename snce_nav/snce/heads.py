@@ -1,0 +1,35 @@
+"""The two small networks of Social-NCE: the projection head psi (query) and the event encoder phi (keys)."""
+from __future__ import annotations
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+
+class ProjectionHead(nn.Module):
+    """psi: a 2-layer MLP from the encoder's representation h to the unit sphere (query q)."""
+
+    def __init__(self, in_dim: int, hidden_dim: int = 64, embed_dim: int = 8) -> None:
+        super().__init__()
+        self.net = nn.Sequential(nn.Linear(in_dim, hidden_dim), nn.ReLU(), nn.Linear(hidden_dim, embed_dim))
+
+    def forward(self, h: torch.Tensor) -> torch.Tensor:  # (B, in_dim) -> (B, embed_dim), unit norm
+        return F.normalize(self.net(h), dim=-1)
+
+
+class EventEncoder(nn.Module):
+    """phi(s, dt): a 2-layer MLP on a location and its horizon -> a key on the unit sphere.
+
+    The horizon enters as dt / max_horizon so that one encoder embeds several horizons at once
+    (Lambda = {1..4}); with a single horizon it acts as the paper's location encoder.
+    """
+
+    def __init__(self, hidden_dim: int = 64, embed_dim: int = 8, max_horizon: int = 4) -> None:
+        super().__init__()
+        self.max_horizon = float(max_horizon)
+        self.net = nn.Sequential(nn.Linear(3, hidden_dim), nn.ReLU(), nn.Linear(hidden_dim, embed_dim))
+
+    def forward(self, location: torch.Tensor, horizon: torch.Tensor) -> torch.Tensor:
+        """location: (..., 2) m; horizon: broadcastable to location[..., 0] (steps) -> (..., embed_dim)."""
+        dt = torch.broadcast_to(horizon.to(location) / self.max_horizon, location.shape[:-1])
+        return F.normalize(self.net(torch.cat([location, dt[..., None]], dim=-1)), dim=-1)

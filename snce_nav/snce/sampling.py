@@ -1,0 +1,68 @@
+"""Where the keys of Social-NCE come from: the positive and the negatives of each horizon.
+
+All functions are batched and frame-agnostic (give them positions in the encoder's frame).
+Shapes: B samples, H horizons, N other agents.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+
+# Eight directions theta_p = p * pi / 4, p = 0..7 (paper, section 3.3).
+SOCIAL_DIRECTIONS = torch.tensor([[math.cos(p * math.pi / 4), math.sin(p * math.pi / 4)] for p in range(8)])
+
+
+def positive_samples(robot_future: torch.Tensor, noise: float = 0.05,
+                     generator: torch.Generator | None = None) -> torch.Tensor:
+    """The primary agent's true future position plus Gaussian noise eps (std ``noise`` m).
+
+    robot_future: (B, H, 2) -> (B, H, 2).
+    """
+    eps = torch.randn(robot_future.shape, generator=generator, device=robot_future.device) * noise
+    return robot_future + eps
+
+
+def social_negatives(
+    human_future: torch.Tensor,
+    human_mask: torch.Tensor,
+    comfort_distance: float = 0.6,
+    noise: float = 0.05,
+    generator: torch.Generator | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Social sampling: around every other agent j's future position, 8 points at comfort distance rho.
+
+    s_neg = p_j(t + dt) + rho * (cos theta_p, sin theta_p) + eps  (paper, eq. 7)
+
+    human_future: (B, H, N, 2); human_mask: (B, H, N) or (B, N) bool (agent present at that horizon).
+    Returns negatives (B, H, 8N, 2) and their mask (B, H, 8N): 8 rows per agent, agent-major.
+    """
+    B, H, N, _ = human_future.shape
+    directions = SOCIAL_DIRECTIONS.to(human_future)
+    neg = human_future[:, :, :, None, :] + comfort_distance * directions  # (B, H, N, 8, 2)
+    neg = neg + torch.randn(neg.shape, generator=generator, device=neg.device) * noise
+    if human_mask.dim() == 2:
+        human_mask = human_mask[:, None, :].expand(B, H, N)
+    mask = human_mask[:, :, :, None].expand(B, H, N, 8)
+    return neg.reshape(B, H, N * 8, 2), mask.reshape(B, H, N * 8)
+
+
+def random_negatives(
+    robot_future: torch.Tensor,
+    num: int = 10,
+    min_radius: float = 0.6,
+    max_radius: float = 2.6,
+    generator: torch.Generator | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Conventional negatives: ``num`` points around the primary agent's future position, at radius
+    U[min_radius, max_radius] and a uniform angle, regardless of where the other agents are.
+
+    robot_future: (B, H, 2) -> negatives (B, H, num, 2), mask (B, H, num) all True.
+    """
+    B, H, _ = robot_future.shape
+    dev = robot_future.device
+    radius = min_radius + (max_radius - min_radius) * torch.rand((B, H, num), generator=generator, device=dev)
+    angle = 2 * math.pi * torch.rand((B, H, num), generator=generator, device=dev)
+    offset = torch.stack([torch.cos(angle), torch.sin(angle)], dim=-1) * radius[..., None]
+    neg = robot_future[:, :, None, :] + offset.to(robot_future)
+    return neg, torch.ones((B, H, num), dtype=torch.bool, device=dev)
