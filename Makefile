@@ -4,11 +4,17 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.snce_nav-installed
 
-.PHONY: venv demo test bench clean
+COLCON_WS ?= build/colcon_ws
 
-$(STAMP): requirements.txt setup.py setup.cfg
+.PHONY: venv demo test bench clean colcon-check
+
+# The ROS 2 interfaces (msg_defs -> snce_nav_msgs) are built by rosidl from the pip wheels that requirements.txt
+# pins (no build isolation: the build uses exactly those; `pip install ./msg_defs` alone works too).
+$(STAMP): requirements.txt setup.py setup.cfg msg_defs/CMakeLists.txt msg_defs/pyproject.toml msg_defs/package.xml $(wildcard msg_defs/msg/*.msg msg_defs/srv/*.srv)
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --disable-pip-version-check -q -r requirements.txt
+	rm -rf msg_defs/build
+	$(BIN)/pip install --disable-pip-version-check -q --no-deps --no-build-isolation ./msg_defs
 	$(BIN)/pip install --disable-pip-version-check -q --no-deps --no-build-isolation -e .
 	touch $(STAMP)
 
@@ -24,5 +30,18 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/snce-nav bench --json results/bench.json
 
+# colcon build of both packages (snce_nav_msgs, snce_nav) with the pip-installed colcon and ROS wheels, in a
+# scratch workspace; the node executables must land where `ros2 run snce_nav <exe>` looks for them.
+colcon-check: $(STAMP)
+	rm -rf $(COLCON_WS) && mkdir -p $(COLCON_WS)
+	cd $(COLCON_WS) && PATH=$(abspath $(BIN)):$$PATH VIRTUAL_ENV=$(abspath $(VENV)) $(abspath $(BIN))/colcon \
+		--log-base log build --base-paths $(CURDIR) $(CURDIR)/msg_defs --build-base build --install-base install \
+		--event-handlers console_direct-
+	for exe in sim_node policy_node recorder_node; do test -x $(COLCON_WS)/install/snce_nav/lib/snce_nav/$$exe || exit 1; done
+	test -f $(COLCON_WS)/install/snce_nav/share/snce_nav/launch/snce_nav.launch.py
+	test -f $(COLCON_WS)/install/snce_nav/share/snce_nav/config/snce_nav.yaml
+	ls -d $(COLCON_WS)/install/snce_nav_msgs/lib/python3*/site-packages/snce_nav_msgs > /dev/null
+	@echo "colcon-check: executables in $(COLCON_WS)/install/snce_nav/lib/snce_nav/"
+
 clean:
-	rm -rf $(VENV) build *.egg-info results
+	rm -rf $(VENV) build *.egg-info results msg_defs/build

@@ -36,6 +36,8 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),
+        ("share/" + PACKAGE + "/launch", [str(f.relative_to(HERE)) for f in sorted((HERE / "launch").glob("*.launch.py"))]),
+        ("share/" + PACKAGE + "/config", [str(f.relative_to(HERE)) for f in sorted((HERE / "config").glob("*.yaml"))]),
     ],
     install_requires=["numpy", "numba", "torch", "rosbags", "gymnasium", "tqdm", "matplotlib", "pyyaml"],
     zip_safe=False,
@@ -43,6 +45,11 @@ setup(
     entry_points={
         "console_scripts": [
             "snce-nav = snce_nav.cli.main:main",
+            # the ROS 2 nodes (`ros2 run snce_nav <name>` after colcon build) and the graph launcher for pip users
+            "sim_node = sim_node.node:main",
+            "policy_node = policy_node.node:main",
+            "recorder_node = snce_nav.ros.recorder_node:main",
+            "snce-nav-graph = snce_nav.ros.graph:main",
         ],
     },
 )

@@ -1,5 +1,2 @@
-"""rclpy node around snce_nav.sim (publishes crowd state, odometry, goal, clock; serves resets).
-
-The node itself arrives with the ROS 2 layer (issue 5); this package is in place so the layout,
-setup.py and colcon see the final shape. Nothing here is run yet.
-"""
+"""rclpy node around snce_nav.sim: publishes crowd state, episode status, odometry, goal and clock; serves
+resets (see sim_node.node). Run it as ``sim_node`` (pip) or ``ros2 run snce_nav sim_node`` (colcon)."""

@@ -71,3 +71,11 @@ def test_bad_input_gives_one_clear_error_line(argv, needle):
     proc = subprocess.run([sys.executable, "-m", "snce_nav.cli.main", *argv], capture_output=True, text=True)
     assert proc.returncode == 2
     assert needle in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_evaluate_can_record_its_episodes_to_a_bag(tmp_path):
+    bag = tmp_path / "eval_bag"
+    assert main(["evaluate", "--episodes", "4", "--record", str(bag), "--no-progress"]) == 0
+    episodes = read_bag(bag)
+    assert [e.seed for e in episodes] == [1000, 1001, 1002, 1003]
+    assert read_metadata(bag)["generator"] == "snce-nav evaluate"

@@ -13,7 +13,7 @@ from snce_nav.sim.config import Phase, SimConfig, phase_seeds
 DEFAULT_POLICY = "orca"
 # Subcommands that live with their algorithm (learn/*.py), each module exposing register(subparsers).
 # They import torch, so they are imported only when asked for (or for the full --help).
-PLUGIN_COMMANDS = {"train-sarl": "snce_nav.learn.sarl_rl"}
+PLUGIN_COMMANDS = {"train-sarl": "snce_nav.learn.sarl_rl", "train-bc": "snce_nav.learn.bc"}
 
 
 def add_sim_arguments(p: argparse.ArgumentParser) -> None:
@@ -64,23 +64,45 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from snce_nav.eval.runner import run_episodes
     from snce_nav.policies.registry import make_policy
 
-    if args.backend != "inproc":
-        print(f"error: backend '{args.backend}' is not available yet (only 'inproc'); "
-              "the ROS and Zenoh backends come with the ROS 2 layer", file=sys.stderr)
+    if args.backend not in ("inproc", "ros"):
+        print(f"error: backend '{args.backend}' is not available yet (only 'inproc' and 'ros'); "
+              "the Zenoh backend comes with the Zenoh bridge", file=sys.stderr)
         return 2
     config = sim_config_from_args(args)
-    policy = make_policy(args.policy, args.checkpoint)
     seeds = phase_seeds(args.phase, args.episodes, args.seed_offset)
-    records = run_episodes(policy, config, seeds, batch_size=args.batch_size, phase=args.phase,
-                           progress=not args.no_progress)
+    ros_figures = None
+    if args.backend == "ros":  # sim_node and policy_node as processes, episodes through the reset service
+        from snce_nav.ros.evaluate import evaluate_ros
+
+        records, ros_stats = evaluate_ros(args.policy, config, seeds, phase=args.phase, checkpoint=args.checkpoint,
+                                          attach=args.ros_attach, progress=not args.no_progress,
+                                          record=args.record)
+        ros_figures = ros_stats.to_dict()
+        print(f"ros: {ros_figures['env_steps_per_s']:.0f} env-steps/s in lockstep; policy decision latency "
+              f"p50 {ros_figures['policy_node'].get('latency_p50_ms') or float('nan'):.3f} ms, "
+              f"p99 {ros_figures['policy_node'].get('latency_p99_ms') or float('nan'):.3f} ms")
+    else:
+        policy = make_policy(args.policy, args.checkpoint)
+        records = run_episodes(policy, config, seeds, batch_size=args.batch_size, phase=args.phase,
+                               progress=not args.no_progress)
+        if args.record is not None:
+            from snce_nav.data import write_episodes
+
+            write_episodes(args.record, records, {"generator": "snce-nav evaluate", "policy": args.policy,
+                                                  "phase": args.phase, "sim_config": config.to_dict()},
+                           kinematics=config.kinematics.value)
     summary = summarize(records, discomfort_dist=config.discomfort_dist)
     summary_meta = {"policy": args.policy, "phase": args.phase, "seeds": [seeds[0], seeds[-1]] if seeds else [],
                     "backend": args.backend, "sim_config": config.to_dict()}
+    if ros_figures is not None:
+        summary_meta["ros"] = ros_figures
     title = f"{args.policy} on {len(records)} {args.phase} cases (seeds {seeds[0]}-{seeds[-1]})"
     print(format_table(summary, title=title))
     if args.json is not None:
         write_json({**summary_meta, **summary}, args.json)
         print(f"wrote {args.json}")
+    if args.record is not None:
+        print(f"recorded {len(records)} episodes to {args.record}")
     if args.plot is not None:
         from snce_nav.eval.plot import plot_episodes
         plot_episodes(records, args.plot, title=title)
@@ -129,6 +151,10 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     p.add_argument("--json", type=Path, default=None, help="write the metrics (DESIGN.md contract) here")
     p.add_argument("--plot", type=Path, default=None, help="draw some episodes' trajectories to this PNG")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--ros-attach", action="store_true",
+                   help="ros backend: use the sim_node/policy_node already running in this ROS environment")
+    p.add_argument("--record", type=Path, default=None,
+                   help="also record the episodes to this rosbag2 directory (ros: recorder_node; inproc: the writer)")
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("collect", help="record demonstration episodes to a rosbag2 (MCAP) bag")

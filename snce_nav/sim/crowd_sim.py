@@ -61,6 +61,46 @@ class StepInfo:
     stepped: np.ndarray  # (B,) bool: the episode was running before this step
 
 
+def human_velocities(
+    config: SimConfig,
+    human_pos: np.ndarray,
+    human_vel: np.ndarray,
+    human_goal: np.ndarray,
+    human_radius: np.ndarray,
+    human_v_pref: np.ndarray,
+    human_mask: np.ndarray,
+    robot_pos: np.ndarray,
+    robot_vel: np.ndarray,
+    robot_goal: np.ndarray,
+    robot_radius: np.ndarray,
+    robot_v_pref: np.ndarray,
+    params: OrcaParams | None = None,
+) -> np.ndarray:
+    """Every human's ORCA velocity for the coming step, from the current state of E episodes.
+
+    Each present human solves its own problem against the other present humans, in index order, plus
+    the robot (last) when ``config.robot_visible``. human_*: (E, N, 2) or (E, N); robot_*: (E, 2) or (E,).
+    Returns (E, N, 2). This is step 1 of CrowdSim.step; anything that must predict the humans exactly
+    (the ROS policy node serving a privileged policy) calls it too.
+    """
+    E, N = np.shape(human_radius)
+    if params is None:
+        params = OrcaParams(config.orca_neighbor_dist, config.orca_max_neighbors, config.orca_time_horizon,
+                            config.orca_time_horizon_obst, config.dt)
+    pos, vel, goal, radius, valid, vmax = human_pos, human_vel, human_goal, human_radius, human_mask, human_v_pref
+    solve = valid
+    if config.robot_visible:  # the robot is one more agent, last in the humans' observation
+        pos = np.concatenate([pos, robot_pos[:, None]], axis=1)
+        vel = np.concatenate([vel, robot_vel[:, None]], axis=1)
+        goal = np.concatenate([goal, robot_goal[:, None]], axis=1)
+        radius = np.concatenate([radius, robot_radius[:, None]], axis=1)
+        valid = np.concatenate([valid, np.ones((E, 1), dtype=bool)], axis=1)
+        solve = np.concatenate([solve, np.zeros((E, 1), dtype=bool)], axis=1)
+        vmax = np.concatenate([vmax, robot_v_pref[:, None]], axis=1)
+    safety = np.full(radius.shape, config.human_safety_space)
+    return crowd_orca_velocities(pos, vel, goal, radius, valid, solve, vmax, safety, params)[:, :N]
+
+
 class CrowdSim:
     """B CrowdSim episodes at once. ``reset(seeds)`` starts them; ``step(actions)`` advances them."""
 
@@ -128,30 +168,18 @@ class CrowdSim:
     # ------------------------------------------------------------------ humans
     def _update_human_next_vel(self, idx: np.ndarray) -> None:
         """Humans' ORCA velocities for the coming step (simultaneous update from the current state)."""
-        c = self.config
-        N = c.human_num
-        if len(idx) == 0 or N == 0:
+        if len(idx) == 0 or self.config.human_num == 0:
             return
         if len(idx) == self.batch_size:
             idx = slice(None)
-        pos, vel, goal = self.human_pos[idx], self.human_vel[idx], self.human_goal[idx]
-        radius, valid, vmax = self.human_radius[idx], self.human_mask[idx], self.human_v_pref[idx]
-        solve = valid
-        if c.robot_visible:  # the robot is one more agent, last in the humans' observation
-            pos = np.concatenate([pos, self.robot_pos[idx][:, None]], axis=1)
-            vel = np.concatenate([vel, self.robot_vel[idx][:, None]], axis=1)
-            goal = np.concatenate([goal, self.robot_goal[idx][:, None]], axis=1)
-            radius = np.concatenate([radius, self.robot_radius[idx][:, None]], axis=1)
-            E = len(pos)
-            valid = np.concatenate([valid, np.ones((E, 1), dtype=bool)], axis=1)
-            solve = np.concatenate([solve, np.zeros((E, 1), dtype=bool)], axis=1)
-            vmax = np.concatenate([vmax, self.robot_v_pref[idx][:, None]], axis=1)
-        safety = np.full(radius.shape, c.human_safety_space)
-        new = crowd_orca_velocities(pos, vel, goal, radius, valid, solve, vmax, safety, self.orca_params)[:, :N]
+        new = human_velocities(self.config, self.human_pos[idx], self.human_vel[idx], self.human_goal[idx],
+                               self.human_radius[idx], self.human_v_pref[idx], self.human_mask[idx],
+                               self.robot_pos[idx], self.robot_vel[idx], self.robot_goal[idx],
+                               self.robot_radius[idx], self.robot_v_pref[idx], self.orca_params)
         if not np.isfinite(new).all():
             bad = np.arange(self.batch_size)[idx][~np.isfinite(new).all(axis=(1, 2))]
             raise SimError(f"ORCA gave a non-finite human velocity in episode(s) at batch index {bad.tolist()[:10]} "
-                           f"(seeds {self.seeds[bad].tolist()[:10]}): two humans at exactly the same place?")
+                           f"(seeds {self.seeds[bad].tolist()[:10]})")
         self.human_next_vel[idx] = new
 
     # ------------------------------------------------------------------ step

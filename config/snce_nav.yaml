@@ -1,0 +1,67 @@
+# Parameters of the snce_nav graph: sim_node, policy_node, recorder_node.
+# Used by launch/snce_nav.launch.py (ROS 2 installs) and by `snce-nav-graph` (pip installs).
+# Every value equals the default in the code (snce_nav/sim/config.py SimConfig, snce_nav/ros/params.py);
+# tests/test_ros_params.py keeps them equal. Floats must stay floats (0.0, not 0) for other ROS tools.
+/**:
+  ros__parameters:
+    # --- the simulator (SimConfig; CrowdNav's env.config), read by all three nodes ---
+    dt: 0.25                          # s per step
+    time_limit: 25.0                  # s
+    human_num: 5
+    scenario: circle_crossing         # circle_crossing | square_crossing
+    circle_radius: 4.0                # m
+    square_width: 10.0                # m
+    human_radius: 0.3                 # m
+    human_v_pref: 1.0                 # m/s
+    randomize_attributes: false       # humans' v_pref ~ U[0.5, 1.5], radius ~ U[0.3, 0.5]
+    robot_radius: 0.3                 # m
+    robot_v_pref: 1.0                 # m/s
+    robot_visible: false              # humans react to the robot
+    kinematics: holonomic             # holonomic | unicycle
+    rotation_limit: 0.7853981633974483  # rad per step (unicycle)
+    discomfort_dist: 0.2              # m
+    discomfort_penalty_factor: 0.5
+    success_reward: 1.0
+    collision_penalty: -0.25
+    gamma: 0.9                        # discount of the reported return, gamma^(t * dt * v_pref)
+    orca_neighbor_dist: 10.0          # the humans' ORCA
+    orca_max_neighbors: 10
+    orca_time_horizon: 5.0
+    orca_time_horizon_obst: 5.0
+    human_safety_space: 0.0
+
+/**/sim_node:
+  ros__parameters:
+    mode: lockstep                    # lockstep (one dt per command) | realtime (1/dt wall-clock timer)
+    phase: test                       # case set: train | val | test
+    seed_offset: -1                   # first case seed; -1: CrowdNav's (val 0, test 1000, train 2000)
+    auto_reset: true                  # run the phase's cases one after another by itself
+    episodes: 0                       # with auto_reset: stop after this many (0: no limit)
+    enable_stamped_cmd_vel: false     # cmd_vel is TwistStamped (Nav2's name for the switch)
+    cmd_timeout: 0.5                  # s (realtime): older commands are stale -> zero velocity
+    reply_timeout: 0.5                # s (lockstep): a reset waits this long for the last reply
+    wait_for_policy: true             # lockstep: first state only once a cmd_vel publisher is seen
+    min_subscribers: 1                # start an episode once crowd/state has this many subscribers
+    publish_odom: true                # odom (nav_msgs/Odometry) and goal_pose (PoseStamped)
+    publish_clock: true               # /clock
+    base_frame: base_link
+    state_qos_depth: 1000             # crowd/state: reliable, KEEP_LAST 1000
+
+/**/policy_node:
+  ros__parameters:
+    use_sim_time: true                # follow the simulator's /clock
+    policy: orca                      # see `snce-nav policies`
+    checkpoint: ""                    # "" = the policy's shipped weights
+    enable_stamped_cmd_vel: false
+    stale_after: 0.0                  # s; 0: 2 * dt; < 0: never stale
+    latency_log_period: 10.0          # s between decision-latency log lines
+    stats_file: ""                    # JSON with the latency figures at shutdown ("" = none)
+
+/**/recorder_node:
+  ros__parameters:
+    use_sim_time: true
+    bag: ""                           # bag directory to create ("" = bags/crowd_<date>_<time>)
+    state_topic: crowd/state
+    status_topic: episode/status
+    qos_depth: 10000                  # reliable, KEEP_LAST 10000
+    policy: ""                        # noted in the bag's metadata

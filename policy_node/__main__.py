@@ -1,0 +1,3 @@
+from policy_node.node import main
+
+main()

@@ -1,0 +1,276 @@
+"""sim_node: one CrowdSim episode at a time on the ROS graph.
+
+Publishes (names relative, see snce_nav.ros.names): crowd/state (CrowdState, every step), episode/status
+(EpisodeStatus: RUNNING at reset, the outcome at the end), odom (nav_msgs/Odometry), goal_pose
+(PoseStamped, latched), /clock (sim time). Subscribes cmd_vel (Twist, or TwistStamped with
+``enable_stamped_cmd_vel``). Serves crowd/reset (snce_nav_msgs/srv/ResetEpisode).
+
+Modes:
+- lockstep: each state waits for its command; the command advances the simulation by exactly one dt.
+  A reset waits for the reply to the last published state (or ``reply_timeout``) so that reply is never
+  taken as the first command of the next episode. Deterministic, and as fast as the round trip.
+- realtime: a 1/dt wall-clock timer steps with the latest command; a command older than ``cmd_timeout``
+  is stale and the robot gets zero velocity.
+
+Sim time starts at 0 and never jumps back: episode k+1 starts one dt after the final state of episode k
+(the same clock the bag writer uses).
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import PoseStamped, Twist, TwistStamped
+from nav_msgs.msg import Odometry
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
+from snce_nav_msgs.msg import CrowdState, EpisodeStatus
+from snce_nav_msgs.srv import ResetEpisode
+
+from snce_nav.data.conventions import FRAME_ID, twists_to_actions
+from snce_nav.eval.runner import discounted_return
+from snce_nav.ros import cdr, names, qos
+from snce_nav.ros.convert import state_from_sim
+from snce_nav.ros.errors import MalformedMessageError
+from snce_nav.ros.params import SIM_NODE_DEFAULTS, declare_parameters, declare_sim_config
+from snce_nav.sim.config import SEED_OFFSETS, Phase
+from snce_nav.sim.crowd_sim import CrowdSim
+from snce_nav.sim.errors import SimError
+
+LOCKSTEP, REALTIME = "lockstep", "realtime"
+
+
+class SimNode(Node):
+    def __init__(self, **kwargs) -> None:
+        super().__init__("sim_node", **kwargs)
+        self.config = declare_sim_config(self)
+        p = declare_parameters(self, SIM_NODE_DEFAULTS)
+        self.p = p
+        if p["mode"] not in (LOCKSTEP, REALTIME):
+            raise ValueError(f"parameter 'mode': {p['mode']!r} is not '{LOCKSTEP}' or '{REALTIME}'")
+        self.lockstep = p["mode"] == LOCKSTEP
+        self.phase = Phase(p["phase"]).value
+        self.stamped = p["enable_stamped_cmd_vel"]
+        self.sim = CrowdSim(self.config)
+        self.sim.reset([SEED_OFFSETS[Phase(self.phase)]])  # loads the compiled ORCA kernels before any timing
+        self.sim.step(np.zeros((1, 2)))
+        self.dt_ns = round(self.config.dt * 1e9)
+        self.clock_ns = 0  # sim time of the current state
+        self.episode_id = -1
+        self.running = False  # an episode is in progress (its last state awaits a step)
+        self.outstanding = False  # lockstep: a published state has had no command yet
+        self.outstanding_since = 0.0
+        self.pending_reset: tuple[str, int] | None = None
+        self.next_case = {ph.value: 0 for ph in Phase}
+        self.episodes_started = 0
+        self.rewards: list[float] = []
+        self.min_separation = math.inf
+        self.latest_cmd: np.ndarray | None = None  # (2,) action
+        self.latest_cmd_time = -math.inf
+        self.ignored_commands = 0
+        self.steps_total = 0
+        self.yaw_rate = 0.0  # rad/s of the last step (unicycle), for odom
+
+        self.pub_state = self.create_publisher(CrowdState, names.CROWD_STATE, qos.reliable(p["state_qos_depth"]))
+        self.pub_status = self.create_publisher(EpisodeStatus, names.EPISODE_STATUS, qos.status_history())
+        self.pub_clock = self.create_publisher(ClockMsg, names.CLOCK, qos.reliable(qos.COMMAND_DEPTH)) \
+            if p["publish_clock"] else None
+        self.pub_odom = self.create_publisher(Odometry, names.ODOM, qos.reliable(qos.COMMAND_DEPTH)) \
+            if p["publish_odom"] else None
+        self.pub_goal = self.create_publisher(PoseStamped, names.GOAL_POSE, qos.latched()) \
+            if p["publish_odom"] else None
+        cmd_type = TwistStamped if self.stamped else Twist
+        cmd_sub = self.create_subscription(cmd_type, names.CMD_VEL, self.on_cmd, qos.reliable(qos.COMMAND_DEPTH),
+                                           raw=True)
+        self.hot_subscriptions = [cmd_sub]  # served by snce_nav.ros.spin.FastSpinner
+        self.create_service(ResetEpisode, names.RESET_SERVICE, self.on_reset)
+        # The node is the graph's clock, so its own timers always run on the steady clock.
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(0.02, self.housekeeping, clock=steady)
+        if not self.lockstep:
+            self.create_timer(self.config.dt, self.on_tick, clock=steady)
+        if p["auto_reset"]:
+            self.pending_reset = (self.phase, -1)
+        self.get_logger().info(
+            f"{p['mode']} simulation, {self.config.human_num} humans ({self.config.scenario.value}), "
+            f"dt={self.config.dt}s, phase {self.phase}, auto_reset={p['auto_reset']}")
+
+    # ------------------------------------------------------------------------ episodes
+    def _resolve_seed(self, phase: str, seed: int) -> int:
+        if seed >= 0:
+            return seed
+        offset = self.p["seed_offset"] if self.p["seed_offset"] >= 0 else SEED_OFFSETS[Phase(phase)]
+        seed = offset + self.next_case[phase]
+        self.next_case[phase] += 1
+        return seed
+
+    def on_reset(self, request: ResetEpisode.Request, response: ResetEpisode.Response) -> ResetEpisode.Response:
+        phase = request.phase or self.phase
+        try:
+            phase = Phase(phase).value
+        except ValueError:
+            response.success, response.message = False, f"unknown phase {request.phase!r}; use train, val or test"
+            return response
+        seed = self._resolve_seed(phase, int(request.seed))
+        response.success, response.seed = True, seed
+        response.episode_id = self.episode_id + 1
+        self.pending_reset = (phase, seed)
+        self.housekeeping()  # starts now unless a reply is still due
+        return response
+
+    def housekeeping(self) -> None:
+        """Start a pending reset once allowed; in lockstep, first wait for the policy and for due replies."""
+        if self.pending_reset is None:
+            return
+        if self.pub_state.get_subscription_count() < self.p["min_subscribers"]:
+            return
+        if self.lockstep:
+            if self.outstanding and time.monotonic() - self.outstanding_since < self.p["reply_timeout"]:
+                return
+            if self.p["wait_for_policy"] and self.count_publishers(names.CMD_VEL) == 0:
+                return
+        limit = self.p["episodes"]
+        if self.p["auto_reset"] and limit > 0 and self.episodes_started >= limit and self.pending_reset[1] < 0:
+            self.pending_reset = None
+            self.get_logger().info(f"{limit} episodes done; waiting for reset requests")
+            return
+        phase, seed = self.pending_reset
+        self.pending_reset = None
+        self.start_episode(phase, self._resolve_seed(phase, seed))
+
+    def start_episode(self, phase: str, seed: int) -> None:
+        if self.episode_id < 0:
+            self.sim.reset([seed])
+        else:
+            self.sim.reset_episodes([0], [seed])
+            self.clock_ns += self.dt_ns
+        self.episode_id += 1
+        self.episodes_started += 1
+        self.phase_of_episode = phase
+        self.rewards, self.min_separation = [], math.inf
+        self.latest_cmd, self.latest_cmd_time = None, -math.inf
+        self.running = True
+        self.publish_status(EpisodeStatus.RUNNING)
+        if self.pub_goal is not None:
+            self.pub_goal.publish(self.goal_message())
+        self.publish_state()
+
+    # ------------------------------------------------------------------------ commands and steps
+    def on_cmd(self, data: bytes) -> None:
+        try:
+            if self.stamped:
+                stamp_ns, _, twist = cdr.decode_twist_stamped(data)
+            else:
+                stamp_ns, twist = None, cdr.decode_twist(data)
+        except MalformedMessageError as err:
+            self.get_logger().warn(f"{names.CMD_VEL}: {err}; ignored", throttle_duration_sec=1.0)
+            return
+        action = twists_to_actions(twist[[0, 1, 5]][None], self.config.kinematics, self.config.dt)[0]
+        if not np.isfinite(action).all():
+            self.get_logger().warn(f"{names.CMD_VEL}: non-finite command {twist.tolist()}; ignored",
+                                   throttle_duration_sec=1.0)
+            return
+        if not self.lockstep:
+            self.latest_cmd, self.latest_cmd_time = action, time.monotonic()
+            return
+        if self.stamped and stamp_ns != self.clock_ns:
+            self.ignored_commands += 1  # the reply to another state (e.g. the previous episode's last one)
+            return
+        if not self.outstanding:
+            self.ignored_commands += 1
+            return
+        self.outstanding = False
+        if self.pending_reset is not None or not self.running:
+            self.housekeeping()  # this was the reply to the last state: the reset may go ahead
+            return
+        self.step(action)
+
+    def on_tick(self) -> None:
+        if not self.running:
+            return
+        fresh = self.latest_cmd is not None and time.monotonic() - self.latest_cmd_time <= self.p["cmd_timeout"]
+        if not fresh and self.latest_cmd is not None:
+            self.get_logger().warn("cmd_vel is stale: zero velocity", throttle_duration_sec=1.0)
+        self.step(self.latest_cmd if fresh else np.zeros(2))
+
+    def step(self, action: np.ndarray) -> None:
+        try:
+            _, info = self.sim.step(np.asarray(action, dtype=np.float64)[None])
+        except SimError as err:  # an invalid command or state: end the node's episode loudly, keep running
+            self.get_logger().error(f"episode {self.episode_id} (seed {self.sim.seeds[0]}): {err}")
+            self.running = False
+            return
+        self.yaw_rate = 0.0 if self.sim.holonomic else float(action[1]) / self.config.dt
+        self.rewards.append(float(info.reward[0]))
+        self.min_separation = min(self.min_separation, float(info.d_min[0]))
+        self.clock_ns += self.dt_ns
+        self.steps_total += 1
+        done = bool(info.done[0])
+        if done:
+            self.running = False
+        self.publish_state()
+        if done:
+            self.publish_status(int(info.outcome[0]))
+            if self.p["auto_reset"]:
+                self.pending_reset = (self.phase, -1)
+                if not self.lockstep:
+                    self.housekeeping()
+
+    # ------------------------------------------------------------------------ publishing
+    def publish_state(self) -> None:
+        if self.pub_clock is not None:
+            self.pub_clock.publish(cdr.encode_clock(self.clock_ns))
+        state = state_from_sim(self.sim, 0, episode_id=self.episode_id, stamp_ns=self.clock_ns)
+        if self.lockstep:
+            self.outstanding, self.outstanding_since = True, time.monotonic()
+        self.pub_state.publish(cdr.encode_crowd_state(state))
+        if self.pub_odom is not None:
+            self.pub_odom.publish(self.odom_message())
+
+    def _stamp(self, header) -> None:
+        header.stamp.sec, header.stamp.nanosec = divmod(self.clock_ns, 10**9)
+        header.frame_id = FRAME_ID
+
+    def publish_status(self, outcome: int) -> None:
+        msg = EpisodeStatus()
+        self._stamp(msg.header)
+        msg.episode_id = self.episode_id
+        msg.seed = int(self.sim.seeds[0])
+        msg.phase = self.phase_of_episode
+        msg.outcome = int(outcome)
+        msg.time = float(self.sim.time[0])
+        msg.discounted_return = discounted_return(np.array(self.rewards), self.config.gamma, self.config.dt,
+                                                  float(self.sim.robot_v_pref[0]))
+        msg.min_separation = self.min_separation
+        msg.steps = int(self.sim.steps[0])
+        self.pub_status.publish(msg)
+
+    def goal_message(self) -> PoseStamped:
+        msg = PoseStamped()
+        self._stamp(msg.header)
+        msg.pose.position.x, msg.pose.position.y = (float(v) for v in self.sim.robot_goal[0])
+        msg.pose.orientation.w = 1.0
+        return msg
+
+    def odom_message(self) -> bytes:
+        """REP-105 odometry: pose in `map` (the simulator localizes perfectly), twist in the body frame."""
+        theta = float(self.sim.robot_theta[0])
+        x, y = (float(v) for v in self.sim.robot_pos[0])
+        vx, vy = (float(v) for v in self.sim.robot_vel[0])
+        c, s = math.cos(theta), math.sin(theta)
+        return cdr.encode_odometry(self.clock_ns, FRAME_ID, self.p["base_frame"], (x, y, 0.0),
+                                   (0.0, 0.0, math.sin(theta / 2), math.cos(theta / 2)),
+                                   (c * vx + s * vy, -s * vx + c * vy, 0.0), (0.0, 0.0, self.yaw_rate))
+
+
+def main(args: list[str] | None = None) -> None:
+    from snce_nav.ros.spin import run_node
+
+    run_node(SimNode, args)
+
+
+if __name__ == "__main__":
+    main()

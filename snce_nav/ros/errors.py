@@ -1,0 +1,18 @@
+"""Exceptions of the ROS layer; each message says what was wrong and where (topic, field, node)."""
+from __future__ import annotations
+
+
+class RosLayerError(Exception):
+    """Base class of every error raised by snce_nav.ros."""
+
+
+class MalformedMessageError(RosLayerError):
+    """A serialized message that does not decode, or decodes to values a node cannot use."""
+
+
+class EpisodeAssemblyError(RosLayerError):
+    """Messages of one episode that do not form a complete, consistent episode."""
+
+
+class GraphError(RosLayerError):
+    """The ROS graph (nodes, services) did not come up or stopped answering."""

@@ -1,0 +1,235 @@
+"""``snce-nav evaluate --backend ros``: closed-loop episodes through the ROS graph, same records as in process.
+
+By default the evaluator starts its own lockstep sim_node and policy_node as processes on a private random
+ROS_DOMAIN_ID with discovery limited to this host, so it never talks to another graph; ``attach=True``
+uses the graph already running in the current ROS environment instead (its sim_node must be lockstep with
+``auto_reset:=false``). Episodes run one after another through the reset service; the evaluator listens to
+crowd/state and episode/status and rebuilds each EpisodeRecord (``snce_nav.ros.episodes``), so
+``snce_nav.eval.metrics.summarize`` gives the same JSON as the in-process backend.
+"""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rcl_interfaces.srv import GetParameters
+from snce_nav_msgs.msg import CrowdState, EpisodeStatus
+from snce_nav_msgs.srv import ResetEpisode
+
+from snce_nav.eval.records import EpisodeRecord
+from snce_nav.ros import cdr, names, qos
+from snce_nav.ros.episodes import EpisodeAssembler
+from snce_nav.ros.errors import GraphError
+from snce_nav.ros.params import SIM_FIELDS, sim_config_from_values, sim_config_to_values, write_params_file
+from snce_nav.ros.spin import FastSpinner
+from snce_nav.ros.processes import NodeProcess, graph_environment, node_command, random_domain_id, stop_all
+from snce_nav.sim.config import SimConfig
+
+
+@dataclass
+class RosRunStats:
+    """What the ROS backend measured besides the episodes."""
+
+    domain_id: int | None
+    attached: bool
+    env_steps: int = 0
+    wall_s: float = 0.0
+    startup_s: float = 0.0
+    policy: dict = field(default_factory=dict)  # the policy node's decision-latency figures
+
+    @property
+    def env_steps_per_s(self) -> float:
+        return self.env_steps / self.wall_s if self.wall_s > 0 else 0.0
+
+    def to_dict(self) -> dict:
+        return {"domain_id": self.domain_id, "attached": self.attached, "env_steps": self.env_steps,
+                "wall_s": round(self.wall_s, 3), "env_steps_per_s": round(self.env_steps_per_s, 1),
+                "startup_s": round(self.startup_s, 3), "policy_node": self.policy}
+
+
+class _Evaluator:
+    """An rclpy node in its own context: reset client, state and status listeners."""
+
+    def __init__(self, context: Context, config: SimConfig) -> None:
+        self.context = context
+        self.node = Node("snce_nav_evaluator", context=context)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        self.assembler = EpisodeAssembler(config)
+        self.done: dict[int, EpisodeRecord] = {}
+        self.last_message = time.monotonic()
+        state_sub = self.node.create_subscription(CrowdState, names.CROWD_STATE, self.on_state, qos.reliable(10000),
+                                                  raw=True)
+        self.spinner = FastSpinner(self.node, self.executor, [state_sub])
+        self.node.create_subscription(EpisodeStatus, names.EPISODE_STATUS, self.on_status,
+                                      qos.reliable(qos.STATUS_DEPTH))
+        self.reset_client = self.node.create_client(ResetEpisode, names.RESET_SERVICE)
+
+    def _collect(self, records: list[EpisodeRecord]) -> None:
+        for rec in records:
+            self.done[int(rec.extra["episode_id"])] = rec
+
+    def on_state(self, data: bytes) -> None:
+        self.last_message = time.monotonic()
+        self._collect(self.assembler.add_state(cdr.decode_crowd_state(data)))
+
+    def on_status(self, msg: EpisodeStatus) -> None:
+        self.last_message = time.monotonic()
+        self._collect(self.assembler.add_status(msg))
+
+    def spin_until(self, ready, timeout: float, what: str, processes: Sequence[NodeProcess] = ()) -> None:
+        deadline = time.monotonic() + timeout
+        while not ready():
+            if time.monotonic() > deadline:
+                raise GraphError(f"timed out after {timeout:g}s waiting for {what}")
+            for p in processes:
+                if not p.alive():
+                    raise GraphError(f"{p.name} exited with code {p.proc.returncode} while waiting for {what}:\n"
+                                     + p.log_text()[-3000:])
+            self.spinner.spin_once(0.05)
+
+    def call(self, client, request, timeout: float, what: str):
+        future = client.call_async(request)
+        self.spin_until(future.done, timeout, what)
+        return future.result()
+
+    def sim_config(self, sim_node: str, timeout: float) -> SimConfig:
+        """The running sim_node's SimConfig, read through its parameter service."""
+        client = self.node.create_client(GetParameters, f"{sim_node}/get_parameters")
+        self.spin_until(client.service_is_ready, timeout, f"{sim_node}'s parameter service")
+        request = GetParameters.Request(names=list(SIM_FIELDS))
+        response = self.call(client, request, timeout, f"{sim_node}'s parameters")
+        from rclpy.parameter import parameter_value_to_python
+
+        values = {n: parameter_value_to_python(v) for n, v in zip(SIM_FIELDS, response.values)}
+        return sim_config_from_values(values)
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+
+
+def _wait_for_graph(ev: _Evaluator, processes: Sequence[NodeProcess], timeout: float) -> None:
+    ev.spin_until(ev.reset_client.service_is_ready, timeout, f"the {names.RESET_SERVICE} service", processes)
+    # the policy publishes commands and listens to states (the evaluator is the other state subscriber)
+    ev.spin_until(lambda: ev.node.count_publishers(names.CMD_VEL) >= 1
+                  and ev.node.count_subscribers(names.CROWD_STATE) >= 2,
+                  timeout, f"a policy on {names.CMD_VEL}", processes)
+    # discovery is two-sided; give the last match a moment to complete on the other end
+    end = time.monotonic() + 0.3
+    ev.spin_until(lambda: time.monotonic() > end, 1.0, "discovery")
+
+
+def evaluate_ros(
+    policy: str,
+    config: SimConfig,
+    seeds: Sequence[int],
+    *,
+    phase: str = "test",
+    checkpoint: Path | str | None = None,
+    attach: bool = False,
+    stamped: bool = False,
+    sim_node: str = "/sim_node",
+    startup_timeout: float = 60.0,
+    stall_timeout: float = 20.0,
+    progress: bool = False,
+    log_dir: Path | None = None,
+    record: Path | None = None,
+) -> tuple[list[EpisodeRecord], RosRunStats]:
+    """Run one episode per seed through the graph; records in seed order and the run's figures.
+
+    ``record``: also start recorder_node, which records the episodes to this bag directory (closed cleanly
+    with SIGINT at the end, as the graph launcher does).
+
+    ``stamped``: cmd_vel as TwistStamped (stamped with the state's time, so sim_node matches replies to states).
+    """
+    seeds = [int(s) for s in seeds]
+    tmp = tempfile.TemporaryDirectory(prefix="snce_nav_ros_")
+    work = Path(tmp.name)
+    logs = Path(log_dir) if log_dir is not None else work
+    processes: list[NodeProcess] = []
+    domain_id = None if attach else random_domain_id()
+    stats = RosRunStats(domain_id=domain_id, attached=attach)
+    stats_file = work / "policy_stats.json"
+    context = Context()
+    t_start = time.monotonic()
+    ev = None
+    try:
+        if not attach:
+            sim_values = sim_config_to_values(config)
+            params = write_params_file(work / "params.yaml", {
+                # A lean graph: nobody listens to /clock or odom here, and in lockstep a state cannot go stale.
+                "sim_node": {**sim_values, "mode": "lockstep", "auto_reset": False, "phase": phase,
+                             "publish_clock": False, "publish_odom": False,
+                             "min_subscribers": 2 if record is None else 3,
+                             "enable_stamped_cmd_vel": stamped},
+                "policy_node": {**sim_values, "policy": policy, "checkpoint": str(checkpoint or ""),
+                                "stale_after": -1.0, "stats_file": str(stats_file), "enable_stamped_cmd_vel": stamped},
+                "recorder_node": {**sim_values, "bag": str(record or ""), "policy": policy},
+            })
+            env = graph_environment(domain_id)
+            for exe in ("sim_node", "policy_node") + (() if record is None else ("recorder_node",)):
+                processes.append(NodeProcess(exe, node_command(exe, params), env, logs / f"{exe}.log"))
+            os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")  # as the nodes (own domain)
+        rclpy.init(context=context, domain_id=domain_id)
+        ev = _Evaluator(context, config)
+        _wait_for_graph(ev, processes, startup_timeout)
+        if attach:
+            running = ev.sim_config(sim_node, startup_timeout)
+            if running != config:
+                print(f"note: using the attached {sim_node}'s simulator settings, which differ from the "
+                      "command line's")
+                ev.assembler.config = running
+        stats.startup_s = time.monotonic() - t_start
+
+        bar = None
+        if progress:
+            from tqdm import tqdm
+            bar = tqdm(total=len(seeds), unit="ep", desc=f"{policy} {phase} (ros)")
+        records = []
+        t0 = time.monotonic()
+        try:
+            for seed in seeds:
+                response = ev.call(ev.reset_client, ResetEpisode.Request(phase=phase, seed=seed), stall_timeout,
+                                   f"a reset to seed {seed}")
+                if not response.success:
+                    raise GraphError(f"sim_node refused a reset to seed {seed}: {response.message}")
+                episode_id = int(response.episode_id)
+                ev.last_message = time.monotonic()
+
+                def finished() -> bool:
+                    if time.monotonic() - ev.last_message > stall_timeout:
+                        raise GraphError(f"no message for {stall_timeout:g}s during seed {seed}; assembler: "
+                                         f"{ev.assembler.problems[-3:]}")
+                    return episode_id in ev.done
+
+                ev.spin_until(finished, 3600.0, f"the end of seed {seed}", processes)
+                records.append(ev.done.pop(episode_id))
+                if bar is not None:
+                    bar.update(1)
+        finally:
+            if bar is not None:
+                bar.close()
+        stats.wall_s = time.monotonic() - t0
+        stats.env_steps = sum(r.steps for r in records)
+        if record is not None:
+            time.sleep(0.5)  # let the recorder take the last episode status before SIGINT closes the bag
+        return records, stats
+    finally:
+        stop_all(processes)
+        if ev is not None:
+            ev.close()
+        if context.ok():
+            rclpy.shutdown(context=context)
+        if stats_file.exists():
+            stats.policy = json.loads(stats_file.read_text(encoding="utf-8"))
+        tmp.cleanup()

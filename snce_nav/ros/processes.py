@@ -1,0 +1,115 @@
+"""Node processes for pip users (no ros2 launch): environment, command lines, start and a stop that always ends them."""
+from __future__ import annotations
+
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import IO, Mapping, Sequence
+
+# module run by ``python -m`` for each node executable (the console scripts of setup.py run the same mains)
+NODE_MODULES = {"sim_node": "sim_node", "policy_node": "policy_node", "recorder_node": "snce_nav.ros.recorder_node"}
+# Fast DDS uses UDP ports 7400 + 250 * domain + ...; above 101 they may collide with Linux's ephemeral range.
+MAX_DOMAIN_ID = 101
+
+
+def random_domain_id(rng: random.Random | None = None) -> int:
+    """A ROS_DOMAIN_ID in 1..101 for a private graph (0 is the default everybody else is on)."""
+    return (rng or random.SystemRandom()).randint(1, MAX_DOMAIN_ID)
+
+
+def graph_environment(domain_id: int | None = None, base: Mapping[str, str] | None = None) -> dict[str, str]:
+    """Environment for node processes: the given domain (if any), discovery on this host only, unbuffered logs."""
+    env = dict(os.environ if base is None else base)
+    if domain_id is not None:
+        env["ROS_DOMAIN_ID"] = str(int(domain_id))
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env["PYTHONUNBUFFERED"] = "1"
+    env.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
+    env.setdefault("OMP_NUM_THREADS", "1")
+    return env
+
+
+def node_command(executable: str, params_file: Path | str | None = None, params: Mapping[str, object] | None = None,
+                 remaps: Sequence[str] = (), python: str | None = None) -> list[str]:
+    """``python -m <module> --ros-args --params-file F -p k:=v ...`` for one of NODE_MODULES."""
+    if executable not in NODE_MODULES:
+        raise ValueError(f"unknown node executable {executable!r}; known: {sorted(NODE_MODULES)}")
+    cmd = [python or sys.executable, "-m", NODE_MODULES[executable], "--ros-args"]
+    if params_file is not None:
+        cmd += ["--params-file", str(params_file)]
+    for key, value in (params or {}).items():
+        text = ("true" if value else "false") if isinstance(value, bool) else str(value)
+        cmd += ["-p", f"{key}:={text}"]
+    for remap in remaps:
+        cmd += ["-r", remap]
+    return cmd
+
+
+def _die_with_parent() -> None:
+    """In the child: SIGTERM when the parent dies, so a killed launcher or test leaves no node behind."""
+    import ctypes
+
+    PR_SET_PDEATHSIG = 1
+    ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
+class NodeProcess:
+    """One node process; ``stop`` sends SIGINT (a clean shutdown), then SIGKILL after ``grace`` seconds."""
+
+    def __init__(self, name: str, cmd: Sequence[str], env: Mapping[str, str], log: Path | None = None) -> None:
+        self.name = name
+        self.cmd = list(cmd)
+        self.log_path = log
+        self._log: IO[bytes] | None = open(log, "wb") if log is not None else None
+        self.proc = subprocess.Popen(self.cmd, env=dict(env), stdin=subprocess.DEVNULL,
+                                     stdout=self._log if self._log else subprocess.DEVNULL, stderr=subprocess.STDOUT,
+                                     preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def send(self, sig: int) -> None:
+        if self.alive():
+            self.proc.send_signal(sig)
+
+    def stop(self, grace: float = 10.0, sig: int | None = signal.SIGINT) -> int:
+        """End the process (it is always gone afterwards) and return its exit code.
+
+        ``sig`` None: the signal was sent already; only wait (a second SIGINT could cut a clean shutdown short).
+        """
+        try:
+            if self.alive():
+                if sig is not None:
+                    self.proc.send_signal(sig)
+                try:
+                    self.proc.wait(timeout=grace)
+                except subprocess.TimeoutExpired:
+                    self.proc.kill()
+                    self.proc.wait(timeout=10)
+            return int(self.proc.returncode)
+        finally:
+            if self._log is not None:
+                self._log.close()
+                self._log = None
+
+    def log_text(self) -> str:
+        if self.log_path is None or not Path(self.log_path).exists():
+            return ""
+        return Path(self.log_path).read_text(encoding="utf-8", errors="replace")
+
+
+def stop_all(processes: Sequence[NodeProcess], grace: float = 10.0) -> None:
+    """Stop every process (SIGINT to all first, so they shut down in parallel)."""
+    for p in processes:
+        p.send(signal.SIGINT)
+    deadline = time.monotonic() + grace
+    for p in processes:
+        p.stop(grace=max(0.1, deadline - time.monotonic()), sig=None)

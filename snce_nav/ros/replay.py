@@ -1,0 +1,140 @@
+"""Replay in-process episodes onto the graph's topics at a fixed message rate (recorder benchmark and tests).
+
+The episodes are real CrowdSim episodes (run in process with a policy), published exactly as sim_node
+publishes them, so the recorder's consistency checks apply to them as to a live simulation.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Sequence
+
+from snce_nav.eval.runner import run_episodes
+from snce_nav.policies.registry import make_policy
+from snce_nav.ros.cdr import CrowdStateData, encode_crowd_state
+from snce_nav.ros.episodes import StatusData, episode_messages
+from snce_nav.sim.config import SimConfig, phase_seeds
+
+Episode = tuple[list[CrowdStateData], StatusData]
+
+
+def prepare_episodes(messages: int, config: SimConfig | None = None, *, policy: str = "orca",
+                     phase: str = "train") -> tuple[list[Episode], list]:
+    """Whole episodes whose states and final statuses add up to at least ``messages`` messages.
+
+    Returns the (states, status) per episode and the in-process EpisodeRecords they came from.
+    """
+    config = config or SimConfig()
+    per_episode = config.max_steps // 2 + 2  # a first guess; more batches follow if short
+    records, episodes, count, start = [], [], 0, 0
+    while count < messages:
+        need = max(1, (messages - count) // per_episode + 1)
+        seeds = phase_seeds(phase, need, phase_seeds(phase, 1)[0] + start)
+        start += need
+        for rec in run_episodes(make_policy(policy), config, seeds, phase=phase):
+            if count >= messages:
+                break
+            states, status = episode_messages(rec, episode_id=len(episodes), start_ns=0)
+            episodes.append((states, status))
+            records.append(rec)
+            count += len(states) + 1
+    # stamps run on like sim_node's clock: episode k+1 starts one dt after the final state of episode k
+    dt_ns, clock = round(config.dt * 1e9), 0
+    for states, _ in episodes:
+        for s in states:
+            s.stamp_ns += clock
+        clock = states[-1].stamp_ns + dt_ns
+    return episodes, records
+
+
+@dataclass
+class ReplayResult:
+    states: int
+    statuses: int
+    wall_s: float
+    late_ms_max: float  # worst lateness against the schedule
+
+    @property
+    def messages(self) -> int:
+        return self.states + self.statuses
+
+    @property
+    def rate_hz(self) -> float:
+        return self.messages / self.wall_s if self.wall_s > 0 else 0.0
+
+
+def replay(node, episodes: Sequence[Episode], rate_hz: float, *, state_topic: str = "crowd/state",
+           status_topic: str = "episode/status", subscribers: int = 1, depth: int = 1000,
+           discovery_timeout: float = 30.0, stop_after_episodes: int | None = None) -> ReplayResult:
+    """Publish ``episodes`` from ``node`` (an rclpy node) at ``rate_hz`` messages per second.
+
+    Waits until ``subscribers`` subscriptions match both topics, paces every message (state or status)
+    on a fixed schedule, and finally waits until every reliable subscriber acknowledged everything.
+    """
+    from rclpy.duration import Duration
+    from snce_nav_msgs.msg import CrowdState, EpisodeStatus
+
+    from snce_nav.ros import qos
+
+    pub_state = node.create_publisher(CrowdState, state_topic, qos.reliable(depth))
+    pub_status = node.create_publisher(EpisodeStatus, status_topic, qos.reliable(depth))
+    deadline = time.monotonic() + discovery_timeout
+    while pub_state.get_subscription_count() < subscribers or pub_status.get_subscription_count() < subscribers:
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"no {subscribers} subscriber(s) on {state_topic} and {status_topic} "
+                               f"after {discovery_timeout:g}s")
+        time.sleep(0.05)
+    time.sleep(0.5)  # let discovery settle on the subscriber's side too
+    period = 1.0 / float(rate_hz)
+    n_states = n_status = 0
+    late = 0.0
+    t0 = time.perf_counter()
+    k = 0
+
+    def wait_slot() -> None:
+        nonlocal late
+        due = t0 + k * period
+        while True:
+            now = time.perf_counter()
+            if now >= due:
+                late = max(late, now - due)
+                return
+            if due - now > 0.002:
+                time.sleep(due - now - 0.001)
+
+    for index, (states, status) in enumerate(episodes):
+        if stop_after_episodes is not None and index >= stop_after_episodes:
+            break
+        for s in states:
+            wait_slot()
+            pub_state.publish(encode_crowd_state(s))
+            n_states += 1
+            k += 1
+        wait_slot()
+        msg = EpisodeStatus(episode_id=status.episode_id, seed=status.seed, phase=status.phase,
+                            outcome=status.outcome, time=status.time,
+                            discounted_return=status.discounted_return, min_separation=status.min_separation,
+                            steps=status.steps)
+        msg.header.frame_id = states[-1].frame_id
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(states[-1].stamp_ns, 10**9)
+        pub_status.publish(msg)
+        n_status += 1
+        k += 1
+    wall = time.perf_counter() - t0
+    pub_state.wait_for_all_acked(Duration(seconds=30))
+    pub_status.wait_for_all_acked(Duration(seconds=30))
+    return ReplayResult(states=n_states, statuses=n_status, wall_s=wall, late_ms_max=late * 1e3)
+
+
+def count_bag_messages(bag) -> dict[str, int]:
+    """Messages per topic in a bag's MCAP files, counted with the mcap package's reader (not ours)."""
+    from pathlib import Path
+
+    from mcap.reader import make_reader
+
+    counts: dict[str, int] = {}
+    for path in sorted(Path(bag).glob("*.mcap")):
+        with open(path, "rb") as f:
+            for _, channel, _ in make_reader(f).iter_messages():
+                counts[channel.topic] = counts.get(channel.topic, 0) + 1
+    return counts

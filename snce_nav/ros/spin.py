@@ -1,0 +1,115 @@
+"""Spinning the nodes: ``run_node`` (every node's ``main``) and ``FastSpinner``, a fast path for hot topics.
+
+rclpy's executors rebuild a wait set and wrap every callback in a task on each turn, which costs about
+0.2 ms per message here, twice per lockstep step. ``FastSpinner`` keeps one wait set, takes messages of
+the node's *hot* subscriptions itself and calls their callbacks directly (the pattern of
+``rclpy.wait_for_message``); whenever anything else is ready (a service request, a timer, a client
+response, another subscription), and at least every ``slow_period`` seconds, it hands one turn to the
+ordinary executor, which serves everything as usual. Callbacks are the ones the subscriptions were created
+with, so a node behaves the same under either spinner.
+"""
+from __future__ import annotations
+
+import sys
+import time
+from typing import Callable, Sequence
+
+import rclpy
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+
+
+class FastSpinner:
+    """Spin ``node`` (already added to ``executor``) with a fast path for ``hot`` subscriptions."""
+
+    def __init__(self, node: Node, executor: Executor, hot: Sequence, slow_period: float = 0.05) -> None:
+        from rclpy.impl.implementation_singleton import rclpy_implementation
+        from rclpy.signals import SignalHandlerGuardCondition
+
+        self._rclpy = rclpy_implementation
+        self.node = node
+        self.executor = executor
+        self.hot = {sub.handle.pointer: sub for sub in hot}
+        self.slow_period = float(slow_period)
+        self._sigint = SignalHandlerGuardCondition(context=node.context)
+        self._sizes: tuple | None = None
+        self._wait_set = None
+        self._last_slow = 0.0
+
+    def _build(self):
+        n = self.node
+        subs, timers = list(n.subscriptions), list(n.timers)
+        clients, services = list(n.clients), list(n.services)
+        sizes = (len(subs), 1, len(timers), len(clients), len(services), 0)
+        if sizes != self._sizes:
+            self._wait_set = self._rclpy.WaitSet(*sizes, n.context.handle)
+            self._sizes = sizes
+        ws = self._wait_set
+        ws.clear_entities()
+        for s in subs:
+            ws.add_subscription(s.handle)
+        for c in clients:
+            ws.add_client(c.handle)
+        for s in services:
+            ws.add_service(s.handle)
+        for t in timers:
+            ws.add_timer(t.handle)
+        ws.add_guard_condition(self._sigint.handle)
+        return ws
+
+    def spin_once(self, timeout_sec: float) -> None:
+        """Wait up to ``timeout_sec`` and handle what became ready (raises ExternalShutdownException on shutdown)."""
+        if not self.node.context.ok():
+            raise ExternalShutdownException()
+        now = time.monotonic()
+        budget = max(0.0, min(timeout_sec, self._last_slow + self.slow_period - now))
+        ws = self._build()
+        ws.wait(int(budget * 1e9))
+        if self._sigint.handle.pointer in ws.get_ready_entities("guard_condition") or not self.node.context.ok():
+            raise ExternalShutdownException()
+        other = bool(ws.get_ready_entities("timer") or ws.get_ready_entities("client")
+                     or ws.get_ready_entities("service"))
+        for pointer in ws.get_ready_entities("subscription"):
+            sub = self.hot.get(pointer)
+            if sub is None:
+                other = True
+                continue
+            taken = sub.handle.take_message(sub.msg_type, sub.raw)
+            if taken is not None:
+                sub.callback(taken[0])
+        if other or time.monotonic() - self._last_slow >= self.slow_period:
+            self._last_slow = time.monotonic()
+            self.executor.spin_once(timeout_sec=0)
+
+    def spin(self) -> None:
+        while True:
+            self.spin_once(1.0)
+
+
+def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> None:
+    """Spin the node made by ``factory`` until SIGINT/SIGTERM (rclpy's handlers turn both into a clean stop).
+
+    A node may list ``hot_subscriptions`` (served by FastSpinner) and define ``close()``, which runs after
+    spinning ends, however it ended, before rclpy shuts down.
+    """
+    rclpy.init(args=sys.argv if args is None else args)
+    node = None
+    try:
+        node = factory()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        hot = getattr(node, "hot_subscriptions", ())
+        if hot:
+            FastSpinner(node, executor, hot).spin()
+        else:
+            executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            close = getattr(node, "close", None)
+            if close is not None:
+                close()
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()

@@ -1,0 +1,64 @@
+"""policy_node's watchdog, across processes on a private DDS domain: one reply per state, zero velocity for
+stale, NaN or undecodable states, a stop command when states cease, and it keeps running."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("snce_nav_msgs")
+from geometry_msgs.msg import Twist  # noqa: E402
+from snce_nav_msgs.msg import CrowdState  # noqa: E402
+
+from snce_nav.policies.registry import make_policy  # noqa: E402
+from snce_nav.ros import cdr, names, qos  # noqa: E402
+from snce_nav.ros.convert import state_from_sim  # noqa: E402
+from snce_nav.ros.testing import ros_graph  # noqa: E402
+from snce_nav.sim.config import SimConfig  # noqa: E402
+from snce_nav.sim.crowd_sim import CrowdSim  # noqa: E402
+
+
+def test_watchdog_answers_every_bad_state_with_zero_and_stops_the_robot_when_states_cease(tmp_path):
+    sim = CrowdSim(SimConfig())
+    sim.reset([1000])
+    good = state_from_sim(sim, 0, episode_id=0, stamp_ns=0)
+    orca = make_policy("orca")
+    orca.reset(SimConfig(), 1)
+    expected = np.append(orca.act(sim.observe())[0], 0.0)  # the in-process decision, as (vx, vy, wz)
+    with ros_graph(tmp_path) as (graph, probe):
+        policy = graph.start("policy_node", {"stale_after": 0.5})
+        replies: list[np.ndarray] = []
+        probe.node.create_subscription(Twist, names.CMD_VEL, lambda m: replies.append(
+            np.array([m.linear.x, m.linear.y, m.angular.z])), qos.reliable(100))
+        pub = probe.node.create_publisher(CrowdState, names.CROWD_STATE, qos.reliable(10))
+        probe.spin_until(lambda: pub.get_subscription_count() >= 1 and probe.node.count_publishers(names.CMD_VEL) >= 1,
+                         60, "policy_node")
+        probe.spin_for(0.3)
+
+        def send(data: bytes) -> np.ndarray:
+            before = len(replies)
+            pub.publish(data)
+            probe.spin_until(lambda: len(replies) > before, 10, "a reply")
+            probe.spin_for(0.05)
+            assert len(replies) == before + 1, "exactly one command per state"
+            return replies[-1]
+
+        def stamped(state, age_s=0.0):
+            state.stamp_ns = time.time_ns() - int(age_s * 1e9)  # the node runs on wall time (no use_sim_time)
+            return cdr.encode_crowd_state(state)
+
+        np.testing.assert_array_equal(send(stamped(good)), expected)
+        assert not send(stamped(good, age_s=2.0)).any()  # stale
+        nan_state = state_from_sim(sim, 0, episode_id=0, stamp_ns=0)
+        nan_state.humans[2, 0] = np.nan
+        assert not send(stamped(nan_state)).any()  # NaN
+        assert not send(b"\x00\x01\x00\x00garbage").any()  # does not decode
+        np.testing.assert_array_equal(send(stamped(good)), expected)  # recovered
+        count = len(replies)
+        probe.spin_for(1.5)  # no state for 3 x stale_after: one stop command, not a stream
+        assert len(replies) == count + 1 and not replies[-1].any()
+        assert policy.alive()
+    log = policy.log_text()
+    assert "stale" in log and "NaN" in log and "does not decode" in log and "no fresh" in log
+    assert "decision latency p50=" in log

@@ -1,0 +1,83 @@
+"""recorder_node across processes on a private DDS domain: a live lockstep graph is recorded completely in the
+collector's layout (checked with our reader and with mcap's), nothing is lost at 1 kHz, SIGTERM closes the bag,
+and after SIGKILL every finished episode can still be read."""
+from __future__ import annotations
+
+import signal
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("snce_nav_msgs")
+from mcap.reader import make_reader  # noqa: E402
+from mcap_ros2.decoder import DecoderFactory  # noqa: E402
+from snce_nav_msgs.msg import EpisodeStatus  # noqa: E402
+
+from snce_nav.data import BagReadError, read_bag, write_episodes  # noqa: E402
+from snce_nav.eval.runner import run_episodes  # noqa: E402
+from snce_nav.policies.registry import make_policy  # noqa: E402
+from snce_nav.ros import names, qos  # noqa: E402
+from snce_nav.ros.replay import count_bag_messages, prepare_episodes, replay  # noqa: E402
+from snce_nav.ros.testing import ros_graph  # noqa: E402
+from snce_nav.sim.config import SimConfig, phase_seeds  # noqa: E402
+
+BAG_ARRAYS = ("robot_pos", "robot_vel", "robot_theta", "robot_goal", "human_pos", "human_vel", "human_radius",
+              "human_goals", "actions")
+
+
+def assert_same_episodes(got, ref):
+    assert [(e.seed, e.outcome, e.steps) for e in got] == [(e.seed, e.outcome, e.steps) for e in ref]
+    for a, b in zip(got, ref):
+        assert (a.ret, a.time, a.min_separation, a.phase) == (b.ret, b.time, b.min_separation, b.phase)
+        for name in BAG_ARRAYS:
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=f"seed {a.seed} {name}")
+
+
+def test_a_live_lockstep_graph_is_recorded_like_the_fast_collector_records_it(tmp_path):
+    bag = tmp_path / "live"
+    with ros_graph(tmp_path) as (graph, probe):
+        ended = set()
+        probe.node.create_subscription(EpisodeStatus, names.EPISODE_STATUS,
+                                       lambda m: ended.add(m.episode_id) if m.outcome else None, qos.status_history())
+        recorder = graph.start("recorder_node", {"bag": str(bag), "policy": "orca"})
+        graph.start("policy_node", {"use_sim_time": True})
+        graph.start("sim_node", {"episodes": 3, "min_subscribers": 2})  # policy + recorder see every state
+        probe.spin_until(lambda: len(ended) == 3, 90, "three episodes")
+        probe.spin_for(0.5)
+        assert recorder.stop(sig=signal.SIGTERM) == 0
+    assert (bag / "metadata.yaml").exists()  # closed cleanly
+    reference = run_episodes(make_policy("orca"), SimConfig(), phase_seeds("test", 3))
+    collected = write_episodes(tmp_path / "collected", reference)  # what `snce-nav collect` writes
+    assert_same_episodes(read_bag(bag), read_bag(collected))
+    # an independent reader: mcap + mcap_ros2 decode every message with the schemas embedded in the bag
+    counts = {}
+    with open(next(bag.glob("*.mcap")), "rb") as f:
+        for _, channel, message, decoded in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+            if channel.topic == "/crowd/state" and decoded.step == 0:
+                assert decoded.seed in (1000, 1001, 1002) and len(decoded.humans) == 5
+    steps = sum(r.steps for r in reference)
+    assert counts == {"/crowd/state": steps + 3, "/cmd_vel": steps, "/episode/status": 3}
+
+
+def test_nothing_is_lost_at_1khz_and_sigkill_leaves_every_finished_episode_readable(tmp_path):
+    episodes, records = prepare_episodes(2000)
+    with ros_graph(tmp_path) as (graph, probe):
+        full = graph.start("recorder_node", {"bag": str(tmp_path / "full")}, name="full")
+        killed = graph.start("recorder_node", {"bag": str(tmp_path / "killed")}, name="killed")
+        # all episodes at 1 kHz; both recorders listen
+        result = replay(probe.node, episodes, 1000.0, subscribers=2)
+        assert result.rate_hz > 900
+        time.sleep(1.0)
+        assert full.stop() == 0
+        killed.send(signal.SIGKILL)
+        killed.stop(grace=5)
+    counts = count_bag_messages(tmp_path / "full")
+    assert counts["/crowd/state"] == result.states and counts["/episode/status"] == result.statuses  # 0 lost
+    with pytest.raises(BagReadError, match="allow_partial"):
+        read_bag(tmp_path / "killed")
+    survived = read_bag(tmp_path / "killed", allow_partial=True)
+    assert len(survived) == len(records)  # every episode finished before the kill is complete
+    assert [e.seed for e in survived] == [r.seed for r in records]
+    np.testing.assert_array_equal(survived[-1].actions, records[-1].actions)
