@@ -97,7 +97,7 @@ def test_gradients_flow_into_the_encoder(sampling):
     loss.backward()
     assert torch.isfinite(loss)
     assert encoder.weight.grad is not None and encoder.weight.grad.abs().sum() > 0
-    assert snce.event_encoder.net[0].weight.grad.abs().sum() > 0
+    assert snce.event_encoder.spatial.weight.grad.abs().sum() > 0
 
 
 def test_training_the_heads_lowers_the_loss_on_a_learnable_task():

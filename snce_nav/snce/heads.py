@@ -21,15 +21,20 @@ class EventEncoder(nn.Module):
     """phi(s, dt): a 2-layer MLP on a location and its horizon -> a key on the unit sphere.
 
     The horizon enters as dt / max_horizon so that one encoder embeds several horizons at once
-    (Lambda = {1..4}); with a single horizon it acts as the paper's location encoder.
+    (Lambda = {1..4}); with a single horizon it acts as the paper's location encoder. The first layer
+    on [x, y, dt] is computed as W_xy [x, y] + (w_t dt + b): the horizon term is one row per horizon,
+    broadcast over the ~160 keys of each sample instead of concatenated to every one of them.
     """
 
-    def __init__(self, hidden_dim: int = 64, embed_dim: int = 8, max_horizon: int = 4) -> None:
+    def __init__(self, hidden_dim: int = 16, embed_dim: int = 8, max_horizon: int = 4) -> None:
         super().__init__()
         self.max_horizon = float(max_horizon)
-        self.net = nn.Sequential(nn.Linear(3, hidden_dim), nn.ReLU(), nn.Linear(hidden_dim, embed_dim))
+        self.spatial = nn.Linear(2, hidden_dim, bias=False)
+        self.temporal = nn.Linear(1, hidden_dim)
+        self.out = nn.Linear(hidden_dim, embed_dim)
 
     def forward(self, location: torch.Tensor, horizon: torch.Tensor) -> torch.Tensor:
         """location: (..., 2) m; horizon: broadcastable to location[..., 0] (steps) -> (..., embed_dim)."""
-        dt = torch.broadcast_to(horizon.to(location) / self.max_horizon, location.shape[:-1])
-        return F.normalize(self.net(torch.cat([location, dt[..., None]], dim=-1)), dim=-1)
+        dt = horizon.to(location).unsqueeze(-1) / self.max_horizon  # (..., 1), broadcast below
+        hidden = torch.relu(self.spatial(location) + self.temporal(dt))
+        return F.normalize(self.out(hidden), dim=-1)

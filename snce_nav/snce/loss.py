@@ -56,8 +56,9 @@ class SocialNCEConfig:
     noise: float = 0.05  # c_eps, m
     num_random: int = 10  # random baseline: negatives per horizon
     across_horizons: bool = True
-    embed_dim: int = 8
-    hidden_dim: int = 64
+    embed_dim: int = 8  # dimension of queries and keys
+    hidden_dim: int = 32  # projection head's hidden layer
+    event_hidden_dim: int = 16  # event encoder's hidden layer: it embeds ~160 keys per sample, keep it small
 
 
 class SocialNCE(nn.Module):
@@ -74,7 +75,7 @@ class SocialNCE(nn.Module):
         self.config = config or SocialNCEConfig()
         c = self.config
         self.projection_head = ProjectionHead(feature_dim, c.hidden_dim, c.embed_dim)
-        self.event_encoder = EventEncoder(c.hidden_dim, c.embed_dim, max(c.horizons))
+        self.event_encoder = EventEncoder(c.event_hidden_dim, c.embed_dim, max(c.horizons))
         self.register_buffer("horizons", torch.tensor(c.horizons, dtype=torch.float32), persistent=False)
 
     def forward(
