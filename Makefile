@@ -20,9 +20,15 @@ $(STAMP): requirements.txt setup.py setup.cfg msg_defs/CMakeLists.txt msg_defs/p
 
 venv: $(STAMP)
 
-# The main job: closed-loop evaluation of the default policy on CrowdNav's 500 test cases.
+# The main job: closed-loop evaluation through the ROS 2 graph (sim_node + policy_node as processes, lockstep,
+# private DDS domain on localhost) of the shipped SARL expert on CrowdNav's 500 test cases; recorder_node
+# records the episodes to a bag. Override with `make demo POLICY=orca EPISODES=100`.
+POLICY ?= sarl
+EPISODES ?= 500
 demo: $(STAMP)
-	$(BIN)/snce-nav evaluate --episodes 500 --phase test --json results/demo.json
+	rm -rf results/demo_bag
+	$(BIN)/snce-nav evaluate --backend ros --policy $(POLICY) --episodes $(EPISODES) --phase test \
+		--json results/demo.json --record results/demo_bag
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -p no:cacheprovider tests

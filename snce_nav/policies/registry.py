@@ -12,7 +12,7 @@ _FACTORIES: dict[str, Callable[[Path | None], Policy]] = {
     "orca": lambda checkpoint: OrcaPolicy(),
 }
 # Modules that register learned policies when imported (they import torch, so only on demand).
-_PLUGIN_MODULES = ("snce_nav.policies.sarl",)
+_PLUGIN_MODULES = ("snce_nav.policies.sarl", "snce_nav.policies.bc_policy")
 
 
 def _load_plugins() -> None:

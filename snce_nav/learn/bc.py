@@ -1,0 +1,190 @@
+"""Behavioral cloning with an optional Social-NCE auxiliary loss (``snce-nav train-bc``).
+
+One file, top to bottom: arguments, data, model, the training loop, checkpoints, evaluation of the
+last checkpoints on the 500 test cases (the paper's protocol).
+
+    L = MSE(v_pred, v_expert) + lambda * L_SocialNCE(h)        (paper, eq. 8)
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import torch
+from torch.nn import functional as F
+
+from snce_nav.learn.demos import DemoTensors, load_demonstrations
+from snce_nav.policies.bc_policy import ImitationNetwork, ImitationPolicy, load_imitation_network
+from snce_nav.snce import Sampling, SocialNCE, SocialNCEConfig
+
+
+@dataclass
+class BCArgs:
+    data: Path = Path("data/demos")  # demonstration bag (snce-nav collect --policy sarl --noise 0.2)
+    method: str = "social"  # vanilla | random | social
+    demos: int = 5000  # number of demonstration episodes used (the first ones of the bag)
+    horizon: str = "1-4"  # 1 | 2 | 3 | 4 | 1-4 (steps ahead of the Social-NCE keys)
+    weight: float = 0.1  # lambda, Social-NCE weight
+    temperature: float = 0.1  # tau
+    across_horizons: bool = True  # pair each horizon's positive with the negatives of all horizons
+    epochs: int = 200
+    lr: float = 1e-3  # Adam
+    batch_size: int = 128
+    checkpoint_every: int = 5  # epochs
+    seed: int = 0
+    out: Path = Path("runs/bc")
+    eval_last: int = 10  # evaluate the last K checkpoints on the test cases (0: skip)
+    eval_episodes: int = 500
+    threads: int = 1  # torch threads
+    progress: bool = True
+
+    def horizons(self) -> tuple[int, ...]:
+        if self.horizon == "1-4":
+            return (1, 2, 3, 4)
+        h = int(self.horizon)
+        if h not in (1, 2, 3, 4):
+            raise ValueError(f"--horizon must be 1, 2, 3, 4 or 1-4, got {self.horizon!r}")
+        return (h,)
+
+
+@dataclass
+class BCResult:
+    checkpoints: list[Path]
+    epoch_seconds: list[float]
+    losses: list[dict]
+    samples: int
+    evaluation: dict = field(default_factory=dict)
+
+
+def train(args: BCArgs) -> BCResult:
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
+    if args.method not in ("vanilla", "random", "social"):
+        raise ValueError(f"--method must be vanilla, random or social, got {args.method!r}")
+    horizons = args.horizons()
+    data: DemoTensors = load_demonstrations(args.data, args.demos, horizons)
+    model = ImitationNetwork()
+    snce = None
+    if args.method != "vanilla":
+        snce = SocialNCE(model.encoder.feature_dim, SocialNCEConfig(
+            sampling=Sampling.SOCIAL if args.method == "social" else Sampling.RANDOM, horizons=horizons,
+            temperature=args.temperature, across_horizons=args.across_horizons))
+    params = list(model.parameters()) + (list(snce.parameters()) if snce is not None else [])
+    optimizer = torch.optim.Adam(params, lr=args.lr, fused=True)  # one kernel for all parameters
+    gen = torch.Generator().manual_seed(args.seed)
+    args.out.mkdir(parents=True, exist_ok=True)
+    S = len(data)
+    result = BCResult(checkpoints=[], epoch_seconds=[], losses=[], samples=S)
+    bar = None
+    if args.progress:
+        from tqdm import tqdm
+        bar = tqdm(total=args.epochs, unit="epoch", desc=f"bc-{args.method}")
+    for epoch in range(1, args.epochs + 1):
+        t0 = time.perf_counter()
+        model.train()
+        order = torch.randperm(S, generator=gen)
+        task_sum = nce_sum = 0.0
+        batches = 0
+        for start in range(0, S, args.batch_size):
+            i = order[start:start + args.batch_size]
+            pred, h = model(data.state[i], data.human_mask[i])
+            task = F.mse_loss(pred, data.label[i])
+            loss = task
+            if snce is not None:
+                nce = snce(h, data.robot_future[i], data.human_future[i], data.future_mask[i], data.human_mask[i],
+                           generator=gen)
+                loss = task + args.weight * nce
+                nce_sum += float(nce.detach())
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            task_sum += float(task.detach())
+            batches += 1
+        result.epoch_seconds.append(time.perf_counter() - t0)
+        result.losses.append({"epoch": epoch, "task": task_sum / batches, "snce": nce_sum / batches})
+        if epoch % args.checkpoint_every == 0 or epoch == args.epochs:
+            path = args.out / f"epoch_{epoch:04d}.pt"
+            torch.save(model.state_dict(), path)
+            result.checkpoints.append(path)
+        if bar is not None:
+            bar.set_postfix(task=f"{task_sum / batches:.4f}", snce=f"{nce_sum / batches:.3f}")
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    if args.eval_last > 0:
+        result.evaluation = evaluate_checkpoints(result.checkpoints[-args.eval_last:], args.eval_episodes)
+    write_run(args, result)
+    return result
+
+
+def evaluate_checkpoints(paths: list[Path], episodes: int = 500) -> dict:
+    """The paper's protocol: each checkpoint on the test cases; mean and std over checkpoints."""
+    from snce_nav.eval.metrics import summarize
+    from snce_nav.eval.runner import run_episodes
+    from snce_nav.sim.config import SimConfig, phase_seeds
+
+    config = SimConfig()
+    seeds = phase_seeds("test", episodes)
+    per = []
+    for p in paths:
+        s = summarize(run_episodes(ImitationPolicy(load_imitation_network(p)), config, seeds))
+        per.append({"checkpoint": p.name, "reward": s["reward_mean"], "nav_time": s["nav_time"],
+                    "collision": s["collision_rate"], "success": s["success_rate"], "timeout": s["timeout_rate"]})
+
+    def ms(key):
+        vals = [r[key] for r in per if r[key] is not None]
+        if not vals:
+            return None, None
+        return statistics.fmean(vals), (statistics.pstdev(vals) if len(vals) > 1 else 0.0)
+
+    out = {"checkpoints": per, "episodes": episodes}
+    for key in ("reward", "nav_time", "collision", "success", "timeout"):
+        out[f"{key}_mean"], out[f"{key}_std"] = ms(key)
+    return out
+
+
+def write_run(args: BCArgs, result: BCResult) -> None:
+    per10k = [t / result.samples * 10_000 for t in result.epoch_seconds]
+    summary = {"args": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(args).items()},
+               "command": "snce-nav train-bc " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else "",
+               "samples": result.samples, "epochs": len(result.epoch_seconds),
+               "seconds_per_epoch": statistics.fmean(result.epoch_seconds),
+               "seconds_per_epoch_per_10k_samples": statistics.fmean(per10k),
+               "losses": result.losses, "evaluation": result.evaluation,
+               "checkpoints": [p.name for p in result.checkpoints]}
+    (args.out / "run.json").write_text(json.dumps(summary, indent=2) + "\n")
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("train-bc", help="behavioral cloning (vanilla / random / Social-NCE) from demo bags")
+    defaults = BCArgs()
+    for name, value in asdict(defaults).items():
+        flag = "--" + name.replace("_", "-")
+        if isinstance(value, bool):
+            p.add_argument(flag, action=argparse.BooleanOptionalAction, default=value)
+        else:
+            p.add_argument(flag, type=type(value), default=value)
+    p.set_defaults(func=_run)
+
+
+def _run(ns: argparse.Namespace) -> int:
+    kwargs = {k: getattr(ns, k) for k in asdict(BCArgs())}
+    result = train(BCArgs(**kwargs))
+    per10k = statistics.fmean(t / result.samples * 10_000 for t in result.epoch_seconds)
+    print(f"{result.samples} samples, {statistics.fmean(result.epoch_seconds):.2f} s/epoch "
+          f"({per10k:.3f} s per 10k samples)")
+    if result.evaluation:
+        e = result.evaluation
+        print(f"last {len(e['checkpoints'])} checkpoints on {e['episodes']} test cases: "
+              f"reward {e['reward_mean']:.3f} ± {e['reward_std']:.3f}, "
+              f"collision {100 * e['collision_mean']:.2f} ± {100 * e['collision_std']:.2f} %, "
+              f"nav time {e['nav_time_mean']} s")
+    return 0
+
+
+__all__ = ["BCArgs", "evaluate_checkpoints", "register", "train"]

@@ -1,0 +1,108 @@
+"""Demonstration bags -> training tensors for imitation (BC) with Social-NCE futures.
+
+Every step t of every episode becomes one sample: the rotated joint state at t (robot-centric frame
+whose x-axis points to the goal), the expert's clean action in that frame, and for each horizon dt
+the robot's and the humans' positions at t + dt in the same frame (relative to the robot at t),
+with a mask that is False when t + dt runs past the end of the episode.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import torch
+
+from snce_nav.data import BagEpisode, read_bag
+from snce_nav.policies.sarl import rotate_joint_state
+
+
+@dataclass
+class DemoTensors:
+    """S samples, N humans, H horizons. All float32 except masks (bool) and ids (int64)."""
+
+    state: torch.Tensor  # (S, N, 13) rotated joint state
+    human_mask: torch.Tensor  # (S, N)
+    label: torch.Tensor  # (S, 2) expert velocity in the rotated frame
+    robot_future: torch.Tensor  # (S, H, 2) rotated frame, relative to the robot at t
+    human_future: torch.Tensor  # (S, H, N, 2)
+    future_mask: torch.Tensor  # (S, H)
+    episode: torch.Tensor  # (S,) index of the episode the sample comes from
+    horizons: tuple[int, ...]
+    episodes: int
+
+    def __len__(self) -> int:
+        return int(self.state.shape[0])
+
+
+def goal_frame(robot_pos: np.ndarray, robot_goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """cos and sin of the rotation whose x-axis points from the robot to its goal. (...,2) -> (...,), (...,)."""
+    d = robot_goal - robot_pos
+    rot = np.arctan2(d[..., 1], d[..., 0])
+    return np.cos(rot), np.sin(rot)
+
+
+def to_goal_frame(v: np.ndarray, cos: np.ndarray, sin: np.ndarray) -> np.ndarray:
+    """World vectors (..., 2) into the goal frame; cos, sin broadcast against v[..., 0]."""
+    return np.stack([v[..., 0] * cos + v[..., 1] * sin, v[..., 1] * cos - v[..., 0] * sin], axis=-1)
+
+
+def from_goal_frame(v: np.ndarray, cos: np.ndarray, sin: np.ndarray) -> np.ndarray:
+    """Inverse of ``to_goal_frame``."""
+    return np.stack([v[..., 0] * cos - v[..., 1] * sin, v[..., 0] * sin + v[..., 1] * cos], axis=-1)
+
+
+def episode_samples(ep: BagEpisode, horizons: Sequence[int]) -> dict[str, np.ndarray]:
+    """The samples of one episode (T of them) as numpy arrays."""
+    if ep.labels is None:
+        raise ValueError(f"episode seed={ep.seed} has no expert labels (/expert/cmd_vel); collect with --noise")
+    T, N = ep.steps, ep.human_pos.shape[1]
+    rp, rv = ep.robot_pos[:T], ep.robot_vel[:T]
+    goal = np.broadcast_to(ep.robot_goal, rp.shape)
+    state = rotate_joint_state(rp, rv, goal, np.full(T, ep.robot_radius), np.full(T, ep.robot_v_pref),
+                               ep.human_pos[:T], ep.human_vel[:T], np.broadcast_to(ep.human_radius, (T, N)))
+    cos, sin = goal_frame(rp, goal)
+    label = to_goal_frame(ep.labels, cos, sin)
+    H = len(horizons)
+    robot_future = np.zeros((T, H, 2))
+    human_future = np.zeros((T, H, N, 2))
+    future_mask = np.zeros((T, H), dtype=bool)
+    t = np.arange(T)
+    for k, dt in enumerate(horizons):
+        ok = t + dt <= T  # state T (after the last action) exists in the bag
+        idx = np.minimum(t + dt, T)
+        future_mask[:, k] = ok
+        robot_future[:, k] = to_goal_frame(ep.robot_pos[idx] - rp, cos, sin)
+        human_future[:, k] = to_goal_frame(ep.human_pos[idx] - rp[:, None], cos[:, None], sin[:, None])
+    return {"state": state, "label": label, "robot_future": robot_future, "human_future": human_future,
+            "future_mask": future_mask, "human_mask": np.ones((T, N), dtype=bool)}
+
+
+def load_demonstrations(
+    bag: Path | str,
+    max_episodes: int | None = None,
+    horizons: Sequence[int] = (1, 2, 3, 4),
+    allow_partial: bool = False,
+) -> DemoTensors:
+    """Read a demonstration bag and turn its first ``max_episodes`` episodes into tensors."""
+    episodes = read_bag(bag, allow_partial=allow_partial)
+    if max_episodes is not None:
+        if max_episodes > len(episodes):
+            raise ValueError(f"{bag}: asked for {max_episodes} demonstrations, the bag holds {len(episodes)}")
+        episodes = episodes[:max_episodes]
+    return demonstrations_from_episodes(episodes, horizons)
+
+
+def demonstrations_from_episodes(episodes: Sequence[BagEpisode], horizons: Sequence[int] = (1, 2, 3, 4)) -> DemoTensors:
+    parts = [episode_samples(ep, horizons) for ep in episodes if ep.steps > 0]
+    if not parts:
+        raise ValueError("no demonstration steps to learn from")
+    cat = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    episode = np.concatenate([np.full(len(p["label"]), i) for i, p in enumerate(parts)])
+    f32 = lambda a: torch.as_tensor(a, dtype=torch.float32)  # noqa: E731
+    return DemoTensors(state=f32(cat["state"]), human_mask=torch.as_tensor(cat["human_mask"]),
+                       label=f32(cat["label"]), robot_future=f32(cat["robot_future"]),
+                       human_future=f32(cat["human_future"]), future_mask=torch.as_tensor(cat["future_mask"]),
+                       episode=torch.as_tensor(episode, dtype=torch.int64), horizons=tuple(horizons),
+                       episodes=len(parts))

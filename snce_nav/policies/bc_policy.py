@@ -1,0 +1,151 @@
+"""The imitation policy of the Social-NCE experiments: a SARL-style attention encoder over the robot
+and the humans, and a head that regresses the velocity. Social-NCE acts on the encoder's joint feature h.
+
+Encoder: per-human features of the rotated joint state (mlp1), attention from [e_i, mean e] (softmax
+over present humans), attention-weighted interaction features (mlp2), concatenated with the robot's
+own (goal) features -> h. Head: h -> (vx, vy) in the goal frame, rotated back to the world frame.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+import snce_nav
+from snce_nav.policies.layers import mlp
+from snce_nav.policies.registry import register_policy
+from snce_nav.policies.sarl import JOINT_STATE_DIM, SELF_STATE_DIM, rotate_joint_state
+from snce_nav.sim.config import Kinematics, SimConfig
+from snce_nav.sim.crowd_sim import CrowdObservation
+
+CHECKPOINT_DIR = Path(snce_nav.__file__).parent / "checkpoints"
+SHIPPED = ("bc-vanilla", "bc-random", "bc-snce")
+
+
+class SocialAttentionEncoder(nn.Module):
+    """(B, N, 13) rotated joint states + mask (B, N) -> joint feature h (B, feature_dim).
+
+    SARL's structure at a width chosen for speed (the imitation network trains for 200 epochs on
+    ~10^5 samples; CrowdNav's value-network widths would cost ~5x the arithmetic per sample):
+    e_i = mlp1(s_i) (13-64-64); score_i = w . relu(A e_i + G mean_j e_j) (the [e_i, mean e] layer split
+    in two so the mean is transformed once per sample); softmax over present humans; social feature
+    = sum_i a_i relu(M e_i) (32); robot goal feature relu(R s_self) (32); h = [social, robot] (64).
+    """
+
+    def __init__(self, width: int = 64, social_dim: int = 32, robot_dim: int = 32) -> None:
+        super().__init__()
+        self.mlp1 = mlp(JOINT_STATE_DIM, [width, width], last_relu=True)
+        self.attention_e = nn.Linear(width, width)
+        self.attention_g = nn.Linear(width, width, bias=False)
+        self.attention_out = nn.Linear(width, 1)
+        self.mlp2 = mlp(width, [social_dim], last_relu=True)
+        self.robot = mlp(SELF_STATE_DIM, [robot_dim], last_relu=True)
+        self.feature_dim = social_dim + robot_dim
+
+    def attention_weights(self, e: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        present = mask.unsqueeze(-1).to(e.dtype)
+        mean = (e * present).sum(1) / present.sum(1).clamp(min=1.0)  # (B, width)
+        hidden = torch.relu(self.attention_e(e) + self.attention_g(mean).unsqueeze(1))
+        scores = self.attention_out(hidden).squeeze(-1)  # (B, N)
+        return torch.softmax(scores.masked_fill(~mask, -1e9), dim=1) * mask.to(e.dtype)
+
+    def forward(self, state: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        e = self.mlp1(state)  # (B, N, width)
+        weights = self.attention_weights(e, mask)
+        social = (weights.unsqueeze(-1) * self.mlp2(e)).sum(1)  # (B, social_dim)
+        return torch.cat([social, self.robot(state[:, 0, :SELF_STATE_DIM])], dim=-1)
+
+
+class ImitationNetwork(nn.Module):
+    """Encoder + velocity head. forward -> (velocity in the goal frame (B, 2), h (B, feature_dim))."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.encoder = SocialAttentionEncoder()
+        self.head = mlp(self.encoder.feature_dim, [64, 2], last_relu=False)
+
+    def forward(self, state: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        h = self.encoder(state, mask)
+        return self.head(h), h
+
+
+class ImitationPolicy:
+    """Batched deployable policy: current observation only (no privileged information).
+
+    The predicted velocity is clipped to the robot's v_pref (its maximum speed).
+    """
+
+    privileged = False
+
+    def __init__(self, model: ImitationNetwork, name: str = "bc") -> None:
+        self.model = model.eval()
+        self.name = name
+
+    def reset(self, config: SimConfig, batch_size: int) -> None:
+        if config.kinematics is not Kinematics.HOLONOMIC:
+            raise ValueError(f"policy {self.name} was trained for a holonomic robot")
+
+    @torch.no_grad()
+    def act(self, obs: CrowdObservation) -> np.ndarray:
+        state = rotate_joint_state(obs.robot_pos, obs.robot_vel, obs.robot_goal, obs.robot_radius,
+                                   obs.robot_v_pref, obs.human_pos, obs.human_vel, obs.human_radius,
+                                   obs.human_mask)
+        v, _ = self.model(torch.as_tensor(state), torch.as_tensor(obs.human_mask))
+        v = v.numpy().astype(np.float64)
+        d = obs.robot_goal - obs.robot_pos
+        rot = np.arctan2(d[:, 1], d[:, 0])
+        c, s = np.cos(rot), np.sin(rot)
+        world = np.stack([v[:, 0] * c - v[:, 1] * s, v[:, 0] * s + v[:, 1] * c], axis=1)
+        speed = np.hypot(world[:, 0], world[:, 1])
+        scale = np.minimum(1.0, obs.robot_v_pref / np.maximum(speed, 1e-12))
+        return np.where(obs.active[:, None], world * scale[:, None], 0.0)
+
+
+class ImitationCheckpointError(ValueError):
+    """A checkpoint that is not an ImitationNetwork state_dict (names the file and the problem)."""
+
+
+def load_imitation_network(path: Path | str) -> ImitationNetwork:
+    path = Path(path)
+    if not path.is_file():
+        raise ImitationCheckpointError(f"{path}: checkpoint not found")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # corrupt file, a pickled object, not a torch file
+        raise ImitationCheckpointError(f"{path}: not a loadable state_dict ({exc.__class__.__name__}: {exc})") from None
+    if not isinstance(state, dict):
+        raise ImitationCheckpointError(f"{path}: expected a state_dict, got {type(state).__name__}")
+    model = ImitationNetwork()
+    expected = model.state_dict()
+    missing = sorted(set(expected) - set(state))
+    unexpected = sorted(set(state) - set(expected))
+    if missing or unexpected:
+        raise ImitationCheckpointError(f"{path}: not an imitation-policy checkpoint "
+                                       f"(missing {missing[:3]}, unexpected {unexpected[:3]})")
+    for k, v in expected.items():
+        if tuple(state[k].shape) != tuple(v.shape):
+            raise ImitationCheckpointError(f"{path}: {k} has shape {tuple(state[k].shape)}, expected {tuple(v.shape)}")
+    model.load_state_dict(state)
+    return model
+
+
+def load_imitation_policy(checkpoint: Path | str | None, name: str) -> ImitationPolicy:
+    if checkpoint is None and name not in SHIPPED:
+        raise ImitationCheckpointError(f"policy '{name}' needs --checkpoint PATH (an epoch_*.pt of snce-nav train-bc)")
+    path = Path(checkpoint) if checkpoint is not None else CHECKPOINT_DIR / f"{name}.pt"
+    return ImitationPolicy(load_imitation_network(path), name=name)
+
+
+def model_card(name: str) -> dict:
+    """The shipped checkpoint's model card (config, command, data, metrics)."""
+    return json.loads((CHECKPOINT_DIR / f"{name}.json").read_text())
+
+
+# "bc" takes any imitation checkpoint (--checkpoint); the shipped names only once their state_dict exists.
+register_policy("bc", lambda checkpoint: load_imitation_policy(checkpoint, "bc"))
+for _name in SHIPPED:
+    if (CHECKPOINT_DIR / f"{_name}.pt").is_file():
+        register_policy(_name, lambda checkpoint, _n=_name: load_imitation_policy(checkpoint, _n))

@@ -1,0 +1,276 @@
+"""SARL (Chen et al., ICRA 2019, as in CrowdNav): a value network over robot-centric joint states with
+social attention, and a one-step lookahead policy batched over episodes and the 81 holonomic actions.
+
+Two lookahead modes differ only in the next human states fed to the value network:
+- ``oracle``: the humans' true next states (``obs.human_next_vel``, privileged; CrowdNav's default,
+  which asks the environment through ``onestep_lookahead``),
+- ``constant-velocity``: every human keeps its current velocity for one step (deployable).
+Both score an action with the simulator's own step rules (swept collision, goal, timeout, discomfort),
+which need only the current state.
+"""
+from __future__ import annotations
+
+from enum import Enum
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+import snce_nav
+from snce_nav.policies.layers import mlp
+from snce_nav.policies.registry import register_policy
+from snce_nav.sim import rules
+from snce_nav.sim.config import Kinematics, SimConfig
+from snce_nav.sim.crowd_sim import CrowdObservation
+
+JOINT_STATE_DIM = 13  # [dg, v_pref, theta, r, vx, vy, px1, py1, vx1, vy1, r1, da, r + r1]
+SELF_STATE_DIM = 6  # the robot's part: the first 6 entries
+SPEED_SAMPLES = 5
+ROTATION_SAMPLES = 16
+NUM_ACTIONS = 1 + SPEED_SAMPLES * ROTATION_SAMPLES  # stop + speeds x headings = 81
+DEFAULT_CHECKPOINT = Path(snce_nav.__file__).parent / "checkpoints" / "sarl.pt"
+_LOOKAHEAD_CHUNK = 16384  # candidate states per value-network call (bounds memory at large B)
+
+
+class LookaheadMode(str, Enum):
+    """Which next human states the lookahead feeds to the value network."""
+
+    ORACLE = "oracle"
+    CONSTANT_VELOCITY = "constant-velocity"
+
+
+class SarlCheckpointError(ValueError):
+    """A SARL checkpoint file that cannot be loaded into the value network (says which file and why)."""
+
+
+# ---------------------------------------------------------------------------------------- states
+def rotate_joint_state(
+    robot_pos: np.ndarray,
+    robot_vel: np.ndarray,
+    robot_goal: np.ndarray,
+    robot_radius: np.ndarray,
+    robot_v_pref: np.ndarray,
+    human_pos: np.ndarray,
+    human_vel: np.ndarray,
+    human_radius: np.ndarray,
+    human_mask: np.ndarray | None = None,
+) -> np.ndarray:
+    """CrowdNav's rotated joint state, one 13-d row per human, in the frame whose x-axis points to the goal.
+
+    robot_pos, robot_vel, robot_goal: (..., 2); robot_radius, robot_v_pref: (...,);
+    human_pos, human_vel: (..., N, 2); human_radius, human_mask: (..., N) -> (..., N, 13) float32.
+    Holonomic robot, so theta = 0. Rows of absent humans (mask False) keep the robot part and zeros.
+    """
+    to_goal = robot_goal - robot_pos
+    rot = np.arctan2(to_goal[..., 1], to_goal[..., 0])
+    cos, sin = np.cos(rot)[..., None], np.sin(rot)[..., None]  # (..., 1): broadcast over humans
+    dg = np.hypot(to_goal[..., 0], to_goal[..., 1])
+    v_pref, radius = np.broadcast_to(robot_v_pref, dg.shape), np.broadcast_to(robot_radius, dg.shape)
+    vx = robot_vel[..., 0:1] * cos + robot_vel[..., 1:2] * sin
+    vy = robot_vel[..., 1:2] * cos - robot_vel[..., 0:1] * sin
+    rel = human_pos - robot_pos[..., None, :]  # (..., N, 2)
+    px1 = rel[..., 0] * cos + rel[..., 1] * sin
+    py1 = rel[..., 1] * cos - rel[..., 0] * sin
+    vx1 = human_vel[..., 0] * cos + human_vel[..., 1] * sin
+    vy1 = human_vel[..., 1] * cos - human_vel[..., 0] * sin
+    da = np.hypot(rel[..., 0], rel[..., 1])
+    shape = px1.shape  # (..., N), robot and human leading dims broadcast
+    r1 = np.broadcast_to(human_radius, shape)
+    human = np.stack([px1, py1, vx1, vy1, r1, da, radius[..., None] + r1], axis=-1)
+    if human_mask is not None:
+        human = np.where(human_mask[..., None], human, 0.0)
+    robot = np.stack([dg, v_pref, np.zeros_like(dg), radius], axis=-1)  # (..., 4)
+    robot = np.concatenate([np.broadcast_to(robot[..., None, :], shape + (4,)),
+                            np.broadcast_to(vx[..., None], shape + (1,)),
+                            np.broadcast_to(vy[..., None], shape + (1,))], axis=-1)
+    return np.concatenate([robot, human], axis=-1).astype(np.float32)
+
+
+def observation_state(obs: CrowdObservation) -> tuple[np.ndarray, np.ndarray]:
+    """The rotated joint state of the current observation: (B, N, 13) float32 and the mask (B, N)."""
+    state = rotate_joint_state(obs.robot_pos, obs.robot_vel, obs.robot_goal, obs.robot_radius, obs.robot_v_pref,
+                               obs.human_pos, obs.human_vel, obs.human_radius, obs.human_mask)
+    return state, obs.human_mask.copy()
+
+
+def holonomic_actions(v_pref: np.ndarray | float) -> np.ndarray:
+    """CrowdNav's 81 holonomic actions, world frame: stop, then for each heading k*2pi/16 the 5 speeds
+    (e^((i+1)/5) - 1)/(e - 1) * v_pref. v_pref: (...,) -> (..., 81, 2)."""
+    v_pref = np.asarray(v_pref, dtype=np.float64)
+    speeds = (np.exp((np.arange(SPEED_SAMPLES) + 1) / SPEED_SAMPLES) - 1) / (np.e - 1)  # (5,) at v_pref 1
+    headings = np.linspace(0, 2 * np.pi, ROTATION_SAMPLES, endpoint=False)  # (16,)
+    unit = np.stack([np.outer(np.cos(headings), speeds), np.outer(np.sin(headings), speeds)], axis=-1)
+    unit = np.concatenate([np.zeros((1, 2)), unit.reshape(-1, 2)], axis=0)  # heading-major, as itertools.product
+    return unit * v_pref[..., None, None]
+
+
+# ---------------------------------------------------------------------------------------- network
+class SarlValueNetwork(nn.Module):
+    """V(joint state): per-human embedding (mlp1), interaction feature (mlp2), attention score from
+    [e_i, mean_j e_j] (softmax over present humans), then mlp3 on [attended feature, self state].
+
+    Layer names and sizes are CrowdNav's (mlp1 150-100, mlp2 100-50, attention 100-100-1,
+    mlp3 150-100-100-1), so the state_dict keys match its ``ValueNetwork``.
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.mlp1 = mlp(JOINT_STATE_DIM, [150, 100], last_relu=True)
+        self.mlp2 = mlp(100, [100, 50])
+        self.attention = mlp(2 * 100, [100, 100, 1])
+        self.mlp3 = mlp(50 + SELF_STATE_DIM, [150, 100, 100, 1])
+
+    def forward(self, state: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+        """state: (B, N, 13), mask: (B, N) bool (None: all present) -> value (B,)."""
+        B, N, _ = state.shape
+        if mask is None:
+            mask = torch.ones(B, N, dtype=torch.bool, device=state.device)
+        embedding = self.mlp1(state)  # (B, N, 100)
+        present = mask.unsqueeze(-1).to(embedding.dtype)
+        global_state = (embedding * present).sum(1) / present.sum(1).clamp(min=1.0)  # (B, 100) mean of present
+        # attention layer 1 on concat[e_i, g] = W_e e_i + W_g g + b: the g term once per state, not per human
+        first = self.attention[0]
+        hidden = F.linear(embedding, first.weight[:, :100], first.bias) + F.linear(global_state, first.weight[:, 100:]).unsqueeze(1)
+        scores = self.attention[1:](F.relu(hidden)).squeeze(-1)  # (B, N)
+        # a large negative (not -inf) keeps a state without humans finite: its weights are all zero
+        weights = torch.softmax(scores.masked_fill(~mask, -1e9), dim=1) * mask.to(scores.dtype)
+        feature = self.mlp2(embedding)  # (B, N, 50)
+        attended = (weights.unsqueeze(-1) * feature).sum(1)  # (B, 50)
+        return self.mlp3(torch.cat([attended, state[:, 0, :SELF_STATE_DIM]], dim=1)).squeeze(-1)
+
+    def attention_weights(self, state: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+        """The softmax attention over humans (B, N), for inspection and plots."""
+        B, N, _ = state.shape
+        if mask is None:
+            mask = torch.ones(B, N, dtype=torch.bool, device=state.device)
+        embedding = self.mlp1(state)
+        present = mask.unsqueeze(-1).to(embedding.dtype)
+        global_state = (embedding * present).sum(1, keepdim=True) / present.sum(1, keepdim=True).clamp(min=1.0)
+        scores = self.attention(torch.cat([embedding, global_state.expand(-1, N, -1)], dim=-1)).squeeze(-1)
+        return torch.softmax(scores.masked_fill(~mask, -1e9), dim=1) * mask.to(scores.dtype)
+
+
+# ---------------------------------------------------------------------------------------- policy
+class SarlPolicy:
+    """One-step lookahead over the 81 actions with a SARL value network, batched over episodes.
+
+    value(a) = r(s, a) + gamma^(dt * v_pref) * V(s'_a), s'_a: the robot moved by a (velocity a) and the
+    humans' next states (true ones in oracle mode, constant velocity otherwise). The first best action
+    wins ties. ``epsilon`` (a float or one per episode) picks a uniformly random action instead, for
+    exploration during training.
+    """
+
+    def __init__(self, model: SarlValueNetwork, mode: LookaheadMode | str = LookaheadMode.ORACLE,
+                 epsilon: float | np.ndarray = 0.0, rng: np.random.Generator | None = None) -> None:
+        self.model = model
+        self.mode = LookaheadMode(mode)
+        self.name = "sarl" if self.mode is LookaheadMode.ORACLE else "sarl-cv"
+        self.privileged = self.mode is LookaheadMode.ORACLE
+        self.epsilon = epsilon
+        self.rng = rng if rng is not None else np.random.default_rng(0)
+        self.config: SimConfig | None = None
+
+    def reset(self, config: SimConfig, batch_size: int) -> None:
+        if config.kinematics is not Kinematics.HOLONOMIC:
+            raise ValueError("the sarl policy has holonomic actions only (kinematics='holonomic')")
+        self.config = config
+
+    def _require_config(self) -> SimConfig:
+        if self.config is None:
+            raise RuntimeError("SarlPolicy.act called before reset(config, batch_size)")
+        return self.config
+
+    def next_human_states(self, obs: CrowdObservation) -> tuple[np.ndarray, np.ndarray]:
+        """Humans' (position, velocity) after the coming step as this mode predicts them: (B, N, 2) each."""
+        dt = self._require_config().dt
+        if self.mode is LookaheadMode.ORACLE:
+            if obs.human_next_vel is None:
+                raise ValueError("oracle lookahead needs obs.human_next_vel (privileged); use mode='constant-velocity'")
+            vel = obs.human_next_vel
+        else:
+            vel = obs.human_vel
+        return obs.human_pos + vel * dt, vel
+
+    def action_values(self, obs: CrowdObservation) -> tuple[np.ndarray, np.ndarray]:
+        """Lookahead value of every action of every episode: (values (B, 81), actions (B, 81, 2))."""
+        c = self._require_config()
+        actions = holonomic_actions(obs.robot_v_pref)  # (B, 81, 2)
+        reward, _, _ = rules.step_outcome(
+            c, obs.time[:, None], obs.robot_pos[:, None], obs.robot_goal[:, None], obs.robot_theta[:, None],
+            obs.robot_radius[:, None], actions, obs.human_pos[:, None], obs.human_vel[:, None],
+            obs.human_radius[:, None], obs.human_mask[:, None])  # (B, 81)
+        next_pos, next_vel = self.next_human_states(obs)
+        B, A, N = actions.shape[0], actions.shape[1], obs.human_pos.shape[1]
+        next_state = rotate_joint_state(
+            obs.robot_pos[:, None] + actions * c.dt, actions, obs.robot_goal[:, None], obs.robot_radius[:, None],
+            obs.robot_v_pref[:, None], next_pos[:, None], next_vel[:, None], obs.human_radius[:, None],
+            obs.human_mask[:, None])  # (B, 81, N, 13)
+        states = torch.from_numpy(next_state.reshape(B * A, N, JOINT_STATE_DIM))
+        masks = torch.from_numpy(np.repeat(obs.human_mask, A, axis=0))
+        with torch.inference_mode():
+            next_value = torch.cat([self.model(states[i:i + _LOOKAHEAD_CHUNK], masks[i:i + _LOOKAHEAD_CHUNK])
+                                    for i in range(0, B * A, _LOOKAHEAD_CHUNK)]) if B else torch.zeros(0)
+        discount = np.power(c.gamma, c.dt * obs.robot_v_pref)[:, None]  # (B, 1)
+        return reward + discount * next_value.double().numpy().reshape(B, A), actions
+
+    def act(self, obs: CrowdObservation) -> np.ndarray:
+        """World-frame (vx, vy) per episode (B, 2); finished episodes get (0, 0)."""
+        self._require_config()
+        B = obs.batch_size
+        out = np.zeros((B, 2))
+        active = np.asarray(obs.active, dtype=bool)
+        epsilon = np.broadcast_to(np.asarray(self.epsilon, dtype=np.float64), (B,))
+        explore = active & (self.rng.random(B) < epsilon)
+        greedy = np.flatnonzero(active & ~explore)
+        if len(greedy):
+            values, actions = self.action_values(obs.select(greedy))
+            out[greedy] = actions[np.arange(len(greedy)), np.argmax(values, axis=1)]
+        if explore.any():
+            idx = np.flatnonzero(explore)
+            choice = self.rng.integers(NUM_ACTIONS, size=len(idx))
+            out[idx] = holonomic_actions(obs.robot_v_pref[idx])[np.arange(len(idx)), choice]
+        return out
+
+
+# ---------------------------------------------------------------------------------------- loading
+def check_state_dict(state_dict: object, source: str) -> dict[str, torch.Tensor]:
+    """Raise SarlCheckpointError unless ``state_dict`` has exactly the SARL value network's keys and shapes."""
+    if not isinstance(state_dict, dict):
+        raise SarlCheckpointError(f"{source}: expected a state_dict (dict of tensors), got {type(state_dict).__name__}")
+    expected = {k: tuple(v.shape) for k, v in SarlValueNetwork().state_dict().items()}
+    missing = sorted(set(expected) - set(state_dict))
+    unexpected = sorted(set(state_dict) - set(expected))
+    if missing or unexpected:
+        raise SarlCheckpointError(f"{source}: not a SARL value network checkpoint; missing keys {missing[:5]}, "
+                                  f"unexpected keys {unexpected[:5]}")
+    for key, shape in expected.items():
+        value = state_dict[key]
+        if not isinstance(value, torch.Tensor) or tuple(value.shape) != shape:
+            got = tuple(value.shape) if isinstance(value, torch.Tensor) else type(value).__name__
+            raise SarlCheckpointError(f"{source}: '{key}' should have shape {shape}, got {got}")
+    return state_dict  # type: ignore[return-value]
+
+
+def load_value_network(checkpoint: Path | str | None = None) -> SarlValueNetwork:
+    """The value network stored at ``checkpoint`` (default: the shipped one), validated, in eval mode."""
+    path = Path(checkpoint) if checkpoint is not None else DEFAULT_CHECKPOINT
+    if not path.is_file():
+        raise SarlCheckpointError(f"{path}: SARL checkpoint not found (train one with `snce-nav train-sarl`)")
+    try:
+        state_dict = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # unpickling errors come in many types; name the file in every case
+        raise SarlCheckpointError(f"{path}: cannot be read as a torch state_dict ({exc})") from exc
+    model = SarlValueNetwork()
+    model.load_state_dict(check_state_dict(state_dict, str(path)))
+    return model.eval()
+
+
+def load_sarl(checkpoint: Path | str | None = None, mode: LookaheadMode | str = LookaheadMode.ORACLE) -> SarlPolicy:
+    """The SARL lookahead policy with the value network at ``checkpoint`` (default: the shipped one)."""
+    return SarlPolicy(load_value_network(checkpoint), mode=mode)
+
+
+register_policy("sarl", lambda checkpoint: load_sarl(checkpoint, LookaheadMode.ORACLE))
+register_policy("sarl-cv", lambda checkpoint: load_sarl(checkpoint, LookaheadMode.CONSTANT_VELOCITY))

@@ -1,0 +1,91 @@
+"""Imitation learning from demonstration bags, with and without Social-NCE."""
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from snce_nav.data import read_bag
+from snce_nav.data.collect import collect
+from snce_nav.learn.bc import BCArgs, train
+from snce_nav.learn.demos import demonstrations_from_episodes, from_goal_frame, goal_frame, to_goal_frame
+from snce_nav.policies.bc_policy import (ImitationCheckpointError, ImitationNetwork, ImitationPolicy,
+                                         load_imitation_network)
+from snce_nav.sim.config import SimConfig, phase_seeds
+from snce_nav.sim.crowd_sim import CrowdSim
+
+torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def demo_bag(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demos") / "orca_demos"
+    collect(policy_name="orca", config=SimConfig(), episodes=40, out_dir=out, noise=0.2, progress=False)
+    return out
+
+
+def test_demonstration_tensors_have_futures_in_the_goal_frame_with_end_masks(demo_bag):
+    episodes = read_bag(demo_bag)
+    data = demonstrations_from_episodes(episodes, (1, 2, 3, 4))
+    ep = episodes[0]
+    T = ep.steps
+    assert len(data) == sum(e.steps for e in episodes)
+    assert data.state.shape[1:] == (5, 13) and data.robot_future.shape[1:] == (4, 2)
+    # the last step of an episode only has the horizon-1 future (state T exists, T+1 does not)
+    assert data.future_mask[T - 1].tolist() == [True, False, False, False]
+    assert data.future_mask[0].all()
+    # horizon 1 future = the robot's displacement over one step, rotated into the goal frame
+    c, s = goal_frame(ep.robot_pos[0], ep.robot_goal)
+    expected = to_goal_frame(ep.robot_pos[1] - ep.robot_pos[0], c, s)
+    np.testing.assert_allclose(data.robot_future[0, 0].numpy(), expected, atol=1e-5)
+    np.testing.assert_allclose(from_goal_frame(data.label[0].numpy(), c, s), ep.labels[0], atol=1e-5)
+
+
+@pytest.mark.parametrize("method", ["vanilla", "social", "random"])
+def test_training_lowers_the_imitation_loss_and_writes_checkpoints(demo_bag, tmp_path, method):
+    args = BCArgs(data=demo_bag, method=method, demos=40, epochs=6, checkpoint_every=2, out=tmp_path / method,
+                  eval_last=0, progress=False, batch_size=256)
+    result = train(args)
+    assert result.losses[-1]["task"] < 0.7 * result.losses[0]["task"]
+    assert [p.name for p in result.checkpoints] == ["epoch_0002.pt", "epoch_0004.pt", "epoch_0006.pt"]
+    run = json.loads((tmp_path / method / "run.json").read_text())
+    assert run["seconds_per_epoch_per_10k_samples"] > 0
+    if method != "vanilla":
+        assert result.losses[-1]["snce"] > 0
+
+
+def test_a_trained_checkpoint_drives_the_simulator(demo_bag, tmp_path):
+    result = train(BCArgs(data=demo_bag, method="social", demos=40, epochs=2, checkpoint_every=2,
+                          out=tmp_path / "run", eval_last=0, progress=False))
+    policy = ImitationPolicy(load_imitation_network(result.checkpoints[-1]))
+    config = SimConfig()
+    sim = CrowdSim(config)
+    obs = sim.reset(phase_seeds("test", 8))
+    policy.reset(config, 8)
+    a = policy.act(obs)
+    assert a.shape == (8, 2) and np.isfinite(a).all()
+    assert (np.hypot(a[:, 0], a[:, 1]) <= 1.0 + 1e-9).all()  # clipped to v_pref
+
+
+def test_wrong_checkpoints_are_refused_with_the_file_named(tmp_path):
+    bad = tmp_path / "other.pt"
+    torch.save({"weight": torch.zeros(3)}, bad)
+    with pytest.raises(ImitationCheckpointError, match="other.pt.*not an imitation-policy checkpoint"):
+        load_imitation_network(bad)
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a torch file")
+    with pytest.raises(ImitationCheckpointError, match="junk.pt"):
+        load_imitation_network(junk)
+    shaped = tmp_path / "shape.pt"
+    sd = ImitationNetwork().state_dict()
+    sd["head.0.weight"] = torch.zeros(3, 3)
+    torch.save(sd, shaped)
+    with pytest.raises(ImitationCheckpointError, match="head.0.weight has shape"):
+        load_imitation_network(shaped)
+
+
+def test_bags_without_labels_are_refused(tmp_path):
+    out = tmp_path / "clean"
+    collect(policy_name="orca", config=SimConfig(), episodes=2, out_dir=out, progress=False)
+    with pytest.raises(ValueError, match="no expert labels"):
+        demonstrations_from_episodes(read_bag(out))

@@ -1,0 +1,390 @@
+"""SARL: rotated joint states, value network, 81-action lookahead in both modes, training, checkpoints."""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from snce_nav.learn.replay import ReplayBuffer, ReplayError
+from snce_nav.learn.sarl_rl import (Args, args_from_namespace, command_line, discounted_returns, new_memory,
+                                    register, sampled_targets, store_episode, td_targets, train)
+from snce_nav.policies.registry import make_policy
+from snce_nav.policies.sarl import (NUM_ACTIONS, LookaheadMode, SarlCheckpointError, SarlPolicy,
+                                    SarlValueNetwork, holonomic_actions, load_sarl, observation_state,
+                                    rotate_joint_state)
+from snce_nav.sim.config import SimConfig, phase_seeds
+from snce_nav.sim.crowd_sim import CrowdObservation, CrowdSim
+
+torch.set_num_threads(1)
+CONFIG = SimConfig()
+
+
+def joint_state(robot_pos, robot_vel, goal, human_pos, human_vel, robot_radius=0.3, v_pref=1.0, human_radius=0.3):
+    """rotate_joint_state of one robot and a list of humans, from plain lists."""
+    hp = np.asarray(human_pos, float).reshape(-1, 2)
+    return rotate_joint_state(np.asarray(robot_pos, float), np.asarray(robot_vel, float), np.asarray(goal, float),
+                              np.asarray(robot_radius, float), np.asarray(v_pref, float), hp,
+                              np.asarray(human_vel, float).reshape(-1, 2), np.full(len(hp), human_radius))
+
+
+def make_obs(robot_pos=(0.0, -4.0), goal=(0.0, 4.0), robot_vel=(0.0, 0.0), human_pos=((10.0, 10.0),),
+             human_vel=((0.0, 0.0),), human_next_vel="same", time=0.0) -> CrowdObservation:
+    """A one-episode observation built by hand; by default the humans keep their velocity."""
+    hp = np.asarray(human_pos, float)[None]
+    hv = np.asarray(human_vel, float)[None]
+    if isinstance(human_next_vel, str):
+        human_next_vel = human_vel
+    return CrowdObservation(
+        robot_pos=np.asarray([robot_pos], float), robot_vel=np.asarray([robot_vel], float), robot_theta=np.zeros(1),
+        robot_goal=np.asarray([goal], float), robot_radius=np.full(1, 0.3), robot_v_pref=np.ones(1),
+        human_pos=hp, human_vel=hv, human_radius=np.full(hp.shape[:2], 0.3),
+        human_mask=np.ones(hp.shape[:2], bool), time=np.full(1, time), active=np.ones(1, bool),
+        human_next_vel=None if human_next_vel is None else np.asarray(human_next_vel, float)[None])
+
+
+class HandValue(torch.nn.Module):
+    """A hand-made value of the rotated state: a function of the 13 features of human 0."""
+
+    def __init__(self, fn):
+        super().__init__()
+        self.fn = fn
+
+    def forward(self, state, mask=None):
+        return self.fn(state[:, 0])
+
+
+# ---------------------------------------------------------------------------------------- frames
+def test_rotated_state_of_a_robot_heading_to_a_goal_straight_up():
+    # goal frame x = world +y; a human 1 m to the robot's world right (+x) is on the goal frame's right (-y)
+    s = joint_state((0, -4), (0, 1), (0, 4), [(1, -4)], [(-1, 0)])[0]
+    dg, v_pref, theta, r, vx, vy, px1, py1, vx1, vy1, r1, da, rsum = s
+    np.testing.assert_allclose([dg, v_pref, theta, r, vx, vy], [8, 1, 0, 0.3, 1, 0], atol=1e-6)
+    np.testing.assert_allclose([px1, py1, vx1, vy1, r1, da, rsum], [0, -1, 0, 1, 0.3, 1, 0.6], atol=1e-6)
+
+
+def test_rotated_state_is_the_world_frame_when_the_goal_lies_along_x():
+    s = joint_state((1, 2), (0.5, -0.25), (6, 2), [(3, 5)], [(0.1, 0.2)])[0]
+    np.testing.assert_allclose(s, [5, 1, 0, 0.3, 0.5, -0.25, 2, 3, 0.1, 0.2, 0.3, math.hypot(2, 3), 0.6], atol=1e-6)
+
+
+def _rot(v, a):
+    c, s = math.cos(a), math.sin(a)
+    v = np.asarray(v, float)
+    return np.stack([c * v[..., 0] - s * v[..., 1], s * v[..., 0] + c * v[..., 1]], axis=-1)
+
+
+coord = st.floats(-5, 5, allow_nan=False)
+
+
+@settings(max_examples=60, deadline=None)
+@given(robot=st.tuples(coord, coord), vel=st.tuples(coord, coord), goal=st.tuples(coord, coord),
+       humans=st.lists(st.tuples(coord, coord, coord, coord), min_size=1, max_size=4),
+       angle=st.floats(-math.pi, math.pi), shift=st.tuples(coord, coord))
+def test_rotated_state_is_invariant_to_rotating_and_shifting_the_world(robot, vel, goal, humans, angle, shift):
+    if math.hypot(goal[0] - robot[0], goal[1] - robot[1]) < 1e-2:
+        return  # the goal direction is undefined at the goal
+    h = np.asarray(humans, float)
+    a = joint_state(robot, vel, goal, h[:, :2], h[:, 2:])
+    b = joint_state(_rot(robot, angle) + shift, _rot(vel, angle), _rot(goal, angle) + shift,
+                    _rot(h[:, :2], angle) + shift, _rot(h[:, 2:], angle))
+    np.testing.assert_allclose(a, b, atol=2e-4)
+
+
+def test_observation_state_zeroes_absent_humans_but_keeps_the_robot_part():
+    sim = CrowdSim(CONFIG)
+    obs = sim.reset([1000, 1001])
+    obs.human_mask[0, 2] = False
+    state, mask = observation_state(obs)
+    assert state.shape == (2, 5, 13) and state.dtype == np.float32
+    assert not mask[0, 2] and mask.sum() == 9
+    np.testing.assert_array_equal(state[0, 2, 6:], 0)
+    np.testing.assert_allclose(state[0, 2, :6], state[0, 0, :6])
+
+
+# ---------------------------------------------------------------------------------------- network
+def test_value_network_gives_one_value_per_state():
+    net = SarlValueNetwork()
+    assert net(torch.randn(7, 5, 13)).shape == (7,)
+    assert net(torch.randn(7, 5, 13), torch.ones(7, 5, dtype=torch.bool)).shape == (7,)
+    assert net.attention_weights(torch.randn(3, 5, 13)).sum(1).allclose(torch.ones(3))
+
+
+def test_value_network_ignores_absent_humans():
+    torch.manual_seed(0)
+    net = SarlValueNetwork()
+    state = torch.randn(4, 5, 13)
+    mask = torch.tensor([[True, True, False, True, False]] * 4)
+    garbage = state.clone()
+    garbage[:, [2, 4], 6:] = 1e3 * torch.randn(4, 2, 7)
+    # absent humans change nothing, and dropping them gives the same value
+    torch.testing.assert_close(net(state, mask), net(garbage, mask))
+    torch.testing.assert_close(net(state, mask), net(state[:, [0, 1, 3]]), rtol=1e-5, atol=1e-6)
+    weights = net.attention_weights(state, mask)
+    assert (weights[:, [2, 4]] == 0).all() and weights.sum(1).allclose(torch.ones(4))
+
+
+def test_value_network_is_finite_without_any_human():
+    net = SarlValueNetwork()
+    value = net(torch.randn(2, 5, 13), torch.zeros(2, 5, dtype=torch.bool))
+    assert torch.isfinite(value).all()
+
+
+def test_value_network_keys_are_crowdnavs():
+    keys = set(SarlValueNetwork().state_dict())
+    assert {"mlp1.0.weight", "mlp1.2.weight", "mlp2.2.weight", "attention.0.weight", "attention.4.weight",
+            "mlp3.6.weight"} <= keys
+    sd = SarlValueNetwork().state_dict()
+    assert sd["attention.0.weight"].shape == (100, 200) and sd["mlp3.0.weight"].shape == (150, 56)
+
+
+# ---------------------------------------------------------------------------------------- actions
+def test_action_set_is_stop_plus_five_exponential_speeds_times_sixteen_headings():
+    a = holonomic_actions(1.0)
+    assert a.shape == (NUM_ACTIONS, 2) == (81, 2)
+    np.testing.assert_array_equal(a[0], [0, 0])
+    speeds = np.linalg.norm(a[1:], axis=1).reshape(16, 5)
+    expected = (np.exp((np.arange(5) + 1) / 5) - 1) / (np.e - 1)
+    np.testing.assert_allclose(speeds, np.tile(expected, (16, 1)))
+    headings = np.arctan2(a[1::5, 1], a[1::5, 0]) % (2 * np.pi)
+    np.testing.assert_allclose(headings, np.arange(16) * 2 * np.pi / 16, atol=1e-12)
+    np.testing.assert_allclose(holonomic_actions(np.array([0.5, 2.0])), np.stack([0.5 * a, 2.0 * a]))
+
+
+# ---------------------------------------------------------------------------------------- lookahead
+def test_lookahead_picks_the_action_that_a_hand_made_value_prefers():
+    # V = -distance to goal: the best action runs straight at the goal at full speed
+    policy = SarlPolicy(HandValue(lambda h: -h[:, 0]))
+    policy.reset(CONFIG, 1)
+    np.testing.assert_allclose(policy.act(make_obs()), [[0.0, 1.0]], atol=1e-12)
+    # V = +distance to goal: the best action runs away from it
+    policy = SarlPolicy(HandValue(lambda h: h[:, 0]))
+    policy.reset(CONFIG, 1)
+    np.testing.assert_allclose(policy.act(make_obs()), [[0.0, -1.0]], atol=1e-12)
+
+
+def test_lookahead_value_is_reward_plus_discounted_next_value():
+    # a standing human 0.75 m ahead (centres): body gap 0.15 m
+    obs = make_obs(human_pos=[(0.0, -3.25)], human_vel=[(0.0, 0.0)], human_next_vel=[(0.0, 0.0)])
+    policy = SarlPolicy(HandValue(lambda h: 0.1 * h[:, 0]))  # V = 0.1 * distance to goal
+    policy.reset(CONFIG, 1)
+    values, actions = policy.action_values(obs)
+    assert values.shape == (1, 81) and actions.shape == (1, 81, 2)
+    gbar = 0.9 ** 0.25
+    # straight up at full speed closes the gap to -0.1: collision, -0.25; then 7.75 m to go
+    up = np.flatnonzero(np.all(np.isclose(actions[0], [0.0, 1.0]), axis=1))[0]
+    np.testing.assert_allclose(values[0, up], -0.25 + gbar * 0.1 * 7.75, rtol=1e-5)
+    # straight down: the closest gap is the current 0.15 < 0.2, discomfort (0.15 - 0.2) * 0.5 * dt
+    down = np.flatnonzero(np.all(np.isclose(actions[0], [0.0, -1.0]), axis=1))[0]
+    np.testing.assert_allclose(values[0, down], -0.05 * 0.5 * 0.25 + gbar * 0.1 * 8.25, rtol=1e-5)
+
+
+def test_lookahead_reward_is_the_simulators_reward_of_the_chosen_action():
+    torch.manual_seed(1)
+    config = SimConfig()
+    sim = CrowdSim(config)
+    obs = sim.reset(phase_seeds("test", 6))
+    policy = SarlPolicy(SarlValueNetwork(), epsilon=0.5, rng=np.random.default_rng(3))
+    policy.reset(config, 6)
+    zero = SarlPolicy(HandValue(lambda h: 0 * h[:, 0]))  # with V = 0 the lookahead value is its reward term
+    zero.reset(config, 6)
+    for _ in range(30):
+        act = policy.act(obs)
+        run = np.flatnonzero(obs.active)
+        rewards, acts = zero.action_values(obs.select(run))
+        match = np.all(np.isclose(acts, act[run, None]), axis=2)  # the executed action among the 81
+        assert match.any(axis=1).all()
+        obs, info = sim.step(act)
+        np.testing.assert_allclose(rewards[match], info.reward[run])
+        if info.done.all():
+            break
+
+
+def test_oracle_mode_sees_the_true_next_human_states_and_constant_velocity_does_not():
+    config = SimConfig()
+    sim = CrowdSim(config)
+    obs = sim.reset(phase_seeds("test", 4))
+    obs, _ = sim.step(np.zeros((4, 2)))  # humans have a velocity now, and it changes next step
+    oracle = SarlPolicy(SarlValueNetwork(), mode="oracle")
+    cv = SarlPolicy(SarlValueNetwork(), mode=LookaheadMode.CONSTANT_VELOCITY)
+    for p in (oracle, cv):
+        p.reset(config, 4)
+    pos_o, vel_o = oracle.next_human_states(obs)
+    pos_c, vel_c = cv.next_human_states(obs)
+    after, _ = sim.step(np.zeros((4, 2)))
+    np.testing.assert_allclose(pos_o, after.human_pos, atol=1e-12)
+    np.testing.assert_allclose(vel_o, after.human_vel, atol=1e-12)
+    np.testing.assert_allclose(pos_c, obs.human_pos + obs.human_vel * config.dt)
+    np.testing.assert_array_equal(vel_c, obs.human_vel)
+    assert oracle.privileged and not cv.privileged
+    assert oracle.name == "sarl" and cv.name == "sarl-cv"
+
+
+def test_the_two_modes_value_actions_differently_when_humans_turn():
+    # a human 2 m right of the robot walks left now but will walk up next step; V = its lateral offset py1,
+    # so the modes' values differ by where each puts the human after the step
+    obs = make_obs(human_pos=[(2.0, -4.0)], human_vel=[(-1.0, 0.0)], human_next_vel=[(0.0, 1.0)])
+    value = HandValue(lambda h: h[:, 7])  # py1: the human's lateral offset in the goal frame
+    vals = {}
+    for mode in LookaheadMode:
+        p = SarlPolicy(value, mode=mode)
+        p.reset(CONFIG, 1)
+        vals[mode] = p.action_values(obs)[0][0, 0]  # the stop action: robot stays, goal frame = world rotated
+    # goal frame: x = world +y, y = world -x. oracle: human at (2, -3.75) -> py1 = -2; cv: (1.75, -4) -> -1.75
+    np.testing.assert_allclose(vals[LookaheadMode.ORACLE], 0.9 ** 0.25 * -2.0, rtol=1e-6)
+    np.testing.assert_allclose(vals[LookaheadMode.CONSTANT_VELOCITY], 0.9 ** 0.25 * -1.75, rtol=1e-6)
+
+
+def test_constant_velocity_mode_needs_no_privileged_state_and_oracle_mode_does():
+    obs = make_obs(human_next_vel=None)
+    cv = SarlPolicy(SarlValueNetwork(), mode="constant-velocity")
+    cv.reset(CONFIG, 1)
+    assert cv.act(obs).shape == (1, 2)
+    oracle = SarlPolicy(SarlValueNetwork(), mode="oracle")
+    oracle.reset(CONFIG, 1)
+    with pytest.raises(ValueError, match="human_next_vel"):
+        oracle.act(obs)
+
+
+def test_epsilon_one_explores_and_finished_episodes_get_zero():
+    sim = CrowdSim(CONFIG)
+    obs = sim.reset(phase_seeds("test", 40))
+    obs.active[:5] = False
+    policy = SarlPolicy(HandValue(lambda h: -h[:, 0]), epsilon=1.0, rng=np.random.default_rng(0))
+    policy.reset(CONFIG, 40)
+    act = policy.act(obs)
+    np.testing.assert_array_equal(act[:5], 0)
+    is_action = np.isclose(act[5:, None], holonomic_actions(1.0)[None]).all(axis=2)  # (35, 81)
+    assert is_action.any(axis=1).all()
+    assert len(np.unique(is_action.argmax(axis=1))) > 10  # 35 uniform picks of 81, not the greedy one
+    policy.epsilon = 0.0
+    np.testing.assert_allclose(policy.act(obs)[5:], np.tile([0.0, 1.0], (35, 1)), atol=1e-12)
+
+
+def test_policy_rejects_unicycle_robots():
+    with pytest.raises(ValueError, match="holonomic"):
+        SarlPolicy(SarlValueNetwork()).reset(SimConfig(kinematics="unicycle"), 1)
+
+
+# ---------------------------------------------------------------------------------------- learning pieces
+def test_discounted_returns_and_td_targets():
+    np.testing.assert_allclose(discounted_returns(np.array([0.0, -0.1, 1.0]), 0.5), [0.2, 0.4, 1.0])
+
+    class Const(torch.nn.Module):
+        def forward(self, state, mask=None):
+            return torch.full((len(state),), 2.0)
+
+    t = td_targets(Const(), torch.zeros(3, 5, 13), torch.ones(3, 5, dtype=torch.bool), np.array([0.0, -0.1, 1.0]), 0.5)
+    torch.testing.assert_close(t, torch.tensor([1.0, 0.9, 1.0]))
+
+
+def test_stored_episodes_link_each_state_to_the_next_and_sampled_targets_stop_at_the_end():
+    memory = new_memory(10, SimConfig())
+    states = np.arange(3, dtype=np.float32)[:, None, None] * np.ones((3, 5, 13), np.float32)  # state i filled with i
+    store_episode(memory, states, np.ones((3, 5), bool), np.array([0.0, -0.1, 1.0]), np.array([7.0, 8.0, 9.0]))
+    batch = memory.get(torch.arange(3))
+    torch.testing.assert_close(batch["next_state"][:, 0, 0], torch.tensor([1.0, 2.0, 2.0]))
+    assert batch["done"].tolist() == [False, False, True]
+    torch.testing.assert_close(batch["value"], torch.tensor([7.0, 8.0, 9.0]))
+
+    class FirstFeature(torch.nn.Module):
+        def forward(self, state, mask=None):
+            return state[:, 0, 0]
+
+    torch.testing.assert_close(sampled_targets(FirstFeature(), batch, 0.5), torch.tensor([0.5, 0.9, 1.0]))
+
+
+def test_replay_buffer_overwrites_the_oldest_entries_and_samples_shapes():
+    buf = ReplayBuffer(5, {"x": ((2,), torch.float32), "done": ((), torch.bool)})
+    buf.add(x=torch.arange(8.0).reshape(4, 2), done=torch.zeros(4, dtype=torch.bool))
+    buf.add(x=torch.tensor([[10.0, 11.0], [12.0, 13.0]]), done=torch.ones(2, dtype=torch.bool))
+    assert len(buf) == 5 and buf.added == 6
+    held = sorted(buf.data["x"][:, 0].tolist())
+    assert held == [2.0, 4.0, 6.0, 10.0, 12.0]  # the first entry (0) was overwritten
+    batch = buf.sample(16, torch.Generator().manual_seed(0))
+    assert batch["x"].shape == (16, 2) and batch["done"].dtype == torch.bool
+    seen = torch.cat([b["x"] for b in buf.epoch(2)])
+    assert sorted(seen[:, 0].tolist()) == held
+    with pytest.raises(ReplayError, match="'x'"):
+        buf.add(x=torch.zeros(3, 3), done=torch.zeros(3, dtype=torch.bool))
+    with pytest.raises(ReplayError, match="missing"):
+        buf.add(x=torch.zeros(3, 2))
+    with pytest.raises(ReplayError, match="empty"):
+        ReplayBuffer(3, {"x": ((), torch.float32)}).sample(1)
+
+
+def test_tiny_training_run_reduces_the_loss_and_writes_checkpoint_card_and_plot(tmp_path):
+    card = train(Args(quick=True, checkpoint=str(tmp_path / "sarl.pt"), il_epochs=3, targets="sample"), progress=False)
+    il = card["history"]["il_loss"]
+    assert len(il) == 3 and il[-1] < il[0]
+    assert (tmp_path / "sarl.pt").is_file() and (tmp_path / "sarl_curve.png").stat().st_size > 0
+    saved = json.loads((tmp_path / "sarl.json").read_text())
+    assert saved["command"].startswith("snce-nav train-sarl") and "--quick" in saved["command"]
+    assert "--checkpoint" not in saved["command"] and saved["outputs"]["checkpoint"] == str(tmp_path / "sarl.pt")
+    assert saved["data"]["imitation"]["stored_states"] > 0 and saved["data"]["rl"]["episodes"] == 20
+    for mode in ("test_oracle", "test_constant_velocity"):
+        m = saved["metrics"][mode]
+        assert m["episodes"] == 8
+        assert m["success_rate"] + m["collision_rate"] + m["timeout_rate"] == pytest.approx(1.0)
+    assert saved["wall_time_s"]["training_s"] > 0
+    policy = load_sarl(tmp_path / "sarl.pt", mode="constant-velocity")
+    assert policy.name == "sarl-cv"
+
+
+def test_rl_from_saved_imitation_weights_repeats_the_full_run(tmp_path):
+    common = dict(quick=True, il_epochs=2, rl_episodes=12, val_episodes=0, test_episodes=0)
+    train(Args(checkpoint=str(tmp_path / "full.pt"), save_il=str(tmp_path / "il.pt"), **common), progress=False)
+    train(Args(checkpoint=str(tmp_path / "rl.pt"), il_checkpoint=str(tmp_path / "il.pt"), **common), progress=False)
+    full, rl = (torch.load(tmp_path / name, weights_only=True) for name in ("full.pt", "rl.pt"))
+    il = torch.load(tmp_path / "il.pt", weights_only=True)
+    assert all(torch.equal(full[k], rl[k]) for k in full)
+    assert not all(torch.equal(full[k], il[k]) for k in full)  # RL did change the weights
+
+
+# ---------------------------------------------------------------------------------------- checkpoints
+def test_checkpoint_round_trip_with_weights_only(tmp_path):
+    torch.manual_seed(0)
+    net = SarlValueNetwork()
+    torch.save(net.state_dict(), tmp_path / "v.pt")
+    policy = load_sarl(tmp_path / "v.pt")
+    x = torch.randn(3, 5, 13)
+    torch.testing.assert_close(policy.model(x), net(x))
+    assert make_policy("sarl", tmp_path / "v.pt").privileged
+    assert not make_policy("sarl-cv", tmp_path / "v.pt").privileged
+
+
+def test_wrong_checkpoints_raise_an_error_naming_the_file(tmp_path):
+    torch.save(torch.nn.Linear(3, 4).state_dict(), tmp_path / "linear.pt")
+    with pytest.raises(SarlCheckpointError, match="linear.pt.*missing keys"):
+        load_sarl(tmp_path / "linear.pt")
+    sd = SarlValueNetwork().state_dict()
+    sd["mlp1.0.weight"] = torch.zeros(150, 12)
+    torch.save(sd, tmp_path / "shape.pt")
+    with pytest.raises(SarlCheckpointError, match=r"shape.pt.*mlp1.0.weight.*\(150, 13\)"):
+        load_sarl(tmp_path / "shape.pt")
+    torch.save([1, 2, 3], tmp_path / "list.pt")
+    with pytest.raises(SarlCheckpointError, match="list.pt.*state_dict"):
+        load_sarl(tmp_path / "list.pt")
+    (tmp_path / "text.pt").write_text("not a checkpoint")
+    with pytest.raises(SarlCheckpointError, match="text.pt"):
+        load_sarl(tmp_path / "text.pt")
+    with pytest.raises(SarlCheckpointError, match="missing.pt.*not found"):
+        load_sarl(tmp_path / "missing.pt")
+
+
+# ---------------------------------------------------------------------------------------- command line
+def test_train_sarl_subcommand_parses_into_args():
+    parser = argparse.ArgumentParser()
+    register(parser.add_subparsers(dest="command"))
+    ns = parser.parse_args(["train-sarl", "--rl-episodes", "7", "--optimizer", "adam", "--quick", "--rl-lr", "3e-4"])
+    args = args_from_namespace(ns)
+    assert (args.rl_episodes, args.optimizer, args.quick, args.rl_lr, args.il_epochs) == (7, "adam", True, 3e-4, 50)
+    assert command_line(args) == "snce-nav train-sarl --rl-episodes 7 --rl-lr 0.0003 --optimizer adam --quick"
+    assert callable(ns.func)
+    with pytest.raises(ValueError, match="optimizer"):
+        Args(optimizer="rmsprop").resolved()
