@@ -15,7 +15,7 @@ import torch
 from torch import nn
 
 import snce_nav
-from snce_nav.policies.layers import mlp
+from snce_nav.policies.layers import load_checked_state_dict, mlp
 from snce_nav.policies.registry import register_policy
 from snce_nav.policies.sarl import JOINT_STATE_DIM, SELF_STATE_DIM, rotate_joint_state
 from snce_nav.sim.config import Kinematics, SimConfig
@@ -109,27 +109,7 @@ class ImitationCheckpointError(ValueError):
 
 
 def load_imitation_network(path: Path | str) -> ImitationNetwork:
-    path = Path(path)
-    if not path.is_file():
-        raise ImitationCheckpointError(f"{path}: checkpoint not found")
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # corrupt file, a pickled object, not a torch file
-        raise ImitationCheckpointError(f"{path}: not a loadable state_dict ({exc.__class__.__name__}: {exc})") from None
-    if not isinstance(state, dict):
-        raise ImitationCheckpointError(f"{path}: expected a state_dict, got {type(state).__name__}")
-    model = ImitationNetwork()
-    expected = model.state_dict()
-    missing = sorted(set(expected) - set(state))
-    unexpected = sorted(set(state) - set(expected))
-    if missing or unexpected:
-        raise ImitationCheckpointError(f"{path}: not an imitation-policy checkpoint "
-                                       f"(missing {missing[:3]}, unexpected {unexpected[:3]})")
-    for k, v in expected.items():
-        if tuple(state[k].shape) != tuple(v.shape):
-            raise ImitationCheckpointError(f"{path}: {k} has shape {tuple(state[k].shape)}, expected {tuple(v.shape)}")
-    model.load_state_dict(state)
-    return model
+    return load_checked_state_dict(path, ImitationNetwork(), ImitationCheckpointError, "an imitation-policy")
 
 
 def load_imitation_policy(checkpoint: Path | str | None, name: str) -> ImitationPolicy:

@@ -1,6 +1,9 @@
 """Small network pieces shared by the value network (SARL) and the imitation network."""
 from __future__ import annotations
 
+from pathlib import Path
+
+import torch
 from torch import nn
 
 
@@ -13,3 +16,34 @@ def mlp(in_dim: int, dims: list[int], last_relu: bool = False) -> nn.Sequential:
             layers.append(nn.ReLU())
         in_dim = dim
     return nn.Sequential(*layers)
+
+
+def load_checked_state_dict(path: Path | str, model: nn.Module, error: type[Exception], kind: str,
+                            hint: str = "") -> nn.Module:
+    """Load ``path`` into ``model`` with ``weights_only=True`` after checking it is exactly its state_dict.
+
+    Every failure raises ``error`` naming the file: missing file, unreadable or pickled content, not a
+    dict, missing or unexpected keys, a tensor of the wrong shape. ``kind`` names the network with its
+    article ("a SARL value network"); ``hint`` is appended to the not-found message.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise error(f"{path}: checkpoint not found{hint}")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # unpickling errors come in many types; name the file in every case
+        raise error(f"{path}: cannot be read as a torch state_dict ({exc.__class__.__name__}: {exc})") from None
+    if not isinstance(state, dict):
+        raise error(f"{path}: expected a state_dict (dict of tensors), got {type(state).__name__}")
+    expected = {k: tuple(v.shape) for k, v in model.state_dict().items()}
+    missing = sorted(set(expected) - set(state))
+    unexpected = sorted(set(state) - set(expected))
+    if missing or unexpected:
+        raise error(f"{path}: not {kind} checkpoint; missing keys {missing[:5]}, unexpected keys {unexpected[:5]}")
+    for key, shape in expected.items():
+        value = state[key]
+        got = tuple(value.shape) if isinstance(value, torch.Tensor) else type(value).__name__
+        if got != shape:
+            raise error(f"{path}: {key} has shape {got}, expected {shape}")
+    model.load_state_dict(state)
+    return model

@@ -19,7 +19,7 @@ from torch import nn
 from torch.nn import functional as F
 
 import snce_nav
-from snce_nav.policies.layers import mlp
+from snce_nav.policies.layers import load_checked_state_dict, mlp
 from snce_nav.policies.registry import register_policy
 from snce_nav.sim import rules
 from snce_nav.sim.config import Kinematics, SimConfig
@@ -235,35 +235,11 @@ class SarlPolicy:
 
 
 # ---------------------------------------------------------------------------------------- loading
-def check_state_dict(state_dict: object, source: str) -> dict[str, torch.Tensor]:
-    """Raise SarlCheckpointError unless ``state_dict`` has exactly the SARL value network's keys and shapes."""
-    if not isinstance(state_dict, dict):
-        raise SarlCheckpointError(f"{source}: expected a state_dict (dict of tensors), got {type(state_dict).__name__}")
-    expected = {k: tuple(v.shape) for k, v in SarlValueNetwork().state_dict().items()}
-    missing = sorted(set(expected) - set(state_dict))
-    unexpected = sorted(set(state_dict) - set(expected))
-    if missing or unexpected:
-        raise SarlCheckpointError(f"{source}: not a SARL value network checkpoint; missing keys {missing[:5]}, "
-                                  f"unexpected keys {unexpected[:5]}")
-    for key, shape in expected.items():
-        value = state_dict[key]
-        if not isinstance(value, torch.Tensor) or tuple(value.shape) != shape:
-            got = tuple(value.shape) if isinstance(value, torch.Tensor) else type(value).__name__
-            raise SarlCheckpointError(f"{source}: '{key}' should have shape {shape}, got {got}")
-    return state_dict  # type: ignore[return-value]
-
-
 def load_value_network(checkpoint: Path | str | None = None) -> SarlValueNetwork:
     """The value network stored at ``checkpoint`` (default: the shipped one), validated, in eval mode."""
     path = Path(checkpoint) if checkpoint is not None else DEFAULT_CHECKPOINT
-    if not path.is_file():
-        raise SarlCheckpointError(f"{path}: SARL checkpoint not found (train one with `snce-nav train-sarl`)")
-    try:
-        state_dict = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # unpickling errors come in many types; name the file in every case
-        raise SarlCheckpointError(f"{path}: cannot be read as a torch state_dict ({exc})") from exc
-    model = SarlValueNetwork()
-    model.load_state_dict(check_state_dict(state_dict, str(path)))
+    model = load_checked_state_dict(path, SarlValueNetwork(), SarlCheckpointError, "a SARL value network",
+                                    hint=" (train one with `snce-nav train-sarl`)")
     return model.eval()
 
 
