@@ -89,3 +89,32 @@ def test_bags_without_labels_are_refused(tmp_path):
     collect(policy_name="orca", config=SimConfig(), episodes=2, out_dir=out, progress=False)
     with pytest.raises(ValueError, match="no expert labels"):
         demonstrations_from_episodes(read_bag(out))
+
+
+def test_only_successful_demonstrations_are_kept_by_default(demo_bag):
+    from snce_nav.learn.demos import load_demonstrations
+    episodes = read_bag(demo_bag)
+    ok = [e for e in episodes if e.outcome == "success"]
+    assert 0 < len(ok) < len(episodes)  # the noisy ORCA robot collides sometimes
+    kept = load_demonstrations(demo_bag, 40, successful_only=True)
+    assert kept.episodes == len(ok) and len(kept) == sum(e.steps for e in ok)
+    assert len(load_demonstrations(demo_bag, 40)) == sum(e.steps for e in episodes)
+
+
+def test_reproduce_trains_in_subprocesses_and_writes_the_report(demo_bag, tmp_path):
+    from snce_nav.learn.reproduce import Spec, pooled, run_all, train_command, write_report
+    specs = [Spec("vanilla", demos=40), Spec("social", demos=40, weight=0.5, temperature=0.2)]
+    jobs = [(s.name(2, 0), train_command(s, demo_bag, 2, 0, tmp_path / s.name(2, 0), eval_episodes=20),
+             tmp_path / s.name(2, 0)) for s in specs]
+    assert len({j[0] for j in jobs}) == 2
+    run_all(jobs, parallel=2)
+    rows = [(s, pooled([json.loads((o / "run.json").read_text())])) for s, (_, _, o) in zip(specs, jobs)]
+    for _, r in rows:
+        assert r["checkpoints"] == 2 and 0.0 <= r["collision"] <= 1.0 and r["samples"] > 0
+    md = write_report("bc-table", rows, "snce-nav reproduce bc-table (test)", tmp_path / "results")
+    text = md.read_text()
+    assert "| Vanilla | 40 |" in text and "Social-NCE (h 1-4, λ 0.5, τ 0.2)" in text
+    assert (tmp_path / "results" / "bc-table.png").stat().st_size > 1000
+    mtime = (jobs[0][2] / "run.json").stat().st_mtime
+    run_all(jobs, parallel=2)  # finished runs are reused, not retrained
+    assert (jobs[0][2] / "run.json").stat().st_mtime == mtime

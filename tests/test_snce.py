@@ -125,3 +125,41 @@ def test_heads_embed_on_the_unit_sphere():
     torch.testing.assert_close(q.norm(dim=-1), torch.ones(5))
     torch.testing.assert_close(k.norm(dim=-1), torch.ones(5, 4))
     assert q.shape == (5, 8) and k.shape == (5, 4, 8)
+
+
+@pytest.mark.parametrize("across", [True, False])
+@pytest.mark.parametrize("sampling", [Sampling.SOCIAL, Sampling.RANDOM])
+def test_compiled_key_kernel_matches_autograd(across, sampling):
+    # same loss and same gradient for every parameter (encoder included), with masked horizons and agents
+    def run(fused):
+        torch.manual_seed(7)
+        encoder = torch.nn.Linear(6, 16)
+        snce = SocialNCE(16, SocialNCEConfig(sampling=sampling, temperature=0.15, across_horizons=across,
+                                             fused=fused))
+        g = torch.Generator().manual_seed(8)
+        B = 48
+        fm = torch.rand(B, 4, generator=g) > 0.25
+        fm[0] = False  # a sample with no valid horizon adds nothing
+        hm = torch.rand(B, 5, generator=g) > 0.2
+        loss = snce(encoder(torch.randn(B, 6, generator=g)), torch.randn(B, 4, 2, generator=g),
+                    torch.randn(B, 4, 5, 2, generator=g) * 2, fm, hm, generator=g)
+        loss.backward()
+        grads = [p.grad for p in list(encoder.parameters()) + list(snce.parameters())]
+        return loss.detach(), grads
+
+    loss_ref, grads_ref = run(False)
+    loss_fused, grads_fused = run(True)
+    torch.testing.assert_close(loss_fused, loss_ref, rtol=1e-5, atol=1e-6)
+    assert len(grads_ref) == len(grads_fused) and all(g is not None for g in grads_fused)
+    for a, b in zip(grads_fused, grads_ref):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)
+
+
+def test_compiled_key_kernel_keeps_the_no_key_case_finite():
+    # every horizon past the episode end: no positive, the loss is 0 and gradients are 0, not NaN
+    snce = SocialNCE(8, SocialNCEConfig(fused=True))
+    h = torch.randn(4, 8, requires_grad=True)
+    loss = snce(h, torch.randn(4, 4, 2), torch.randn(4, 4, 5, 2), torch.zeros(4, 4, dtype=torch.bool),
+                torch.ones(4, 5, dtype=torch.bool))
+    loss.backward()
+    assert loss.item() == 0.0 and torch.isfinite(h.grad).all() and h.grad.abs().sum() == 0

@@ -13,7 +13,8 @@ from snce_nav.sim.config import Phase, SimConfig, phase_seeds
 DEFAULT_POLICY = "orca"
 # Subcommands that live with their algorithm (learn/*.py), each module exposing register(subparsers).
 # They import torch, so they are imported only when asked for (or for the full --help).
-PLUGIN_COMMANDS = {"train-sarl": "snce_nav.learn.sarl_rl", "train-bc": "snce_nav.learn.bc"}
+PLUGIN_COMMANDS = {"train-sarl": "snce_nav.learn.sarl_rl", "train-bc": "snce_nav.learn.bc",
+                   "reproduce": "snce_nav.learn.reproduce"}
 
 
 def add_sim_arguments(p: argparse.ArgumentParser) -> None:

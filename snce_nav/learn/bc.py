@@ -28,6 +28,7 @@ class BCArgs:
     data: Path = Path("data/demos")  # demonstration bag (snce-nav collect --policy sarl --noise 0.2)
     method: str = "social"  # vanilla | random | social
     demos: int = 5000  # number of demonstration episodes used (the first ones of the bag)
+    successful_only: bool = True  # learn only from the demonstrations that reached the goal
     horizon: str = "1-4"  # 1 | 2 | 3 | 4 | 1-4 (steps ahead of the Social-NCE keys)
     weight: float = 0.1  # lambda, Social-NCE weight
     temperature: float = 0.1  # tau
@@ -40,6 +41,7 @@ class BCArgs:
     out: Path = Path("runs/bc")
     eval_last: int = 10  # evaluate the last K checkpoints on the test cases (0: skip)
     eval_episodes: int = 500
+    eval_phase: str = "test"  # test for results; val for choosing hyper-parameters (the sweep)
     threads: int = 1  # torch threads
     progress: bool = True
 
@@ -58,81 +60,101 @@ class BCResult:
     epoch_seconds: list[float]
     losses: list[dict]
     samples: int
+    episodes: int = 0
     evaluation: dict = field(default_factory=dict)
+
+
+def build(args: BCArgs, feature_dim: int | None = None):
+    """The imitation network, the Social-NCE module (None for vanilla) and their Adam optimizer."""
+    if args.method not in ("vanilla", "random", "social"):
+        raise ValueError(f"--method must be vanilla, random or social, got {args.method!r}")
+    model = ImitationNetwork()
+    snce = None
+    if args.method != "vanilla":
+        snce = SocialNCE(model.encoder.feature_dim, SocialNCEConfig(
+            sampling=Sampling.SOCIAL if args.method == "social" else Sampling.RANDOM, horizons=args.horizons(),
+            temperature=args.temperature, across_horizons=args.across_horizons))
+    params = list(model.parameters()) + (list(snce.parameters()) if snce is not None else [])
+    optimizer = torch.optim.Adam(params, lr=args.lr, fused=True)  # one kernel for all parameters
+    return model, snce, optimizer
+
+
+def run_epoch(model, snce, optimizer, data: DemoTensors, args: BCArgs, gen: torch.Generator,
+              max_batches: int | None = None) -> tuple[float, float]:
+    """One pass over the samples in a random order (batch ``args.batch_size``): mean task and NCE losses."""
+    model.train()
+    S = len(data)
+    order = torch.randperm(S, generator=gen)
+    task_sum = nce_sum = 0.0
+    batches = 0
+    for start in range(0, S, args.batch_size):
+        i = order[start:start + args.batch_size]
+        pred, h = model(data.state[i], data.human_mask[i])
+        task = F.mse_loss(pred, data.label[i])
+        loss = task
+        if snce is not None:
+            nce = snce(h, data.robot_future[i], data.human_future[i], data.future_mask[i], data.human_mask[i],
+                       generator=gen)
+            loss = task + args.weight * nce
+            nce_sum += float(nce.detach())
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        task_sum += float(task.detach())
+        batches += 1
+        if max_batches is not None and batches >= max_batches:
+            break
+    return task_sum / batches, nce_sum / batches
 
 
 def train(args: BCArgs) -> BCResult:
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
-    if args.method not in ("vanilla", "random", "social"):
-        raise ValueError(f"--method must be vanilla, random or social, got {args.method!r}")
     horizons = args.horizons()
-    data: DemoTensors = load_demonstrations(args.data, args.demos, horizons)
-    model = ImitationNetwork()
-    snce = None
-    if args.method != "vanilla":
-        snce = SocialNCE(model.encoder.feature_dim, SocialNCEConfig(
-            sampling=Sampling.SOCIAL if args.method == "social" else Sampling.RANDOM, horizons=horizons,
-            temperature=args.temperature, across_horizons=args.across_horizons))
-    params = list(model.parameters()) + (list(snce.parameters()) if snce is not None else [])
-    optimizer = torch.optim.Adam(params, lr=args.lr, fused=True)  # one kernel for all parameters
+    data: DemoTensors = load_demonstrations(args.data, args.demos, horizons, successful_only=args.successful_only)
+    model, snce, optimizer = build(args)
     gen = torch.Generator().manual_seed(args.seed)
     args.out.mkdir(parents=True, exist_ok=True)
-    S = len(data)
-    result = BCResult(checkpoints=[], epoch_seconds=[], losses=[], samples=S)
+    result = BCResult(checkpoints=[], epoch_seconds=[], losses=[], samples=len(data), episodes=data.episodes)
     bar = None
     if args.progress:
         from tqdm import tqdm
         bar = tqdm(total=args.epochs, unit="epoch", desc=f"bc-{args.method}")
     for epoch in range(1, args.epochs + 1):
         t0 = time.perf_counter()
-        model.train()
-        order = torch.randperm(S, generator=gen)
-        task_sum = nce_sum = 0.0
-        batches = 0
-        for start in range(0, S, args.batch_size):
-            i = order[start:start + args.batch_size]
-            pred, h = model(data.state[i], data.human_mask[i])
-            task = F.mse_loss(pred, data.label[i])
-            loss = task
-            if snce is not None:
-                nce = snce(h, data.robot_future[i], data.human_future[i], data.future_mask[i], data.human_mask[i],
-                           generator=gen)
-                loss = task + args.weight * nce
-                nce_sum += float(nce.detach())
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            optimizer.step()
-            task_sum += float(task.detach())
-            batches += 1
+        task, nce = run_epoch(model, snce, optimizer, data, args, gen)
         result.epoch_seconds.append(time.perf_counter() - t0)
-        result.losses.append({"epoch": epoch, "task": task_sum / batches, "snce": nce_sum / batches})
+        result.losses.append({"epoch": epoch, "task": task, "snce": nce})
         if epoch % args.checkpoint_every == 0 or epoch == args.epochs:
             path = args.out / f"epoch_{epoch:04d}.pt"
             torch.save(model.state_dict(), path)
             result.checkpoints.append(path)
         if bar is not None:
-            bar.set_postfix(task=f"{task_sum / batches:.4f}", snce=f"{nce_sum / batches:.3f}")
+            bar.set_postfix(task=f"{task:.4f}", snce=f"{nce:.3f}")
             bar.update(1)
+        elif epoch % args.checkpoint_every == 0:
+            print(f"epoch {epoch}/{args.epochs}: task {task:.5f}, snce {nce:.4f}, "
+                  f"{result.epoch_seconds[-1]:.1f} s/epoch", flush=True)
     if bar is not None:
         bar.close()
     if args.eval_last > 0:
-        result.evaluation = evaluate_checkpoints(result.checkpoints[-args.eval_last:], args.eval_episodes)
+        result.evaluation = evaluate_checkpoints(result.checkpoints[-args.eval_last:], args.eval_episodes,
+                                                 args.eval_phase)
     write_run(args, result)
     return result
 
 
-def evaluate_checkpoints(paths: list[Path], episodes: int = 500) -> dict:
+def evaluate_checkpoints(paths: list[Path], episodes: int = 500, phase: str = "test") -> dict:
     """The paper's protocol: each checkpoint on the test cases; mean and std over checkpoints."""
     from snce_nav.eval.metrics import summarize
     from snce_nav.eval.runner import run_episodes
     from snce_nav.sim.config import SimConfig, phase_seeds
 
     config = SimConfig()
-    seeds = phase_seeds("test", episodes)
+    seeds = phase_seeds(phase, episodes)
     per = []
     for p in paths:
-        s = summarize(run_episodes(ImitationPolicy(load_imitation_network(p)), config, seeds))
+        s = summarize(run_episodes(ImitationPolicy(load_imitation_network(p)), config, seeds, phase=phase))
         per.append({"checkpoint": p.name, "reward": s["reward_mean"], "nav_time": s["nav_time"],
                     "collision": s["collision_rate"], "success": s["success_rate"], "timeout": s["timeout_rate"]})
 
@@ -142,7 +164,7 @@ def evaluate_checkpoints(paths: list[Path], episodes: int = 500) -> dict:
             return None, None
         return statistics.fmean(vals), (statistics.pstdev(vals) if len(vals) > 1 else 0.0)
 
-    out = {"checkpoints": per, "episodes": episodes}
+    out = {"checkpoints": per, "episodes": episodes, "phase": phase}
     for key in ("reward", "nav_time", "collision", "success", "timeout"):
         out[f"{key}_mean"], out[f"{key}_std"] = ms(key)
     return out
@@ -152,7 +174,7 @@ def write_run(args: BCArgs, result: BCResult) -> None:
     per10k = [t / result.samples * 10_000 for t in result.epoch_seconds]
     summary = {"args": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(args).items()},
                "command": "snce-nav train-bc " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else "",
-               "samples": result.samples, "epochs": len(result.epoch_seconds),
+               "samples": result.samples, "episodes": result.episodes, "epochs": len(result.epoch_seconds),
                "seconds_per_epoch": statistics.fmean(result.epoch_seconds),
                "seconds_per_epoch_per_10k_samples": statistics.fmean(per10k),
                "losses": result.losses, "evaluation": result.evaluation,
@@ -187,4 +209,4 @@ def _run(ns: argparse.Namespace) -> int:
     return 0
 
 
-__all__ = ["BCArgs", "evaluate_checkpoints", "register", "train"]
+__all__ = ["BCArgs", "build", "evaluate_checkpoints", "register", "run_epoch", "train"]

@@ -84,13 +84,20 @@ def load_demonstrations(
     max_episodes: int | None = None,
     horizons: Sequence[int] = (1, 2, 3, 4),
     allow_partial: bool = False,
+    successful_only: bool = False,
 ) -> DemoTensors:
-    """Read a demonstration bag and turn its first ``max_episodes`` episodes into tensors."""
+    """Read a demonstration bag and turn its first ``max_episodes`` episodes into tensors.
+
+    ``successful_only`` then drops the episodes that did not reach the goal (the reference keeps only
+    samples of positive value, which amounts to the same).
+    """
     episodes = read_bag(bag, allow_partial=allow_partial)
     if max_episodes is not None:
         if max_episodes > len(episodes):
             raise ValueError(f"{bag}: asked for {max_episodes} demonstrations, the bag holds {len(episodes)}")
         episodes = episodes[:max_episodes]
+    if successful_only:
+        episodes = [ep for ep in episodes if ep.outcome == "success"]
     return demonstrations_from_episodes(episodes, horizons)
 
 

@@ -59,6 +59,7 @@ class SocialNCEConfig:
     embed_dim: int = 8  # dimension of queries and keys
     hidden_dim: int = 32  # projection head's hidden layer
     event_hidden_dim: int = 16  # event encoder's hidden layer: it embeds ~160 keys per sample, keep it small
+    fused: bool = True  # CPU: compute the key side with the compiled kernel of snce/fused.py (same numbers)
 
 
 class SocialNCE(nn.Module):
@@ -95,6 +96,10 @@ class SocialNCE(nn.Module):
             negatives, neg_mask = random_negatives(robot_future, c.num_random, generator=generator)
         query = self.projection_head(h)  # (B, D)
         hz = self.horizons.to(h)
+        if c.fused and h.device.type == "cpu":
+            from snce_nav.snce.fused import fused_info_nce
+            return fused_info_nce(query, self.event_encoder, positives, negatives, future_mask, neg_mask, hz,
+                                  c.temperature, c.across_horizons)
         key_pos = self.event_encoder(positives, hz[None, :])  # (B, H, D)
         key_neg = self.event_encoder(negatives, hz[None, :, None])  # (B, H, M, D)
         return info_nce(query, key_pos, key_neg, future_mask, neg_mask, c.temperature, c.across_horizons)
