@@ -21,9 +21,9 @@ $(STAMP): requirements.txt setup.py setup.cfg msg_defs/CMakeLists.txt msg_defs/p
 venv: $(STAMP)
 
 # The main job: closed-loop evaluation through the ROS 2 graph (sim_node + policy_node as processes, lockstep,
-# private DDS domain on localhost) of the shipped SARL expert on CrowdNav's 500 test cases; recorder_node
+# private DDS domain on localhost) of the shipped Social-NCE policy (bc-snce) on the 500 test cases; recorder_node
 # records the episodes to a bag. Override with `make demo POLICY=orca EPISODES=100`.
-POLICY ?= sarl
+POLICY ?= bc-snce
 EPISODES ?= 500
 demo: $(STAMP)
 	rm -rf results/demo_bag

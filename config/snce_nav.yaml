@@ -50,7 +50,7 @@
 /**/policy_node:
   ros__parameters:
     use_sim_time: true                # follow the simulator's /clock
-    policy: orca                      # see `snce-nav policies`
+    policy: bc-snce                   # see `snce-nav policies` (the shipped Social-NCE policy)
     checkpoint: ""                    # "" = the policy's shipped weights
     enable_stamped_cmd_vel: false
     stale_after: 0.0                  # s; 0: 2 * dt; < 0: never stale

@@ -20,7 +20,7 @@ def generate_launch_description():
     args = [
         DeclareLaunchArgument("params_file", default_value=params, description="ROS 2 parameters file"),
         DeclareLaunchArgument("mode", default_value="lockstep", description="lockstep | realtime"),
-        DeclareLaunchArgument("policy", default_value="orca", description="policy name"),
+        DeclareLaunchArgument("policy", default_value="bc-snce", description="policy name"),
         DeclareLaunchArgument("checkpoint", default_value="", description="checkpoint for the policy"),
         DeclareLaunchArgument("episodes", default_value="0", description="stop the simulation after N (0: never)"),
         DeclareLaunchArgument("record", default_value="true", description="start recorder_node"),

@@ -118,3 +118,40 @@ def test_reproduce_trains_in_subprocesses_and_writes_the_report(demo_bag, tmp_pa
     mtime = (jobs[0][2] / "run.json").stat().st_mtime
     run_all(jobs, parallel=2)  # finished runs are reused, not retrained
     assert (jobs[0][2] / "run.json").stat().st_mtime == mtime
+
+
+@pytest.mark.parametrize("name", ["bc-vanilla", "bc-random", "bc-snce"])
+def test_shipped_imitation_checkpoints_have_cards_and_drive(name):
+    from snce_nav.policies.bc_policy import CHECKPOINT_DIR, model_card
+    from snce_nav.policies.registry import make_policy
+    card = model_card(name)
+    assert (CHECKPOINT_DIR / card["checkpoint"]).is_file()
+    assert card["command"].startswith("snce-nav train-bc") and card["data"]["policy"] == "sarl"
+    assert card["config"]["method"] == {"bc-vanilla": "vanilla", "bc-random": "random", "bc-snce": "social"}[name]
+    policy = make_policy(name)
+    assert not policy.privileged
+    config = SimConfig()
+    sim = CrowdSim(config)
+    obs = sim.reset(phase_seeds("test", 16))
+    policy.reset(config, 16)
+    a = policy.act(obs)
+    assert a.shape == (16, 2) and np.isfinite(a).all()
+
+
+def test_the_shipped_social_nce_card_reproduces_on_the_test_cases():
+    # the model card's metrics are what `snce-nav evaluate --policy bc-snce` gives (deterministic)
+    from snce_nav.eval.metrics import summarize
+    from snce_nav.eval.runner import run_episodes
+    from snce_nav.policies.bc_policy import model_card
+    from snce_nav.policies.registry import make_policy
+    card = model_card("bc-snce")["metrics"]["test_500"]
+    s = summarize(run_episodes(make_policy("bc-snce"), SimConfig(), phase_seeds("test", 500)))
+    assert s["collision_rate"] == card["collision_rate"] and s["success_rate"] == card["success_rate"]
+    assert abs(s["reward_mean"] - card["reward_mean"]) < 1e-9
+
+
+def test_training_is_reproducible_for_a_seed(demo_bag, tmp_path):
+    runs = [train(BCArgs(data=demo_bag, method="social", demos=40, epochs=1, checkpoint_every=1, seed=3,
+                         out=tmp_path / f"run{i}", eval_last=0, progress=False)) for i in range(2)]
+    a, b = (torch.load(r.checkpoints[-1], weights_only=True) for r in runs)
+    assert all(torch.equal(a[k], b[k]) for k in a)

@@ -27,7 +27,7 @@ def test_watchdog_answers_every_bad_state_with_zero_and_stops_the_robot_when_sta
     orca.reset(SimConfig(), 1)
     expected = np.append(orca.act(sim.observe())[0], 0.0)  # the in-process decision, as (vx, vy, wz)
     with ros_graph(tmp_path) as (graph, probe):
-        policy = graph.start("policy_node", {"stale_after": 0.5})
+        policy = graph.start("policy_node", {"stale_after": 0.5, "policy": "orca"})
         replies: list[np.ndarray] = []
         probe.node.create_subscription(Twist, names.CMD_VEL, lambda m: replies.append(
             np.array([m.linear.x, m.linear.y, m.angular.z])), qos.reliable(100))

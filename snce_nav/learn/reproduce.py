@@ -2,7 +2,7 @@
 
     snce-nav reproduce bc-sweep      # tau x lambda of Social-NCE, chosen on the validation cases
     snce-nav reproduce bc-table      # vanilla / random / Social-NCE on 5k demonstrations (paper, table)
-    snce-nav reproduce bc-low-data   # 2k / 5k / 10k demonstrations (paper, low-data figure)
+    snce-nav reproduce bc-low-data   # 1k / 2k / 5k / 10k demonstrations (paper, low-data figure: 2k-10k)
     snce-nav reproduce bc-horizon    # horizons 1, 2, 3, 4 and 1-4 (paper, ablation)
 
 Each experiment: collect the SARL demonstration bag if it is missing (``snce-nav collect --policy sarl
@@ -60,7 +60,8 @@ def experiment_specs(experiment: str, weight: float, temperature: float) -> list
     if experiment == "bc-table":
         return [Spec("vanilla"), Spec("random", weight=weight, temperature=temperature), soc()]
     if experiment == "bc-low-data":
-        return [s for d in (2000, 5000, 10000) for s in (Spec("vanilla", demos=d), soc(demos=d))]
+        # the paper's 2k / 5k / 10k, and 1k: about the reference's 45.6k training samples per epoch
+        return [s for d in (1000, 2000, 5000, 10000) for s in (Spec("vanilla", demos=d), soc(demos=d))]
     if experiment == "bc-horizon":
         return [soc(horizon=h) for h in ("1", "2", "3", "4", "1-4")]
     if experiment == "bc-sweep":
@@ -182,7 +183,8 @@ def plot(experiment: str, rows: list[tuple[Spec, dict]], out_dir: Path) -> Path 
                         yerr=[100 * r["collision_std"] for _, r in pts], marker="o", capsize=3,
                         label=METHOD_LABEL[method])
         ax.set_xlabel("demonstrations (episodes)")
-        ax.set_xticks([2000, 5000, 10000])
+        ax.set_xscale("log")
+        ax.set_xticks([1000, 2000, 5000, 10000], ["1k", "2k", "5k", "10k"])
     else:
         labels = [s.horizon if experiment == "bc-horizon" else
                   (METHOD_LABEL[s.method] if experiment == "bc-table" else

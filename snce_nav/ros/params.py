@@ -104,7 +104,7 @@ SIM_NODE_DEFAULTS: dict[str, Any] = {
     "state_qos_depth": 1000,  # KEEP_LAST depth of crowd/state (reliable): 1 s of history at 1 kHz
 }
 POLICY_NODE_DEFAULTS: dict[str, Any] = {
-    "policy": "orca",  # a name of snce_nav.policies.registry
+    "policy": "bc-snce",  # a name of snce_nav.policies.registry (default: the shipped Social-NCE policy)
     "checkpoint": "",  # state_dict file for learned policies ("" = the policy's default)
     "enable_stamped_cmd_vel": False,
     "stale_after": 0.0,  # s; an older state gets zero velocity (0: 2 * dt; < 0: never stale)
