@@ -3,6 +3,7 @@ snce_nav (ament_python), and `ros2 run snce_nav policy_node` would find a workin
 from __future__ import annotations
 
 import os
+import select
 import shutil
 import signal
 import subprocess
@@ -39,11 +40,14 @@ def test_colcon_build_puts_the_node_executables_where_ros2_run_looks(tmp_path):
         lines = []
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
+            if not select.select([proc.stdout], [], [], max(0.0, deadline - time.monotonic()))[0]:
+                break  # no output before the deadline
             line = proc.stdout.readline()
             lines.append(line)
-            if "policy 'orca'" in line or not line:
+            if "policy 'bc-snce'" in line or not line:
                 break
-        assert any("policy 'orca'" in line for line in lines), "".join(lines)
+        # the default policy is the shipped Social-NCE one: its checkpoint came with the colcon install
+        assert any("policy 'bc-snce'" in line for line in lines), "".join(lines)
         assert any(f"PREFIX={ws}/install/snce_nav" in line for line in lines), "".join(lines)
     finally:
         proc.send_signal(signal.SIGINT)

@@ -41,7 +41,7 @@ def test_a_live_lockstep_graph_is_recorded_like_the_fast_collector_records_it(tm
         probe.node.create_subscription(EpisodeStatus, names.EPISODE_STATUS,
                                        lambda m: ended.add(m.episode_id) if m.outcome else None, qos.status_history())
         recorder = graph.start("recorder_node", {"bag": str(bag), "policy": "orca"})
-        graph.start("policy_node", {"use_sim_time": True})
+        graph.start("policy_node", {"use_sim_time": True, "policy": "orca"})
         graph.start("sim_node", {"episodes": 3, "min_subscribers": 2})  # policy + recorder see every state
         probe.spin_until(lambda: len(ended) == 3, 90, "three episodes")
         probe.spin_for(0.5)

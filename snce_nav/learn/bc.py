@@ -85,16 +85,19 @@ def run_epoch(model, snce, optimizer, data: DemoTensors, args: BCArgs, gen: torc
     model.train()
     S = len(data)
     order = torch.randperm(S, generator=gen)
+    # one gather per tensor and epoch; the batches are then contiguous slices (views), not 7 gathers each
+    state, human_mask, label = data.state[order], data.human_mask[order], data.label[order]
+    if snce is not None:
+        robot_future, human_future, future_mask = data.robot_future[order], data.human_future[order], data.future_mask[order]
     task_sum = nce_sum = 0.0
     batches = 0
     for start in range(0, S, args.batch_size):
-        i = order[start:start + args.batch_size]
-        pred, h = model(data.state[i], data.human_mask[i])
-        task = F.mse_loss(pred, data.label[i])
+        i = slice(start, start + args.batch_size)
+        pred, h = model(state[i], human_mask[i])
+        task = F.mse_loss(pred, label[i])
         loss = task
         if snce is not None:
-            nce = snce(h, data.robot_future[i], data.human_future[i], data.future_mask[i], data.human_mask[i],
-                       generator=gen)
+            nce = snce(h, robot_future[i], human_future[i], future_mask[i], human_mask[i], generator=gen)
             loss = task + args.weight * nce
             nce_sum += float(nce.detach())
         optimizer.zero_grad(set_to_none=True)

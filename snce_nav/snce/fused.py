@@ -32,129 +32,155 @@ def _kernel(q, pos, neg, pos_mask, neg_valid, w1, c, w2, b2, inv_tau, across,
             dq, dw1, dc, dw2, db2):
     """Returns the sum over valid positives of -log softmax(positive); accumulates d(sum)/d(inputs).
 
-    Key slot 0 of each horizon is its positive, slots 1..M its negatives.
+    The H * (M + 1) keys of a sample are laid out side by side (key j = h * (M + 1) + k; k = 0 is the
+    positive of horizon h, k >= 1 its negatives), so every inner loop runs over keys, contiguous, and
+    the compiler vectorizes it. Invalid keys are computed like the others but get zero weight.
     """
     B, H, M = neg.shape[0], neg.shape[1], neg.shape[2]
     E, D = w1.shape[0], w2.shape[0]
-    K = M + 1
+    K1 = M + 1
+    K = H * K1
     total = 0.0
-    z = np.empty((H, K, E), dtype=np.float32)  # hidden activations of every key of the sample
-    o = np.empty((H, K, D), dtype=np.float32)  # unnormalized embeddings
-    inv_n = np.empty((H, K), dtype=np.float32)
-    xs = np.empty((H, K, 2), dtype=np.float32)  # the keys' locations
-    s = np.empty((H, K), dtype=np.float64)  # similarities / tau
-    ex = np.empty((H, K), dtype=np.float64)
-    g = np.empty((H, K), dtype=np.float64)  # d(loss sum) / d(similarity / tau)
-    valid = np.empty((H, K), dtype=np.bool_)
+    x0 = np.zeros(K, dtype=np.float32)  # the keys' locations
+    x1 = np.zeros(K, dtype=np.float32)
+    valid = np.zeros(K, dtype=np.bool_)
+    z = np.empty((E, K), dtype=np.float32)  # hidden activations
+    o = np.empty((D, K), dtype=np.float32)  # unnormalized embeddings, then d(loss)/d(o)
+    nn = np.empty(K, dtype=np.float32)
+    dot = np.empty(K, dtype=np.float32)
+    inv = np.empty(K, dtype=np.float32)
+    kq = np.empty(K, dtype=np.float32)
+    gs = np.empty(K, dtype=np.float32)  # d(loss sum) / d(q . key)
+    s = np.empty(K, dtype=np.float64)  # similarities / tau
+    ex = np.empty(K, dtype=np.float64)
     neg_sum = np.empty(H, dtype=np.float64)
     row_w = np.empty(H, dtype=np.float64)
-    den = np.empty(H, dtype=np.float64)
-    do = np.empty(D, dtype=np.float32)
-    dz = np.empty(E, dtype=np.float32)
     qb = np.empty(D, dtype=np.float32)
-    # gradients accumulate in local arrays (the compiler knows they alias nothing) and are added at the end
-    a_w1 = np.zeros((E, 2), dtype=np.float32)
+    a_w1 = np.zeros((E, 2), dtype=np.float32)  # local accumulators (alias nothing), added at the end
     a_c = np.zeros((H, E), dtype=np.float32)
     a_w2 = np.zeros((D, E), dtype=np.float32)
     a_b2 = np.zeros(D, dtype=np.float32)
+    a_q = np.empty(D, dtype=np.float32)
+    dz = np.empty(K, dtype=np.float32)
     for b in range(B):
+        any_pos = False
+        for h in range(H):
+            any_pos = any_pos or pos_mask[b, h]
+        if not any_pos:
+            continue
         for d in range(D):
             qb[d] = q[b, d]
+        for h in range(H):
+            j0 = h * K1
+            x0[j0] = pos[b, h, 0]
+            x1[j0] = pos[b, h, 1]
+            valid[j0] = pos_mask[b, h]
+            for m in range(M):
+                x0[j0 + 1 + m] = neg[b, h, m, 0]
+                x1[j0 + 1 + m] = neg[b, h, m, 1]
+                valid[j0 + 1 + m] = pos_mask[b, h] and neg_valid[b, h, m]
+        # forward: event encoder, norms, similarities
+        for e in range(E):
+            we0 = w1[e, 0]
+            we1 = w1[e, 1]
+            for h in range(H):
+                ch = c[h, e]
+                for j in range(h * K1, (h + 1) * K1):
+                    v = we0 * x0[j] + we1 * x1[j] + ch
+                    z[e, j] = v if v > 0 else np.float32(0)
+        for d in range(D):
+            bd = b2[d]
+            for j in range(K):
+                o[d, j] = bd
+            for e in range(E):
+                w = w2[d, e]
+                for j in range(K):
+                    o[d, j] += w * z[e, j]
+        for j in range(K):
+            nn[j] = 0
+            dot[j] = 0
+        for d in range(D):
+            qd = qb[d]
+            for j in range(K):
+                nn[j] += o[d, j] * o[d, j]
+                dot[j] += o[d, j] * qd
         mx = -np.inf
-        # pass 1: every key's embedding and its similarity with the query
-        for h in range(H):
-            for k in range(K):
-                ok = pos_mask[b, h] and (k == 0 or neg_valid[b, h, k - 1])
-                valid[h, k] = ok
-                if not ok:
-                    continue
-                if k == 0:
-                    x0 = pos[b, h, 0]
-                    x1 = pos[b, h, 1]
-                else:
-                    x0 = neg[b, h, k - 1, 0]
-                    x1 = neg[b, h, k - 1, 1]
-                xs[h, k, 0] = x0
-                xs[h, k, 1] = x1
-                for e in range(E):
-                    v = w1[e, 0] * x0 + w1[e, 1] * x1 + c[h, e]
-                    z[h, k, e] = v if v > 0 else 0
-                nn = np.float32(0)
-                dot = np.float32(0)
-                for d in range(D):
-                    acc = b2[d]
-                    for e in range(E):
-                        acc += w2[d, e] * z[h, k, e]
-                    o[h, k, d] = acc
-                    nn += acc * acc
-                    dot += acc * qb[d]
-                inv = np.float32(1) / max(np.sqrt(nn), np.float32(_NORM_EPS))
-                inv_n[h, k] = inv
-                sv = dot * inv * inv_tau
-                s[h, k] = sv
-                if sv > mx:
-                    mx = sv
-        if mx == -np.inf:
-            continue
+        for j in range(K):
+            inv[j] = np.float32(1) / max(np.sqrt(nn[j]), np.float32(_NORM_EPS))
+            kq[j] = dot[j] * inv[j]
+            s[j] = kq[j] * inv_tau
+            if valid[j] and s[j] > mx:
+                mx = s[j]
         # the softmax of each valid positive over itself and its negatives
+        for j in range(K):
+            ex[j] = np.exp(s[j] - mx) if valid[j] else 0.0
         for h in range(H):
-            neg_sum[h] = 0.0
+            acc = 0.0
+            for j in range(h * K1 + 1, (h + 1) * K1):
+                acc += ex[j]
+            neg_sum[h] = acc
             row_w[h] = 0.0
-            for k in range(K):
-                ex[h, k] = np.exp(s[h, k] - mx) if valid[h, k] else 0.0
-                g[h, k] = 0.0
-            for k in range(1, K):
-                neg_sum[h] += ex[h, k]
         for h in range(H):
+            gs[h * K1] = 0
             if not pos_mask[b, h]:
                 continue
-            dn = ex[h, 0]
+            dn = ex[h * K1]
             if across:
                 for hh in range(H):
                     dn += neg_sum[hh]
             else:
                 dn += neg_sum[h]
-            den[h] = dn
-            total += mx + np.log(dn) - s[h, 0]
-            g[h, 0] += ex[h, 0] / dn - 1.0
+            total += mx + np.log(dn) - s[h * K1]
+            gs[h * K1] = np.float32((ex[h * K1] / dn - 1.0) * inv_tau)
             if across:
                 for hh in range(H):
                     row_w[hh] += 1.0 / dn
             else:
                 row_w[h] += 1.0 / dn
         for h in range(H):
-            for k in range(1, K):
-                g[h, k] = ex[h, k] * row_w[h]
-        # pass 2: back-propagate through normalization, the similarity and the event encoder
-        for h in range(H):
-            for k in range(K):
-                if not valid[h, k]:
-                    continue
-                gs = np.float32(g[h, k] * inv_tau)
-                inv = inv_n[h, k]
-                kq = np.float32(0)
-                for d in range(D):
-                    kq += o[h, k, d] * qb[d]
-                kq *= inv
-                for d in range(D):
-                    dq[b, d] += gs * o[h, k, d] * inv
-                    do[d] = gs * (qb[d] - o[h, k, d] * inv * kq) * inv
-                    a_b2[d] += do[d]
-                    for e in range(E):
-                        a_w2[d, e] += do[d] * z[h, k, e]
-                x0 = xs[h, k, 0]
-                x1 = xs[h, k, 1]
-                for e in range(E):
-                    dz[e] = 0
-                for d in range(D):
-                    for e in range(E):
-                        dz[e] += do[d] * w2[d, e]
-                for e in range(E):
-                    if z[h, k, e] <= 0:
-                        dz[e] = 0
-                    a_w1[e, 0] += dz[e] * x0
-                    a_w1[e, 1] += dz[e] * x1
-                    a_c[h, e] += dz[e]
+            for j in range(h * K1 + 1, (h + 1) * K1):
+                gs[j] = np.float32(ex[j] * row_w[h] * inv_tau)
+        # backward: through the similarity, the normalization and the event encoder
+        for d in range(D):
+            qd = qb[d]
+            acc_q = np.float32(0)
+            acc_b = np.float32(0)
+            for j in range(K):
+                kd = o[d, j] * inv[j]
+                acc_q += gs[j] * kd
+                g = gs[j] * (qd - kd * kq[j]) * inv[j]  # d/d o of q . o / |o|
+                o[d, j] = g
+                acc_b += g
+            a_q[d] = acc_q
+            a_b2[d] += acc_b
+            for e in range(E):
+                acc = np.float32(0)
+                for j in range(K):
+                    acc += o[d, j] * z[e, j]
+                a_w2[d, e] += acc
+        for d in range(D):
+            dq[b, d] += a_q[d]
+        for e in range(E):
+            for j in range(K):
+                dz[j] = 0
+            for d in range(D):
+                w = w2[d, e]
+                for j in range(K):
+                    dz[j] += w * o[d, j]
+            acc0 = np.float32(0)
+            acc1 = np.float32(0)
+            for j in range(K):
+                g = dz[j] if z[e, j] > 0 else np.float32(0)
+                dz[j] = g
+                acc0 += g * x0[j]
+                acc1 += g * x1[j]
+            a_w1[e, 0] += acc0
+            a_w1[e, 1] += acc1
+            for h in range(H):
+                acc_h = np.float32(0)
+                for j in range(h * K1, (h + 1) * K1):
+                    acc_h += dz[j]
+                a_c[h, e] += acc_h
     dw1 += a_w1
     dc += a_c
     dw2 += a_w2
