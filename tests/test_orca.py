@@ -65,9 +65,12 @@ def test_orca_property_matches_rvo2_and_respects_max_speed(agents, pref, vmax):
     rad = np.full((1, len(a)), 0.31)
     ours = orca_velocities(pos, vel, rad, np.ones((1, len(a)), bool), np.array([vmax]), np.array([pref]))[0]
     # exactly coincident agents give NaN in RVO2 too (0/0); equal_nan compares those
-    np.testing.assert_allclose(ours, rvo2_velocity(pos[0], vel[0], rad[0], vmax, pref), atol=1e-6, rtol=0)
+    ref = rvo2_velocity(pos[0], vel[0], rad[0], vmax, pref)
+    np.testing.assert_allclose(ours, ref, atol=1e-6, rtol=0)
     if np.isfinite(ours).all():
-        assert np.hypot(*ours) <= vmax * (1 + 1e-5)
+        # RVO2's float32 linear program 3 (overlapping agents) can end a hair outside the max-speed circle
+        # (e.g. 1.0000385 for vmax 1, agents 0.25 m apart): never more than RVO2 itself
+        assert np.hypot(*ours) <= max(vmax, float(np.hypot(*ref))) * (1 + 1e-5)
 
 
 def test_crowd_layout_equals_per_agent_problems():
