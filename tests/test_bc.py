@@ -8,13 +8,22 @@ import torch
 from snce_nav.data import read_bag
 from snce_nav.data.collect import collect
 from snce_nav.learn.bc import BCArgs, train
-from snce_nav.learn.demos import demonstrations_from_episodes, from_goal_frame, goal_frame, to_goal_frame
+from snce_nav.learn.demos import demonstrations_from_episodes
+from snce_nav.policies.sarl import from_goal_frame, goal_frame, to_goal_frame
 from snce_nav.policies.bc_policy import (ImitationCheckpointError, ImitationNetwork, ImitationPolicy,
                                          load_imitation_network)
 from snce_nav.sim.config import SimConfig, phase_seeds
 from snce_nav.sim.crowd_sim import CrowdSim
 
 torch.set_num_threads(1)
+
+
+def first_actions(policy, n):
+    """The policy's actions in the first state of the first n test cases."""
+    config = SimConfig()
+    obs = CrowdSim(config).reset(phase_seeds("test", n))
+    policy.reset(config, n)
+    return policy.act(obs)
 
 
 @pytest.fixture(scope="module")
@@ -57,12 +66,7 @@ def test_training_lowers_the_imitation_loss_and_writes_checkpoints(demo_bag, tmp
 def test_a_trained_checkpoint_drives_the_simulator(demo_bag, tmp_path):
     result = train(BCArgs(data=demo_bag, method="social", demos=40, epochs=2, checkpoint_every=2,
                           out=tmp_path / "run", eval_last=0, progress=False))
-    policy = ImitationPolicy(load_imitation_network(result.checkpoints[-1]))
-    config = SimConfig()
-    sim = CrowdSim(config)
-    obs = sim.reset(phase_seeds("test", 8))
-    policy.reset(config, 8)
-    a = policy.act(obs)
+    a = first_actions(ImitationPolicy(load_imitation_network(result.checkpoints[-1])), 8)
     assert a.shape == (8, 2) and np.isfinite(a).all()
     assert (np.hypot(a[:, 0], a[:, 1]) <= 1.0 + 1e-9).all()  # clipped to v_pref
 
@@ -130,11 +134,7 @@ def test_shipped_imitation_checkpoints_have_cards_and_drive(name):
     assert card["config"]["method"] == {"bc-vanilla": "vanilla", "bc-random": "random", "bc-snce": "social"}[name]
     policy = make_policy(name)
     assert not policy.privileged
-    config = SimConfig()
-    sim = CrowdSim(config)
-    obs = sim.reset(phase_seeds("test", 16))
-    policy.reset(config, 16)
-    a = policy.act(obs)
+    a = first_actions(policy, 16)
     assert a.shape == (16, 2) and np.isfinite(a).all()
 
 

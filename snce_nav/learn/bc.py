@@ -63,8 +63,12 @@ class BCResult:
     episodes: int = 0
     evaluation: dict = field(default_factory=dict)
 
+    def seconds_per_10k_samples(self) -> float:
+        """Mean epoch time scaled to 10,000 samples (the issue's speed figure)."""
+        return statistics.fmean(self.epoch_seconds) / self.samples * 10_000
 
-def build(args: BCArgs, feature_dim: int | None = None):
+
+def build(args: BCArgs):
     """The imitation network, the Social-NCE module (None for vanilla) and their Adam optimizer."""
     if args.method not in ("vanilla", "random", "social"):
         raise ValueError(f"--method must be vanilla, random or social, got {args.method!r}")
@@ -148,7 +152,7 @@ def train(args: BCArgs) -> BCResult:
 
 
 def evaluate_checkpoints(paths: list[Path], episodes: int = 500, phase: str = "test") -> dict:
-    """The paper's protocol: each checkpoint on the test cases; mean and std over checkpoints."""
+    """The paper's protocol: each checkpoint on the cases of ``phase``; mean and std over checkpoints."""
     from snce_nav.eval.metrics import summarize
     from snce_nav.eval.runner import run_episodes
     from snce_nav.sim.config import SimConfig, phase_seeds
@@ -174,12 +178,11 @@ def evaluate_checkpoints(paths: list[Path], episodes: int = 500, phase: str = "t
 
 
 def write_run(args: BCArgs, result: BCResult) -> None:
-    per10k = [t / result.samples * 10_000 for t in result.epoch_seconds]
     summary = {"args": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(args).items()},
                "command": "snce-nav train-bc " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else "",
                "samples": result.samples, "episodes": result.episodes, "epochs": len(result.epoch_seconds),
                "seconds_per_epoch": statistics.fmean(result.epoch_seconds),
-               "seconds_per_epoch_per_10k_samples": statistics.fmean(per10k),
+               "seconds_per_epoch_per_10k_samples": result.seconds_per_10k_samples(),
                "losses": result.losses, "evaluation": result.evaluation,
                "checkpoints": [p.name for p in result.checkpoints]}
     (args.out / "run.json").write_text(json.dumps(summary, indent=2) + "\n")
@@ -200,9 +203,8 @@ def register(subparsers) -> None:
 def _run(ns: argparse.Namespace) -> int:
     kwargs = {k: getattr(ns, k) for k in asdict(BCArgs())}
     result = train(BCArgs(**kwargs))
-    per10k = statistics.fmean(t / result.samples * 10_000 for t in result.epoch_seconds)
     print(f"{result.samples} samples, {statistics.fmean(result.epoch_seconds):.2f} s/epoch "
-          f"({per10k:.3f} s per 10k samples)")
+          f"({result.seconds_per_10k_samples():.3f} s per 10k samples)")
     if result.evaluation:
         e = result.evaluation
         print(f"last {len(e['checkpoints'])} checkpoints on {e['episodes']} test cases: "

@@ -24,7 +24,7 @@ import statistics
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 from snce_nav.learn.bc import BCArgs
@@ -162,15 +162,13 @@ def write_report(experiment: str, rows: list[tuple[Spec, dict]], command: str, o
     lines += ["", "Training cost per run: " + "; ".join(
         f"{describe(s)} {r['train_minutes']:.1f} min ({r['seconds_per_epoch_per_10k_samples']:.3f} s per epoch "
         "per 10k samples)" for s, r in rows), ""]
-    png = plot(experiment, rows, out_dir)
-    if png is not None:
-        lines += [f"![{experiment}]({png.name})", ""]
+    lines += [f"![{experiment}]({plot(experiment, rows, out_dir).name})", ""]
     md = out_dir / f"{experiment}.md"
     md.write_text("\n".join(lines))
     return md
 
 
-def plot(experiment: str, rows: list[tuple[Spec, dict]], out_dir: Path) -> Path | None:
+def plot(experiment: str, rows: list[tuple[Spec, dict]], out_dir: Path) -> Path:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -265,8 +263,11 @@ def reproduce(ns: argparse.Namespace) -> int:
     specs = experiment_specs(ns.experiment, ns.weight, ns.temperature)
     seeds = ns.seeds if ns.experiment != "bc-sweep" else ns.seeds[:1]
     runs_dir = Path(ns.runs)
-    jobs = [(spec.name(ns.epochs, s), train_command(spec, data, ns.epochs, s, runs_dir / spec.name(ns.epochs, s)),
-             runs_dir / spec.name(ns.epochs, s)) for spec in specs for s in seeds]
+    jobs = []
+    for spec in specs:
+        for s in seeds:
+            name = spec.name(ns.epochs, s)
+            jobs.append((name, train_command(spec, data, ns.epochs, s, runs_dir / name), runs_dir / name))
     run_all(jobs, ns.jobs)
     rows = []
     for spec in specs:

@@ -17,7 +17,8 @@ from torch import nn
 import snce_nav
 from snce_nav.policies.layers import load_checked_state_dict, mlp
 from snce_nav.policies.registry import register_policy
-from snce_nav.policies.sarl import JOINT_STATE_DIM, SELF_STATE_DIM, rotate_joint_state
+from snce_nav.policies.sarl import (JOINT_STATE_DIM, SELF_STATE_DIM, from_goal_frame, goal_frame,
+                                    rotate_joint_state)
 from snce_nav.sim.config import Kinematics, SimConfig
 from snce_nav.sim.crowd_sim import CrowdObservation
 
@@ -94,11 +95,7 @@ class ImitationPolicy:
                                    obs.robot_v_pref, obs.human_pos, obs.human_vel, obs.human_radius,
                                    obs.human_mask)
         v, _ = self.model(torch.as_tensor(state), torch.as_tensor(obs.human_mask))
-        v = v.numpy().astype(np.float64)
-        d = obs.robot_goal - obs.robot_pos
-        rot = np.arctan2(d[:, 1], d[:, 0])
-        c, s = np.cos(rot), np.sin(rot)
-        world = np.stack([v[:, 0] * c - v[:, 1] * s, v[:, 0] * s + v[:, 1] * c], axis=1)
+        world = from_goal_frame(v.numpy().astype(np.float64), *goal_frame(obs.robot_pos, obs.robot_goal))
         speed = np.hypot(world[:, 0], world[:, 1])
         scale = np.minimum(1.0, obs.robot_v_pref / np.maximum(speed, 1e-12))
         return np.where(obs.active[:, None], world * scale[:, None], 0.0)

@@ -46,6 +46,23 @@ class SarlCheckpointError(ValueError):
 
 
 # ---------------------------------------------------------------------------------------- states
+def goal_frame(robot_pos: np.ndarray, robot_goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """cos and sin of the rotation whose x-axis points from the robot to its goal. (...,2) -> (...,), (...,)."""
+    d = robot_goal - robot_pos
+    rot = np.arctan2(d[..., 1], d[..., 0])
+    return np.cos(rot), np.sin(rot)
+
+
+def to_goal_frame(v: np.ndarray, cos: np.ndarray, sin: np.ndarray) -> np.ndarray:
+    """World vectors (..., 2) into the goal frame; cos, sin broadcast against v[..., 0]."""
+    return np.stack([v[..., 0] * cos + v[..., 1] * sin, v[..., 1] * cos - v[..., 0] * sin], axis=-1)
+
+
+def from_goal_frame(v: np.ndarray, cos: np.ndarray, sin: np.ndarray) -> np.ndarray:
+    """Inverse of ``to_goal_frame``."""
+    return np.stack([v[..., 0] * cos - v[..., 1] * sin, v[..., 0] * sin + v[..., 1] * cos], axis=-1)
+
+
 def rotate_joint_state(
     robot_pos: np.ndarray,
     robot_vel: np.ndarray,

@@ -7,6 +7,7 @@ from enum import Enum
 import torch
 from torch import nn
 
+from snce_nav.snce.fused import fused_info_nce
 from snce_nav.snce.heads import EventEncoder, ProjectionHead
 from snce_nav.snce.sampling import positive_samples, random_negatives, social_negatives
 
@@ -97,7 +98,6 @@ class SocialNCE(nn.Module):
         query = self.projection_head(h)  # (B, D)
         hz = self.horizons.to(h)
         if c.fused and h.device.type == "cpu":
-            from snce_nav.snce.fused import fused_info_nce
             return fused_info_nce(query, self.event_encoder, positives, negatives, future_mask, neg_mask, hz,
                                   c.temperature, c.across_horizons)
         key_pos = self.event_encoder(positives, hz[None, :])  # (B, H, D)
