@@ -155,3 +155,70 @@ def test_training_is_reproducible_for_a_seed(demo_bag, tmp_path):
                          out=tmp_path / f"run{i}", eval_last=0, progress=False)) for i in range(2)]
     a, b = (torch.load(r.checkpoints[-1], weights_only=True) for r in runs)
     assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_absolute_encoder_sees_only_absolute_states_and_ignores_absent_humans():
+    from snce_nav.policies.bc_policy import AbsoluteStateEncoder
+    from snce_nav.policies.sarl import rotate_joint_state
+    torch.manual_seed(0)
+    enc = AbsoluteStateEncoder()
+    rng = np.random.default_rng(0)
+    B, N = 6, 5
+    robot, vel, goal = rng.normal(size=(B, 2)), rng.normal(size=(B, 2)), rng.normal(size=(B, 2)) * 4
+    hpos, hvel = rng.normal(size=(B, N, 2)) * 3, rng.normal(size=(B, N, 2))
+    mask = np.ones((B, N), dtype=bool)
+    mask[:, 3] = False
+    args = (np.full(B, 0.3), np.full(B, 1.0))
+    state = torch.as_tensor(rotate_joint_state(robot, vel, goal, *args, hpos, hvel, np.full((B, N), 0.3), mask))
+    h = enc(state, torch.as_tensor(mask))
+    assert h.shape == (B, enc.feature_dim) and torch.isfinite(h).all()
+    # an absent human's state does not matter (its slot still does: the offsets to the other humans are
+    # concatenated in slot order, as in the official code, so the branch is not permutation-invariant)
+    moved = hpos.copy()
+    moved[:, 3] += 10.0
+    state2 = torch.as_tensor(rotate_joint_state(robot, vel, goal, *args, moved, hvel, np.full((B, N), 0.3), mask))
+    torch.testing.assert_close(enc(state2, torch.as_tensor(mask)), h)
+    assert enc(state[:, :3], torch.as_tensor(mask[:, :3])).shape == (B, enc.feature_dim)  # fewer slots: padded
+    # a rigid shift of robot, goal and humans together changes nothing (the frame's origin is the goal)
+    shift = np.array([1.5, -2.0])
+    state3 = torch.as_tensor(rotate_joint_state(robot + shift, vel, goal + shift, *args, hpos + shift[None], hvel,
+                                                np.full((B, N), 0.3), mask))
+    torch.testing.assert_close(enc(state3, torch.as_tensor(mask)), h, atol=1e-5, rtol=1e-4)
+
+
+def test_absolute_encoder_trains_and_its_checkpoints_load_as_such(demo_bag, tmp_path):
+    result = train(BCArgs(data=demo_bag, method="social", encoder="absolute", demos=40, epochs=2,
+                          checkpoint_every=2, out=tmp_path / "abs", eval_last=0, progress=False))
+    net = load_imitation_network(result.checkpoints[-1])
+    assert net.encoder_kind == "absolute"
+    a = first_actions(ImitationPolicy(net), 4)
+    assert a.shape == (4, 2) and np.isfinite(a).all()
+    assert load_imitation_network(_save(tmp_path / "sarl.pt", ImitationNetwork())).encoder_kind == "sarl"
+    with pytest.raises(ValueError, match="encoder must be one of"):
+        ImitationNetwork("cnn")
+
+
+def _save(path, net):
+    torch.save(net.state_dict(), path)
+    return path
+
+
+def test_encoder_ablation_specs_name_their_runs_and_pass_the_encoder(tmp_path):
+    from snce_nav.learn.reproduce import Spec, experiment_specs, train_command
+    specs = experiment_specs("bc-encoder", 0.5, 0.1)
+    assert [(s.method, s.encoder) for s in specs] == [("vanilla", "sarl"), ("social", "sarl"),
+                                                      ("vanilla", "absolute"), ("social", "absolute")]
+    # the SARL rows are the very runs of bc-table (shared, not retrained)
+    assert specs[0].name(40, 1) == Spec("vanilla").name(40, 1) == "vanilla_d5000_e40_test_s1"
+    assert specs[3].name(40, 0) == "social_d5000_enc-absolute_h1-4_w0.5_t0.1_e40_test_s0"
+    cmd = train_command(specs[3], tmp_path, 40, 0, tmp_path / "out")
+    assert cmd[cmd.index("--encoder") + 1] == "absolute"
+    assert "--encoder" not in train_command(specs[1], tmp_path, 40, 0, tmp_path / "out")
+
+
+def test_reproduce_refuses_a_method_filter_that_leaves_nothing_before_touching_data(tmp_path, capsys):
+    from snce_nav.cli.main import main
+    missing = tmp_path / "no_bag"
+    assert main(["reproduce", "bc-horizon", "--methods", "vanilla", "--data", str(missing)]) != 0
+    assert "leaves no configuration of bc-horizon" in capsys.readouterr().err
+    assert not missing.exists()  # nothing was collected

@@ -29,6 +29,7 @@ class BCArgs:
     method: str = "social"  # vanilla | random | social
     demos: int = 5000  # number of demonstration episodes used (the first ones of the bag)
     successful_only: bool = True  # learn only from the demonstrations that reached the goal
+    encoder: str = "sarl"  # sarl | absolute (the official code's input structure; docs/snce.md ablation)
     horizon: str = "1-4"  # 1 | 2 | 3 | 4 | 1-4 (steps ahead of the Social-NCE keys)
     weight: float = 0.1  # lambda, Social-NCE weight
     temperature: float = 0.1  # tau
@@ -72,7 +73,7 @@ def build(args: BCArgs):
     """The imitation network, the Social-NCE module (None for vanilla) and their Adam optimizer."""
     if args.method not in ("vanilla", "random", "social"):
         raise ValueError(f"--method must be vanilla, random or social, got {args.method!r}")
-    model = ImitationNetwork()
+    model = ImitationNetwork(args.encoder)
     snce = None
     if args.method != "vanilla":
         snce = SocialNCE(model.encoder.feature_dim, SocialNCEConfig(

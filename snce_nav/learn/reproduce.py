@@ -4,6 +4,7 @@
     snce-nav reproduce bc-table      # vanilla / random / Social-NCE on 5k demonstrations (paper, table)
     snce-nav reproduce bc-low-data   # 1k / 2k / 5k / 10k demonstrations (paper, low-data figure: 2k-10k)
     snce-nav reproduce bc-horizon    # horizons 1, 2, 3, 4 and 1-4 (paper, ablation)
+    snce-nav reproduce bc-encoder    # vanilla / Social-NCE with our inputs vs the official code's (ablation)
 
 Each experiment: collect the SARL demonstration bag if it is missing (``snce-nav collect --policy sarl
 --episodes 10000 --noise 0.2 --phase train``), train every configuration and seed with
@@ -46,9 +47,12 @@ class Spec:
     weight: float = 0.0
     temperature: float = 0.0
     eval_phase: str = "test"
+    encoder: str = "sarl"
 
     def name(self, epochs: int, seed: int) -> str:
         parts = [self.method, f"d{self.demos}"]
+        if self.encoder != "sarl":
+            parts.append(f"enc-{self.encoder}")
         if self.method != "vanilla":
             parts += [f"h{self.horizon}", f"w{self.weight:g}", f"t{self.temperature:g}"]
         parts += [f"e{epochs}", self.eval_phase, f"s{seed}"]
@@ -64,6 +68,9 @@ def experiment_specs(experiment: str, weight: float, temperature: float) -> list
         return [s for d in (1000, 2000, 5000, 10000) for s in (Spec("vanilla", demos=d), soc(demos=d))]
     if experiment == "bc-horizon":
         return [soc(horizon=h) for h in ("1", "2", "3", "4", "1-4")]
+    if experiment == "bc-encoder":
+        # what drives vanilla's strength: our SARL-style relative inputs vs the official code's absolute ones
+        return [s for enc in ("sarl", "absolute") for s in (Spec("vanilla", encoder=enc), soc(encoder=enc))]
     if experiment == "bc-sweep":
         return [Spec("social", weight=w, temperature=t, eval_phase="val")
                 for t in (0.1, 0.2) for w in (0.1, 0.5, 2.0)] + [Spec("vanilla", eval_phase="val")]
@@ -78,6 +85,8 @@ def train_command(spec: Spec, data: Path, epochs: int, seed: int, out: Path, eva
            "--eval-phase", spec.eval_phase, "--eval-episodes", str(eval_episodes), "--no-progress", "--threads", "1"]
     if spec.method != "vanilla":
         cmd += ["--weight", str(spec.weight), "--temperature", str(spec.temperature)]
+    if spec.encoder != "sarl":
+        cmd += ["--encoder", spec.encoder]
     return cmd
 
 
@@ -130,9 +139,10 @@ def fmt(r: dict, key: str, scale: float = 1.0, digits: int = 3) -> str:
 
 
 def describe(spec: Spec) -> str:
+    enc = "" if spec.encoder == "sarl" else f", {spec.encoder} encoder"
     if spec.method == "vanilla":
-        return "Vanilla"
-    return f"{METHOD_LABEL[spec.method]} (h {spec.horizon}, λ {spec.weight:g}, τ {spec.temperature:g})"
+        return "Vanilla" + (f" ({enc[2:]})" if enc else "")
+    return f"{METHOD_LABEL[spec.method]} (h {spec.horizon}, λ {spec.weight:g}, τ {spec.temperature:g}{enc})"
 
 
 def write_report(experiment: str, rows: list[tuple[Spec, dict]], command: str, out_dir: Path) -> Path:
@@ -184,9 +194,15 @@ def plot(experiment: str, rows: list[tuple[Spec, dict]], out_dir: Path) -> Path:
         ax.set_xscale("log")
         ax.set_xticks([1000, 2000, 5000, 10000], ["1k", "2k", "5k", "10k"])
     else:
-        labels = [s.horizon if experiment == "bc-horizon" else
-                  (METHOD_LABEL[s.method] if experiment == "bc-table" else
-                   ("vanilla" if s.method == "vanilla" else f"λ{s.weight:g} τ{s.temperature:g}")) for s, _ in rows]
+        def label(s: Spec) -> str:
+            if experiment == "bc-horizon":
+                return s.horizon
+            if experiment == "bc-table":
+                return METHOD_LABEL[s.method]
+            if experiment == "bc-encoder":
+                return f"{METHOD_LABEL[s.method]}\n{s.encoder}"
+            return "vanilla" if s.method == "vanilla" else f"λ{s.weight:g} τ{s.temperature:g}"
+        labels = [label(s) for s, _ in rows]
         ax.bar(range(len(rows)), [100 * r["collision"] for _, r in rows],
                yerr=[100 * r["collision_std"] for _, r in rows], capsize=3, color="tab:blue")
         ax.set_xticks(range(len(rows)), labels, rotation=30 if experiment == "bc-sweep" else 0)
@@ -253,6 +269,11 @@ def ship(rows: list[tuple[Spec, dict]], runs_dir: Path, epochs: int, seed: int, 
 
 
 def reproduce(ns: argparse.Namespace) -> int:
+    specs = experiment_specs(ns.experiment, ns.weight, ns.temperature)
+    if ns.methods:
+        specs = [s for s in specs if s.method in ns.methods]
+        if not specs:
+            raise ValueError(f"--methods {' '.join(ns.methods)} leaves no configuration of {ns.experiment}")
     data = Path(ns.data)
     if not (data / "snce_nav_meta.json").is_file():
         print(f"no demonstration bag at {data}: collecting it (10,000 SARL episodes, noise 0.2)", flush=True)
@@ -260,7 +281,6 @@ def reproduce(ns: argparse.Namespace) -> int:
         from snce_nav.sim.config import SimConfig
         print(json.dumps(collect(policy_name="sarl", config=SimConfig(), episodes=10_000, out_dir=data,
                                  phase="train", noise=0.2), indent=2), flush=True)
-    specs = experiment_specs(ns.experiment, ns.weight, ns.temperature)
     seeds = ns.seeds if ns.experiment != "bc-sweep" else ns.seeds[:1]
     runs_dir = Path(ns.runs)
     jobs = []
@@ -274,7 +294,9 @@ def reproduce(ns: argparse.Namespace) -> int:
         runs = [json.loads((runs_dir / spec.name(ns.epochs, s) / "run.json").read_text()) for s in seeds]
         rows.append((spec, pooled(runs)))
     command = (f"snce-nav reproduce {ns.experiment} --epochs {ns.epochs} --seeds {' '.join(map(str, seeds))}"
-               + ("" if ns.experiment == "bc-sweep" else f" --weight {ns.weight:g} --temperature {ns.temperature:g}"))
+               + ("" if ns.experiment == "bc-sweep" else f" --weight {ns.weight:g} --temperature {ns.temperature:g}")
+               + (f" --methods {' '.join(ns.methods)}" if ns.methods else "")
+               + (f" --results {ns.results}" if ns.results != "docs/results" else ""))
     md = write_report(ns.experiment, rows, command, Path(ns.results))
     (Path(ns.results) / f"{ns.experiment}.json").write_text(json.dumps(
         {"command": command, "data": str(data),
@@ -291,7 +313,7 @@ def reproduce(ns: argparse.Namespace) -> int:
 def register(subparsers) -> None:
     p = subparsers.add_parser("reproduce", help="regenerate the paper's imitation experiments (docs/results)",
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("experiment", choices=["bc-table", "bc-low-data", "bc-horizon", "bc-sweep"])
+    p.add_argument("experiment", choices=["bc-table", "bc-low-data", "bc-horizon", "bc-sweep", "bc-encoder"])
     p.add_argument("--data", default="data/demos/sarl_train_10k", help="demonstration bag (collected if missing)")
     p.add_argument("--runs", default="runs/reproduce", help="where the train-bc runs go")
     p.add_argument("--results", default="docs/results", help="where the report goes")
@@ -299,6 +321,8 @@ def register(subparsers) -> None:
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--weight", type=float, default=BCArgs.weight, help="Social-NCE lambda (and random's)")
     p.add_argument("--temperature", type=float, default=BCArgs.temperature, help="tau")
+    p.add_argument("--methods", nargs="+", choices=["vanilla", "random", "social"],
+                   help="only the configurations of these methods (default: all of the experiment's)")
     p.add_argument("--jobs", type=int, default=2, help="train-bc processes at a time (one torch thread each)")
     p.add_argument("--ship", action="store_true",
                    help="bc-table: copy each method's final checkpoint of the first seed to snce_nav/checkpoints "

@@ -60,12 +60,78 @@ class SocialAttentionEncoder(nn.Module):
         return torch.cat([social, self.robot(state[:, 0, :SELF_STATE_DIM])], dim=-1)
 
 
-class ImitationNetwork(nn.Module):
-    """Encoder + velocity head. forward -> (velocity in the goal frame (B, 2), h (B, feature_dim))."""
+class AbsoluteStateEncoder(nn.Module):
+    """The official Social-NCE code's information structure, for the ablation of docs/snce.md.
 
-    def __init__(self) -> None:
+    The official imitation network never sees where a human is *relative to the robot*: the robot's
+    absolute state and each human's absolute state (with its offsets to the other humans) go through
+    separate MLPs and meet only in a joint embedding, before attention pooling. This encoder gives our
+    network the same inputs and the same branch layout, so the effect of the representation can be
+    measured on our data and protocol. Absolute means the frame centred on the goal, x-axis from the
+    robot to the goal (what the rotated joint state allows: the robot is at (-dg, 0), human i at
+    (px_i - dg, py_i)); in circle crossing that axis barely turns during an episode.
+
+    robot (-dg, 0, vx, vy) -> 32-32; human i [x_i, y_i, vx_i, vy_i, (s_j - s_i) for j != i] -> 64-64-32;
+    pair [robot, human] -> 64; pairwise feature 64-64, attention score 64-1 (softmax over present
+    humans); crowd = sum_i a_i feature_i; task (dg, 0, vx, vy) -> 64-64; h = relu(W [task, crowd]) (64).
+    """
+
+    def __init__(self, width: int = 64, local_dim: int = 32, max_humans: int = 5) -> None:
         super().__init__()
-        self.encoder = SocialAttentionEncoder()
+        self.max_humans = max_humans
+        self.robot_branch = mlp(4, [local_dim, local_dim], last_relu=True)
+        self.human_branch = mlp(4 * max_humans, [width, width, local_dim], last_relu=True)
+        self.pair = mlp(2 * local_dim, [width], last_relu=True)
+        self.pairwise = mlp(width, [width, width])
+        self.score = mlp(width, [width, 1])
+        self.task = mlp(4, [width, width], last_relu=True)
+        self.joint = mlp(2 * width, [width], last_relu=True)
+        self.feature_dim = width
+
+    def forward(self, state: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        B, N, _ = state.shape
+        if N > self.max_humans:
+            raise ValueError(f"AbsoluteStateEncoder was built for at most {self.max_humans} humans, got {N}")
+        present = mask.to(state.dtype)
+        dg, vx, vy = state[:, 0, 0], state[:, 0, 4], state[:, 0, 5]
+        zero = torch.zeros_like(dg)
+        robot = torch.stack([-dg, zero, vx, vy], dim=-1)  # (B, 4)
+        task = torch.stack([dg, zero, vx, vy], dim=-1)  # the goal relative to the robot, and its velocity
+        human = torch.stack([state[..., 6] - dg[:, None], state[..., 7], state[..., 8], state[..., 9]], dim=-1)
+        human = human * present[..., None]  # (B, N, 4)
+        if N < self.max_humans:  # absent slots: zeros, masked below
+            human = torch.cat([human, human.new_zeros(B, self.max_humans - N, 4)], dim=1)
+            present = torch.cat([present, present.new_zeros(B, self.max_humans - N)], dim=1)
+            mask = present > 0
+        M = self.max_humans
+        offsets = (human[:, None, :, :] - human[:, :, None, :]) * present[:, None, :, None]  # (B, i, j, 4)
+        others = ~torch.eye(M, dtype=torch.bool, device=state.device)
+        offsets = offsets[:, others].reshape(B, M, (M - 1) * 4)  # j != i, in order
+        e_human = self.human_branch(torch.cat([human, offsets], dim=-1))  # (B, M, local)
+        e_robot = self.robot_branch(robot)[:, None, :].expand(B, M, -1)
+        pair = self.pair(torch.cat([e_robot, e_human], dim=-1))  # (B, M, width)
+        scores = self.score(pair).squeeze(-1).masked_fill(~mask, -1e9)
+        weights = torch.softmax(scores, dim=1) * present
+        crowd = (weights.unsqueeze(-1) * self.pairwise(pair)).sum(1)
+        return self.joint(torch.cat([self.task(task), crowd], dim=-1))
+
+
+ENCODERS = {"sarl": SocialAttentionEncoder, "absolute": AbsoluteStateEncoder}
+
+
+class ImitationNetwork(nn.Module):
+    """Encoder + velocity head. forward -> (velocity in the goal frame (B, 2), h (B, feature_dim)).
+
+    ``encoder``: "sarl" (the default, SocialAttentionEncoder) or "absolute" (AbsoluteStateEncoder, the
+    official code's input structure, for the representation ablation).
+    """
+
+    def __init__(self, encoder: str = "sarl") -> None:
+        super().__init__()
+        if encoder not in ENCODERS:
+            raise ValueError(f"encoder must be one of {sorted(ENCODERS)}, got {encoder!r}")
+        self.encoder_kind = encoder
+        self.encoder = ENCODERS[encoder]()
         self.head = mlp(self.encoder.feature_dim, [64, 2], last_relu=False)
 
     def forward(self, state: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -105,8 +171,21 @@ class ImitationCheckpointError(ValueError):
     """A checkpoint that is not an ImitationNetwork state_dict (names the file and the problem)."""
 
 
+def checkpoint_encoder(path: Path | str) -> str:
+    """Which encoder a train-bc checkpoint was made with ("sarl" when it cannot tell: the check then
+    reports what is wrong with the file)."""
+    try:
+        state = torch.load(Path(path), map_location="cpu", weights_only=True)
+    except Exception:  # unreadable: load_checked_state_dict names the file and the error
+        return "sarl"
+    if isinstance(state, dict) and any(str(k).startswith("encoder.human_branch.") for k in state):
+        return "absolute"
+    return "sarl"
+
+
 def load_imitation_network(path: Path | str) -> ImitationNetwork:
-    return load_checked_state_dict(path, ImitationNetwork(), ImitationCheckpointError, "an imitation-policy")
+    return load_checked_state_dict(path, ImitationNetwork(checkpoint_encoder(path)), ImitationCheckpointError,
+                                   "an imitation-policy")
 
 
 def load_imitation_policy(checkpoint: Path | str | None, name: str) -> ImitationPolicy:
