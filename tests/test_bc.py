@@ -222,3 +222,11 @@ def test_reproduce_refuses_a_method_filter_that_leaves_nothing_before_touching_d
     assert main(["reproduce", "bc-horizon", "--methods", "vanilla", "--data", str(missing)]) != 0
     assert "leaves no configuration of bc-horizon" in capsys.readouterr().err
     assert not missing.exists()  # nothing was collected
+
+
+def test_reproduce_refuses_demos_override_for_the_low_data_study(tmp_path, capsys):
+    from snce_nav.cli.main import main
+    missing = tmp_path / "no_bag"
+    assert main(["reproduce", "bc-low-data", "--demos", "2000", "--data", str(missing)]) != 0
+    assert "--demos does not go with bc-low-data" in capsys.readouterr().err
+    assert not missing.exists()

@@ -19,6 +19,7 @@ E/40 epochs, so the last 10 always cover the last quarter of training (every 5 e
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import statistics
@@ -274,6 +275,10 @@ def reproduce(ns: argparse.Namespace) -> int:
         specs = [s for s in specs if s.method in ns.methods]
         if not specs:
             raise ValueError(f"--methods {' '.join(ns.methods)} leaves no configuration of {ns.experiment}")
+    if ns.demos is not None:
+        if ns.experiment == "bc-low-data":
+            raise ValueError("--demos does not go with bc-low-data (it varies the number of demonstrations)")
+        specs = [dataclasses.replace(s, demos=ns.demos) for s in specs]
     data = Path(ns.data)
     if not (data / "snce_nav_meta.json").is_file():
         print(f"no demonstration bag at {data}: collecting it (10,000 SARL episodes, noise 0.2)", flush=True)
@@ -296,6 +301,7 @@ def reproduce(ns: argparse.Namespace) -> int:
     command = (f"snce-nav reproduce {ns.experiment} --epochs {ns.epochs} --seeds {' '.join(map(str, seeds))}"
                + ("" if ns.experiment == "bc-sweep" else f" --weight {ns.weight:g} --temperature {ns.temperature:g}")
                + (f" --methods {' '.join(ns.methods)}" if ns.methods else "")
+               + (f" --demos {ns.demos}" if ns.demos is not None else "")
                + (f" --results {ns.results}" if ns.results != "docs/results" else ""))
     md = write_report(ns.experiment, rows, command, Path(ns.results))
     (Path(ns.results) / f"{ns.experiment}.json").write_text(json.dumps(
@@ -323,6 +329,8 @@ def register(subparsers) -> None:
     p.add_argument("--temperature", type=float, default=BCArgs.temperature, help="tau")
     p.add_argument("--methods", nargs="+", choices=["vanilla", "random", "social"],
                    help="only the configurations of these methods (default: all of the experiment's)")
+    p.add_argument("--demos", type=int, default=None,
+                   help="demonstrations for every configuration (default: the experiment's own, 5000)")
     p.add_argument("--jobs", type=int, default=2, help="train-bc processes at a time (one torch thread each)")
     p.add_argument("--ship", action="store_true",
                    help="bc-table: copy each method's final checkpoint of the first seed to snce_nav/checkpoints "
