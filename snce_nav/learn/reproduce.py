@@ -19,14 +19,13 @@ E/40 epochs, so the last 10 always cover the last quarter of training (every 5 e
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import statistics
 import subprocess
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from snce_nav.learn.bc import BCArgs
@@ -140,10 +139,11 @@ def fmt(r: dict, key: str, scale: float = 1.0, digits: int = 3) -> str:
 
 
 def describe(spec: Spec) -> str:
-    enc = "" if spec.encoder == "sarl" else f", {spec.encoder} encoder"
-    if spec.method == "vanilla":
-        return "Vanilla" + (f" ({enc[2:]})" if enc else "")
-    return f"{METHOD_LABEL[spec.method]} (h {spec.horizon}, λ {spec.weight:g}, τ {spec.temperature:g}{enc})"
+    details = [] if spec.method == "vanilla" else [
+        f"h {spec.horizon}", f"λ {spec.weight:g}", f"τ {spec.temperature:g}"]
+    if spec.encoder != "sarl":
+        details.append(f"{spec.encoder} encoder")
+    return METHOD_LABEL[spec.method] + (f" ({', '.join(details)})" if details else "")
 
 
 def write_report(experiment: str, rows: list[tuple[Spec, dict]], command: str, out_dir: Path) -> Path:
@@ -278,7 +278,7 @@ def reproduce(ns: argparse.Namespace) -> int:
     if ns.demos is not None:
         if ns.experiment == "bc-low-data":
             raise ValueError("--demos does not go with bc-low-data (it varies the number of demonstrations)")
-        specs = [dataclasses.replace(s, demos=ns.demos) for s in specs]
+        specs = [replace(s, demos=ns.demos) for s in specs]
     data = Path(ns.data)
     if not (data / "snce_nav_meta.json").is_file():
         print(f"no demonstration bag at {data}: collecting it (10,000 SARL episodes, noise 0.2)", flush=True)

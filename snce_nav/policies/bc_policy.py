@@ -171,21 +171,14 @@ class ImitationCheckpointError(ValueError):
     """A checkpoint that is not an ImitationNetwork state_dict (names the file and the problem)."""
 
 
-def checkpoint_encoder(path: Path | str) -> str:
-    """Which encoder a train-bc checkpoint was made with ("sarl" when it cannot tell: the check then
-    reports what is wrong with the file)."""
-    try:
-        state = torch.load(Path(path), map_location="cpu", weights_only=True)
-    except Exception:  # unreadable: load_checked_state_dict names the file and the error
-        return "sarl"
-    if isinstance(state, dict) and any(str(k).startswith("encoder.human_branch.") for k in state):
-        return "absolute"
-    return "sarl"
+def encoder_of(state: dict) -> str:
+    """Which encoder a train-bc state_dict was made with (its parameter names tell)."""
+    return "absolute" if any(str(k).startswith("encoder.human_branch.") for k in state) else "sarl"
 
 
 def load_imitation_network(path: Path | str) -> ImitationNetwork:
-    return load_checked_state_dict(path, ImitationNetwork(checkpoint_encoder(path)), ImitationCheckpointError,
-                                   "an imitation-policy")
+    return load_checked_state_dict(path, lambda state: ImitationNetwork(encoder_of(state)),
+                                   ImitationCheckpointError, "an imitation-policy")
 
 
 def load_imitation_policy(checkpoint: Path | str | None, name: str) -> ImitationPolicy:

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Callable
 
 import torch
 from torch import nn
@@ -18,13 +19,15 @@ def mlp(in_dim: int, dims: list[int], last_relu: bool = False) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
-def load_checked_state_dict(path: Path | str, model: nn.Module, error: type[Exception], kind: str,
-                            hint: str = "") -> nn.Module:
+def load_checked_state_dict(path: Path | str, model: nn.Module | Callable[[dict], nn.Module],
+                            error: type[Exception], kind: str, hint: str = "") -> nn.Module:
     """Load ``path`` into ``model`` with ``weights_only=True`` after checking it is exactly its state_dict.
 
-    Every failure raises ``error`` naming the file: missing file, unreadable or pickled content, not a
-    dict, missing or unexpected keys, a tensor of the wrong shape. ``kind`` names the network with its
-    article ("a SARL value network"); ``hint`` is appended to the not-found message.
+    ``model`` is the network, or a function that builds it from the loaded dict (for files that say
+    which variant they hold). Every failure raises ``error`` naming the file: missing file, unreadable
+    or pickled content, not a dict, missing or unexpected keys, a tensor of the wrong shape. ``kind``
+    names the network with its article ("a SARL value network"); ``hint`` is appended to the not-found
+    message.
     """
     path = Path(path)
     if not path.is_file():
@@ -35,6 +38,8 @@ def load_checked_state_dict(path: Path | str, model: nn.Module, error: type[Exce
         raise error(f"{path}: cannot be read as a torch state_dict ({exc.__class__.__name__}: {exc})") from None
     if not isinstance(state, dict):
         raise error(f"{path}: expected a state_dict (dict of tensors), got {type(state).__name__}")
+    if not isinstance(model, nn.Module):
+        model = model(state)
     expected = {k: tuple(v.shape) for k, v in model.state_dict().items()}
     missing = sorted(set(expected) - set(state))
     unexpected = sorted(set(state) - set(expected))
