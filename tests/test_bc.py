@@ -230,3 +230,63 @@ def test_reproduce_refuses_demos_override_for_the_low_data_study(tmp_path, capsy
     assert main(["reproduce", "bc-low-data", "--demos", "2000", "--data", str(missing)]) != 0
     assert "--demos does not go with bc-low-data" in capsys.readouterr().err
     assert not missing.exists()
+
+
+def test_learning_rate_schedules_follow_their_rules():
+    from snce_nav.learn.bc import build, lr_scheduler
+    # plateau (the official code's): halved once the objective has not improved by 1 % for epochs/10 epochs
+    args = BCArgs(method="vanilla", epochs=20, lr_schedule="plateau")
+    _, _, opt = build(args)
+    sched = lr_scheduler(opt, args)
+    for loss in [1.0, 0.9, 0.8] + [0.799] * 3:  # improving, then flat: patience 2, so halved on the 3rd flat
+        sched.step(loss)
+    assert opt.param_groups[0]["lr"] == pytest.approx(5e-4)
+    for _ in range(4):  # cooldown of 2 epochs, then patience again
+        sched.step(0.799)
+    assert opt.param_groups[0]["lr"] == pytest.approx(5e-4)
+    sched.step(0.799)
+    assert opt.param_groups[0]["lr"] == pytest.approx(2.5e-4)
+    # cosine: from lr down to 0 over the run's epochs
+    args = BCArgs(method="vanilla", epochs=10, lr_schedule="cosine")
+    _, _, opt = build(args)
+    sched = lr_scheduler(opt, args)
+    lrs = []
+    for _ in range(10):
+        lrs.append(opt.param_groups[0]["lr"])
+        opt.step()  # no gradients: changes nothing, keeps the scheduler's call order
+        sched.step()
+    assert lrs[0] == pytest.approx(1e-3) and lrs[5] == pytest.approx(5e-4)
+    assert all(a > b for a, b in zip(lrs, lrs[1:])) and opt.param_groups[0]["lr"] == pytest.approx(0.0, abs=1e-12)
+    assert lr_scheduler(opt, BCArgs(lr_schedule="constant")) is None
+
+
+def test_training_records_the_scheduled_learning_rate(demo_bag, tmp_path):
+    result = train(BCArgs(data=demo_bag, method="social", demos=40, epochs=4, checkpoint_every=2, out=tmp_path,
+                          eval_last=0, progress=False, lr_schedule="cosine"))
+    lrs = [row["lr"] for row in result.losses]
+    assert lrs[0] == pytest.approx(1e-3) and lrs == sorted(lrs, reverse=True) and lrs[-1] < 5e-4
+
+
+def test_an_unknown_schedule_is_refused_before_the_bag_is_read(tmp_path):
+    with pytest.raises(ValueError, match="--lr-schedule must be one of constant, plateau, cosine"):
+        train(BCArgs(data=tmp_path / "no_bag", lr_schedule="step", out=tmp_path / "out", progress=False))
+    assert not (tmp_path / "out").exists()
+
+
+def test_schedule_specs_name_their_runs_and_pass_the_schedule(tmp_path, capsys):
+    from snce_nav.cli.main import main
+    from snce_nav.learn.reproduce import Spec, experiment_specs, train_command
+    specs = experiment_specs("bc-schedule", 0.5, 0.1)
+    assert [(s.method, s.schedule, s.eval_phase) for s in specs][:2] == [("vanilla", "constant", "val"),
+                                                                        ("social", "constant", "val")]
+    assert {s.schedule for s in specs} == {"constant", "plateau", "cosine"}
+    # the constant rows are the sweep's runs (shared, not retrained)
+    assert specs[1].name(40, 0) == "social_d5000_h1-4_w0.5_t0.1_e40_val_s0"
+    assert Spec("vanilla", schedule="plateau").name(40, 0) == "vanilla_d5000_lr-plateau_e40_test_s0"
+    cmd = train_command(Spec("social", weight=0.5, temperature=0.1, schedule="cosine"), tmp_path, 40, 0, tmp_path)
+    assert cmd[cmd.index("--lr-schedule") + 1] == "cosine"
+    assert "--lr-schedule" not in train_command(specs[1], tmp_path, 40, 0, tmp_path)
+    missing = tmp_path / "no_bag"
+    assert main(["reproduce", "bc-schedule", "--lr-schedule", "cosine", "--data", str(missing)]) != 0
+    assert "--lr-schedule does not go with bc-schedule" in capsys.readouterr().err
+    assert not missing.exists()

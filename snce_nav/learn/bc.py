@@ -36,6 +36,7 @@ class BCArgs:
     across_horizons: bool = True  # pair each horizon's positive with the negatives of all horizons
     epochs: int = 200
     lr: float = 1e-3  # Adam
+    lr_schedule: str = "constant"  # constant | plateau (the official code's) | cosine; see lr_scheduler()
     batch_size: int = 128
     checkpoint_every: int = 5  # epochs
     seed: int = 0
@@ -84,6 +85,29 @@ def build(args: BCArgs):
     return model, snce, optimizer
 
 
+SCHEDULES = ("constant", "plateau", "cosine")
+
+
+def lr_scheduler(optimizer, args: BCArgs):
+    """The learning-rate schedule, stepped once per epoch with that epoch's mean training objective.
+
+    constant: Adam at ``lr`` throughout (the issue's protocol; every table of docs/results so far).
+    plateau: the official Social-NCE code's schedule (its run scripts): halve the rate when the training
+    objective has not improved by 1 % (relative) for epochs/10 epochs, then wait as long again before
+    the next halving; never below 1e-5.
+    cosine: cosine decay from ``lr`` to 0 over the run's epochs.
+    """
+    if args.lr_schedule == "constant":
+        return None
+    if args.lr_schedule == "plateau":
+        patience = max(1, args.epochs // 10)
+        return torch.optim.lr_scheduler.ReduceLROnPlateau(optimizer, mode="min", factor=0.5, patience=patience,
+                                                          threshold=0.01, cooldown=patience, min_lr=1e-5)
+    if args.lr_schedule == "cosine":
+        return torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=args.epochs)
+    raise ValueError(f"--lr-schedule must be one of {', '.join(SCHEDULES)}, got {args.lr_schedule!r}")
+
+
 def run_epoch(model, snce, optimizer, data: DemoTensors, args: BCArgs, gen: torch.Generator,
               max_batches: int | None = None) -> tuple[float, float]:
     """One pass over the samples in a random order (batch ``args.batch_size``): mean task and NCE losses."""
@@ -119,8 +143,9 @@ def train(args: BCArgs) -> BCResult:
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
     horizons = args.horizons()
+    model, snce, optimizer = build(args)  # before the bag is read: a wrong method or schedule is refused first
+    scheduler = lr_scheduler(optimizer, args)
     data: DemoTensors = load_demonstrations(args.data, args.demos, horizons, successful_only=args.successful_only)
-    model, snce, optimizer = build(args)
     gen = torch.Generator().manual_seed(args.seed)
     args.out.mkdir(parents=True, exist_ok=True)
     result = BCResult(checkpoints=[], epoch_seconds=[], losses=[], samples=len(data), episodes=data.episodes)
@@ -132,7 +157,11 @@ def train(args: BCArgs) -> BCResult:
         t0 = time.perf_counter()
         task, nce = run_epoch(model, snce, optimizer, data, args, gen)
         result.epoch_seconds.append(time.perf_counter() - t0)
-        result.losses.append({"epoch": epoch, "task": task, "snce": nce})
+        result.losses.append({"epoch": epoch, "task": task, "snce": nce, "lr": optimizer.param_groups[0]["lr"]})
+        if isinstance(scheduler, torch.optim.lr_scheduler.ReduceLROnPlateau):
+            scheduler.step(task + args.weight * nce)
+        elif scheduler is not None:
+            scheduler.step()
         if epoch % args.checkpoint_every == 0 or epoch == args.epochs:
             path = args.out / f"epoch_{epoch:04d}.pt"
             torch.save(model.state_dict(), path)
@@ -208,7 +237,7 @@ def _run(ns: argparse.Namespace) -> int:
           f"({result.seconds_per_10k_samples():.3f} s per 10k samples)")
     if result.evaluation:
         e = result.evaluation
-        print(f"last {len(e['checkpoints'])} checkpoints on {e['episodes']} test cases: "
+        print(f"last {len(e['checkpoints'])} checkpoints on {e['episodes']} {e['phase']} cases: "
               f"reward {e['reward_mean']:.3f} ± {e['reward_std']:.3f}, "
               f"collision {100 * e['collision_mean']:.2f} ± {100 * e['collision_std']:.2f} %, "
               f"nav time {e['nav_time_mean']} s")

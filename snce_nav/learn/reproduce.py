@@ -5,6 +5,7 @@
     snce-nav reproduce bc-low-data   # 1k / 2k / 5k / 10k demonstrations (paper, low-data figure: 2k-10k)
     snce-nav reproduce bc-horizon    # horizons 1, 2, 3, 4 and 1-4 (paper, ablation)
     snce-nav reproduce bc-encoder    # vanilla / Social-NCE with our inputs vs the official code's (ablation)
+    snce-nav reproduce bc-schedule   # constant / plateau (the official code's) / cosine learning rate, on val
 
 Each experiment: collect the SARL demonstration bag if it is missing (``snce-nav collect --policy sarl
 --episodes 10000 --noise 0.2 --phase train``), train every configuration and seed with
@@ -28,7 +29,7 @@ import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from snce_nav.learn.bc import BCArgs
+from snce_nav.learn.bc import SCHEDULES, BCArgs
 
 PAPER = {  # Social-NCE paper (ICCV 2021), imitation learning on 5k demonstrations: reward, nav time, collision %
     "table": {"vanilla": (0.28, 10.31, 11.11), "random": (0.24, 10.32, 18.60), "social": (0.32, 10.33, 3.40)},
@@ -48,6 +49,7 @@ class Spec:
     temperature: float = 0.0
     eval_phase: str = "test"
     encoder: str = "sarl"
+    schedule: str = "constant"  # train-bc --lr-schedule
 
     def name(self, epochs: int, seed: int) -> str:
         parts = [self.method, f"d{self.demos}"]
@@ -55,6 +57,8 @@ class Spec:
             parts.append(f"enc-{self.encoder}")
         if self.method != "vanilla":
             parts += [f"h{self.horizon}", f"w{self.weight:g}", f"t{self.temperature:g}"]
+        if self.schedule != "constant":
+            parts.append(f"lr-{self.schedule}")
         parts += [f"e{epochs}", self.eval_phase, f"s{seed}"]
         return "_".join(parts)
 
@@ -71,6 +75,11 @@ def experiment_specs(experiment: str, weight: float, temperature: float) -> list
     if experiment == "bc-encoder":
         # what drives vanilla's strength: our SARL-style relative inputs vs the official code's absolute ones
         return [s for enc in ("sarl", "absolute") for s in (Spec("vanilla", encoder=enc), soc(encoder=enc))]
+    if experiment == "bc-schedule":
+        # the learning-rate schedule (constant: the protocol; plateau: the official code's), on val
+        return [s for sched in ("constant", "plateau", "cosine")
+                for s in (Spec("vanilla", eval_phase="val", schedule=sched),
+                          soc(eval_phase="val", schedule=sched))]
     if experiment == "bc-sweep":
         return [Spec("social", weight=w, temperature=t, eval_phase="val")
                 for t in (0.1, 0.2) for w in (0.1, 0.5, 2.0)] + [Spec("vanilla", eval_phase="val")]
@@ -87,6 +96,8 @@ def train_command(spec: Spec, data: Path, epochs: int, seed: int, out: Path, eva
         cmd += ["--weight", str(spec.weight), "--temperature", str(spec.temperature)]
     if spec.encoder != "sarl":
         cmd += ["--encoder", spec.encoder]
+    if spec.schedule != "constant":
+        cmd += ["--lr-schedule", spec.schedule]
     return cmd
 
 
@@ -143,6 +154,8 @@ def describe(spec: Spec) -> str:
         f"h {spec.horizon}", f"λ {spec.weight:g}", f"τ {spec.temperature:g}"]
     if spec.encoder != "sarl":
         details.append(f"{spec.encoder} encoder")
+    if spec.schedule != "constant":
+        details.append(f"{spec.schedule} LR")
     return METHOD_LABEL[spec.method] + (f" ({', '.join(details)})" if details else "")
 
 
@@ -202,6 +215,8 @@ def plot(experiment: str, rows: list[tuple[Spec, dict]], out_dir: Path) -> Path:
                 return METHOD_LABEL[s.method]
             if experiment == "bc-encoder":
                 return f"{METHOD_LABEL[s.method]}\n{s.encoder}"
+            if experiment == "bc-schedule":
+                return f"{METHOD_LABEL[s.method]}\n{s.schedule}"
             return "vanilla" if s.method == "vanilla" else f"λ{s.weight:g} τ{s.temperature:g}"
         labels = [label(s) for s, _ in rows]
         ax.bar(range(len(rows)), [100 * r["collision"] for _, r in rows],
@@ -279,6 +294,10 @@ def reproduce(ns: argparse.Namespace) -> int:
         if ns.experiment == "bc-low-data":
             raise ValueError("--demos does not go with bc-low-data (it varies the number of demonstrations)")
         specs = [replace(s, demos=ns.demos) for s in specs]
+    if ns.lr_schedule is not None:
+        if ns.experiment == "bc-schedule":
+            raise ValueError("--lr-schedule does not go with bc-schedule (it varies the schedule)")
+        specs = [replace(s, schedule=ns.lr_schedule) for s in specs]
     data = Path(ns.data)
     if not (data / "snce_nav_meta.json").is_file():
         print(f"no demonstration bag at {data}: collecting it (10,000 SARL episodes, noise 0.2)", flush=True)
@@ -302,6 +321,7 @@ def reproduce(ns: argparse.Namespace) -> int:
                + ("" if ns.experiment == "bc-sweep" else f" --weight {ns.weight:g} --temperature {ns.temperature:g}")
                + (f" --methods {' '.join(ns.methods)}" if ns.methods else "")
                + (f" --demos {ns.demos}" if ns.demos is not None else "")
+               + (f" --lr-schedule {ns.lr_schedule}" if ns.lr_schedule is not None else "")
                + (f" --results {ns.results}" if ns.results != "docs/results" else ""))
     md = write_report(ns.experiment, rows, command, Path(ns.results))
     (Path(ns.results) / f"{ns.experiment}.json").write_text(json.dumps(
@@ -319,7 +339,8 @@ def reproduce(ns: argparse.Namespace) -> int:
 def register(subparsers) -> None:
     p = subparsers.add_parser("reproduce", help="regenerate the paper's imitation experiments (docs/results)",
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("experiment", choices=["bc-table", "bc-low-data", "bc-horizon", "bc-sweep", "bc-encoder"])
+    p.add_argument("experiment", choices=["bc-table", "bc-low-data", "bc-horizon", "bc-sweep", "bc-encoder",
+                                          "bc-schedule"])
     p.add_argument("--data", default="data/demos/sarl_train_10k", help="demonstration bag (collected if missing)")
     p.add_argument("--runs", default="runs/reproduce", help="where the train-bc runs go")
     p.add_argument("--results", default="docs/results", help="where the report goes")
@@ -331,6 +352,8 @@ def register(subparsers) -> None:
                    help="only the configurations of these methods (default: all of the experiment's)")
     p.add_argument("--demos", type=int, default=None,
                    help="demonstrations for every configuration (default: the experiment's own, 5000)")
+    p.add_argument("--lr-schedule", choices=list(SCHEDULES), default=None,
+                   help="train-bc --lr-schedule for every configuration (default: constant, the issue's protocol)")
     p.add_argument("--jobs", type=int, default=2, help="train-bc processes at a time (one torch thread each)")
     p.add_argument("--ship", action="store_true",
                    help="bc-table: copy each method's final checkpoint of the first seed to snce_nav/checkpoints "

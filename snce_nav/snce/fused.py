@@ -33,13 +33,18 @@ def _kernel(q, pos, neg, pos_mask, neg_valid, w1, c, w2, b2, inv_tau, across,
     """Returns the sum over valid positives of -log softmax(positive); accumulates d(sum)/d(inputs).
 
     The H * (M + 1) keys of a sample are laid out side by side (key j = h * (M + 1) + k; k = 0 is the
-    positive of horizon h, k >= 1 its negatives), so every inner loop runs over keys, contiguous, and
-    the compiler vectorizes it. Invalid keys are computed like the others but get zero weight.
+    positive of horizon h, k >= 1 its negatives), so every inner loop runs over all K keys, contiguous,
+    and the compiler vectorizes it: the horizon term of the first layer is spread once into an (E, K)
+    table instead of being added horizon by horizon over 41-key pieces, and the three E x D products
+    take four rows per pass over the keys (unroll and jam: one load and store of the running sum per four
+    multiply-adds). Invalid keys are computed like the others but get zero weight.
     """
     B, H, M = neg.shape[0], neg.shape[1], neg.shape[2]
     E, D = w1.shape[0], w2.shape[0]
     K1 = M + 1
     K = H * K1
+    E4 = E - E % 4  # the hidden units and embedding dimensions taken four at a time (unroll and jam)
+    D4 = D - D % 4
     total = 0.0
     x0 = np.zeros(K, dtype=np.float32)  # the keys' locations
     x1 = np.zeros(K, dtype=np.float32)
@@ -62,6 +67,11 @@ def _kernel(q, pos, neg, pos_mask, neg_valid, w1, c, w2, b2, inv_tau, across,
     a_b2 = np.zeros(D, dtype=np.float32)
     a_q = np.empty(D, dtype=np.float32)
     dz = np.empty(K, dtype=np.float32)
+    ck = np.empty((E, K), dtype=np.float32)  # the horizon term of each hidden unit and key (same for all samples)
+    for e in range(E):
+        for h in range(H):
+            for j in range(h * K1, (h + 1) * K1):
+                ck[e, j] = c[h, e]
     for b in range(B):
         any_pos = False
         for h in range(H):
@@ -83,19 +93,31 @@ def _kernel(q, pos, neg, pos_mask, neg_valid, w1, c, w2, b2, inv_tau, across,
         for e in range(E):
             we0 = w1[e, 0]
             we1 = w1[e, 1]
-            for h in range(H):
-                ch = c[h, e]
-                for j in range(h * K1, (h + 1) * K1):
-                    v = we0 * x0[j] + we1 * x1[j] + ch
-                    z[e, j] = v if v > 0 else np.float32(0)
+            ze = z[e]
+            ce = ck[e]
+            for j in range(K):
+                ze[j] = max(we0 * x0[j] + we1 * x1[j] + ce[j], np.float32(0))
         for d in range(D):
+            od = o[d]
             bd = b2[d]
             for j in range(K):
-                o[d, j] = bd
-            for e in range(E):
-                w = w2[d, e]
+                od[j] = bd
+            for e in range(0, E4, 4):
+                wa = w2[d, e]
+                wb = w2[d, e + 1]
+                wc = w2[d, e + 2]
+                wd = w2[d, e + 3]
+                za = z[e]
+                zb = z[e + 1]
+                zc = z[e + 2]
+                zd = z[e + 3]
                 for j in range(K):
-                    o[d, j] += w * z[e, j]
+                    od[j] += wa * za[j] + wb * zb[j] + wc * zc[j] + wd * zd[j]
+            for e in range(E4, E):
+                w = w2[d, e]
+                ze = z[e]
+                for j in range(K):
+                    od[j] += w * ze[j]
         for j in range(K):
             nn[j] = 0
             dot[j] = 0
@@ -153,20 +175,53 @@ def _kernel(q, pos, neg, pos_mask, neg_valid, w1, c, w2, b2, inv_tau, across,
                 acc_b += g
             a_q[d] = acc_q
             a_b2[d] += acc_b
-            for e in range(E):
+            od = o[d]
+            for e in range(0, E4, 4):
+                za = z[e]
+                zb = z[e + 1]
+                zc = z[e + 2]
+                zd = z[e + 3]
+                sa = np.float32(0)
+                sb = np.float32(0)
+                sc = np.float32(0)
+                sd = np.float32(0)
+                for j in range(K):
+                    g = od[j]
+                    sa += g * za[j]
+                    sb += g * zb[j]
+                    sc += g * zc[j]
+                    sd += g * zd[j]
+                a_w2[d, e] += sa
+                a_w2[d, e + 1] += sb
+                a_w2[d, e + 2] += sc
+                a_w2[d, e + 3] += sd
+            for e in range(E4, E):
+                ze = z[e]
                 acc = np.float32(0)
                 for j in range(K):
-                    acc += o[d, j] * z[e, j]
+                    acc += od[j] * ze[j]
                 a_w2[d, e] += acc
         for d in range(D):
             dq[b, d] += a_q[d]
         for e in range(E):
             for j in range(K):
                 dz[j] = 0
-            for d in range(D):
-                w = w2[d, e]
+            for d in range(0, D4, 4):
+                wa = w2[d, e]
+                wb = w2[d + 1, e]
+                wc = w2[d + 2, e]
+                wd = w2[d + 3, e]
+                oa = o[d]
+                ob = o[d + 1]
+                oc = o[d + 2]
+                odd = o[d + 3]
                 for j in range(K):
-                    dz[j] += w * o[d, j]
+                    dz[j] += wa * oa[j] + wb * ob[j] + wc * oc[j] + wd * odd[j]
+            for d in range(D4, D):
+                w = w2[d, e]
+                od = o[d]
+                for j in range(K):
+                    dz[j] += w * od[j]
             acc0 = np.float32(0)
             acc1 = np.float32(0)
             for j in range(K):
