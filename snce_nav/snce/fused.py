@@ -28,6 +28,23 @@ except ImportError:  # pragma: no cover - numba is a pinned dependency
 _NORM_EPS = 1e-12  # as torch.nn.functional.normalize
 
 
+def _add_rows(out, weights, rows):
+    """out += weights @ rows: out (K,), weights (R,), rows (R, K), four rows per pass over the K columns
+    (unroll and jam: one load and store of ``out`` per four multiply-adds)."""
+    R, K = rows.shape
+    R4 = R - R % 4
+    for r in range(0, R4, 4):
+        wa, wb, wc, wd = weights[r], weights[r + 1], weights[r + 2], weights[r + 3]
+        ra, rb, rc, rd = rows[r], rows[r + 1], rows[r + 2], rows[r + 3]
+        for j in range(K):
+            out[j] += wa * ra[j] + wb * rb[j] + wc * rc[j] + wd * rd[j]
+    for r in range(R4, R):
+        w = weights[r]
+        row = rows[r]
+        for j in range(K):
+            out[j] += w * row[j]
+
+
 def _kernel(q, pos, neg, pos_mask, neg_valid, w1, c, w2, b2, inv_tau, across,
             dq, dw1, dc, dw2, db2):
     """Returns the sum over valid positives of -log softmax(positive); accumulates d(sum)/d(inputs).
@@ -43,8 +60,7 @@ def _kernel(q, pos, neg, pos_mask, neg_valid, w1, c, w2, b2, inv_tau, across,
     E, D = w1.shape[0], w2.shape[0]
     K1 = M + 1
     K = H * K1
-    E4 = E - E % 4  # the hidden units and embedding dimensions taken four at a time (unroll and jam)
-    D4 = D - D % 4
+    E4 = E - E % 4  # hidden units taken four at a time in the gradient of w2 (unroll and jam)
     total = 0.0
     x0 = np.zeros(K, dtype=np.float32)  # the keys' locations
     x1 = np.zeros(K, dtype=np.float32)
@@ -102,22 +118,7 @@ def _kernel(q, pos, neg, pos_mask, neg_valid, w1, c, w2, b2, inv_tau, across,
             bd = b2[d]
             for j in range(K):
                 od[j] = bd
-            for e in range(0, E4, 4):
-                wa = w2[d, e]
-                wb = w2[d, e + 1]
-                wc = w2[d, e + 2]
-                wd = w2[d, e + 3]
-                za = z[e]
-                zb = z[e + 1]
-                zc = z[e + 2]
-                zd = z[e + 3]
-                for j in range(K):
-                    od[j] += wa * za[j] + wb * zb[j] + wc * zc[j] + wd * zd[j]
-            for e in range(E4, E):
-                w = w2[d, e]
-                ze = z[e]
-                for j in range(K):
-                    od[j] += w * ze[j]
+            _add_rows(od, w2[d], z)
         for j in range(K):
             nn[j] = 0
             dot[j] = 0
@@ -206,22 +207,7 @@ def _kernel(q, pos, neg, pos_mask, neg_valid, w1, c, w2, b2, inv_tau, across,
         for e in range(E):
             for j in range(K):
                 dz[j] = 0
-            for d in range(0, D4, 4):
-                wa = w2[d, e]
-                wb = w2[d + 1, e]
-                wc = w2[d + 2, e]
-                wd = w2[d + 3, e]
-                oa = o[d]
-                ob = o[d + 1]
-                oc = o[d + 2]
-                odd = o[d + 3]
-                for j in range(K):
-                    dz[j] += wa * oa[j] + wb * ob[j] + wc * oc[j] + wd * odd[j]
-            for d in range(D4, D):
-                w = w2[d, e]
-                od = o[d]
-                for j in range(K):
-                    dz[j] += w * od[j]
+            _add_rows(dz, w2[:, e], o)
             acc0 = np.float32(0)
             acc1 = np.float32(0)
             for j in range(K):
@@ -243,6 +229,8 @@ def _kernel(q, pos, neg, pos_mask, neg_valid, w1, c, w2, b2, inv_tau, across,
     return total
 
 
+if njit is not None:  # the helper first: the kernel's compilation looks it up by name
+    _add_rows = njit(cache=True, fastmath=True, error_model="numpy", inline="always")(_add_rows)
 _compiled = njit(cache=True, fastmath=True, error_model="numpy")(_kernel) if njit is not None else _kernel
 
 
