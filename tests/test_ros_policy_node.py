@@ -2,6 +2,7 @@
 stale, NaN or undecodable states, a stop command when states cease, and it keeps running."""
 from __future__ import annotations
 
+import signal
 import time
 
 import numpy as np
@@ -59,6 +60,26 @@ def test_watchdog_answers_every_bad_state_with_zero_and_stops_the_robot_when_sta
         probe.spin_for(1.5)  # no state for 3 x stale_after: one stop command, not a stream
         assert len(replies) == count + 1 and not replies[-1].any()
         assert policy.alive()
+        assert policy.stop() == 0, policy.log_text()[-3000:]  # SIGINT: a clean exit, close() ran
     log = policy.log_text()
     assert "stale" in log and "NaN" in log and "does not decode" in log and "no fresh" in log
     assert "decision latency p50=" in log
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_stops_the_node_cleanly_every_time(tmp_path, sig):
+    # SIGINT / SIGTERM while states arrive: exit code 0 and close()'s summary in the log, run after run
+    # (with Python's KeyboardInterrupt the node crashed in destroy_node about one stop in four)
+    sim = CrowdSim(SimConfig())
+    sim.reset([1000])
+    with ros_graph(tmp_path) as (graph, probe):
+        pub = probe.node.create_publisher(CrowdState, names.CROWD_STATE, qos.reliable(10))
+        for run in range(3):
+            policy = graph.start("policy_node", {"policy": "orca"}, name=f"policy{run}")
+            probe.spin_until(lambda: probe.node.count_publishers(names.CMD_VEL) >= 1, 60, "policy_node")
+            for _ in range(3):
+                pub.publish(cdr.encode_crowd_state(state_from_sim(sim, 0, episode_id=0, stamp_ns=time.time_ns())))
+                probe.spin_for(0.05)
+            assert policy.stop(sig=sig) == 0, policy.log_text()[-3000:]
+            assert "decision latency p50=" in policy.log_text()
+            probe.spin_until(lambda: probe.node.count_publishers(names.CMD_VEL) == 0, 10, "the node to leave")

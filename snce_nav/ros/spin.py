@@ -10,7 +10,9 @@ with, so a node behaves the same under either spinner.
 """
 from __future__ import annotations
 
+import signal
 import sys
+import threading
 import time
 from typing import Callable, Sequence
 
@@ -87,11 +89,22 @@ class FastSpinner:
 
 
 def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> None:
-    """Spin the node made by ``factory`` until SIGINT/SIGTERM (rclpy's handlers turn both into a clean stop).
+    """Spin the node made by ``factory`` until SIGINT/SIGTERM, then close it cleanly.
 
     A node may list ``hot_subscriptions`` (served by FastSpinner) and define ``close()``, which runs after
-    spinning ends, however it ended, before rclpy shuts down.
+    spinning ends, however it ended, before the node is destroyed and rclpy shuts down.
+
+    SIGINT and SIGTERM only set a flag, which the spin loop reads between turns. With Python's default
+    handler a KeyboardInterrupt could land anywhere, half-way through an rclpy call or a callback, and
+    destroying the node afterwards crashed the process now and then (a segfault in destroy_publisher,
+    with the close() output lost). The flag's handlers are installed before ``rclpy.init``, so rclpy's own
+    handler chains to them and still wakes the wait set at once.
     """
+    stop = threading.Event()
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            previous[signum] = signal.signal(signum, lambda *_: stop.set())
     rclpy.init(args=sys.argv if args is None else args)
     node = None
     try:
@@ -99,10 +112,12 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> None
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         hot = getattr(node, "hot_subscriptions", ())
-        if hot:
-            FastSpinner(node, executor, hot).spin()
-        else:
-            executor.spin()
+        spinner = FastSpinner(node, executor, hot) if hot else None
+        while not stop.is_set():
+            if spinner is not None:
+                spinner.spin_once(0.1)
+            else:
+                executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -113,3 +128,5 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> None
             node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
