@@ -1,13 +1,16 @@
 """Training speed of `snce-nav train-bc`: seconds per epoch per 10k samples (issue 4, point 8).
 
 Times the trainer's own epoch loop (`snce_nav.learn.bc.run_epoch`: batch 128, Adam, 1 torch thread)
-for vanilla, random and Social-NCE, with the compiled key kernel (default) and with plain autograd.
+for vanilla, random and Social-NCE, fused (the default of train-bc: the network's hand-written
+backward, flat Adam, the compiled key kernel) and with plain autograd (`train-bc --no-fused`).
 
     python benchmarks/bc_speed.py                       # synthetic samples of the real shapes
     python benchmarks/bc_speed.py --data DIR --demos 500  # samples from a demonstration bag
 
 The reference (issue 4): 0.5 s (vanilla) and 1.2 s (Social-NCE) per 10k samples on this machine.
-Run it on a quiet machine: another busy process on the 2 cores changes the figures.
+Run it on a quiet machine: another busy process on the 2 cores changes the figures. The key kernel
+uses numba's threads (every core unless NUMBA_NUM_THREADS says otherwise); NUMBA_NUM_THREADS=1 gives
+the one-core figures.
 """
 from __future__ import annotations
 
@@ -44,15 +47,16 @@ def main() -> int:
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     data = (load_demonstrations(args.data, args.demos, (1, 2, 3, 4)) if args.data else synthetic(args.samples))
-    print(f"{len(data)} samples, batch 128, {args.threads} torch thread(s)")
-    print("| method | key kernel | s per epoch per 10k samples | reference | speed-up |")
+    import numba
+    print(f"{len(data)} samples, batch 128, {args.threads} torch thread(s), key kernel on {numba.get_num_threads()} "
+          "numba thread(s)")
+    print("| method | training step | s per epoch per 10k samples | reference | speed-up |")
     print("| --- | --- | --- | --- | --- |")
-    for method, fused in (("vanilla", None), ("random", True), ("social", True), ("social", False)):
-        bc = BCArgs(method=method, progress=False)
+    for method, fused in (("vanilla", True), ("vanilla", False), ("random", True), ("social", True),
+                          ("social", False)):
+        bc = BCArgs(method=method, progress=False, fused=fused)
         torch.manual_seed(0)
         model, snce, opt = build(bc)
-        if snce is not None:
-            snce.config.fused = fused
         gen = torch.Generator().manual_seed(0)
         run_epoch(model, snce, opt, data, bc, gen, max_batches=20)  # warm-up (and numba compilation)
         t0 = time.perf_counter()
@@ -60,7 +64,7 @@ def main() -> int:
             run_epoch(model, snce, opt, data, bc, gen)
         per10k = (time.perf_counter() - t0) / args.epochs / len(data) * 10_000
         ref = REFERENCE[method]
-        kernel = "-" if fused is None else ("compiled" if fused else "autograd")
+        kernel = "fused" if fused else "autograd"
         speed = f"{ref / per10k:.1f}x" if ref else "-"
         print(f"| {method} | {kernel} | {per10k:.3f} | {ref if ref else '-'} | {speed} |")
     return 0

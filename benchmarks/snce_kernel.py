@@ -5,7 +5,10 @@ negatives each (164 keys per sample), given the queries: the event encoder, norm
 similarities and masked InfoNCE, with gradients into the queries and the event encoder. The sampling
 of the keys is done once, outside the timing.
 
-    python benchmarks/snce_kernel.py [--batch 128] [--repeats 300]
+    python benchmarks/snce_kernel.py [--batch 128] [--repeats 300] [--kernel-threads N]
+
+The kernel runs the batch in 8 pieces on numba's threads (all cores unless NUMBA_NUM_THREADS or
+--kernel-threads say otherwise); torch (autograd) uses 1 thread.
 
 To compare with an earlier kernel, run it on that commit's fused.py (git stash / git checkout REV --
 snce_nav/snce/fused.py). Run it on a quiet machine.
@@ -27,8 +30,12 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--batch", type=int, default=128)
     ap.add_argument("--repeats", type=int, default=300)
+    ap.add_argument("--kernel-threads", type=int, default=0, help="numba threads of the kernel (0: numba's default)")
     args = ap.parse_args()
     torch.set_num_threads(1)
+    import numba
+    if args.kernel_threads:
+        numba.set_num_threads(args.kernel_threads)
     g = torch.Generator().manual_seed(0)
     B, H, N = args.batch, 4, 5
     snce = SocialNCE(64, SocialNCEConfig())
@@ -48,7 +55,8 @@ def main() -> int:
         key_neg = ee(neg, hz[None, :, None])
         info_nce(query, key_pos, key_neg, pos_mask, neg_mask, 0.1, True).backward()
 
-    print(f"batch {B}, {H} horizons x (1 + {neg.shape[2]}) keys per sample, 1 thread")
+    print(f"batch {B}, {H} horizons x (1 + {neg.shape[2]}) keys per sample, kernel on {numba.get_num_threads()} "
+          "thread(s), autograd on 1")
     print("| key side | ms per batch (forward + backward) |")
     print("| --- | --- |")
     for name, fn in (("compiled kernel", compiled), ("plain autograd", autograd)):

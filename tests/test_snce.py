@@ -163,3 +163,29 @@ def test_compiled_key_kernel_keeps_the_no_key_case_finite():
                 torch.ones(4, 5, dtype=torch.bool))
     loss.backward()
     assert loss.item() == 0.0 and torch.isfinite(h.grad).all() and h.grad.abs().sum() == 0
+
+
+def test_compiled_key_kernel_gives_the_same_numbers_on_any_number_of_threads():
+    # the batch is cut into fixed pieces whose sums are added in a fixed order: 1 thread or all cores,
+    # bit for bit the same loss and gradients
+    import numba
+
+    def run():
+        torch.manual_seed(3)
+        snce = SocialNCE(8, SocialNCEConfig(fused=True))
+        h = torch.randn(37, 8, requires_grad=True)  # not a multiple of the pieces
+        g = torch.Generator().manual_seed(4)
+        loss = snce(h, torch.randn(37, 4, 2, generator=g), torch.randn(37, 4, 5, 2, generator=g) * 2,
+                    torch.rand(37, 4, generator=g) > 0.2, torch.rand(37, 5, generator=g) > 0.2, generator=g)
+        loss.backward()
+        return [loss.detach(), h.grad] + [p.grad for p in snce.parameters()]
+
+    before = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        one = run()
+        numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+        every = run()
+    finally:
+        numba.set_num_threads(before)
+    assert all(torch.equal(a, b) for a, b in zip(one, every))

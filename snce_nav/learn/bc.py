@@ -19,6 +19,7 @@ import torch
 from torch.nn import functional as F
 
 from snce_nav.learn.demos import DemoTensors, load_demonstrations
+from snce_nav.learn.fused_net import flatten_parameters, fused_forward
 from snce_nav.policies.bc_policy import ImitationNetwork, ImitationPolicy, load_imitation_network
 from snce_nav.snce import Sampling, SocialNCE, SocialNCEConfig
 
@@ -45,6 +46,7 @@ class BCArgs:
     eval_episodes: int = 500
     eval_phase: str = "test"  # test for results; val for choosing hyper-parameters (the sweep)
     threads: int = 1  # torch threads
+    fused: bool = True  # hand-written network backward, flat Adam, compiled key kernel; --no-fused: autograd
     progress: bool = True
 
     def horizons(self) -> tuple[int, ...]:
@@ -71,7 +73,11 @@ class BCResult:
 
 
 def build(args: BCArgs):
-    """The imitation network, the Social-NCE module (None for vanilla) and their Adam optimizer."""
+    """The imitation network, the Social-NCE module (None for vanilla) and their Adam optimizer.
+
+    With ``args.fused`` (default) the parameters live in one flat buffer and Adam is one fused pass over
+    it (``fused_net.flatten_parameters``); the update is the same, element by element.
+    """
     if args.method not in ("vanilla", "random", "social"):
         raise ValueError(f"--method must be vanilla, random or social, got {args.method!r}")
     model = ImitationNetwork(args.encoder)
@@ -79,8 +85,10 @@ def build(args: BCArgs):
     if args.method != "vanilla":
         snce = SocialNCE(model.encoder.feature_dim, SocialNCEConfig(
             sampling=Sampling.SOCIAL if args.method == "social" else Sampling.RANDOM, horizons=args.horizons(),
-            temperature=args.temperature, across_horizons=args.across_horizons))
+            temperature=args.temperature, across_horizons=args.across_horizons, fused=args.fused))
     params = list(model.parameters()) + (list(snce.parameters()) if snce is not None else [])
+    if args.fused:
+        params = [flatten_parameters(params)]
     optimizer = torch.optim.Adam(params, lr=args.lr, fused=True)  # one kernel for all parameters
     return model, snce, optimizer
 
@@ -118,25 +126,33 @@ def run_epoch(model, snce, optimizer, data: DemoTensors, args: BCArgs, gen: torc
     state, human_mask, label = data.state[order], data.human_mask[order], data.label[order]
     if snce is not None:
         robot_future, human_future, future_mask = data.robot_future[order], data.human_future[order], data.future_mask[order]
-    task_sum = nce_sum = 0.0
+    forward = fused_forward if args.fused else (lambda net, s, m: net(s, m))
+    if args.fused:  # the flat gradients, zeroed in place (optimizer.zero_grad costs more than the zeroing)
+        flat_grads = [p.grad for group in optimizer.param_groups for p in group["params"]]
+    task_sum = torch.zeros((), dtype=torch.float64)  # summed as tensors: no synchronizing .item() per batch
+    nce_sum = torch.zeros((), dtype=torch.float64)
     batches = 0
     for start in range(0, S, args.batch_size):
         i = slice(start, start + args.batch_size)
-        pred, h = model(state[i], human_mask[i])
+        pred, h = forward(model, state[i], human_mask[i])
         task = F.mse_loss(pred, label[i])
         loss = task
         if snce is not None:
             nce = snce(h, robot_future[i], human_future[i], future_mask[i], human_mask[i], generator=gen)
             loss = task + args.weight * nce
-            nce_sum += float(nce.detach())
-        optimizer.zero_grad(set_to_none=True)
+            nce_sum += nce.detach()
+        if args.fused:
+            for g in flat_grads:
+                g.zero_()
+        else:
+            optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
-        task_sum += float(task.detach())
+        task_sum += task.detach()
         batches += 1
         if max_batches is not None and batches >= max_batches:
             break
-    return task_sum / batches, nce_sum / batches
+    return float(task_sum) / batches, float(nce_sum) / batches
 
 
 def train(args: BCArgs) -> BCResult:
@@ -164,7 +180,7 @@ def train(args: BCArgs) -> BCResult:
             scheduler.step()
         if epoch % args.checkpoint_every == 0 or epoch == args.epochs:
             path = args.out / f"epoch_{epoch:04d}.pt"
-            torch.save(model.state_dict(), path)
+            torch.save({k: v.clone() for k, v in model.state_dict().items()}, path)  # not the flat buffer
             result.checkpoints.append(path)
         if bar is not None:
             bar.set_postfix(task=f"{task:.4f}", snce=f"{nce:.3f}")

@@ -9,7 +9,7 @@
 
 Each experiment: collect the SARL demonstration bag if it is missing (``snce-nav collect --policy sarl
 --episodes 10000 --noise 0.2 --phase train``), train every configuration and seed with
-``snce-nav train-bc`` (``--jobs`` at a time, one torch thread each; a run whose ``run.json`` exists is
+``snce-nav train-bc`` (``--jobs`` at a time, one torch thread each, the cores shared by the key kernels; a run whose ``run.json`` exists is
 reused, so an interrupted experiment resumes and experiments share runs), then write
 ``docs/results/<experiment>.md`` (table and commands), ``.json`` (every number) and ``.png``.
 
@@ -107,7 +107,9 @@ def run_all(jobs: list[tuple[str, list[str], Path]], parallel: int) -> None:
     print(f"{len(jobs) - len(todo)} of {len(jobs)} runs already done; {len(todo)} to train", flush=True)
     running: list[tuple[str, subprocess.Popen, float]] = []
     failed = []
-    env = dict(os.environ, OMP_NUM_THREADS="1")
+    # one torch thread per run; the compiled key kernel's threads share the cores among the runs (its
+    # OpenMP workers spin between batches, so more threads than cores would slow every run down)
+    env = dict(os.environ, OMP_NUM_THREADS="1", NUMBA_NUM_THREADS=str(max(1, (os.cpu_count() or 1) // parallel)))
     while todo or running:
         while todo and len(running) < parallel:
             name, cmd, out = todo.pop(0)

@@ -21,9 +21,10 @@ import numpy as np
 import torch
 
 try:
-    from numba import njit
+    from numba import njit, prange
 except ImportError:  # pragma: no cover - numba is a pinned dependency
     njit = None
+    prange = range
 
 _NORM_EPS = 1e-12  # as torch.nn.functional.normalize
 
@@ -233,13 +234,44 @@ if njit is not None:  # the helper first: the kernel's compilation looks it up b
     _add_rows = njit(cache=True, fastmath=True, error_model="numpy", inline="always")(_add_rows)
 _compiled = njit(cache=True, fastmath=True, error_model="numpy")(_kernel) if njit is not None else _kernel
 
+CHUNKS = 8  # the batch is cut into this many pieces, run on the available cores (numba threads)
+
+
+def _chunked(q, pos, neg, pos_mask, neg_valid, w1, c, w2, b2, inv_tau, across, dq, dw1, dc, dw2, db2):
+    """``_kernel`` over CHUNKS contiguous pieces of the batch, in parallel; each piece accumulates into
+    its own gradient buffers, which are then added in a fixed order, so the result does not depend on
+    how many threads ran it."""
+    B = q.shape[0]
+    n = min(CHUNKS, B)
+    totals = np.zeros(n)
+    g_w1 = np.zeros((n,) + w1.shape, dtype=np.float32)
+    g_c = np.zeros((n,) + c.shape, dtype=np.float32)
+    g_w2 = np.zeros((n,) + w2.shape, dtype=np.float32)
+    g_b2 = np.zeros((n,) + b2.shape, dtype=np.float32)
+    for t in prange(n):
+        b0 = t * B // n
+        b1 = (t + 1) * B // n
+        totals[t] = _compiled(q[b0:b1], pos[b0:b1], neg[b0:b1], pos_mask[b0:b1], neg_valid[b0:b1], w1, c, w2, b2,
+                              inv_tau, across, dq[b0:b1], g_w1[t], g_c[t], g_w2[t], g_b2[t])
+    total = 0.0
+    for t in range(n):
+        total += totals[t]
+        dw1 += g_w1[t]
+        dc += g_c[t]
+        dw2 += g_w2[t]
+        db2 += g_b2[t]
+    return total
+
+
+_parallel = njit(cache=True, parallel=True, error_model="numpy")(_chunked) if njit is not None else _chunked
+
 
 class _FusedInfoNCE(torch.autograd.Function):
     @staticmethod
     def forward(ctx, q, w1, c, w2, b2, pos, neg, pos_mask, neg_valid, temperature, across):
         qa = q.detach().contiguous().numpy()
         grads = [np.zeros(t.shape, dtype=np.float32) for t in (q, w1, c, w2, b2)]
-        total = _compiled(qa, pos.detach().contiguous().numpy(), neg.detach().contiguous().numpy(),
+        total = _parallel(qa, pos.detach().contiguous().numpy(), neg.detach().contiguous().numpy(),
                           pos_mask.contiguous().numpy(), neg_valid.contiguous().numpy(),
                           w1.detach().contiguous().numpy(), c.detach().contiguous().numpy(),
                           w2.detach().contiguous().numpy(), b2.detach().contiguous().numpy(),
@@ -264,7 +296,7 @@ def fused_info_nce(query, event_encoder, positives, negatives, pos_mask, neg_val
     dt = (horizons.to(query) / ee.max_horizon)[:, None]  # (H, 1)
     c = ee.temporal(dt)  # (H, E): per-horizon bias of the first layer, through autograd
     return _FusedInfoNCE.apply(query, ee.spatial.weight, c, ee.out.weight, ee.out.bias, positives, negatives,
-                               pos_mask, neg_valid & pos_mask[:, :, None], temperature, across_horizons)
+                               pos_mask, neg_valid, temperature, across_horizons)  # the kernel masks by pos_mask too
 
 
 __all__ = ["fused_info_nce"]

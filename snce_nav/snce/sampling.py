@@ -38,9 +38,13 @@ def social_negatives(
     Returns negatives (B, H, 8N, 2) and their mask (B, H, 8N): 8 rows per agent, agent-major.
     """
     B, H, N, _ = human_future.shape
-    directions = SOCIAL_DIRECTIONS.to(human_future)
-    neg = human_future[:, :, :, None, :] + comfort_distance * directions  # (B, H, N, 8, 2)
-    neg = neg + torch.randn(neg.shape, generator=generator, device=neg.device) * noise
+    offsets = (comfort_distance * SOCIAL_DIRECTIONS.to(human_future)).reshape(16)  # (8 directions x 2)
+    # p_j + rho * d_p for all 8 p at once, as one small matrix product: [x, y] @ [[1, 0] * 8, [0, 1] * 8]
+    # copies x and y exactly into the 16 columns (the same numbers as broadcasting, at a fraction of the
+    # cost of a broadcast whose last dimension is 2)
+    copy = torch.eye(2, dtype=human_future.dtype, device=human_future.device).repeat(1, 8)
+    neg = torch.addmm(offsets, human_future.reshape(-1, 2), copy).view(B, H, N, 8, 2)
+    neg += torch.randn(neg.shape, generator=generator, device=neg.device).mul_(noise)
     if human_mask.dim() == 2:
         human_mask = human_mask[:, None, :].expand(B, H, N)
     mask = human_mask[:, :, :, None].expand(B, H, N, 8)
