@@ -6,6 +6,7 @@ backward, flat Adam, the compiled key kernel) and with plain autograd (`train-bc
 
     python benchmarks/bc_speed.py                       # synthetic samples of the real shapes
     python benchmarks/bc_speed.py --data DIR --demos 500  # samples from a demonstration bag
+    python benchmarks/bc_speed.py --profile vanilla       # where one method's fused step spends its time
 
 The reference (issue 4): 0.5 s (vanilla) and 1.2 s (Social-NCE) per 10k samples on this machine.
 Run it on a quiet machine: another busy process on the 2 cores changes the figures. The key kernel
@@ -44,12 +45,16 @@ def main() -> int:
     ap.add_argument("--samples", type=int, default=20_000, help="synthetic samples per epoch")
     ap.add_argument("--epochs", type=int, default=2, help="timed epochs (after one warm-up epoch)")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--profile", choices=("vanilla", "random", "social"),
+                    help="instead of the table: torch.profiler's operator table for 100 fused batches of this method")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     data = (load_demonstrations(args.data, args.demos, (1, 2, 3, 4)) if args.data else synthetic(args.samples))
     import numba
     print(f"{len(data)} samples, batch 128, {args.threads} torch thread(s), key kernel on {numba.get_num_threads()} "
           "numba thread(s)")
+    if args.profile:
+        return profile(args.profile, data)
     print("| method | training step | s per epoch per 10k samples | reference | speed-up |")
     print("| --- | --- | --- | --- | --- |")
     for method, fused in (("vanilla", True), ("vanilla", False), ("random", True), ("social", True),
@@ -67,6 +72,22 @@ def main() -> int:
         kernel = "fused" if fused else "autograd"
         speed = f"{ref / per10k:.1f}x" if ref else "-"
         print(f"| {method} | {kernel} | {per10k:.3f} | {ref if ref else '-'} | {speed} |")
+    return 0
+
+
+def profile(method: str, data: DemoTensors, batches: int = 100) -> int:
+    from torch.profiler import ProfilerActivity
+    from torch.profiler import profile as torch_profile
+
+    bc = BCArgs(method=method, progress=False)
+    torch.manual_seed(0)
+    model, snce, opt = build(bc)
+    gen = torch.Generator().manual_seed(0)
+    run_epoch(model, snce, opt, data, bc, gen, max_batches=20)
+    with torch_profile(activities=[ProfilerActivity.CPU]) as prof:
+        run_epoch(model, snce, opt, data, bc, gen, max_batches=batches)
+    print(f"{method}, fused step, {batches} batches of 128 (times include the profiler's own overhead)")
+    print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=25))
     return 0
 
 
