@@ -56,4 +56,4 @@ def test_colcon_build_puts_the_node_executables_where_ros2_run_looks(tmp_path):
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
-    assert proc.returncode == 0
+    assert proc.returncode == 0, "".join(lines)[-2000:] + proc.stdout.read()[-4000:]

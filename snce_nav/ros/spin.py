@@ -19,6 +19,7 @@ from typing import Callable, Sequence
 import rclpy
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 
 
 class FastSpinner:
@@ -94,18 +95,20 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> None
     A node may list ``hot_subscriptions`` (served by FastSpinner) and define ``close()``, which runs after
     spinning ends, however it ended, before the node is destroyed and rclpy shuts down.
 
-    SIGINT and SIGTERM only set a flag, which the spin loop reads between turns. With Python's default
-    handler a KeyboardInterrupt could land anywhere, half-way through an rclpy call or a callback, and
-    destroying the node afterwards crashed the process now and then (a segfault in destroy_publisher,
-    with the close() output lost). The flag's handlers are installed before ``rclpy.init``, so rclpy's own
-    handler chains to them and still wakes the wait set at once.
+    SIGINT and SIGTERM only set a flag, which the spin loop reads between turns (at least every 0.1 s);
+    the node is then closed, destroyed and rclpy shut down, in that order, by this thread alone. rclpy's
+    own signal handling is off (``SignalHandlerOptions.NO``): on a signal it shuts the context down
+    behind this thread's back, which may be creating or destroying entities at that moment, and Python's default
+    handler raises KeyboardInterrupt wherever the main thread happens to be. Together they made about one
+    stop in four crash (a segfault in destroy_publisher, close() output lost) or fail (RCLError: context
+    not valid). A second signal while closing is ignored; SIGKILL still ends the process.
     """
     stop = threading.Event()
     previous = {}
     if threading.current_thread() is threading.main_thread():
         for signum in (signal.SIGINT, signal.SIGTERM):
             previous[signum] = signal.signal(signum, lambda *_: stop.set())
-    rclpy.init(args=sys.argv if args is None else args)
+    rclpy.init(args=sys.argv if args is None else args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     try:
         node = factory()
