@@ -59,11 +59,7 @@ def main() -> int:
     print("| --- | --- | --- | --- | --- |")
     for method, fused in (("vanilla", True), ("vanilla", False), ("random", True), ("social", True),
                           ("social", False)):
-        bc = BCArgs(method=method, progress=False, fused=fused)
-        torch.manual_seed(0)
-        model, snce, opt = build(bc)
-        gen = torch.Generator().manual_seed(0)
-        run_epoch(model, snce, opt, data, bc, gen, max_batches=20)  # warm-up (and numba compilation)
+        bc, model, snce, opt, gen = warmed_up(method, fused, data)
         t0 = time.perf_counter()
         for _ in range(args.epochs):
             run_epoch(model, snce, opt, data, bc, gen)
@@ -75,15 +71,21 @@ def main() -> int:
     return 0
 
 
-def profile(method: str, data: DemoTensors, batches: int = 100) -> int:
-    from torch.profiler import ProfilerActivity
-    from torch.profiler import profile as torch_profile
-
-    bc = BCArgs(method=method, progress=False)
+def warmed_up(method: str, fused: bool, data: DemoTensors):
+    """The trainer's objects for one method, after 20 batches of warm-up (and numba compilation)."""
+    bc = BCArgs(method=method, progress=False, fused=fused)
     torch.manual_seed(0)
     model, snce, opt = build(bc)
     gen = torch.Generator().manual_seed(0)
     run_epoch(model, snce, opt, data, bc, gen, max_batches=20)
+    return bc, model, snce, opt, gen
+
+
+def profile(method: str, data: DemoTensors, batches: int = 100) -> int:
+    from torch.profiler import ProfilerActivity
+    from torch.profiler import profile as torch_profile
+
+    bc, model, snce, opt, gen = warmed_up(method, True, data)
     with torch_profile(activities=[ProfilerActivity.CPU]) as prof:
         run_epoch(model, snce, opt, data, bc, gen, max_batches=batches)
     print(f"{method}, fused step, {batches} batches of 128 (times include the profiler's own overhead)")

@@ -84,10 +84,6 @@ class FastSpinner:
             self._last_slow = time.monotonic()
             self.executor.spin_once(timeout_sec=0)
 
-    def spin(self) -> None:
-        while True:
-            self.spin_once(1.0)
-
 
 def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> None:
     """Spin the node made by ``factory`` until SIGINT/SIGTERM, then close it cleanly.
