@@ -3,7 +3,7 @@ import pytest
 import torch
 from torch.nn import functional as F
 
-from snce_nav.learn.fused_net import flatten_parameters, fused_forward, supports_fused
+from snce_nav.learn.fused_net import DirectStep, FlatAdam, flatten_parameters, supports_fused
 from snce_nav.policies.bc_policy import ImitationNetwork
 
 torch.set_num_threads(1)
@@ -21,35 +21,76 @@ def outputs_and_grads(model, forward, state, mask, label, g_h):
 
 @pytest.mark.parametrize("humans", [5, 3, 1])
 @pytest.mark.parametrize("with_h", [True, False])
-def test_fused_forward_and_gradients_match_autograd(humans, with_h):
-    # the same velocity, joint feature and gradient of every parameter, with absent humans and a sample
+def test_direct_step_writes_the_autograd_gradients_into_the_flat_buffer(humans, with_h):
+    # DirectStep (no autograd graph) gives the module's velocity and h and overwrites every parameter's
+    # .grad with what autograd computes, whatever the buffer held before; absent humans and a sample
     # with none present
-    torch.manual_seed(0)
-    model = ImitationNetwork()
-    g = torch.Generator().manual_seed(1)
-    B = 50
+    torch.manual_seed(3)
+    ref, net = ImitationNetwork(), ImitationNetwork()
+    net.load_state_dict(ref.state_dict())
+    flat = flatten_parameters(net.parameters())
+    flat.grad.fill_(123.0)  # stale values must not leak into the result
+    g = torch.Generator().manual_seed(4)
+    B = 40
     state = torch.randn(B, humans, 13, generator=g)
     mask = torch.rand(B, humans, generator=g) > 0.3
     mask[0] = False
-    mask[1] = True
     label = torch.randn(B, 2, generator=g)
-    g_h = torch.randn(B, model.encoder.feature_dim, generator=g) * 0.1 if with_h else None
-    ref = outputs_and_grads(model, lambda m, s, k: m(s, k), state, mask, label, g_h)
-    got = outputs_and_grads(model, fused_forward, state, mask, label, g_h)
-    names = ["velocity", "h"] + [n for n, _ in model.named_parameters()]
-    for name, a, b in zip(names, got, ref):
+    g_h = torch.randn(B, ref.encoder.feature_dim, generator=g) * 0.1 if with_h else None
+    want = outputs_and_grads(ref, lambda m, s, k: m(s, k), state, mask, label, g_h)
+    step = DirectStep(net)
+    velocity, h = step.forward(state, mask)
+    assert not velocity.requires_grad and not h.requires_grad
+    step.backward(2.0 * (velocity - label) / velocity.numel(), g_h)
+    got = [velocity, h] + [p.grad for p in net.parameters()]
+    names = ["velocity", "h"] + [n for n, _ in net.named_parameters()]
+    for name, a, b in zip(names, got, want):
         if name == "encoder.attention_out.bias":  # softmax ignores a shift: its gradient is rounding noise
             assert a.abs().max() < 1e-6 and b.abs().max() < 1e-6
             continue
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6, msg=lambda m: f"{name}: {m}")
+    assert all(p.grad.data_ptr() >= flat.grad.data_ptr() for p in net.parameters())  # still views of flat
 
 
-def test_other_encoders_fall_back_to_autograd():
-    model = ImitationNetwork("absolute")
-    assert not supports_fused(model) and supports_fused(ImitationNetwork())
-    state, mask = torch.randn(4, 5, 13), torch.ones(4, 5, dtype=torch.bool)
-    a, b = fused_forward(model, state, mask), model(state, mask)
-    assert all(torch.equal(x, y) for x, y in zip(a, b))
+def test_direct_step_refuses_what_it_cannot_do():
+    assert not supports_fused(ImitationNetwork("absolute")) and supports_fused(ImitationNetwork())
+    with pytest.raises(ValueError, match="hand-written backward"):
+        DirectStep(ImitationNetwork("absolute"))  # train-bc uses autograd for it
+    with pytest.raises(ValueError, match=r"\.grad"):
+        DirectStep(ImitationNetwork())  # no flat gradient to write into
+    net = ImitationNetwork()
+    flatten_parameters(net.parameters())
+    with pytest.raises(RuntimeError, match="before forward"):
+        DirectStep(net).backward(torch.zeros(1, 2))
+
+
+def test_flat_adam_makes_torch_adams_updates_bit_for_bit():
+    # the same kernel as torch.optim.Adam(fused=True), also when a schedule changes the rate, and its
+    # state_dict loads into a fresh one that goes on identically
+    torch.manual_seed(0)
+    a, b = torch.nn.Parameter(torch.randn(300)), torch.nn.Parameter(torch.randn(40))
+    a2, b2 = (torch.nn.Parameter(t.detach().clone()) for t in (a, b))
+    ref = torch.optim.Adam([a, b], lr=1e-2, fused=True)
+    lean = FlatAdam([a2, b2], lr=1e-2)
+    sched = [torch.optim.lr_scheduler.CosineAnnealingLR(o, T_max=4) for o in (ref, lean)]
+    g = torch.Generator().manual_seed(1)
+    for k in range(6):
+        grads = [torch.randn(300, generator=g), torch.randn(40, generator=g)]
+        for params, opt in (((a, b), ref), ((a2, b2), lean)):
+            for p, gr in zip(params, grads):
+                p.grad = gr.clone()
+            opt.step()
+        for s in sched:
+            s.step()
+        assert torch.equal(a, a2) and torch.equal(b, b2), f"step {k}"
+        if k == 2:
+            fresh = FlatAdam([a2, b2], lr=1e-2)
+            fresh.load_state_dict(lean.state_dict())
+            fresh_sched = torch.optim.lr_scheduler.CosineAnnealingLR(fresh, T_max=4)
+            fresh_sched.load_state_dict(sched[1].state_dict())
+            lean, sched[1] = fresh, fresh_sched
+    with pytest.raises(ValueError, match="closure"):
+        lean.step(lambda: 0.0)
 
 
 def test_flat_parameters_train_like_separate_ones():

@@ -19,7 +19,7 @@ import torch
 from torch.nn import functional as F
 
 from snce_nav.learn.demos import DemoTensors, load_demonstrations
-from snce_nav.learn.fused_net import flatten_parameters, fused_forward
+from snce_nav.learn.fused_net import DirectStep, FlatAdam, flatten_parameters, supports_fused
 from snce_nav.policies.bc_policy import ImitationNetwork, ImitationPolicy, load_imitation_network
 from snce_nav.snce import Sampling, SocialNCE, SocialNCEConfig
 
@@ -75,8 +75,9 @@ class BCResult:
 def build(args: BCArgs):
     """The imitation network, the Social-NCE module (None for vanilla) and their Adam optimizer.
 
-    With ``args.fused`` (default) the parameters live in one flat buffer and Adam is one fused pass over
-    it (``fused_net.flatten_parameters``); the update is the same, element by element.
+    With ``args.fused`` (default) the network's parameters live in one flat buffer and the Social-NCE
+    module's in a second (``fused_net.flatten_parameters``; the optimizer's params are [network, snce]),
+    and Adam is one fused pass over both; the update is the same, element by element.
     """
     if args.method not in ("vanilla", "random", "social"):
         raise ValueError(f"--method must be vanilla, random or social, got {args.method!r}")
@@ -88,8 +89,12 @@ def build(args: BCArgs):
             temperature=args.temperature, across_horizons=args.across_horizons, fused=args.fused))
     params = list(model.parameters()) + (list(snce.parameters()) if snce is not None else [])
     if args.fused:
-        params = [flatten_parameters(params)]
-    optimizer = torch.optim.Adam(params, lr=args.lr, fused=True)  # one kernel for all parameters
+        params = [flatten_parameters(model.parameters())]
+        if snce is not None:
+            params.append(flatten_parameters(snce.parameters()))
+        optimizer = FlatAdam(params, lr=args.lr)  # Adam's fused kernel over both, without Adam.step's overhead
+    else:
+        optimizer = torch.optim.Adam(params, lr=args.lr, fused=True)  # one kernel for all parameters
     return model, snce, optimizer
 
 
@@ -126,29 +131,52 @@ def run_epoch(model, snce, optimizer, data: DemoTensors, args: BCArgs, gen: torc
     state, human_mask, label = data.state[order], data.human_mask[order], data.label[order]
     if snce is not None:
         robot_future, human_future, future_mask = data.robot_future[order], data.human_future[order], data.future_mask[order]
-    forward = fused_forward if args.fused else (lambda net, s, m: net(s, m))
+    # the default network with --fused: no autograd graph, its gradients are written into the flat buffer
+    # directly (nothing to zero); only the Social-NCE module's gradient is zeroed and filled by autograd
+    direct = DirectStep(model) if args.fused and supports_fused(model) else None
     if args.fused:  # the flat gradients, zeroed in place (optimizer.zero_grad costs more than the zeroing)
-        flat_grads = [p.grad for group in optimizer.param_groups for p in group["params"]]
-    task_sum = torch.zeros((), dtype=torch.float64)  # summed as tensors: no synchronizing .item() per batch
-    nce_sum = torch.zeros((), dtype=torch.float64)
-    batches = 0
-    for start in range(0, S, args.batch_size):
-        i = slice(start, start + args.batch_size)
-        pred, h = forward(model, state[i], human_mask[i])
+        to_zero = [p.grad for group in optimizer.param_groups for p in group["params"]][1 if direct else 0:]
+
+    def direct_step(i: slice):
+        pred, h = direct.forward(state[i], human_mask[i])
+        diff = pred - label[i]
+        task = diff.square().mean()  # F.mse_loss
+        nce = g_h = None
+        if snce is not None:
+            h.requires_grad_(True)
+            nce = snce(h, robot_future[i], human_future[i], future_mask[i], human_mask[i], generator=gen)
+            for g in to_zero:
+                g.zero_()
+            (args.weight * nce).backward()
+            g_h = h.grad
+        direct.backward(diff.mul_(2.0 / diff.numel()), g_h)  # d MSE / d pred
+        return task, nce
+
+    def autograd_step(i: slice):
+        pred, h = model(state[i], human_mask[i])
         task = F.mse_loss(pred, label[i])
-        loss = task
+        loss, nce = task, None
         if snce is not None:
             nce = snce(h, robot_future[i], human_future[i], future_mask[i], human_mask[i], generator=gen)
             loss = task + args.weight * nce
-            nce_sum += nce.detach()
         if args.fused:
-            for g in flat_grads:
+            for g in to_zero:
                 g.zero_()
         else:
             optimizer.zero_grad(set_to_none=True)
         loss.backward()
+        return task.detach(), nce
+
+    gradients = direct_step if direct is not None else autograd_step
+    task_sum = torch.zeros((), dtype=torch.float64)  # summed as tensors: no synchronizing .item() per batch
+    nce_sum = torch.zeros((), dtype=torch.float64)
+    batches = 0
+    for start in range(0, S, args.batch_size):
+        task, nce = gradients(slice(start, start + args.batch_size))
         optimizer.step()
-        task_sum += task.detach()
+        task_sum += task
+        if nce is not None:
+            nce_sum += nce.detach()
         batches += 1
         if max_batches is not None and batches >= max_batches:
             break

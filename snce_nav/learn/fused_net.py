@@ -1,13 +1,15 @@
-"""Training-time speed for the imitation network: its forward and backward written out by hand, and all
-parameters of a run in one flat buffer so that Adam is one pass over memory.
+"""Training-time speed for the imitation network: its forward and backward written out by hand, the
+parameters in flat buffers, and Adam's fused kernel called without Adam.step's bookkeeping.
 
 Why: the network is small (widths 64 and 32) and a batch is only 640 per-human rows, so autograd's
-bookkeeping (dozens of recorded operations, each with its backward node) and the per-parameter
-optimizer cost about as much as the arithmetic. ``fused_forward`` computes ``ImitationNetwork.forward``
-for the default SARL-style encoder as one autograd node whose backward is the analytic gradient, with
-in-place activations and no graph inside. The attention layer's e-part and mlp2 read the
-same input and are one matrix product. ``tests/test_fused_net.py`` checks outputs and every gradient
-against autograd (masked humans, a sample with none, other crowd sizes). The checkpoints are the
+bookkeeping (dozens of recorded operations, each with its backward node, then one accumulation per
+parameter) and the optimizer's per-call overhead cost about as much as the arithmetic.
+``DirectStep`` runs ``ImitationNetwork.forward`` for the default SARL-style encoder without a graph
+and writes the analytic gradient of every parameter straight into its ``.grad`` (views of the flat
+buffer of ``flatten_parameters``), with in-place activations. The attention layer's e-part and mlp2
+read the same input and are one matrix product. ``FlatAdam`` makes torch's fused Adam update, bit for
+bit. ``tests/test_fused_net.py`` checks outputs and every gradient against autograd (masked humans, a
+sample with none, other crowd sizes) and FlatAdam against torch.optim.Adam. The checkpoints are the
 module's own state_dict; nothing about the model changes, only how its gradients are computed.
 """
 from __future__ import annotations
@@ -21,102 +23,128 @@ _relu_grad = torch.ops.aten.threshold_backward  # grad * (activation > 0), one p
 _relu_grad_into = torch.ops.aten.threshold_backward.grad_input
 
 
-class _FusedImitation(torch.autograd.Function):
-    """(state (B, N, 13), mask (B, N), parameters) -> (velocity (B, 2), h (B, social + robot))."""
+def _net_forward(state, mask, w1, b1, w2, b2, wa, ba, wg, wo, bo, wm, bm, wr, br, wh1, bh1, wh2, bh2):
+    """The network's forward pass; returns velocity (B, 2), h (B, social + robot) and what backward needs."""
+    B, N, F_in = state.shape
+    W = wa.shape[0]
+    x = state.reshape(B * N, F_in)
+    a1 = torch.addmm(b1, x, w1.t()).relu_()
+    e = torch.addmm(b2, a1, w2.t()).relu_()  # (BN, W) per-human features
+    present = mask.to(state.dtype)
+    mean_w = present / present.sum(1, keepdim=True).clamp_(min=1.0)  # (B, N): weights of the mean
+    g = (e.view(B, N, W) * mean_w.unsqueeze(2)).sum(1)  # (B, W) mean over present humans
+    w_am = torch.cat([wa, wm])
+    am = torch.addmm(torch.cat([ba, bm]), e, w_am.t())  # (BN, W + S): attention e-part | mlp2
+    am[:, :W].view(B, N, W).add_((g @ wg.t()).unsqueeze(1))
+    am.relu_()
+    hidden, feat = am[:, :W], am[:, W:]
+    scores = torch.addmm(bo, hidden, wo.t()).view(B, N).masked_fill_(~mask, -1e9)
+    soft = torch.softmax(scores, 1)
+    weights = soft * present
+    S = feat.shape[1]
+    social = (feat.view(B, N, S) * weights.unsqueeze(2)).sum(1)
+    own = state[:, 0, :wr.shape[1]]
+    robot = torch.addmm(br, own, wr.t()).relu_()
+    h = torch.cat([social, robot], 1)
+    z = torch.addmm(bh1, h, wh1.t()).relu_()
+    velocity = torch.addmm(bh2, z, wh2.t())
+    saved = (x, a1, e, present, mean_w, g, am, soft, weights, own, robot, h, z, w2, w_am, wg, wo, wh1, wh2)
+    return velocity, h, saved
 
-    @staticmethod
-    def forward(ctx, state, mask, w1, b1, w2, b2, wa, ba, wg, wo, bo, wm, bm, wr, br, wh1, bh1, wh2, bh2):
-        B, N, F_in = state.shape
-        W = wa.shape[0]
-        x = state.reshape(B * N, F_in)
-        a1 = torch.addmm(b1, x, w1.t()).relu_()
-        e = torch.addmm(b2, a1, w2.t()).relu_()  # (BN, W) per-human features
-        present = mask.to(state.dtype)
-        mean_w = present / present.sum(1, keepdim=True).clamp_(min=1.0)  # (B, N): weights of the mean
-        g = (e.view(B, N, W) * mean_w.unsqueeze(2)).sum(1)  # (B, W) mean over present humans
-        w_am = torch.cat([wa, wm])
-        am = torch.addmm(torch.cat([ba, bm]), e, w_am.t())  # (BN, W + S): attention e-part | mlp2
-        am[:, :W].view(B, N, W).add_((g @ wg.t()).unsqueeze(1))
-        am.relu_()
-        hidden, feat = am[:, :W], am[:, W:]
-        scores = torch.addmm(bo, hidden, wo.t()).view(B, N).masked_fill_(~mask, -1e9)
-        soft = torch.softmax(scores, 1)
-        weights = soft * present
-        S = feat.shape[1]
-        social = (feat.view(B, N, S) * weights.unsqueeze(2)).sum(1)
-        own = state[:, 0, :wr.shape[1]]
-        robot = torch.addmm(br, own, wr.t()).relu_()
-        h = torch.cat([social, robot], 1)
-        z = torch.addmm(bh1, h, wh1.t()).relu_()
-        velocity = torch.addmm(bh2, z, wh2.t())
-        ctx.save_for_backward(x, a1, e, present, mean_w, g, am, soft, weights, own, robot, h, z,
-                              w2, w_am, wg, wo, wh1, wh2)
-        ctx.shape = (B, N, W)
+
+def _net_backward(saved, g_vel, g_h, out) -> None:
+    """The gradients of the 17 parameters (in ``_parameters``' order) from those of velocity and h,
+    each written into its tensor of ``out`` (views of the flat gradient buffer), overwriting it."""
+    (x, a1, e, present, mean_w, g, am, soft, weights, own, robot, h, z,
+     w2, w_am, wg, wo, wh1, wh2) = saved
+    B, N = soft.shape
+    W = wg.shape[0]
+    S = am.shape[1] - W
+    hidden, feat = am[:, :W], am[:, W:]
+    # head
+    torch.mm(g_vel.t(), z, out=out[15])  # gw_h2
+    torch.sum(g_vel, 0, out=out[16])  # gb_h2
+    gz = _relu_grad(g_vel @ wh2, z, 0)
+    torch.mm(gz.t(), h, out=out[13])  # gw_h1
+    torch.sum(gz, 0, out=out[14])  # gb_h1
+    gh = gz @ wh1
+    if g_h is not None:  # Social-NCE's gradient on h
+        gh += g_h
+    g_social = gh[:, :S]
+    g_robot = _relu_grad(gh[:, S:], robot, 0)
+    torch.mm(g_robot.t(), own, out=out[11])  # gw_r
+    torch.sum(g_robot, 0, out=out[12])  # gb_r
+    # attention pooling: social = sum_i weights_i feat_i
+    g_weights = (feat.view(B, N, S) * g_social.unsqueeze(1)).sum(2)  # (B, N)
+    g_am = torch.empty_like(am)
+    _relu_grad_into((weights.unsqueeze(2) * g_social.unsqueeze(1)).view(B * N, S), feat, 0,
+                    grad_input=g_am[:, W:])
+    g_soft = g_weights * present
+    g_scores = soft * (g_soft - (g_soft * soft).sum(1, keepdim=True))  # softmax backward, (B, N)
+    g_scores_col = g_scores.view(B * N, 1)
+    torch.mm(g_scores_col.t(), hidden, out=out[7])  # gw_o
+    torch.sum(g_scores_col, 0, out=out[8])  # gb_o
+    _relu_grad_into(g_scores_col @ wo, hidden, 0, grad_input=g_am[:, :W])
+    g_att, g_mlp2 = g_am[:, :W], g_am[:, W:]
+    torch.mm(g_att.t(), e, out=out[4])  # gw_a
+    torch.sum(g_att, 0, out=out[5])  # gb_a
+    torch.mm(g_mlp2.t(), e, out=out[9])  # gw_m
+    torch.sum(g_mlp2, 0, out=out[10])  # gb_m
+    g_hidden_sum = g_att.reshape(B, N, W).sum(1)  # (B, W): the mean's term is shared by all i
+    torch.mm(g_hidden_sum.t(), g, out=out[6])  # gw_g
+    ge = g_am @ w_am
+    ge.view(B, N, W).add_(mean_w.unsqueeze(2) * (g_hidden_sum @ wg).unsqueeze(1))
+    ge = _relu_grad(ge, e, 0)
+    torch.mm(ge.t(), a1, out=out[2])  # gw_2
+    torch.sum(ge, 0, out=out[3])  # gb_2
+    ga1 = _relu_grad(ge @ w2, a1, 0)
+    torch.mm(ga1.t(), x, out=out[0])  # gw_1
+    torch.sum(ga1, 0, out=out[1])  # gb_1
+
+
+class DirectStep:
+    """The network's training step without autograd: gradients written straight into ``p.grad``.
+
+    ``forward`` runs the network under ``no_grad`` and keeps what backward needs; ``backward`` takes
+    the gradients of the loss with respect to velocity and h and overwrites every parameter's
+    ``.grad`` (with ``flatten_parameters``, views of the flat gradient) -- no autograd graph, no
+    accumulation, no zeroing for the network's parameters. Only for networks ``supports_fused`` accepts.
+    """
+
+    def __init__(self, model: ImitationNetwork) -> None:
+        if not supports_fused(model):
+            raise ValueError("DirectStep: only the default SARL-style imitation network has a hand-written backward")
+        self.params = _parameters(model)
+        if any(p.grad is None for p in self.params):
+            raise ValueError("DirectStep: every parameter needs a .grad to write into (see flatten_parameters)")
+        self.grads = [p.grad for p in self.params]
+        self._saved = None
+
+    def forward(self, state: torch.Tensor, mask: torch.Tensor):
+        with torch.no_grad():
+            velocity, h, self._saved = _net_forward(state, mask, *self.params)
         return velocity, h
 
-    @staticmethod
-    def backward(ctx, g_vel, g_h):
-        (x, a1, e, present, mean_w, g, am, soft, weights, own, robot, h, z,
-         w2, w_am, wg, wo, wh1, wh2) = ctx.saved_tensors
-        B, N, W = ctx.shape
-        S = am.shape[1] - W
-        hidden, feat = am[:, :W], am[:, W:]
-        # head
-        gw_h2 = g_vel.t() @ z
-        gb_h2 = g_vel.sum(0)
-        gz = _relu_grad(g_vel @ wh2, z, 0)
-        gw_h1 = gz.t() @ h
-        gb_h1 = gz.sum(0)
-        gh = gz @ wh1
-        if g_h is not None:  # Social-NCE's gradient on h
-            gh += g_h
-        g_social = gh[:, :S]
-        g_robot = _relu_grad(gh[:, S:], robot, 0)
-        gw_r = g_robot.t() @ own
-        gb_r = g_robot.sum(0)
-        # attention pooling: social = sum_i weights_i feat_i
-        g_weights = (feat.view(B, N, S) * g_social.unsqueeze(1)).sum(2)  # (B, N)
-        g_am = torch.empty_like(am)
-        _relu_grad_into((weights.unsqueeze(2) * g_social.unsqueeze(1)).view(B * N, S), feat, 0,
-                        grad_input=g_am[:, W:])
-        g_soft = g_weights * present
-        g_scores = soft * (g_soft - (g_soft * soft).sum(1, keepdim=True))  # softmax backward, (B, N)
-        g_scores_col = g_scores.view(B * N, 1)
-        gw_o = g_scores_col.t() @ hidden
-        gb_o = g_scores.sum().reshape(1)
-        _relu_grad_into(g_scores_col @ wo, hidden, 0, grad_input=g_am[:, :W])
-        gw_am = g_am.t() @ e
-        gb_am = g_am.sum(0)
-        g_hidden_sum = g_am[:, :W].reshape(B, N, W).sum(1)  # (B, W): the mean's term is shared by all i
-        gw_g = g_hidden_sum.t() @ g
-        ge = g_am @ w_am
-        ge.view(B, N, W).add_(mean_w.unsqueeze(2) * (g_hidden_sum @ wg).unsqueeze(1))
-        ge = _relu_grad(ge, e, 0)
-        gw_2 = ge.t() @ a1
-        gb_2 = ge.sum(0)
-        ga1 = _relu_grad(ge @ w2, a1, 0)
-        gw_1 = ga1.t() @ x
-        gb_1 = ga1.sum(0)
-        return (None, None, gw_1, gb_1, gw_2, gb_2, gw_am[:W], gb_am[:W], gw_g, gw_o, gb_o, gw_am[W:], gb_am[W:],
-                gw_r, gb_r, gw_h1, gb_h1, gw_h2, gb_h2)
+    def backward(self, g_velocity: torch.Tensor, g_h: torch.Tensor | None = None) -> None:
+        if self._saved is None:
+            raise RuntimeError("DirectStep.backward before forward")
+        with torch.no_grad():
+            _net_backward(self._saved, g_velocity, g_h, out=self.grads)
+        self._saved = None
+
+
+def _parameters(model: ImitationNetwork) -> list[torch.Tensor]:
+    enc, head = model.encoder, model.head
+    return [enc.mlp1[0].weight, enc.mlp1[0].bias, enc.mlp1[2].weight, enc.mlp1[2].bias,
+            enc.attention_e.weight, enc.attention_e.bias, enc.attention_g.weight, enc.attention_out.weight,
+            enc.attention_out.bias, enc.mlp2[0].weight, enc.mlp2[0].bias, enc.robot[0].weight, enc.robot[0].bias,
+            head[0].weight, head[0].bias, head[2].weight, head[2].bias]
 
 
 def supports_fused(model: nn.Module) -> bool:
-    """Whether ``fused_forward`` has a hand-written path for this network (the default SARL encoder)."""
+    """Whether ``DirectStep`` has a hand-written backward for this network (the default SARL encoder)."""
     return (isinstance(model, ImitationNetwork) and isinstance(model.encoder, SocialAttentionEncoder)
             and len(model.encoder.mlp1) == 4 and len(model.head) == 3)
-
-
-def fused_forward(model: ImitationNetwork, state: torch.Tensor, mask: torch.Tensor):
-    """``model(state, mask)`` with the hand-written backward; other encoders go through autograd."""
-    if not supports_fused(model):
-        return model(state, mask)
-    enc, head = model.encoder, model.head
-    return _FusedImitation.apply(
-        state, mask, enc.mlp1[0].weight, enc.mlp1[0].bias, enc.mlp1[2].weight, enc.mlp1[2].bias,
-        enc.attention_e.weight, enc.attention_e.bias, enc.attention_g.weight, enc.attention_out.weight,
-        enc.attention_out.bias, enc.mlp2[0].weight, enc.mlp2[0].bias, enc.robot[0].weight, enc.robot[0].bias,
-        head[0].weight, head[0].bias, head[2].weight, head[2].bias)
 
 
 def flatten_parameters(params) -> nn.Parameter:
@@ -148,4 +176,52 @@ def flatten_parameters(params) -> nn.Parameter:
     return flat
 
 
-__all__ = ["flatten_parameters", "fused_forward", "supports_fused"]
+class FlatAdam(torch.optim.Adam):
+    """``torch.optim.Adam(fused=True)`` for a few flat parameters, calling the same fused kernel directly.
+
+    Adam's general ``step`` (grouping tensors by device and dtype, checking options, building its
+    lists) costs about 0.1 ms per call, several times the update itself for these small networks. This
+    keeps the parameters' state in Adam's own layout (``exp_avg``, ``exp_avg_sq``, ``step``), so
+    state_dict and the learning-rate schedulers work unchanged, and makes exactly the same update
+    (``tests/test_fused_net.py`` compares them bit for bit). Plain Adam only: no weight decay, amsgrad,
+    maximize, or closures; the learning rate is read from the param group at every step.
+    """
+
+    def __init__(self, params, lr: float = 1e-3, betas: tuple[float, float] = (0.9, 0.999), eps: float = 1e-8) -> None:
+        super().__init__(params, lr=lr, betas=betas, eps=eps, fused=True)
+        self._lists = None
+
+    def _state_lists(self, group) -> tuple[list, list, list, list]:
+        params = list(group["params"])
+        for p in params:
+            st = self.state[p]
+            if not st:  # Adam's own initial state (its _init_group)
+                st["step"] = torch.zeros((), dtype=torch.float32, device=p.device)
+                st["exp_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+                st["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+        return (params, [self.state[p]["exp_avg"] for p in params], [self.state[p]["exp_avg_sq"] for p in params],
+                [self.state[p]["step"] for p in params])
+
+    @torch.no_grad()
+    def step(self, closure=None):
+        if closure is not None:
+            raise ValueError("FlatAdam.step takes no closure")
+        if self._lists is None or len(self._lists) != len(self.param_groups):
+            self._lists = [self._state_lists(g) for g in self.param_groups]
+        for group, (params, exp_avgs, exp_avg_sqs, steps) in zip(self.param_groups, self._lists):
+            grads = [p.grad for p in params]
+            if any(g is None for g in grads):
+                raise ValueError("FlatAdam.step: a parameter has no gradient (zero it, do not set it to None)")
+            beta1, beta2 = group["betas"]
+            torch._foreach_add_(steps, 1)
+            torch._fused_adam_(params, grads, exp_avgs, exp_avg_sqs, [], steps, amsgrad=False, lr=group["lr"],
+                               beta1=beta1, beta2=beta2, weight_decay=0.0, eps=group["eps"], maximize=False,
+                               grad_scale=None, found_inf=None)
+        return None
+
+    def load_state_dict(self, state_dict) -> None:
+        super().load_state_dict(state_dict)
+        self._lists = None
+
+
+__all__ = ["DirectStep", "FlatAdam", "flatten_parameters", "supports_fused"]
