@@ -307,7 +307,7 @@ def reproduce(ns: argparse.Namespace) -> int:
         from snce_nav.sim.config import SimConfig
         print(json.dumps(collect(policy_name="sarl", config=SimConfig(), episodes=10_000, out_dir=data,
                                  phase="train", noise=0.2), indent=2), flush=True)
-    seeds = ns.seeds if ns.experiment != "bc-sweep" else ns.seeds[:1]
+    seeds = ns.seeds
     runs_dir = Path(ns.runs)
     jobs = []
     for spec in specs:
