@@ -49,7 +49,8 @@ def test_direct_step_writes_the_autograd_gradients_into_the_flat_buffer(humans, 
             assert a.abs().max() < 1e-6 and b.abs().max() < 1e-6
             continue
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6, msg=lambda m: f"{name}: {m}")
-    assert all(p.grad.data_ptr() >= flat.grad.data_ptr() for p in net.parameters())  # still views of flat
+    flat_storage = flat.grad.untyped_storage().data_ptr()
+    assert all(p.grad.untyped_storage().data_ptr() == flat_storage for p in net.parameters())  # still views of flat
 
 
 def test_direct_step_refuses_what_it_cannot_do():

@@ -87,14 +87,11 @@ def build(args: BCArgs):
         snce = SocialNCE(model.encoder.feature_dim, SocialNCEConfig(
             sampling=Sampling.SOCIAL if args.method == "social" else Sampling.RANDOM, horizons=args.horizons(),
             temperature=args.temperature, across_horizons=args.across_horizons, fused=args.fused))
-    params = list(model.parameters()) + (list(snce.parameters()) if snce is not None else [])
-    if args.fused:
-        params = [flatten_parameters(model.parameters())]
-        if snce is not None:
-            params.append(flatten_parameters(snce.parameters()))
-        optimizer = FlatAdam(params, lr=args.lr)  # Adam's fused kernel over both, without Adam.step's overhead
-    else:
-        optimizer = torch.optim.Adam(params, lr=args.lr, fused=True)  # one kernel for all parameters
+    modules = [model] + ([snce] if snce is not None else [])
+    if args.fused:  # one flat buffer per module; Adam's fused kernel over them, without Adam.step's overhead
+        optimizer = FlatAdam([flatten_parameters(m.parameters()) for m in modules], lr=args.lr)
+    else:  # one kernel for all parameters
+        optimizer = torch.optim.Adam([p for m in modules for p in m.parameters()], lr=args.lr, fused=True)
     return model, snce, optimizer
 
 
@@ -135,7 +132,8 @@ def run_epoch(model, snce, optimizer, data: DemoTensors, args: BCArgs, gen: torc
     # directly (nothing to zero); only the Social-NCE module's gradient is zeroed and filled by autograd
     direct = DirectStep(model) if args.fused and supports_fused(model) else None
     if args.fused:  # the flat gradients, zeroed in place (optimizer.zero_grad costs more than the zeroing)
-        to_zero = [p.grad for group in optimizer.param_groups for p in group["params"]][1 if direct else 0:]
+        to_zero = [p.grad for group in optimizer.param_groups for p in group["params"]]
+        to_zero = to_zero[1:] if direct is not None else to_zero  # build(): [network, snce]
 
     def direct_step(i: slice):
         pred, h = direct.forward(state[i], human_mask[i])

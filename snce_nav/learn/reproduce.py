@@ -9,9 +9,10 @@
 
 Each experiment: collect the SARL demonstration bag if it is missing (``snce-nav collect --policy sarl
 --episodes 10000 --noise 0.2 --phase train``), train every configuration and seed with
-``snce-nav train-bc`` (``--jobs`` at a time, one torch thread each, the cores shared by the key kernels; a run whose ``run.json`` exists is
-reused, so an interrupted experiment resumes and experiments share runs), then write
-``docs/results/<experiment>.md`` (table and commands), ``.json`` (every number) and ``.png``.
+``snce-nav train-bc`` (``--jobs`` at a time, one torch thread each, the cores shared by the key kernels;
+a run whose ``run.json`` exists is reused, so an interrupted experiment resumes and experiments share
+runs), then write ``docs/results/<experiment>.md`` (table and commands), ``.json`` (every number) and
+``.png``.
 
 Protocol (paper): the last 10 checkpoints of each run evaluated on the 500 test cases, reported as mean
 ± std over those checkpoints pooled over the seeds. With ``--epochs E`` the checkpoints are taken every
