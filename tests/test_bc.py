@@ -216,6 +216,25 @@ def test_encoder_ablation_specs_name_their_runs_and_pass_the_encoder(tmp_path):
     assert "--encoder" not in train_command(specs[1], tmp_path, 40, 0, tmp_path / "out")
 
 
+def test_reproduce_encoder_override_names_the_runs_and_is_refused_where_it_cannot_apply(tmp_path, capsys):
+    from dataclasses import replace
+
+    from snce_nav.cli.main import main
+    from snce_nav.learn.reproduce import experiment_specs
+    # bc-table with the official code's inputs: every run carries the encoder in its name (never shared
+    # with the SARL-encoder runs of the same method)
+    specs = [replace(s, encoder="absolute", demos=3500) for s in experiment_specs("bc-table", 2.0, 0.2)]
+    assert [s.name(40, 0) for s in specs] == ["vanilla_d3500_enc-absolute_e40_test_s0",
+                                              "random_d3500_enc-absolute_h1-4_w2_t0.2_e40_test_s0",
+                                              "social_d3500_enc-absolute_h1-4_w2_t0.2_e40_test_s0"]
+    missing = tmp_path / "no_bag"
+    assert main(["reproduce", "bc-encoder", "--encoder", "absolute", "--data", str(missing)]) != 0
+    assert "--encoder does not go with bc-encoder" in capsys.readouterr().err
+    assert main(["reproduce", "bc-table", "--encoder", "absolute", "--ship", "--data", str(missing)]) != 0
+    assert "does not go with --encoder absolute" in capsys.readouterr().err
+    assert not missing.exists()
+
+
 def test_reproduce_refuses_a_method_filter_that_leaves_nothing_before_touching_data(tmp_path, capsys):
     from snce_nav.cli.main import main
     missing = tmp_path / "no_bag"

@@ -301,6 +301,12 @@ def reproduce(ns: argparse.Namespace) -> int:
         if ns.experiment == "bc-schedule":
             raise ValueError("--lr-schedule does not go with bc-schedule (it varies the schedule)")
         specs = [replace(s, schedule=ns.lr_schedule) for s in specs]
+    if ns.encoder is not None:
+        if ns.experiment == "bc-encoder":
+            raise ValueError("--encoder does not go with bc-encoder (it varies the encoder)")
+        if ns.ship and ns.encoder != "sarl":
+            raise ValueError("--ship ships the SARL-style encoder's policies; it does not go with --encoder absolute")
+        specs = [replace(s, encoder=ns.encoder) for s in specs]
     data = Path(ns.data)
     if not (data / "snce_nav_meta.json").is_file():
         print(f"no demonstration bag at {data}: collecting it (10,000 SARL episodes, noise 0.2)", flush=True)
@@ -325,6 +331,7 @@ def reproduce(ns: argparse.Namespace) -> int:
                + (f" --methods {' '.join(ns.methods)}" if ns.methods else "")
                + (f" --demos {ns.demos}" if ns.demos is not None else "")
                + (f" --lr-schedule {ns.lr_schedule}" if ns.lr_schedule is not None else "")
+               + (f" --encoder {ns.encoder}" if ns.encoder is not None else "")
                + (f" --results {ns.results}" if ns.results != "docs/results" else ""))
     md = write_report(ns.experiment, rows, command, Path(ns.results))
     (Path(ns.results) / f"{ns.experiment}.json").write_text(json.dumps(
@@ -357,6 +364,9 @@ def register(subparsers) -> None:
                    help="demonstrations for every configuration (default: the experiment's own, 5000)")
     p.add_argument("--lr-schedule", choices=list(SCHEDULES), default=None,
                    help="train-bc --lr-schedule for every configuration (default: constant, the issue's protocol)")
+    p.add_argument("--encoder", choices=["sarl", "absolute"], default=None,
+                   help="train-bc --encoder for every configuration (default: sarl, ours; absolute: the official "
+                        "code's inputs)")
     p.add_argument("--jobs", type=int, default=2, help="train-bc processes at a time (one torch thread each)")
     p.add_argument("--ship", action="store_true",
                    help="bc-table: copy each method's final checkpoint of the first seed to snce_nav/checkpoints "
