@@ -324,3 +324,26 @@ def test_fused_training_follows_autograd_training_and_saves_plain_checkpoints(de
     assert list(sd) == list(net.state_dict())
     assert all(t.untyped_storage().nbytes() == t.numel() * t.element_size() for t in sd.values())
     net.load_state_dict(sd)
+
+
+def test_eval_checkpoints_applies_the_protocol_to_a_window_of_epochs(demo_bag, tmp_path, capsys):
+    from snce_nav.cli.main import main
+    from snce_nav.learn.bc import evaluate_checkpoints
+    run = tmp_path / "run"
+    train(BCArgs(data=demo_bag, method="vanilla", demos=40, epochs=3, checkpoint_every=1, seed=3, out=run,
+                 eval_last=0, progress=False))
+    out = tmp_path / "window.json"
+    assert main(["eval-checkpoints", str(run), "--epochs", "2", "3", "--episodes", "6", "--json", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert [c["checkpoint"] for c in result["runs"][0]["checkpoints"]] == ["epoch_0002.pt", "epoch_0003.pt"]
+    direct = evaluate_checkpoints([run / "epoch_0002.pt", run / "epoch_0003.pt"], 6, "test")
+    assert result["runs"][0]["collision_mean"] == direct["collision_mean"]
+    assert result["pooled"]["checkpoints"] == 2 and result["pooled"]["reward"] == pytest.approx(direct["reward_mean"])
+    assert "| pooled | 2 |" in capsys.readouterr().out
+    # a window without checkpoints, a reversed window and a missing run: one clear line each, exit != 0
+    assert main(["eval-checkpoints", str(run), "--epochs", "10", "20"]) != 0
+    assert "no checkpoint between epochs 10 and 20 (it has epochs 1-3)" in capsys.readouterr().err
+    assert main(["eval-checkpoints", str(run), "--epochs", "3", "2"]) != 0
+    assert "the first epoch is after the last" in capsys.readouterr().err
+    assert main(["eval-checkpoints", str(tmp_path / "nope"), "--epochs", "1", "2"]) != 0
+    assert "no such train-bc run directory" in capsys.readouterr().err

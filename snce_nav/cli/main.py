@@ -14,7 +14,7 @@ DEFAULT_POLICY = "orca"
 # Subcommands that live with their algorithm (learn/*.py), each module exposing register(subparsers).
 # They import torch, so they are imported only when asked for (or for the full --help).
 PLUGIN_COMMANDS = {"train-sarl": "snce_nav.learn.sarl_rl", "train-bc": "snce_nav.learn.bc",
-                   "reproduce": "snce_nav.learn.reproduce"}
+                   "reproduce": "snce_nav.learn.reproduce", "eval-checkpoints": "snce_nav.learn.eval_runs"}
 
 
 def add_sim_arguments(p: argparse.ArgumentParser) -> None:
