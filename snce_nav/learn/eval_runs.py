@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import json
 import re
-import statistics
 from pathlib import Path
 
 _EPOCH = re.compile(r"epoch_(\d+)\.pt$")
@@ -34,21 +33,14 @@ def checkpoints_in_window(run_dir: Path, first: int, last: int) -> list[Path]:
 
 def evaluate_runs(run_dirs: list[Path], first: int, last: int, episodes: int = 500, phase: str = "test") -> dict:
     from snce_nav.learn.bc import evaluate_checkpoints
+    from snce_nav.learn.reproduce import pool_checkpoints
 
     if first > last:
         raise ValueError(f"--epochs {first} {last}: the first epoch is after the last")
     windows = [checkpoints_in_window(Path(d), first, last) for d in run_dirs]  # every check before any episode
-    runs = []
-    for d, paths in zip(run_dirs, windows):
-        ev = evaluate_checkpoints(paths, episodes, phase)
-        runs.append({"run": str(d), **ev})
-    pooled = {}
-    for key in ("reward", "nav_time", "collision", "success"):
-        vals = [c[key] for r in runs for c in r["checkpoints"] if c[key] is not None]
-        pooled[key] = statistics.fmean(vals) if vals else None
-        pooled[f"{key}_std"] = statistics.pstdev(vals) if len(vals) > 1 else 0.0
-    pooled["checkpoints"] = sum(len(r["checkpoints"]) for r in runs)
-    return {"epochs": [first, last], "phase": phase, "episodes": episodes, "runs": runs, "pooled": pooled}
+    runs = [{"run": str(d), **evaluate_checkpoints(paths, episodes, phase)} for d, paths in zip(run_dirs, windows)]
+    return {"epochs": [first, last], "phase": phase, "episodes": episodes, "runs": runs,
+            "pooled": pool_checkpoints(runs)}
 
 
 def _run(ns: argparse.Namespace) -> int:

@@ -31,6 +31,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from snce_nav.learn.bc import SCHEDULES, BCArgs
+from snce_nav.policies.bc_policy import ENCODERS
 
 PAPER = {  # Social-NCE paper (ICCV 2021), imitation learning on 5k demonstrations: reward, nav time, collision %
     "table": {"vanilla": (0.28, 10.31, 11.11), "random": (0.24, 10.32, 18.60), "social": (0.32, 10.33, 3.40)},
@@ -132,13 +133,24 @@ def run_all(jobs: list[tuple[str, list[str], Path]], parallel: int) -> None:
         raise RuntimeError(f"train-bc failed for {', '.join(failed)}: see their train.log")
 
 
-def pooled(runs: list[dict]) -> dict:
-    """mean ± std over the evaluated checkpoints of all seeds, and the per-seed means."""
-    out = {"seeds": len(runs), "checkpoints": sum(len(r["evaluation"]["checkpoints"]) for r in runs)}
-    for key in ("reward", "nav_time", "collision", "success", "timeout"):
-        vals = [c[key] for r in runs for c in r["evaluation"]["checkpoints"] if c[key] is not None]
+METRICS = ("reward", "nav_time", "collision", "success", "timeout")
+
+
+def pool_checkpoints(evaluations: list[dict]) -> dict:
+    """mean ± std of every metric over the checkpoints of several evaluate_checkpoints results together."""
+    checkpoints = [c for e in evaluations for c in e["checkpoints"]]
+    out = {"checkpoints": len(checkpoints)}
+    for key in METRICS:
+        vals = [c[key] for c in checkpoints if c[key] is not None]
         out[key] = statistics.fmean(vals) if vals else None
         out[f"{key}_std"] = statistics.pstdev(vals) if len(vals) > 1 else 0.0
+    return out
+
+
+def pooled(runs: list[dict]) -> dict:
+    """mean ± std over the evaluated checkpoints of all seeds, and the per-seed means."""
+    out = {"seeds": len(runs), **pool_checkpoints([r["evaluation"] for r in runs])}
+    for key in METRICS:
         out[f"{key}_per_seed"] = [r["evaluation"][f"{key}_mean"] for r in runs]
     out["seconds_per_epoch_per_10k_samples"] = statistics.fmean(r["seconds_per_epoch_per_10k_samples"] for r in runs)
     out["samples"] = runs[0]["samples"]
@@ -364,7 +376,7 @@ def register(subparsers) -> None:
                    help="demonstrations for every configuration (default: the experiment's own, 5000)")
     p.add_argument("--lr-schedule", choices=list(SCHEDULES), default=None,
                    help="train-bc --lr-schedule for every configuration (default: constant, the issue's protocol)")
-    p.add_argument("--encoder", choices=["sarl", "absolute"], default=None,
+    p.add_argument("--encoder", choices=list(ENCODERS), default=None,
                    help="train-bc --encoder for every configuration (default: sarl, ours; absolute: the official "
                         "code's inputs)")
     p.add_argument("--jobs", type=int, default=2, help="train-bc processes at a time (one torch thread each)")
@@ -374,4 +386,4 @@ def register(subparsers) -> None:
     p.set_defaults(func=reproduce)
 
 
-__all__ = ["Spec", "experiment_specs", "pooled", "register", "reproduce"]
+__all__ = ["Spec", "experiment_specs", "pool_checkpoints", "pooled", "register", "reproduce"]
