@@ -15,9 +15,9 @@ from snce_nav.learn.replay import ReplayBuffer, ReplayError
 from snce_nav.learn.sarl_rl import (Args, args_from_namespace, command_line, discounted_returns, new_memory,
                                     register, sampled_targets, store_episode, td_targets, train)
 from snce_nav.policies.registry import make_policy
-from snce_nav.policies.sarl import (NUM_ACTIONS, LookaheadMode, SarlCheckpointError, SarlPolicy,
-                                    SarlValueNetwork, holonomic_actions, load_sarl, observation_state,
-                                    rotate_joint_state)
+from snce_nav.policies.sarl import (DEFAULT_CHECKPOINT, NUM_ACTIONS, SELF_STATE_DIM, LookaheadMode,
+                                    SarlCheckpointError, SarlPolicy, SarlValueNetwork, holonomic_actions,
+                                    load_sarl, observation_state, rotate_joint_state)
 from snce_nav.sim.config import SimConfig, phase_seeds
 from snce_nav.sim.crowd_sim import CrowdObservation, CrowdSim
 
@@ -112,7 +112,8 @@ def test_value_network_gives_one_value_per_state():
     net = SarlValueNetwork()
     assert net(torch.randn(7, 5, 13)).shape == (7,)
     assert net(torch.randn(7, 5, 13), torch.ones(7, 5, dtype=torch.bool)).shape == (7,)
-    assert net.attention_weights(torch.randn(3, 5, 13)).sum(1).allclose(torch.ones(3))
+    weights = net.attention_weights(net.mlp1(torch.randn(3, 5, 13)), torch.ones(3, 5, dtype=torch.bool))
+    assert weights.shape == (3, 5) and weights.sum(1).allclose(torch.ones(3))
 
 
 def test_value_network_ignores_absent_humans():
@@ -125,7 +126,7 @@ def test_value_network_ignores_absent_humans():
     # absent humans change nothing, and dropping them gives the same value
     torch.testing.assert_close(net(state, mask), net(garbage, mask))
     torch.testing.assert_close(net(state, mask), net(state[:, [0, 1, 3]]), rtol=1e-5, atol=1e-6)
-    weights = net.attention_weights(state, mask)
+    weights = net.attention_weights(net.mlp1(state), mask)
     assert (weights[:, [2, 4]] == 0).all() and weights.sum(1).allclose(torch.ones(4))
 
 
@@ -141,6 +142,72 @@ def test_value_network_keys_are_crowdnavs():
             "mlp3.6.weight"} <= keys
     sd = SarlValueNetwork().state_dict()
     assert sd["attention.0.weight"].shape == (100, 200) and sd["mlp3.0.weight"].shape == (150, 56)
+
+
+def crowdnav_value(sd: dict, state: torch.Tensor) -> torch.Tensor:
+    """CrowdNav's SARL ValueNetwork.forward written out with plain torch ops on a state_dict:
+    every human present, attention on the explicit concatenation [e_i, mean_j e_j], and mlp3 on
+    [self state, attention-weighted features]. state (B, N, 13) -> (B,)."""
+    def linear(x, name):
+        return x @ sd[name + ".weight"].T + sd[name + ".bias"]
+
+    self_state = state[:, 0, :6]
+    e = torch.relu(linear(torch.relu(linear(state, "mlp1.0")), "mlp1.2"))  # (B, N, 100)
+    features = linear(torch.relu(linear(e, "mlp2.0")), "mlp2.2")  # (B, N, 50)
+    pair = torch.cat([e, e.mean(1, keepdim=True).expand_as(e)], dim=2)  # (B, N, 200)
+    scores = linear(torch.relu(linear(torch.relu(linear(pair, "attention.0")), "attention.2")), "attention.4")
+    weights = torch.softmax(scores.squeeze(2), dim=1)  # (B, N)
+    weighted = (weights.unsqueeze(2) * features).sum(1)  # (B, 50)
+    x = torch.cat([self_state, weighted], dim=1)  # (B, 56)
+    for name in ("mlp3.0", "mlp3.2", "mlp3.4"):
+        x = torch.relu(linear(x, name))
+    return linear(x, "mlp3.6").squeeze(1)
+
+
+def test_value_network_computes_crowdnavs_function_from_its_state_dict():
+    torch.manual_seed(4)
+    net = SarlValueNetwork()
+    state = torch.randn(64, 5, 13)
+    torch.testing.assert_close(net(state), crowdnav_value(net.state_dict(), state), rtol=1e-5, atol=1e-6)
+
+
+def test_value_networks_last_mlp_reads_the_self_state_first():
+    # mlp3's first layer reading only its first 6 inputs (CrowdNav's self-state columns): the value is
+    # then a function of the robot's own entries alone, whatever the humans do
+    torch.manual_seed(5)
+    net = SarlValueNetwork()
+    with torch.no_grad():
+        net.mlp3[0].weight[:, SELF_STATE_DIM:] = 0.0
+    state = torch.randn(32, 5, 13)
+    moved = state.clone()
+    moved[:, :, SELF_STATE_DIM:] = 3.0 * torch.randn(32, 5, 13 - SELF_STATE_DIM)
+    torch.testing.assert_close(net(state), net(moved))
+    torch.testing.assert_close(net(state), crowdnav_value(net.state_dict(), state), rtol=1e-5, atol=1e-6)
+    assert not torch.allclose(net(state), net(state + torch.linspace(0, 1, 13)))  # the self state does count
+
+
+# The shipped checkpoint's first test cases as the run behind its model card gives them
+# (`snce-nav evaluate --policy sarl / sarl-cv --episodes 500`): seed, outcome, time, discounted return.
+SHIPPED_CASES = {
+    "sarl": [(1000, "success", 11.0, 0.32125841356968965), (1001, "success", 10.5, 0.3396141069551285),
+             (1002, "success", 11.5, 0.2964021015997709), (1003, "success", 9.75, 0.3675393472368629),
+             (1374, "collision", 5.0, -0.16166634841234387)],
+    "sarl-cv": [(1000, "success", 12.0, 0.28653831720785355), (1002, "success", 11.75, 0.28502239629469117),
+                (1004, "success", 11.25, 0.31381059609000006), (1374, "collision", 5.0, -0.1635176224713454)],
+}
+
+
+@pytest.mark.parametrize("name", sorted(SHIPPED_CASES))
+def test_shipped_checkpoint_repeats_its_model_cards_episodes(name):
+    from snce_nav.eval.runner import run_episodes
+
+    card = json.loads((DEFAULT_CHECKPOINT.parent / "sarl.json").read_text())
+    config = SimConfig.from_dict(card["sim_config"])
+    cases = SHIPPED_CASES[name]
+    records = run_episodes(make_policy(name), config, [seed for seed, *_ in cases])
+    got = [(r.seed, r.outcome.name.lower(), r.time, r.ret) for r in records]
+    assert [g[:3] for g in got] == [c[:3] for c in cases]
+    np.testing.assert_allclose([g[3] for g in got], [c[3] for c in cases], rtol=0, atol=1e-12)
 
 
 # ---------------------------------------------------------------------------------------- actions

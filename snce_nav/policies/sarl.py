@@ -126,10 +126,11 @@ def holonomic_actions(v_pref: np.ndarray | float) -> np.ndarray:
 # ---------------------------------------------------------------------------------------- network
 class SarlValueNetwork(nn.Module):
     """V(joint state): per-human embedding (mlp1), interaction feature (mlp2), attention score from
-    [e_i, mean_j e_j] (softmax over present humans), then mlp3 on [attended feature, self state].
+    [e_i, mean_j e_j] (softmax over present humans), then mlp3 on [self state, attended feature].
 
-    Layer names and sizes are CrowdNav's (mlp1 150-100, mlp2 100-50, attention 100-100-1,
-    mlp3 150-100-100-1), so the state_dict keys match its ``ValueNetwork``.
+    Layer names, sizes and the order of mlp3's input are CrowdNav's (mlp1 150-100, mlp2 100-50,
+    attention 100-100-1, mlp3 150-100-100-1 on the 6 self-state entries followed by the 50 attended
+    features), so a state_dict of its ``ValueNetwork`` loads here and computes the same function.
     """
 
     def __init__(self) -> None:
@@ -145,6 +146,14 @@ class SarlValueNetwork(nn.Module):
         if mask is None:
             mask = torch.ones(B, N, dtype=torch.bool, device=state.device)
         embedding = self.mlp1(state)  # (B, N, 100)
+        weights = self.attention_weights(embedding, mask)  # (B, N)
+        feature = self.mlp2(embedding)  # (B, N, 50)
+        attended = (weights.unsqueeze(-1) * feature).sum(1)  # (B, 50)
+        return self.mlp3(torch.cat([state[:, 0, :SELF_STATE_DIM], attended], dim=1)).squeeze(-1)
+
+    def attention_weights(self, embedding: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """Softmax attention over the present humans (B, N) from their mlp1 embeddings (B, N, 100);
+        absent humans get weight 0, and a state without humans all zeros."""
         present = mask.unsqueeze(-1).to(embedding.dtype)
         global_state = (embedding * present).sum(1) / present.sum(1).clamp(min=1.0)  # (B, 100) mean of present
         # attention layer 1 on concat[e_i, g] = W_e e_i + W_g g + b: the g term once per state, not per human
@@ -152,20 +161,6 @@ class SarlValueNetwork(nn.Module):
         hidden = F.linear(embedding, first.weight[:, :100], first.bias) + F.linear(global_state, first.weight[:, 100:]).unsqueeze(1)
         scores = self.attention[1:](F.relu(hidden)).squeeze(-1)  # (B, N)
         # a large negative (not -inf) keeps a state without humans finite: its weights are all zero
-        weights = torch.softmax(scores.masked_fill(~mask, -1e9), dim=1) * mask.to(scores.dtype)
-        feature = self.mlp2(embedding)  # (B, N, 50)
-        attended = (weights.unsqueeze(-1) * feature).sum(1)  # (B, 50)
-        return self.mlp3(torch.cat([attended, state[:, 0, :SELF_STATE_DIM]], dim=1)).squeeze(-1)
-
-    def attention_weights(self, state: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
-        """The softmax attention over humans (B, N), for inspection and plots."""
-        B, N, _ = state.shape
-        if mask is None:
-            mask = torch.ones(B, N, dtype=torch.bool, device=state.device)
-        embedding = self.mlp1(state)
-        present = mask.unsqueeze(-1).to(embedding.dtype)
-        global_state = (embedding * present).sum(1, keepdim=True) / present.sum(1, keepdim=True).clamp(min=1.0)
-        scores = self.attention(torch.cat([embedding, global_state.expand(-1, N, -1)], dim=-1)).squeeze(-1)
         return torch.softmax(scores.masked_fill(~mask, -1e9), dim=1) * mask.to(scores.dtype)
 
 
