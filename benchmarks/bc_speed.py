@@ -1,4 +1,4 @@
-"""Training speed of `snce-nav train-bc`: seconds per epoch per 10k samples (issue 4, point 8).
+"""Training speed of `snce-nav train-bc`: seconds per epoch per 10k samples.
 
 Times the trainer's own epoch loop (`snce_nav.learn.bc.run_epoch`: batch 128, Adam, 1 torch thread)
 for vanilla, random and Social-NCE, fused (the default of train-bc: the network's hand-written
@@ -8,7 +8,8 @@ backward, flat Adam, the compiled key kernel) and with plain autograd (`train-bc
     python benchmarks/bc_speed.py --data DIR --demos 500  # samples from a demonstration bag
     python benchmarks/bc_speed.py --profile vanilla       # where one method's fused step spends its time
 
-The reference (issue 4): 0.5 s (vanilla) and 1.2 s (Social-NCE) per 10k samples on this machine.
+Quoted for comparison, not measured by this script: the official Social-NCE code took 0.5 s (vanilla)
+and 1.2 s (Social-NCE) per 10k samples, timed once on the 2-core development machine.
 Run it on a quiet machine: another busy process on the 2 cores changes the figures. The key kernel
 uses numba's threads (every core unless NUMBA_NUM_THREADS says otherwise); NUMBA_NUM_THREADS=1 gives
 the one-core figures.

@@ -30,15 +30,16 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from snce_nav_msgs.msg import CrowdState, EpisodeStatus
 from snce_nav_msgs.srv import ResetEpisode
 
-from snce_nav.data.conventions import FRAME_ID, twists_to_actions
-from snce_nav.eval.runner import discounted_return
+from snce_nav.data.conventions import FRAME_ID, outcome_to_status, twists_to_actions
 from snce_nav.ros import cdr, names, qos
 from snce_nav.ros.convert import state_from_sim
 from snce_nav.ros.errors import MalformedMessageError
 from snce_nav.ros.params import SIM_NODE_DEFAULTS, declare_parameters, declare_sim_config
 from snce_nav.sim.config import SEED_OFFSETS, Phase
 from snce_nav.sim.crowd_sim import CrowdSim
+from snce_nav.sim.episode import Outcome
 from snce_nav.sim.errors import SimError
+from snce_nav.sim.rules import discounted_return
 
 LOCKSTEP, REALTIME = "lockstep", "realtime"
 
@@ -153,7 +154,7 @@ class SimNode(Node):
         self.rewards, self.min_separation = [], math.inf
         self.latest_cmd, self.latest_cmd_time = None, -math.inf
         self.running = True
-        self.publish_status(EpisodeStatus.RUNNING)
+        self.publish_status(Outcome.RUNNING)
         if self.pub_goal is not None:
             self.pub_goal.publish(self.goal_message())
         self.publish_state()
@@ -213,7 +214,7 @@ class SimNode(Node):
             self.running = False
         self.publish_state()
         if done:
-            self.publish_status(int(info.outcome[0]))
+            self.publish_status(Outcome(int(info.outcome[0])))
             if self.p["auto_reset"]:
                 self.pending_reset = (self.phase, -1)
                 if not self.lockstep:
@@ -234,13 +235,13 @@ class SimNode(Node):
         header.stamp.sec, header.stamp.nanosec = divmod(self.clock_ns, 10**9)
         header.frame_id = FRAME_ID
 
-    def publish_status(self, outcome: int) -> None:
+    def publish_status(self, outcome: Outcome) -> None:
         msg = EpisodeStatus()
         self._stamp(msg.header)
         msg.episode_id = self.episode_id
         msg.seed = int(self.sim.seeds[0])
         msg.phase = self.phase_of_episode
-        msg.outcome = int(outcome)
+        msg.outcome = outcome_to_status(outcome, EpisodeStatus)
         msg.time = float(self.sim.time[0])
         msg.discounted_return = discounted_return(np.array(self.rewards), self.config.gamma, self.config.dt,
                                                   float(self.sim.robot_v_pref[0]))

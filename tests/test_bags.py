@@ -18,7 +18,7 @@ from ruamel.yaml import YAML
 from snce_nav.data import BagReadError, BagWriteError, BagWriter, read_bag, read_metadata, write_episodes
 from snce_nav.data import messages
 from snce_nav.data.conventions import Kinematics, actions_to_twists, twists_to_actions
-from snce_nav.eval.records import EpisodeRecord, Outcome
+from snce_nav.sim.episode import EpisodeRecord, Outcome
 
 TOL = 1e-12
 META = {"generator": "test_bags", "policy": "orca", "seeds": [11, 12, 13], "config": {"humans": 5, "dt": 0.25}}
@@ -45,7 +45,6 @@ def make_record(
         d_min=rng.uniform(0.05, 2.0, size=steps),
         robot_path=rng.normal(size=(steps + 1, 2)),
         human_paths=rng.normal(size=(steps + 1, humans, 2)),
-        human_starts=rng.normal(size=(humans, 2)),
         human_goals=rng.normal(size=(humans, 2)),
         robot_goal=np.array([0.0, 4.0]),
         robot_radius=0.3,
@@ -78,14 +77,14 @@ def bag(tmp_path: Path, records: list[EpisodeRecord]) -> Path:
 def assert_matches(episode, record: EpisodeRecord, kinematics: str = "holonomic") -> None:
     assert episode.seed == record.seed
     assert episode.phase == record.phase
-    assert episode.outcome == record.outcome.value
+    assert episode.outcome is record.outcome
     assert episode.steps == len(record.actions)
     for ours, theirs in [
-        (episode.robot_pos, record.robot_path),
+        (episode.robot_path, record.robot_path),
         (episode.robot_vel, record.robot_vel),
         (episode.robot_theta, record.robot_theta),
         (episode.robot_goal, record.robot_goal),
-        (episode.human_pos, record.human_paths),
+        (episode.human_paths, record.human_paths),
         (episode.human_vel, record.human_vel),
         (episode.human_radius, record.human_radius),
         (episode.human_goals, record.human_goals),
@@ -103,7 +102,7 @@ def assert_matches(episode, record: EpisodeRecord, kinematics: str = "holonomic"
         (episode.min_separation, record.min_separation),
         (episode.dt, record.dt),
         (episode.robot_radius, record.robot_radius),
-        (episode.robot_v_pref, record.v_pref),
+        (episode.v_pref, record.v_pref),
     ]:
         assert abs(ours - theirs) <= TOL
 

@@ -14,6 +14,7 @@ from snce_nav.policies.bc_policy import (ImitationCheckpointError, ImitationNetw
                                          load_imitation_network)
 from snce_nav.sim.config import SimConfig, phase_seeds
 from snce_nav.sim.crowd_sim import CrowdSim
+from snce_nav.sim.episode import Outcome
 
 torch.set_num_threads(1)
 
@@ -44,8 +45,8 @@ def test_demonstration_tensors_have_futures_in_the_goal_frame_with_end_masks(dem
     assert data.future_mask[T - 1].tolist() == [True, False, False, False]
     assert data.future_mask[0].all()
     # horizon 1 future = the robot's displacement over one step, rotated into the goal frame
-    c, s = goal_frame(ep.robot_pos[0], ep.robot_goal)
-    expected = to_goal_frame(ep.robot_pos[1] - ep.robot_pos[0], c, s)
+    c, s = goal_frame(ep.robot_path[0], ep.robot_goal)
+    expected = to_goal_frame(ep.robot_path[1] - ep.robot_path[0], c, s)
     np.testing.assert_allclose(data.robot_future[0, 0].numpy(), expected, atol=1e-5)
     np.testing.assert_allclose(from_goal_frame(data.label[0].numpy(), c, s), ep.labels[0], atol=1e-5)
 
@@ -98,7 +99,7 @@ def test_bags_without_labels_are_refused(tmp_path):
 def test_only_successful_demonstrations_are_kept_by_default(demo_bag):
     from snce_nav.learn.demos import load_demonstrations
     episodes = read_bag(demo_bag)
-    ok = [e for e in episodes if e.outcome == "success"]
+    ok = [e for e in episodes if e.outcome is Outcome.SUCCESS]
     assert 0 < len(ok) < len(episodes)  # the noisy ORCA robot collides sometimes
     kept = load_demonstrations(demo_bag, 40, successful_only=True)
     assert kept.episodes == len(ok) and len(kept) == sum(e.steps for e in ok)

@@ -9,7 +9,7 @@ import pytest
 
 from snce_nav.eval.metrics import path_length, summarize
 from snce_nav.eval.plot import DPI, PANEL_INCHES, grid_shape, plot_episodes, plot_learning_curve
-from snce_nav.eval.records import EpisodeRecord, Outcome
+from snce_nav.sim.episode import EpisodeRecord, Outcome
 from snce_nav.eval.report import format_comparison, format_table, write_json
 
 INF = float("inf")
@@ -48,7 +48,6 @@ def make_record(
         d_min=d_min,
         robot_path=robot_path,
         human_paths=human_paths,
-        human_starts=human_starts,
         human_goals=human_goals,
         robot_goal=robot_path[-1].copy(),
         robot_radius=0.3,

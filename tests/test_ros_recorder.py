@@ -22,7 +22,7 @@ from snce_nav.ros.replay import count_bag_messages, prepare_episodes, replay  # 
 from snce_nav.ros.testing import ros_graph  # noqa: E402
 from snce_nav.sim.config import SimConfig, phase_seeds  # noqa: E402
 
-BAG_ARRAYS = ("robot_pos", "robot_vel", "robot_theta", "robot_goal", "human_pos", "human_vel", "human_radius",
+BAG_ARRAYS = ("robot_path", "robot_vel", "robot_theta", "robot_goal", "human_paths", "human_vel", "human_radius",
               "human_goals", "actions")
 
 

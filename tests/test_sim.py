@@ -9,11 +9,11 @@ from snce_nav.policies.orca_policy import OrcaPolicy
 from snce_nav.sim import rules
 from snce_nav.sim.config import SimConfig, phase_seeds
 from snce_nav.sim.crowd_sim import CrowdSim
+from snce_nav.sim.episode import Outcome
 from snce_nav.sim.errors import ActionError, ConfigError, SimError
 from snce_nav.sim.scenarios import generate_scenario
 
-OUTCOME = {"success": rules.OUTCOME_SUCCESS, "collision": rules.OUTCOME_COLLISION,
-           "timeout": rules.OUTCOME_TIMEOUT}
+OUTCOME = {"success": Outcome.SUCCESS, "collision": Outcome.COLLISION, "timeout": Outcome.TIMEOUT}
 
 
 def ref_starts(seed, **kw):
@@ -91,7 +91,7 @@ def test_orca_robot_episodes_equal_the_reference_on_test_cases():
         return ours
 
     sim = play_against_reference(SimConfig(), {}, phase_seeds("test", 60), orca_actions)
-    assert {rules.OUTCOME_SUCCESS, rules.OUTCOME_COLLISION} <= set(sim.outcome.tolist())
+    assert {Outcome.SUCCESS, Outcome.COLLISION} <= set(sim.outcome.tolist())
 
 
 def test_random_holonomic_actions_and_randomized_humans_match_the_reference():
@@ -157,8 +157,8 @@ def test_timeout_comes_first_then_collision_then_goal():
     action = np.tile([0.0, 0.0], (5, 1))
     reward, outcome, d_min = rules.step_outcome(config, t, robot, goal, np.zeros(5), np.full(5, 0.3), action,
                                                 human, np.zeros((5, 1, 2)), np.full((5, 1), 0.3))
-    assert outcome.tolist() == [rules.OUTCOME_TIMEOUT, rules.OUTCOME_COLLISION, rules.OUTCOME_SUCCESS,
-                                rules.OUTCOME_RUNNING, rules.OUTCOME_RUNNING]
+    assert outcome.tolist() == [Outcome.TIMEOUT, Outcome.COLLISION, Outcome.SUCCESS,
+                                Outcome.RUNNING, Outcome.RUNNING]
     assert reward[0] == 0 and reward[1] == -0.25 and reward[2] == 1
     # discomfort: (d_min - 0.2) * 0.5 * dt while closer than 0.2
     assert d_min[3] == pytest.approx(0.1)

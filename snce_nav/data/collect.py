@@ -52,7 +52,7 @@ def collect(
         for record in iter_episodes(policy, config, seeds, batch_size=batch_size, noise=noise,
                                     noise_seed=noise_seed, phase=phase, progress=progress):
             writer.write_record(record)
-            counts[record.outcome.value] += 1
+            counts[record.outcome.label] += 1
     wall = time.perf_counter() - t0
     size = sum(f.stat().st_size for f in Path(out_dir).rglob("*") if f.is_file())
     return {"bag": str(out_dir), "episodes": len(seeds), "outcomes": counts,

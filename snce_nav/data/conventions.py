@@ -9,9 +9,12 @@ Actions are (T, 2) arrays. Their meaning depends on the robot's kinematics (Crow
 """
 from __future__ import annotations
 
-from enum import Enum
+from typing import Any
 
 import numpy as np
+
+from snce_nav.sim.config import Kinematics
+from snce_nav.sim.episode import Outcome
 
 TOPIC_CROWD_STATE = "/crowd/state"
 TOPIC_CMD_VEL = "/cmd_vel"
@@ -23,11 +26,20 @@ CUSTOM_DATA_KEY = "snce_nav"
 SIDECAR_NAME = "snce_nav_meta.json"
 
 
-class Kinematics(str, Enum):
-    """The robot's action space."""
+def outcome_to_status(outcome: Outcome | int | str, status_type: Any) -> int:
+    """The EpisodeStatus constant (``status_type.SUCCESS``, ...) of an outcome, matched by name.
 
-    HOLONOMIC = "holonomic"
-    UNICYCLE = "unicycle"
+    ``status_type`` is any generated snce_nav_msgs/msg/EpisodeStatus class (rclpy's or rosbags').
+    """
+    return int(getattr(status_type, Outcome.parse(outcome).name))
+
+
+def outcome_from_status(code: int, status_type: Any) -> Outcome:
+    """The Outcome of an EpisodeStatus ``outcome`` field; ValueError for a code the type does not define."""
+    for member in Outcome:
+        if int(getattr(status_type, member.name)) == int(code):
+            return member
+    raise ValueError(f"EpisodeStatus outcome {code!r} is none of {[o.name for o in Outcome]}")
 
 
 def actions_to_twists(actions: np.ndarray, kinematics: Kinematics | str, dt: float) -> np.ndarray:

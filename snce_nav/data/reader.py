@@ -30,48 +30,18 @@ from snce_nav.data.conventions import (
     TOPIC_EPISODE_STATUS,
     TOPIC_EXPERT_CMD_VEL,
     Kinematics,
+    outcome_from_status,
     twists_to_actions,
 )
 from snce_nav.data.errors import BagReadError
+from snce_nav.sim.episode import EpisodeRecord, Outcome
 
-UNFINISHED = "unfinished"
 _TOPIC_TYPES: dict[str, tuple[str, ...]] = {
     TOPIC_CROWD_STATE: (m.CROWD_STATE,),
     TOPIC_CMD_VEL: (m.TWIST, m.TWIST_STAMPED),
     TOPIC_EXPERT_CMD_VEL: (m.TWIST, m.TWIST_STAMPED),
     TOPIC_EPISODE_STATUS: (m.EPISODE_STATUS,),
 }
-
-
-@dataclass
-class BagEpisode:
-    """One episode read from a bag. T = steps, N = humans; positions/velocities in the `map` frame."""
-
-    seed: int
-    episode_id: int
-    phase: str
-    outcome: str  # "success" | "collision" | "timeout" | "unfinished"
-    time: float  # s of sim time at the end (steps * dt when unfinished)
-    ret: float  # discounted return; NaN when unfinished
-    min_separation: float  # m; NaN when unfinished
-    dt: float  # s, from the state stamps; NaN for a zero-step episode
-    start_time_ns: int  # stamp of the first state
-    robot_pos: np.ndarray  # (T+1, 2)
-    robot_vel: np.ndarray  # (T+1, 2)
-    robot_theta: np.ndarray  # (T+1,)
-    robot_goal: np.ndarray  # (2,)
-    robot_radius: float
-    robot_v_pref: float
-    human_pos: np.ndarray  # (T+1, N, 2)
-    human_vel: np.ndarray  # (T+1, N, 2)
-    human_radius: np.ndarray  # (N,)
-    human_goals: np.ndarray  # (N, 2), from the first state
-    actions: np.ndarray  # (T, 2), same convention as EpisodeRecord.actions
-    labels: np.ndarray | None = None  # (T, 2) expert labels when the bag has /expert/cmd_vel
-
-    @property
-    def steps(self) -> int:
-        return int(len(self.actions))
 
 
 # -- files and metadata ----------------------------------------------------------------------------
@@ -200,11 +170,6 @@ def _decoder(scan: _Scan, channels: dict[str, Channel], where: str) -> Typestore
     return store
 
 
-def _outcome_names() -> dict[int, str]:
-    Status = m.typestore().types[m.EPISODE_STATUS]
-    return {Status.SUCCESS: "success", Status.COLLISION: "collision", Status.TIMEOUT: "timeout"}
-
-
 @dataclass
 class _Pending:
     """An episode being assembled from its messages."""
@@ -228,9 +193,9 @@ class _Assembler:
     def __init__(self, where: str, kinematics: Kinematics) -> None:
         self.where = where
         self.kinematics = kinematics
-        self.outcomes = _outcome_names()
+        self.status_type = m.typestore().types[m.EPISODE_STATUS]
         self.pending: _Pending | None = None
-        self.episodes: list[BagEpisode] = []
+        self.episodes: list[EpisodeRecord] = []
 
     def fail(self, topic: str, text: str) -> BagReadError:
         return BagReadError(f"{self.where}: topic {topic}: {text}")
@@ -268,7 +233,11 @@ class _Assembler:
         target[step] = _twist_row(msg)
 
     def on_status(self, msg: Any) -> None:
-        if msg.outcome not in self.outcomes:
+        try:
+            outcome = outcome_from_status(msg.outcome, self.status_type)
+        except ValueError as err:
+            raise self.fail(TOPIC_EPISODE_STATUS, f"seed {msg.seed}: field 'outcome': {err}") from None
+        if not outcome.final:
             return  # RUNNING: progress report, not an episode end
         cur = self.pending
         if cur is None or msg.episode_id != cur.episode_id or msg.seed != cur.seed:
@@ -281,7 +250,7 @@ class _Assembler:
         self.episodes.append(self.finish(cur, msg))
         self.pending = None
 
-    def finish(self, cur: _Pending, status: Any) -> BagEpisode:
+    def finish(self, cur: _Pending, status: Any) -> EpisodeRecord:
         steps = len(cur.stamps) - 1
         missing = [t for t in range(steps) if t not in cur.twists]
         if missing:
@@ -301,41 +270,45 @@ class _Assembler:
         robot = np.array(cur.robot, dtype=np.float64)
         humans = np.array(cur.humans, dtype=np.float64).reshape(steps + 1, n, 4)
         if status is None:
-            outcome, phase, time, ret, min_sep = UNFINISHED, "", steps * dt if steps else 0.0, math.nan, math.nan
+            outcome, phase, time, ret, min_sep = Outcome.RUNNING, "", steps * dt if steps else 0.0, math.nan, math.nan
         else:
-            outcome, phase = self.outcomes[status.outcome], str(status.phase)
+            outcome, phase = outcome_from_status(status.outcome, self.status_type), str(status.phase)
             time, ret, min_sep = float(status.time), float(status.discounted_return), float(status.min_separation)
-        return BagEpisode(
+        return EpisodeRecord(
             seed=cur.seed,
-            episode_id=cur.episode_id,
-            phase=phase,
             outcome=outcome,
             time=time,
             ret=ret,
-            min_separation=min_sep,
-            dt=dt,
-            start_time_ns=cur.stamps[0],
-            robot_pos=robot[:, 0:2].copy(),
-            robot_vel=robot[:, 2:4].copy(),
-            robot_theta=robot[:, 4].copy(),
+            robot_path=robot[:, 0:2].copy(),
+            human_paths=humans[..., 0:2].copy(),
+            human_goals=np.array([[h.goal.x, h.goal.y] for h in first.humans], dtype=np.float64).reshape(n, 2),
             robot_goal=np.array([first.robot.goal.x, first.robot.goal.y]),
             robot_radius=float(first.robot.radius),
-            robot_v_pref=float(first.robot.v_pref),
-            human_pos=humans[..., 0:2].copy(),
-            human_vel=humans[..., 2:4].copy(),
             human_radius=np.array([h.radius for h in first.humans], dtype=np.float64),
-            human_goals=np.array([[h.goal.x, h.goal.y] for h in first.humans], dtype=np.float64).reshape(n, 2),
+            dt=dt,
+            v_pref=float(first.robot.v_pref),
+            robot_vel=robot[:, 2:4].copy(),
+            robot_theta=robot[:, 4].copy(),
+            human_vel=humans[..., 2:4].copy(),
             actions=twists_to_actions(twists, self.kinematics, dt),
             labels=labels,
+            phase=phase,
+            min_separation=min_sep,
+            episode_id=cur.episode_id,
+            start_time_ns=cur.stamps[0],
+            extra={"human_v_pref": np.array([h.v_pref for h in first.humans], dtype=np.float64)},
         )
 
 
-def read_bag(path: Path | str, allow_partial: bool = False) -> list[BagEpisode]:
-    """Episodes of a crowd bag (directory or .mcap file), in recording order.
+def read_bag(path: Path | str, allow_partial: bool = False) -> list[EpisodeRecord]:
+    """Episodes of a crowd bag (directory or .mcap file), in recording order, as EpisodeRecords.
+
+    A bag holds no per-step rewards or distances: ``rewards`` and ``d_min`` are None, ``ret`` and
+    ``min_separation`` are the values the episode's status reported.
 
     A bag cut short (crash, copy in progress) raises BagReadError unless `allow_partial`, which returns
     the episodes that ended in the readable part. A finished bag whose last episode has no final status
-    returns it with outcome "unfinished". Bags without a /crowd/state topic raise BagReadError.
+    returns it with outcome RUNNING (return and minimum separation NaN). Bags without a /crowd/state topic raise BagReadError.
     """
     path = Path(path)
     files, info = _bag_files(path)

@@ -23,7 +23,7 @@ from dataclasses import asdict, is_dataclass
 from enum import Enum
 from pathlib import Path
 from types import TracebackType
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
@@ -40,11 +40,10 @@ from snce_nav.data.conventions import (
     TOPIC_EXPERT_CMD_VEL,
     Kinematics,
     actions_to_twists,
+    outcome_to_status,
 )
 from snce_nav.data.errors import BagWriteError
-
-if TYPE_CHECKING:  # records are duck-typed at runtime so data never imports eval (imports run eval -> data)
-    from snce_nav.eval.records import EpisodeRecord
+from snce_nav.sim.episode import EpisodeRecord, Outcome
 
 BAG_FORMAT = "snce_nav_crowd/1"
 ROSBAG2_VERSION = 9
@@ -60,7 +59,11 @@ def validate_record(record: EpisodeRecord) -> None:
 
     if not isinstance(record.seed, (int, np.integer)) or not _INT64[0] <= int(record.seed) <= _INT64[1]:
         fail(f"field 'seed' must be an int64, got {record.seed!r}")
-    if _outcome_name(record.outcome) not in ("SUCCESS", "COLLISION", "TIMEOUT"):
+    try:
+        final = Outcome.parse(record.outcome).final
+    except ValueError:
+        final = False
+    if not final:
         fail(f"field 'outcome' must be success, collision or timeout, got {record.outcome!r}")
     if record.actions is None:
         fail("field 'actions' is None; a bag stores the executed commands")
@@ -103,11 +106,6 @@ def validate_record(record: EpisodeRecord) -> None:
         fail("field extra['human_v_pref'] is not finite")
     if np.isnan(record.min_separation):
         fail("field 'd_min' holds NaN")
-
-
-def _outcome_name(outcome: Any) -> str:
-    """Outcome enum member or its string value -> the EpisodeStatus constant name."""
-    return str(getattr(outcome, "value", outcome)).upper()
 
 
 def _velocities(pos: np.ndarray, vel: np.ndarray | None, dt: float) -> np.ndarray:
@@ -289,7 +287,7 @@ class BagWriter:
             episode_id=episode_id,
             seed=int(record.seed),
             phase=str(record.phase),
-            outcome=int(getattr(Status, _outcome_name(record.outcome))),
+            outcome=outcome_to_status(record.outcome, Status),
             time=float(record.time),
             discounted_return=float(record.ret),
             min_separation=float(record.min_separation),

@@ -9,7 +9,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from snce_nav.eval.records import EpisodeRecord, Outcome
+from snce_nav.sim.episode import EpisodeRecord, Outcome
 
 DISCOMFORT_DIST = 0.2  # m, CrowdNav's discomfort distance (body to body)
 PERSONAL_SPACE = 0.5  # m, body to body; see `summarize`
@@ -44,7 +44,7 @@ def path_length(robot_path: np.ndarray) -> float:
 def _per_episode(rec: EpisodeRecord) -> dict[str, Any]:
     return {
         "seed": int(rec.seed),
-        "outcome": Outcome(rec.outcome).value,
+        "outcome": Outcome.parse(rec.outcome).label,
         "time": float(rec.time),
         "return": float(rec.ret),
         "min_separation": _finite_or_none(rec.min_separation),
@@ -90,7 +90,7 @@ def summarize(
         raise ValueError("summarize() needs at least one EpisodeRecord; got an empty list")
 
     n = len(records)
-    outcomes = [Outcome(r.outcome) for r in records]
+    outcomes = [Outcome.parse(r.outcome) for r in records]
     successes = [r for r, o in zip(records, outcomes) if o is Outcome.SUCCESS]
 
     nav_time, nav_time_std = _mean_std([r.time for r in successes])

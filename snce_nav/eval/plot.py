@@ -7,7 +7,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from snce_nav.eval.records import EpisodeRecord, Outcome
+from snce_nav.sim.episode import EpisodeRecord, Outcome
 
 PANEL_INCHES = 4.0  # each episode panel is PANEL_INCHES * DPI pixels square
 DPI = 100
@@ -62,7 +62,7 @@ def _draw_episode(ax, rec: EpisodeRecord) -> None:
     ax.plot(*np.asarray(rec.robot_goal, dtype=float), "*", color="red", ms=12, label="goal")
     ax.add_patch(Circle(robot[-1], rec.robot_radius, fill=True, color="black", alpha=0.35))
 
-    outcome = Outcome(rec.outcome).value
+    outcome = Outcome.parse(rec.outcome).label
     ax.set_title(f"seed {rec.seed}: {outcome}, {rec.time:.2f} s", fontsize=10)
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x (m)")

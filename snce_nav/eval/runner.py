@@ -5,20 +5,11 @@ from typing import Callable, Iterator, Sequence
 
 import numpy as np
 
-from snce_nav.eval.records import EpisodeRecord, Outcome
 from snce_nav.policies.base import Policy
-from snce_nav.sim import rules
 from snce_nav.sim.config import SimConfig
 from snce_nav.sim.crowd_sim import CrowdSim
-
-_OUTCOMES = {rules.OUTCOME_SUCCESS: Outcome.SUCCESS, rules.OUTCOME_COLLISION: Outcome.COLLISION,
-             rules.OUTCOME_TIMEOUT: Outcome.TIMEOUT}
-
-
-def discounted_return(rewards: np.ndarray, gamma: float, dt: float, v_pref: float) -> float:
-    """CrowdNav's reported reward: sum_t gamma^(t * dt * v_pref) * r_t, t the step index."""
-    t = np.arange(len(rewards))
-    return float(np.sum(np.power(gamma, t * dt * v_pref) * rewards))
+from snce_nav.sim.episode import EpisodeRecord, Outcome
+from snce_nav.sim.rules import discounted_return
 
 
 def run_batch(
@@ -85,11 +76,10 @@ def run_batch(
         n = int(sim.steps[b])
         r = rewards[:n, b].copy()
         records.append(EpisodeRecord(
-            seed=int(seeds[b]), outcome=_OUTCOMES[int(sim.outcome[b])], time=float(sim.time[b]),
+            seed=int(seeds[b]), outcome=Outcome(int(sim.outcome[b])), time=float(sim.time[b]),
             ret=discounted_return(r, config.gamma, config.dt, float(sim.robot_v_pref[b])),
             rewards=r, d_min=d_min[:n, b].copy(), robot_path=robot_pos[: n + 1, b].copy(),
-            human_paths=human_pos[: n + 1, b].copy(), human_starts=sim.human_starts[b].copy(),
-            human_goals=sim.human_goal[b].copy(), robot_goal=sim.robot_goal[b].copy(),
+            human_paths=human_pos[: n + 1, b].copy(), human_goals=sim.human_goal[b].copy(), robot_goal=sim.robot_goal[b].copy(),
             robot_radius=float(sim.robot_radius[b]), human_radius=sim.human_radius[b].copy(), dt=config.dt,
             v_pref=float(sim.robot_v_pref[b]), robot_vel=robot_vel[: n + 1, b].copy(),
             robot_theta=robot_theta[: n + 1, b].copy(), human_vel=human_vel[: n + 1, b].copy(),

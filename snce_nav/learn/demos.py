@@ -14,8 +14,9 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from snce_nav.data import BagEpisode, read_bag
+from snce_nav.data import read_bag
 from snce_nav.policies.sarl import goal_frame, rotate_joint_state, to_goal_frame
+from snce_nav.sim.episode import EpisodeRecord, Outcome
 
 
 @dataclass
@@ -36,15 +37,15 @@ class DemoTensors:
         return int(self.state.shape[0])
 
 
-def episode_samples(ep: BagEpisode, horizons: Sequence[int]) -> dict[str, np.ndarray]:
+def episode_samples(ep: EpisodeRecord, horizons: Sequence[int]) -> dict[str, np.ndarray]:
     """The samples of one episode (T of them) as numpy arrays."""
     if ep.labels is None:
         raise ValueError(f"episode seed={ep.seed} has no expert labels (/expert/cmd_vel); collect with --noise")
-    T, N = ep.steps, ep.human_pos.shape[1]
-    rp, rv = ep.robot_pos[:T], ep.robot_vel[:T]
+    T, N = ep.steps, ep.human_paths.shape[1]
+    rp, rv = ep.robot_path[:T], ep.robot_vel[:T]
     goal = np.broadcast_to(ep.robot_goal, rp.shape)
-    state = rotate_joint_state(rp, rv, goal, np.full(T, ep.robot_radius), np.full(T, ep.robot_v_pref),
-                               ep.human_pos[:T], ep.human_vel[:T], np.broadcast_to(ep.human_radius, (T, N)))
+    state = rotate_joint_state(rp, rv, goal, np.full(T, ep.robot_radius), np.full(T, ep.v_pref),
+                               ep.human_paths[:T], ep.human_vel[:T], np.broadcast_to(ep.human_radius, (T, N)))
     cos, sin = goal_frame(rp, goal)
     label = to_goal_frame(ep.labels, cos, sin)
     H = len(horizons)
@@ -56,8 +57,8 @@ def episode_samples(ep: BagEpisode, horizons: Sequence[int]) -> dict[str, np.nda
         ok = t + dt <= T  # state T (after the last action) exists in the bag
         idx = np.minimum(t + dt, T)
         future_mask[:, k] = ok
-        robot_future[:, k] = to_goal_frame(ep.robot_pos[idx] - rp, cos, sin)
-        human_future[:, k] = to_goal_frame(ep.human_pos[idx] - rp[:, None], cos[:, None], sin[:, None])
+        robot_future[:, k] = to_goal_frame(ep.robot_path[idx] - rp, cos, sin)
+        human_future[:, k] = to_goal_frame(ep.human_paths[idx] - rp[:, None], cos[:, None], sin[:, None])
     return {"state": state, "label": label, "robot_future": robot_future, "human_future": human_future,
             "future_mask": future_mask, "human_mask": np.ones((T, N), dtype=bool)}
 
@@ -80,11 +81,11 @@ def load_demonstrations(
             raise ValueError(f"{bag}: asked for {max_episodes} demonstrations, the bag holds {len(episodes)}")
         episodes = episodes[:max_episodes]
     if successful_only:
-        episodes = [ep for ep in episodes if ep.outcome == "success"]
+        episodes = [ep for ep in episodes if ep.outcome is Outcome.SUCCESS]
     return demonstrations_from_episodes(episodes, horizons)
 
 
-def demonstrations_from_episodes(episodes: Sequence[BagEpisode], horizons: Sequence[int] = (1, 2, 3, 4)) -> DemoTensors:
+def demonstrations_from_episodes(episodes: Sequence[EpisodeRecord], horizons: Sequence[int] = (1, 2, 3, 4)) -> DemoTensors:
     parts = [episode_samples(ep, horizons) for ep in episodes if ep.steps > 0]
     if not parts:
         raise ValueError("no demonstration steps to learn from")

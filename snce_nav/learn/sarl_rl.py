@@ -43,9 +43,9 @@ from snce_nav.learn.replay import ReplayBuffer
 from snce_nav.policies.orca_policy import OrcaPolicy
 from snce_nav.policies.sarl import (DEFAULT_CHECKPOINT, JOINT_STATE_DIM, LookaheadMode, SarlPolicy,
                                     SarlValueNetwork, load_value_network, observation_state)
-from snce_nav.sim import rules
 from snce_nav.sim.config import Phase, SimConfig, phase_seeds
 from snce_nav.sim.crowd_sim import CrowdSim
+from snce_nav.sim.episode import Outcome
 
 
 def _arg(default: Any, help: str) -> Any:
@@ -207,9 +207,9 @@ def collect_orca_demonstrations(config: SimConfig, seeds: Sequence[int], memory:
             rewards.append(info.reward)
         for b in range(len(part)):
             T = int(sim.steps[b])
-            outcome = int(sim.outcome[b])
-            counts[rules.OUTCOME_NAMES[outcome]] += 1
-            if outcome not in (rules.OUTCOME_SUCCESS, rules.OUTCOME_COLLISION):
+            outcome = Outcome(int(sim.outcome[b]))
+            counts[outcome.label] += 1
+            if outcome not in (Outcome.SUCCESS, Outcome.COLLISION):
                 continue
             r = np.array([rewards[t][b] for t in range(T)])
             store_episode(memory, np.stack([states[t][b] for t in range(T)]), np.stack([masks[t][b] for t in range(T)]),
@@ -402,12 +402,12 @@ def train(args: Args, config: SimConfig | None = None, progress: bool = True) ->
             collect_steps += 1
             t_collect += time.perf_counter() - tc
             for b in np.flatnonzero(info.stepped & info.done):
-                T, outcome = int(sim.steps[b]), int(sim.outcome[b])
+                T, outcome = int(sim.steps[b]), Outcome(int(sim.outcome[b]))
                 history["train_episodes"].append({
-                    "seed": int(sim.seeds[b]), "outcome": rules.OUTCOME_NAMES[outcome], "time": float(sim.time[b]),
+                    "seed": int(sim.seeds[b]), "outcome": outcome.label, "time": float(sim.time[b]),
                     "epsilon": float(env_epsilon[b]),
                     "return": float(np.sum(traj_reward[b, :T] * gbar ** np.arange(T)))})
-                if outcome in (rules.OUTCOME_SUCCESS, rules.OUTCOME_COLLISION):
+                if outcome in (Outcome.SUCCESS, Outcome.COLLISION):
                     s, m = torch.from_numpy(traj_state[b, :T]), torch.from_numpy(traj_mask[b, :T])
                     store_episode(memory, traj_state[b, :T], traj_mask[b, :T], traj_reward[b, :T],
                                   td_targets(target_model, s, m, traj_reward[b, :T], gbar))

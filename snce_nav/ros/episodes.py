@@ -16,31 +16,43 @@ from typing import Any
 
 import numpy as np
 
-from snce_nav.eval.records import EpisodeRecord, Outcome
-from snce_nav.eval.runner import discounted_return
+from snce_nav.data.conventions import outcome_from_status
 from snce_nav.ros.cdr import CrowdStateData
 from snce_nav.ros.convert import episode_time, executed_action
 from snce_nav.ros.errors import EpisodeAssemblyError
 from snce_nav.sim import rules
 from snce_nav.sim.config import Kinematics, SimConfig
-
-_OUTCOMES = {rules.OUTCOME_SUCCESS: Outcome.SUCCESS, rules.OUTCOME_COLLISION: Outcome.COLLISION,
-             rules.OUTCOME_TIMEOUT: Outcome.TIMEOUT}
+from snce_nav.sim.episode import EpisodeRecord, Outcome
+from snce_nav.sim.rules import discounted_return
 RETURN_TOLERANCE = 1e-9
 
 
 @dataclass
 class StatusData:
-    """The fields of snce_nav_msgs/msg/EpisodeStatus the assembler uses (any object with them works)."""
+    """The fields of snce_nav_msgs/msg/EpisodeStatus the assembler uses (any object with them works).
+
+    ``outcome`` is an ``Outcome``; ``from_message`` converts a message's constant by name.
+    """
 
     episode_id: int
     seed: int
     phase: str
-    outcome: int
+    outcome: Outcome
     time: float
     discounted_return: float
     min_separation: float
     steps: int
+
+    def __post_init__(self) -> None:
+        self.outcome = Outcome.parse(self.outcome)
+
+    @classmethod
+    def from_message(cls, msg: Any) -> "StatusData":
+        """The fields of an EpisodeStatus message (rclpy's or rosbags'), its outcome constant converted by name."""
+        return cls(episode_id=int(msg.episode_id), seed=int(msg.seed), phase=str(msg.phase),
+                   outcome=outcome_from_status(msg.outcome, type(msg)), time=float(msg.time),
+                   discounted_return=float(msg.discounted_return), min_separation=float(msg.min_separation),
+                   steps=int(msg.steps))
 
 
 @dataclass
@@ -80,8 +92,14 @@ class EpisodeAssembler:
         ep.states[step] = state
         return self._try_finish(ep)
 
-    def add_status(self, status: Any) -> list[EpisodeRecord]:
-        if int(status.outcome) not in _OUTCOMES:
+    def add_status(self, status: StatusData | Any) -> list[EpisodeRecord]:
+        """A StatusData, or an EpisodeStatus message (converted with ``StatusData.from_message``)."""
+        if not isinstance(status, StatusData):
+            try:
+                status = StatusData.from_message(status)
+            except ValueError as err:
+                raise EpisodeAssemblyError(f"episode {status.episode_id} (seed {status.seed}): {err}") from None
+        if not status.outcome.final:
             return []  # RUNNING: announces a new episode, nothing to finish
         ep = self._episode(int(status.episode_id), int(status.seed))
         if ep is None:
@@ -150,23 +168,22 @@ class EpisodeAssembler:
             np.full(T, radius), actions, human_pos[:-1], human_vel[:-1],
             np.broadcast_to(first.human_radius, (T, n)))
         reward, outcome, d_min = np.asarray(reward, float), np.asarray(outcome), np.asarray(d_min, float)
-        final = int(status.outcome)
-        if int(outcome[-1]) != final or np.any(outcome[:-1] != rules.OUTCOME_RUNNING):
-            ended = np.flatnonzero(outcome != rules.OUTCOME_RUNNING).tolist()
+        final = status.outcome
+        if int(outcome[-1]) != final or np.any(outcome[:-1] != Outcome.RUNNING):
+            ended = np.flatnonzero(outcome != Outcome.RUNNING).tolist()
             raise EpisodeAssemblyError(
-                f"{where}: the simulator reported {rules.OUTCOME_NAMES.get(final, final)} after {T} steps, the "
+                f"{where}: the simulator reported {final.label} after {T} steps, the "
                 f"recorded states end the episode at step(s) {ended[:5]} (config differs from the simulator's?)")
         ret = discounted_return(reward, c.gamma, c.dt, first.robot_v_pref)
         if not math.isclose(ret, float(status.discounted_return), rel_tol=0, abs_tol=RETURN_TOLERANCE):
             raise EpisodeAssemblyError(f"{where}: return {ret!r} from the states, {status.discounted_return!r} "
                                        "reported by the simulator (config differs from the simulator's?)")
         return EpisodeRecord(
-            seed=int(status.seed), outcome=_OUTCOMES[final], time=float(status.time), ret=ret, rewards=reward,
-            d_min=d_min, robot_path=robot_pos, human_paths=human_pos, human_starts=first.human_pos.copy(),
-            human_goals=first.human_goal.copy(), robot_goal=first.robot_goal.copy(), robot_radius=radius,
+            seed=int(status.seed), outcome=final, time=float(status.time), ret=ret, rewards=reward,
+            d_min=d_min, robot_path=robot_pos, human_paths=human_pos, human_goals=first.human_goal.copy(), robot_goal=first.robot_goal.copy(), robot_radius=radius,
             human_radius=first.human_radius.copy(), dt=c.dt, v_pref=first.robot_v_pref, robot_vel=robot_vel,
             robot_theta=robot_theta, human_vel=human_vel, actions=actions, labels=None, phase=str(status.phase),
-            extra={"human_v_pref": first.human_v_pref.copy(), "episode_id": int(status.episode_id)})
+            episode_id=int(status.episode_id), extra={"human_v_pref": first.human_v_pref.copy()})
 
 
 def episode_messages(record: EpisodeRecord, episode_id: int, start_ns: int = 0) -> tuple[list[CrowdStateData], StatusData]:
@@ -190,7 +207,7 @@ def episode_messages(record: EpisodeRecord, episode_id: int, start_ns: int = 0) 
         states.append(CrowdStateData(stamp_ns=start_ns + t * dt_ns, frame_id=FRAME_ID, episode_id=episode_id, step=t,
                                      seed=int(record.seed), robot_id=0, robot=robot,
                                      human_ids=np.arange(1, n + 1, dtype=np.int32), humans=humans))
-    outcome = {v: k for k, v in _OUTCOMES.items()}[Outcome(record.outcome)]
+    outcome = Outcome.parse(record.outcome)
     status = StatusData(episode_id=episode_id, seed=int(record.seed), phase=record.phase, outcome=outcome,
                         time=float(record.time), discounted_return=float(record.ret),
                         min_separation=float(record.min_separation), steps=T)

@@ -8,7 +8,6 @@ episodes have ended; otherwise it runs until Ctrl-C / SIGTERM and forwards that 
 from __future__ import annotations
 
 import argparse
-import os
 import signal
 import sys
 import tempfile
@@ -73,23 +72,18 @@ def _overrides(args: argparse.Namespace) -> dict[str, dict[str, object]]:
     return {"sim_node": sim, "policy_node": policy, "recorder_node": recorder}
 
 
-class _EpisodeCounter:
-    """A tiny rclpy listener in its own context: counts episodes that ended (final EpisodeStatus)."""
+def _episode_counter(domain_id: int | None):
+    """A GraphClient that counts the episodes that ended (final EpisodeStatus) and prints each one."""
+    from snce_nav_msgs.msg import EpisodeStatus
 
-    def __init__(self, domain_id: int | None) -> None:
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-        from snce_nav_msgs.msg import EpisodeStatus
+    from snce_nav.data.conventions import outcome_from_status
+    from snce_nav.ros import names, qos
+    from snce_nav.ros.client import GraphClient
 
-        from snce_nav.ros import names, qos
-
-        self.context = Context()
-        rclpy.init(context=self.context, domain_id=domain_id)
-        self.node = rclpy.create_node("snce_nav_graph", context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.ended = 0
+    class EpisodeCounter(GraphClient):
+        def __init__(self) -> None:
+            super().__init__("snce_nav_graph", domain_id)
+            self.ended = 0
         self.seen: set[int] = set()
         self.node.create_subscription(EpisodeStatus, names.EPISODE_STATUS, self._on_status, qos.status_history())
 
@@ -97,7 +91,8 @@ class _EpisodeCounter:
         if msg.outcome != msg.RUNNING and msg.episode_id not in self.seen:
             self.seen.add(msg.episode_id)
             self.ended += 1
-            print(f"snce-nav-graph: episode {msg.episode_id} seed {msg.seed}: outcome {msg.outcome} "
+            outcome = outcome_from_status(msg.outcome, EpisodeStatus).label
+            print(f"snce-nav-graph: episode {msg.episode_id} seed {msg.seed}: {outcome} "
                   f"after {msg.steps} steps", flush=True)
 
     def spin_once(self, timeout: float) -> None:

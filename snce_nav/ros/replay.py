@@ -9,6 +9,7 @@ import time
 from dataclasses import dataclass
 from typing import Sequence
 
+from snce_nav.data.conventions import outcome_to_status
 from snce_nav.eval.runner import run_episodes
 from snce_nav.policies.registry import make_policy
 from snce_nav.ros.cdr import CrowdStateData, encode_crowd_state
@@ -112,7 +113,7 @@ def replay(node, episodes: Sequence[Episode], rate_hz: float, *, state_topic: st
             k += 1
         wait_slot()
         msg = EpisodeStatus(episode_id=status.episode_id, seed=status.seed, phase=status.phase,
-                            outcome=status.outcome, time=status.time,
+                            outcome=outcome_to_status(status.outcome, EpisodeStatus), time=status.time,
                             discounted_return=status.discounted_return, min_separation=status.min_separation,
                             steps=status.steps)
         msg.header.frame_id = states[-1].frame_id

@@ -1,6 +1,6 @@
 """Batch-first CrowdSim: B episodes of a robot crossing ORCA-driven humans, stepped together.
 
-Semantics follow CrowdNav's CrowdSim (see shared/CROWDSIM.md): same scenarios for the same seed,
+Semantics follow CrowdNav's CrowdSim (docs/simulator.md states them): same scenarios for the same seed,
 same step order, swept-segment collision check, goal check, termination order and reward.
 Finished episodes stay frozen (masked) until they are reset.
 """
@@ -13,6 +13,7 @@ import numpy as np
 
 from snce_nav.sim import rules
 from snce_nav.sim.config import Kinematics, SimConfig
+from snce_nav.sim.episode import Outcome
 from snce_nav.sim.errors import ActionError, SimError
 from snce_nav.sim.orca import OrcaParams, crowd_orca_velocities
 from snce_nav.sim.scenarios import generate_scenario
@@ -56,7 +57,7 @@ class StepInfo:
 
     reward: np.ndarray  # (B,)
     done: np.ndarray  # (B,) bool, after this step
-    outcome: np.ndarray  # (B,) int: rules.OUTCOME_*
+    outcome: np.ndarray  # (B,) int: Outcome codes
     d_min: np.ndarray  # (B,) closest body distance during the step (inf when not stepped)
     stepped: np.ndarray  # (B,) bool: the episode was running before this step
 
@@ -162,7 +163,7 @@ class CrowdSim:
         self.time[idx] = 0.0
         self.steps[idx] = 0
         self.done[idx] = False
-        self.outcome[idx] = rules.OUTCOME_RUNNING
+        self.outcome[idx] = Outcome.RUNNING
         self._update_human_next_vel(idx)
 
     # ------------------------------------------------------------------ humans
@@ -231,7 +232,7 @@ class CrowdSim:
             self.time[idx] += c.dt
             self.steps[idx] += 1
             self.outcome[idx] = outcome
-            self.done[idx] = outcome != rules.OUTCOME_RUNNING
+            self.done[idx] = outcome != Outcome.RUNNING
             self._update_human_next_vel(np.flatnonzero(~self.done))
         info = StepInfo(reward=reward, done=self.done.copy(), outcome=self.outcome.copy(), d_min=d_min,
                         stepped=stepped)

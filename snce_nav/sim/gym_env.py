@@ -7,9 +7,9 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from snce_nav.sim import rules
 from snce_nav.sim.config import Phase, SEED_OFFSETS, SimConfig
 from snce_nav.sim.crowd_sim import CrowdObservation, CrowdSim
+from snce_nav.sim.episode import Outcome
 
 
 def flatten_observation(obs: CrowdObservation, b: int = 0) -> np.ndarray:
@@ -59,9 +59,9 @@ class CrowdNavEnv(gym.Env):
         action = np.asarray(action, dtype=np.float64).reshape(1, 2)
         obs, info = self._sim.step(action)
         self.last_observation = obs
-        outcome = int(info.outcome[0])
-        terminated = outcome in (rules.OUTCOME_SUCCESS, rules.OUTCOME_COLLISION)
-        truncated = outcome == rules.OUTCOME_TIMEOUT
+        outcome = Outcome(int(info.outcome[0]))
+        terminated = outcome in (Outcome.SUCCESS, Outcome.COLLISION)
+        truncated = outcome is Outcome.TIMEOUT
         return flatten_observation(obs), float(info.reward[0]), terminated, truncated, {
-            "outcome": rules.OUTCOME_NAMES[outcome], "d_min": float(info.d_min[0]),
+            "outcome": outcome.label, "d_min": float(info.d_min[0]),
             "time": float(self._sim.time[0]), "seed": int(self._sim.seeds[0])}

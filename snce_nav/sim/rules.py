@@ -8,10 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from snce_nav.sim.config import SimConfig
-
-OUTCOME_RUNNING, OUTCOME_SUCCESS, OUTCOME_COLLISION, OUTCOME_TIMEOUT = 0, 1, 2, 3
-OUTCOME_NAMES = {OUTCOME_RUNNING: "running", OUTCOME_SUCCESS: "success",
-                 OUTCOME_COLLISION: "collision", OUTCOME_TIMEOUT: "timeout"}
+from snce_nav.sim.episode import Outcome
 
 
 def swept_distance(rel_pos: np.ndarray, rel_vel: np.ndarray, dt: float) -> np.ndarray:
@@ -60,7 +57,7 @@ def step_outcome(
 
     time, robot_theta, robot_radius: (...,); robot_pos, robot_goal, action: (..., 2);
     human_pos, human_vel: (..., N, 2); human_radius, human_mask: (..., N).
-    Returns (reward (...,), outcome (...,) int, d_min (...,)), d_min = inf without humans.
+    Returns (reward (...,), outcome (...,) int codes of ``Outcome``, d_min (...,)), d_min = inf without humans.
     """
     holonomic = config.kinematics.value == "holonomic"
     vel = robot_velocity(action, robot_theta, holonomic)
@@ -76,10 +73,16 @@ def step_outcome(
     reaching_goal = np.sqrt(to_goal[..., 0] ** 2 + to_goal[..., 1] ** 2) < robot_radius
     timeout = time >= config.time_limit - 1
     # termination in the reference's order: timeout, collision, goal; then the discomfort penalty
-    outcome = np.where(timeout, OUTCOME_TIMEOUT, np.where(collision, OUTCOME_COLLISION,
-                       np.where(reaching_goal, OUTCOME_SUCCESS, OUTCOME_RUNNING)))
+    outcome = np.where(timeout, int(Outcome.TIMEOUT), np.where(collision, int(Outcome.COLLISION),
+                       np.where(reaching_goal, int(Outcome.SUCCESS), int(Outcome.RUNNING))))
     discomfort = np.where(d_min < config.discomfort_dist,
                           (d_min - config.discomfort_dist) * config.discomfort_penalty_factor * config.dt, 0.0)
     reward = np.where(timeout, 0.0, np.where(collision, config.collision_penalty,
                       np.where(reaching_goal, config.success_reward, discomfort)))
     return reward, outcome, d_min
+
+
+def discounted_return(rewards: np.ndarray, gamma: float, dt: float, v_pref: float) -> float:
+    """CrowdNav's reported reward: sum_t gamma^(t * dt * v_pref) * r_t, t the step index."""
+    t = np.arange(len(rewards))
+    return float(np.sum(np.power(gamma, t * dt * v_pref) * rewards))
