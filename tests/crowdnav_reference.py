@@ -4,6 +4,12 @@ Per-agent Python objects stepped one by one, numpy's *global* legacy generator s
 and the RVO2 library (pyrvo) solving each agent's ORCA problem exactly as crowd_nav/policy/orca.py
 sets it up. It shares no code with snce_nav.sim: it is the oracle the batched simulator is checked
 against.
+
+The reference's robot ORCA policy is one object for the whole run: it builds its RVO simulator at its
+first prediction and afterwards only moves the agents (new positions and velocities), building it
+again only when the number of agents changes, so the radii it avoids stay those of the episode it
+was built in. ``ReferenceOrcaRobot(persistent=True)`` does that; ``persistent=False`` builds a
+fresh simulator at every prediction (the per-episode semantics).
 """
 from __future__ import annotations
 
@@ -149,3 +155,59 @@ class ReferenceCrowdSim:
 
     def orca_robot_action(self, safety_space=0.15):
         return rvo_velocity(self.robot, self.humans, safety_space, self.time_step)
+
+
+class ReferenceOrcaRobot:
+    """crowd_nav/policy/orca.py as the robot's policy, kept across episodes like the reference's."""
+
+    def __init__(self, safety_space=0.15, persistent=False, time_step=0.25):
+        self.safety_space, self.persistent, self.time_step = safety_space, persistent, time_step
+        self.sim = None
+        self.builds = 0  # how many simulators were built (tests check when it rebuilds)
+
+    def predict(self, robot, humans):
+        if not self.persistent:
+            return rvo_velocity(robot, humans, self.safety_space, self.time_step)
+        params = (10.0, 10, 5.0, 5.0)
+        if self.sim is not None and self.sim.get_num_agents() != len(humans) + 1:
+            self.sim = None
+        if self.sim is None:
+            self.builds += 1
+            self.sim = pyrvo.RVOSimulator(self.time_step, *params, 0.3, 1.0)
+            self.sim.add_agent((robot.px, robot.py), *params, robot.radius + 0.01 + self.safety_space,
+                               robot.v_pref, (robot.vx, robot.vy))
+            for h in humans:
+                self.sim.add_agent((h.px, h.py), *params, h.radius + 0.01 + self.safety_space, 1.0, (h.vx, h.vy))
+        else:
+            self.sim.set_agent_position(0, (robot.px, robot.py))
+            self.sim.set_agent_velocity(0, (robot.vx, robot.vy))
+            for i, h in enumerate(humans):
+                self.sim.set_agent_position(i + 1, (h.px, h.py))
+                self.sim.set_agent_velocity(i + 1, (h.vx, h.vy))
+        velocity = np.array((robot.gx - robot.px, robot.gy - robot.py))
+        speed = np.linalg.norm(velocity)
+        pref_vel = velocity / speed if speed > 1 else velocity
+        self.sim.set_agent_pref_velocity(0, tuple(pref_vel))
+        for i in range(len(humans)):
+            self.sim.set_agent_pref_velocity(i + 1, (0.0, 0.0))
+        self.sim.do_step()
+        return self.sim.get_agent_velocity(0).to_tuple()
+
+
+def run_orca_robot_episodes(seeds, robot_policy, gamma=0.9, **sim_kwargs):
+    """The reference's test loop: the episodes one after the other with one robot policy object.
+
+    Returns one (outcome, time, discounted return) per seed, the return being sum_t gamma^(t dt v_pref) r_t.
+    """
+    results = []
+    for seed in seeds:
+        env = ReferenceCrowdSim(**sim_kwargs)
+        env.reset(seed)
+        ret, t, done, outcome = 0.0, 0, False, None
+        while not done:
+            action = robot_policy.predict(env.robot, env.humans)
+            reward, done, outcome, _ = env.step(action)
+            ret += gamma ** (t * env.time_step * env.robot.v_pref) * reward
+            t += 1
+        results.append((outcome, env.global_time, ret))
+    return results

@@ -10,6 +10,8 @@ from snce_nav.policies.orca_policy import OrcaPolicy
 
 _FACTORIES: dict[str, Callable[[Path | None], Policy]] = {
     "orca": lambda checkpoint: OrcaPolicy(),
+    # the reference's robot ORCA exactly, its simulator kept across episodes (see OrcaPolicy)
+    "orca-crowdnav": lambda checkpoint: OrcaPolicy(persistent_simulator=True),
 }
 # Modules that register learned policies when imported (they import torch, so only on demand).
 _PLUGIN_MODULES = ("snce_nav.policies.sarl", "snce_nav.policies.bc_policy")
