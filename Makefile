@@ -47,6 +47,12 @@ colcon-check: $(STAMP)
 	test -f $(COLCON_WS)/install/snce_nav/share/snce_nav/launch/snce_nav.launch.py
 	test -f $(COLCON_WS)/install/snce_nav/share/snce_nav/config/snce_nav.yaml
 	ls -d $(COLCON_WS)/install/snce_nav_msgs/lib/python3*/site-packages/snce_nav_msgs > /dev/null
+	# the command line runs from the install alone: its setup.sh puts the install's lib first on PYTHONPATH
+	cd $(COLCON_WS) && . install/setup.sh && \
+		$(abspath $(BIN))/python -c 'import snce_nav.cli.main as m; print(m.__file__)' \
+			| grep -q '^$(abspath $(COLCON_WS))/install/snce_nav/lib/' && \
+		install/snce_nav/lib/snce_nav/snce-nav policies > snce-nav-policies.txt && \
+		grep -qx orca snce-nav-policies.txt && grep -qx bc-snce snce-nav-policies.txt
 	@echo "colcon-check: executables in $(COLCON_WS)/install/snce_nav/lib/snce_nav/"
 
 clean:

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from snce_nav.data import read_bag
-from snce_nav.data.collect import collect
+from snce_nav.jobs.collect import collect
 from snce_nav.learn.bc import BCArgs, train
 from snce_nav.learn.demos import demonstrations_from_episodes
 from snce_nav.policies.sarl import from_goal_frame, goal_frame, to_goal_frame

@@ -2,15 +2,23 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib
 import json
 import sys
 from pathlib import Path
 from typing import Sequence
 
-from snce_nav.sim.config import Phase, SimConfig, phase_seeds
+from snce_nav.errors import SnceNavError
+from snce_nav.jobs.evaluate import BACKENDS
+from snce_nav.sim.config import Phase, SimConfig
+from snce_nav.sim.errors import ConfigError
 
 DEFAULT_POLICY = "orca"
+# What a user's mistake raises (a bad file, field, name, or a graph that does not answer): printed as one line
+# (the message names the file, field or node) with exit status 2. ValueError: the checkpoint and argument
+# checks of the learning modules; OSError: a file the command could not open or write.
+USER_ERRORS = (SnceNavError, ValueError, OSError)
 # Subcommands that live with their algorithm (learn/*.py), each module exposing register(subparsers).
 # They import torch, so they are imported only when asked for (or for the full --help).
 PLUGIN_COMMANDS = {"train-sarl": "snce_nav.learn.sarl_rl", "train-bc": "snce_nav.learn.bc",
@@ -18,33 +26,62 @@ PLUGIN_COMMANDS = {"train-sarl": "snce_nav.learn.sarl_rl", "train-bc": "snce_nav
 
 
 def add_sim_arguments(p: argparse.ArgumentParser) -> None:
-    """Simulator options shared by every command that runs episodes."""
+    """Simulator options shared by every command that runs episodes. Their defaults are None: a flag given
+    overrides --sim-config's value, a flag not given leaves the file's (or SimConfig's default)."""
     g = p.add_argument_group("simulator")
-    g.add_argument("--human-num", type=int, default=SimConfig.human_num, help="number of humans")
-    g.add_argument("--scenario", default=SimConfig.scenario.value, help="circle_crossing | square_crossing")
-    g.add_argument("--robot-visible", action="store_true", help="humans react to the robot")
-    g.add_argument("--kinematics", default=SimConfig.kinematics.value, help="holonomic | unicycle")
-    g.add_argument("--randomize-attributes", action="store_true",
-                   help="humans' v_pref ~ U[0.5, 1.5] and radius ~ U[0.3, 0.5]")
+    g.add_argument("--human-num", type=int, default=None, help=f"number of humans (default {SimConfig.human_num})")
+    g.add_argument("--scenario", default=None,
+                   help=f"circle_crossing | square_crossing (default {SimConfig.scenario.value})")
+    g.add_argument("--robot-visible", action=argparse.BooleanOptionalAction, default=None,
+                   help="humans react to the robot (default: not)")
+    g.add_argument("--kinematics", default=None, help=f"holonomic | unicycle (default {SimConfig.kinematics.value})")
+    g.add_argument("--randomize-attributes", action=argparse.BooleanOptionalAction, default=None,
+                   help="humans' v_pref ~ U[0.5, 1.5] and radius ~ U[0.3, 0.5] (default: not)")
     g.add_argument("--sim-config", type=Path, default=None,
-                   help="YAML/JSON file of SimConfig fields (command-line options above override it)")
+                   help="YAML/JSON file of SimConfig fields (the options above, when given, override it)")
+
+
+SIM_FLAGS = ("human_num", "scenario", "robot_visible", "kinematics", "randomize_attributes")
+
+
+def read_sim_config_file(path: Path) -> SimConfig:
+    """The SimConfig of a YAML (.yaml/.yml) or JSON file of SimConfig fields; every error names the file."""
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise SnceNavError(f"--sim-config {path}: cannot be read: {exc.strerror or exc}") from None
+    if path.suffix in (".yaml", ".yml"):
+        import yaml
+
+        try:
+            fields = yaml.safe_load(text)
+        except yaml.YAMLError as exc:
+            mark = getattr(exc, "problem_mark", None)
+            where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+            raise SnceNavError(f"--sim-config {path}: not valid YAML: {getattr(exc, 'problem', None) or exc}{where}") from None
+    else:
+        try:
+            fields = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise SnceNavError(f"--sim-config {path}: not valid JSON: {exc}") from None
+    if fields is None:
+        fields = {}
+    if not isinstance(fields, dict):
+        raise SnceNavError(f"--sim-config {path}: expected a mapping of SimConfig fields, got {type(fields).__name__}")
+    try:
+        return SimConfig.from_dict(fields)
+    except ConfigError as exc:
+        raise SnceNavError(f"--sim-config {path}: {exc}") from None
+    except TypeError as exc:  # SimConfig(**fields) with keys that are not strings
+        raise SnceNavError(f"--sim-config {path}: {exc}") from None
 
 
 def sim_config_from_args(args: argparse.Namespace) -> SimConfig:
-    fields: dict = {}
-    if args.sim_config is not None:
-        text = args.sim_config.read_text()
-        if args.sim_config.suffix in (".yaml", ".yml"):
-            import yaml
-            fields.update(yaml.safe_load(text) or {})
-        else:
-            fields.update(json.loads(text))
-    fields.update(human_num=args.human_num, scenario=args.scenario, kinematics=args.kinematics)
-    if args.robot_visible:
-        fields["robot_visible"] = True
-    if args.randomize_attributes:
-        fields["randomize_attributes"] = True
-    return SimConfig.from_dict(fields)
+    """--sim-config's file sets the configuration (SimConfig's defaults without one); the simulator flags
+    given on the command line override it."""
+    config = SimConfig() if args.sim_config is None else read_sim_config_file(args.sim_config)
+    overrides = {name: getattr(args, name) for name in SIM_FLAGS if getattr(args, name) is not None}
+    return dataclasses.replace(config, **overrides) if overrides else config
 
 
 def add_episode_arguments(p: argparse.ArgumentParser, episodes: int, phase: str) -> None:
@@ -58,62 +95,19 @@ def add_episode_arguments(p: argparse.ArgumentParser, episodes: int, phase: str)
     add_sim_arguments(p)
 
 
-# ---------------------------------------------------------------------------------------- evaluate
+# ---------------------------------------------------------------------------------------- jobs
 def cmd_evaluate(args: argparse.Namespace) -> int:
-    from snce_nav.eval.metrics import summarize
-    from snce_nav.eval.report import format_table, write_json
-    from snce_nav.eval.runner import run_episodes
-    from snce_nav.policies.registry import make_policy
+    from snce_nav.jobs.evaluate import evaluate
 
-    if args.backend not in ("inproc", "ros"):
-        print(f"error: backend '{args.backend}' is not available yet (only 'inproc' and 'ros'); "
-              "the Zenoh backend comes with the Zenoh bridge", file=sys.stderr)
-        return 2
-    config = sim_config_from_args(args)
-    seeds = phase_seeds(args.phase, args.episodes, args.seed_offset)
-    ros_figures = None
-    if args.backend == "ros":  # sim_node and policy_node as processes, episodes through the reset service
-        from snce_nav.ros.evaluate import evaluate_ros
-
-        records, ros_stats = evaluate_ros(args.policy, config, seeds, phase=args.phase, checkpoint=args.checkpoint,
-                                          attach=args.ros_attach, progress=not args.no_progress,
-                                          record=args.record)
-        ros_figures = ros_stats.to_dict()
-        print(f"ros: {ros_figures['env_steps_per_s']:.0f} env-steps/s in lockstep; policy decision latency "
-              f"p50 {ros_figures['policy_node'].get('latency_p50_ms') or float('nan'):.3f} ms, "
-              f"p99 {ros_figures['policy_node'].get('latency_p99_ms') or float('nan'):.3f} ms")
-    else:
-        policy = make_policy(args.policy, args.checkpoint)
-        records = run_episodes(policy, config, seeds, batch_size=args.batch_size, phase=args.phase,
-                               progress=not args.no_progress)
-        if args.record is not None:
-            from snce_nav.data import write_episodes
-
-            write_episodes(args.record, records, {"generator": "snce-nav evaluate", "policy": args.policy,
-                                                  "phase": args.phase, "sim_config": config.to_dict()},
-                           kinematics=config.kinematics.value)
-    summary = summarize(records, discomfort_dist=config.discomfort_dist)
-    summary_meta = {"policy": args.policy, "phase": args.phase, "seeds": [seeds[0], seeds[-1]] if seeds else [],
-                    "backend": args.backend, "sim_config": config.to_dict()}
-    if ros_figures is not None:
-        summary_meta["ros"] = ros_figures
-    title = f"{args.policy} on {len(records)} {args.phase} cases (seeds {seeds[0]}-{seeds[-1]})"
-    print(format_table(summary, title=title))
-    if args.json is not None:
-        write_json({**summary_meta, **summary}, args.json)
-        print(f"wrote {args.json}")
-    if args.record is not None:
-        print(f"recorded {len(records)} episodes to {args.record}")
-    if args.plot is not None:
-        from snce_nav.eval.plot import plot_episodes
-        plot_episodes(records, args.plot, title=title)
-        print(f"wrote {args.plot}")
+    evaluate(policy=args.policy, config=sim_config_from_args(args), episodes=args.episodes, phase=args.phase,
+             seed_offset=args.seed_offset, checkpoint=args.checkpoint, backend=args.backend,
+             batch_size=args.batch_size, progress=not args.no_progress, ros_attach=args.ros_attach,
+             record=args.record, json_path=args.json, plot_path=args.plot)
     return 0
 
 
-# ---------------------------------------------------------------------------------------- collect
 def cmd_collect(args: argparse.Namespace) -> int:
-    from snce_nav.data.collect import collect
+    from snce_nav.jobs.collect import collect
 
     config = sim_config_from_args(args)
     out = collect(policy_name=args.policy, checkpoint=args.checkpoint, config=config, episodes=args.episodes,
@@ -123,11 +117,10 @@ def cmd_collect(args: argparse.Namespace) -> int:
     return 0
 
 
-# ---------------------------------------------------------------------------------------- bench
 def cmd_bench(args: argparse.Namespace) -> int:
-    from snce_nav.eval.bench import format_bench, run_bench, write_bench
+    from snce_nav.jobs.bench import format_bench, run_bench, write_bench
 
-    result = run_bench(repeats=args.repeats)
+    result = run_bench(repeats=args.repeats, process_runs=args.process_runs)
     print(format_bench(result))
     if args.json is not None:
         write_bench(result, args.json)
@@ -148,8 +141,9 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
 
     p = sub.add_parser("evaluate", help="closed-loop evaluation on CrowdNav's cases, printed as a table")
     add_episode_arguments(p, episodes=500, phase="test")
-    p.add_argument("--backend", default="inproc", choices=["inproc", "ros", "zenoh"], help="where episodes run")
-    p.add_argument("--json", type=Path, default=None, help="write the metrics (DESIGN.md contract) here")
+    p.add_argument("--backend", default="inproc", choices=BACKENDS, help="where episodes run")
+    p.add_argument("--json", type=Path, default=None,
+                   help="write the metrics here (the summary and every episode: seed, outcome, time, return, ...)")
     p.add_argument("--plot", type=Path, default=None, help="draw some episodes' trajectories to this PNG")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--ros-attach", action="store_true",
@@ -169,7 +163,9 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
 
     p = sub.add_parser("bench", help="simulator and evaluation throughput")
     p.add_argument("--json", type=Path, default=None, help="also write the figures as JSON")
-    p.add_argument("--repeats", type=int, default=3, help="runs per figure (median reported)")
+    p.add_argument("--repeats", type=int, default=3, help="runs per in-process figure (median reported)")
+    p.add_argument("--process-runs", type=int, default=5,
+                   help="whole-process runs of `snce-nav evaluate --policy orca` timed (median reported; 0: skip)")
     p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("policies", help="list the policy names")
@@ -196,8 +192,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (ValueError, FileNotFoundError) as exc:  # bad input: one clear line, no traceback
-        print(f"snce-nav {args.command}: error: {exc}", file=sys.stderr)
+    except USER_ERRORS as exc:  # bad input: one clear line, no traceback
+        print(f"snce-nav {args.command}: error: {' '.join(str(exc).split()) or type(exc).__name__}", file=sys.stderr)
         return 2
 
 

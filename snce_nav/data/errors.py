@@ -1,8 +1,10 @@
 """Exceptions raised by snce_nav.data; each message says what was wrong and where (file, topic, field)."""
 from __future__ import annotations
 
+from snce_nav.errors import SnceNavError
 
-class BagError(Exception):
+
+class BagError(SnceNavError):
     """Base class of every error raised by snce_nav.data."""
 
 

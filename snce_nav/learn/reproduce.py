@@ -322,7 +322,7 @@ def reproduce(ns: argparse.Namespace) -> int:
     data = Path(ns.data)
     if not (data / "snce_nav_meta.json").is_file():
         print(f"no demonstration bag at {data}: collecting it (10,000 SARL episodes, noise 0.2)", flush=True)
-        from snce_nav.data.collect import collect
+        from snce_nav.jobs.collect import collect
         from snce_nav.sim.config import SimConfig
         print(json.dumps(collect(policy_name="sarl", config=SimConfig(), episodes=10_000, out_dir=data,
                                  phase="train", noise=0.2), indent=2), flush=True)

@@ -1,8 +1,10 @@
 """Exceptions of the ROS layer; each message says what was wrong and where (topic, field, node)."""
 from __future__ import annotations
 
+from snce_nav.errors import SnceNavError
 
-class RosLayerError(Exception):
+
+class RosLayerError(SnceNavError):
     """Base class of every error raised by snce_nav.ros."""
 
 

@@ -1,8 +1,10 @@
 """Errors raised by the simulator, each naming what was wrong and where."""
 from __future__ import annotations
 
+from snce_nav.errors import SnceNavError
 
-class SimError(Exception):
+
+class SimError(SnceNavError):
     """Base class of simulator errors."""
 
 

@@ -1,4 +1,4 @@
-"""``snce-nav collect``: the fast in-process demonstration collector, writing rosbag2 (MCAP) bags."""
+"""The ``snce-nav collect`` job: the fast in-process demonstration collector, writing rosbag2 (MCAP) bags."""
 from __future__ import annotations
 
 import time

@@ -1,0 +1,1 @@
+"""The `snce-nav` command line."""

@@ -1,0 +1,116 @@
+"""The ``snce-nav bench`` job: throughput of the simulator and of the in-process evaluation, and the
+whole-process time of ``snce-nav evaluate`` (start-up included). Every figure it prints it measured."""
+from __future__ import annotations
+
+import json
+import os
+import platform
+import resource
+import shutil
+import statistics
+import subprocess
+import sys
+import time
+import tracemalloc
+from pathlib import Path
+
+from snce_nav.eval.runner import run_batch, run_episodes
+from snce_nav.policies.orca_policy import OrcaPolicy
+from snce_nav.sim.config import SimConfig, phase_seeds
+
+EVALUATE_ARGS = ("evaluate", "--policy", "orca", "--episodes", "500", "--no-progress")
+
+
+def snce_nav_command() -> list[str]:
+    """How a user starts the command line: the ``snce-nav`` console script of this interpreter's
+    environment, or ``python -m snce_nav.cli.main`` where there is none (a source checkout)."""
+    script = Path(sys.executable).parent / "snce-nav"
+    if script.is_file() and os.access(script, os.X_OK):
+        return [str(script)]
+    found = shutil.which("snce-nav")
+    return [found] if found else [sys.executable, "-m", "snce_nav.cli.main"]
+
+
+def whole_process_seconds(runs: int = 5, command: list[str] | None = None) -> dict:
+    """Wall time of ``snce-nav evaluate --policy orca --episodes 500 --no-progress`` as a whole process
+    (interpreter start, imports, loading the compiled kernels, the 500 episodes, the table), ``runs`` times
+    after one run that is not counted (it compiles the kernels if their cache is cold)."""
+    command = list(command or snce_nav_command()) + list(EVALUATE_ARGS)
+
+    def once() -> float:
+        t0 = time.perf_counter()
+        proc = subprocess.run(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        wall = time.perf_counter() - t0
+        if proc.returncode != 0:
+            raise RuntimeError(f"{' '.join(command)} exited {proc.returncode}: {proc.stderr.strip()[-500:]}")
+        return wall
+
+    once()
+    walls = [once() for _ in range(max(1, runs))]
+    return {"median_s": round(statistics.median(walls), 3), "min_s": round(min(walls), 3),
+            "max_s": round(max(walls), 3), "runs": len(walls), "command": " ".join(command)}
+
+
+def run_bench(repeats: int = 3, b1_episodes: int = 50, process_runs: int = 5) -> dict:
+    """Median wall times over ``repeats`` runs (start-up, imports and JIT compilation excluded), then the
+    whole-process time of the evaluate command over ``process_runs`` runs (start-up included; 0: skip)."""
+    config = SimConfig()
+    seeds = phase_seeds("test", 500)
+    run_batch(OrcaPolicy(), config, seeds[:4])  # compile / warm up
+
+    times, steps = [], 0
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        records = run_batch(OrcaPolicy(), config, seeds)
+        times.append(time.perf_counter() - t0)
+        steps = sum(r.steps for r in records)
+    t500 = statistics.median(times)
+
+    b1_times, b1_steps = [], 0
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        recs = run_episodes(OrcaPolicy(), config, seeds[:b1_episodes], batch_size=1)
+        b1_times.append(time.perf_counter() - t0)
+        b1_steps = sum(r.steps for r in recs)
+    t1 = statistics.median(b1_times)
+
+    tracemalloc.start()
+    run_batch(OrcaPolicy(), config, seeds)
+    _, traced_peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    result = {
+        "orca_test500_s": round(t500, 4),
+        "env_steps_per_s_b500": round(steps / t500),
+        "env_steps_per_s_b1": round(b1_steps / t1),
+        "steps_test500": steps,
+        "peak_traced_mb_b500": round(traced_peak / 2**20, 1),
+        "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+        "repeats": repeats,
+        "python": platform.python_version(),
+        "machine": platform.machine(),
+    }
+    if process_runs > 0:
+        result["evaluate_orca500_process"] = whole_process_seconds(process_runs)
+    return result
+
+
+def format_bench(result: dict) -> str:
+    rows = [
+        ("500 test cases, ORCA robot, B=500", f"{result['orca_test500_s']:.3f} s (in process, start-up excluded)"),
+        ("env-steps/s at B=500", f"{result['env_steps_per_s_b500']:,}"),
+        ("env-steps/s at B=1", f"{result['env_steps_per_s_b1']:,}"),
+        ("peak traced memory, B=500 run", f"{result['peak_traced_mb_b500']} MiB"),
+        ("peak RSS of the process", f"{result['peak_rss_mb']} MiB"),
+    ]
+    proc = result.get("evaluate_orca500_process")
+    if proc is not None:
+        rows.append(("`snce-nav evaluate --policy orca`, whole process",
+                     f"{proc['median_s']:.3f} s median of {proc['runs']} (range {proc['min_s']:.3f}-"
+                     f"{proc['max_s']:.3f} s; start-up included)"))
+    w = max(len(k) for k, _ in rows)
+    return "\n".join(f"{k:<{w}} | {v}" for k, v in rows)
+
+
+def write_bench(result: dict, path: Path) -> None:
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    Path(path).write_text(json.dumps(result, indent=2) + "\n")
