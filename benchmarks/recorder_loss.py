@@ -6,47 +6,45 @@ Real CrowdSim episodes (ORCA robot, train cases) are replayed onto crowd/state a
 sim_node publishes them; recorder_node runs as its own process on a private ROS_DOMAIN_ID (localhost
 discovery only) and is stopped with SIGINT, which closes the bag. Messages in the bag are counted with the
 mcap package's reader. Prints one JSON object; exit code 1 if any message is missing.
+
+The replay and the bag count are the recorder tests' own (tests/ros_support.py, test support that the shipped
+package leaves out), so this script puts tests/ on sys.path.
 """
 from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import tempfile
 import time
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
 
 def run(messages: int, rate: float, out: Path | None = None, keep_bag: bool = False) -> dict:
-    import rclpy
-    from rclpy.context import Context
+    from ros_support import count_bag_messages, prepare_episodes, replay
 
-    from snce_nav.ros.params import write_params_file
-    from snce_nav.ros.processes import NodeProcess, graph_environment, node_command, random_domain_id
-    from snce_nav.ros.replay import count_bag_messages, prepare_episodes, replay
+    from snce_nav.ros.client import GraphClient
+    from snce_nav.ros.processes import NodeGraph, random_domain_id
 
     t = time.perf_counter()
     episodes, _ = prepare_episodes(messages)
     prepare_s = time.perf_counter() - t
-    domain = random_domain_id()
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     with tempfile.TemporaryDirectory(prefix="snce_nav_recbench_") as tmp:
         bag = (out or Path(tmp)) / "bag"
-        params = write_params_file(Path(tmp) / "params.yaml",
-                                   {"recorder_node": {"bag": str(bag), "policy": "orca"}})
-        recorder = NodeProcess("recorder_node", node_command("recorder_node", params), graph_environment(domain),
-                               Path(tmp) / "recorder.log")
-        context = Context()
-        rclpy.init(context=context, domain_id=domain)
-        node = rclpy.create_node("replay", context=context)
+        graph = NodeGraph(tmp, random_domain_id(), log_dir=tmp, grace=60.0)
+        client = None
         try:
-            result = replay(node, episodes, rate)
+            recorder = graph.start("recorder_node", {"bag": str(bag), "policy": "orca"})
+            client = GraphClient("replay", graph.domain_id)
+            result = replay(client.node, episodes, rate)
             time.sleep(0.5)
+            code = recorder.stop(grace=60)  # SIGINT: the recorder closes its bag
         finally:
-            code = recorder.stop(grace=60)
-            node.destroy_node()
-            rclpy.shutdown(context=context)
+            graph.close()
+            if client is not None:
+                client.close()
         counts = count_bag_messages(bag)
         stored = counts.get("/crowd/state", 0) + counts.get("/episode/status", 0)
         report = {

@@ -10,10 +10,11 @@ from snce_nav.eval.metrics import summarize
 from snce_nav.eval.runner import run_episodes
 from snce_nav.policies.registry import make_policy
 from snce_nav.ros.convert import episode_time, executed_action, human_next_velocities, observation_from_state, state_from_sim
-from snce_nav.ros.episodes import EpisodeAssembler, episode_messages
+from snce_nav.ros.episodes import EpisodeAssembler
 from snce_nav.ros.errors import EpisodeAssemblyError
 from snce_nav.sim.config import SimConfig, phase_seeds
 from snce_nav.sim.crowd_sim import CrowdSim
+from ros_support import episode_messages
 
 CONFIG = SimConfig()
 ARRAYS = ("rewards", "d_min", "robot_path", "human_paths", "human_starts", "human_goals", "robot_goal", "human_radius",

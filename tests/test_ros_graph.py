@@ -19,7 +19,7 @@ from snce_nav.eval.runner import run_episodes  # noqa: E402
 from snce_nav.policies.registry import make_policy  # noqa: E402
 from snce_nav.ros import cdr, names, qos  # noqa: E402
 from snce_nav.ros.evaluate import evaluate_ros  # noqa: E402
-from snce_nav.ros.testing import ros_graph  # noqa: E402
+from ros_support import ros_graph  # noqa: E402
 from snce_nav.sim.config import SimConfig, phase_seeds  # noqa: E402
 
 ARRAYS = ("rewards", "d_min", "robot_path", "human_paths", "human_goals", "robot_vel", "human_vel", "actions")

@@ -15,7 +15,7 @@ from snce_nav_msgs.msg import CrowdState  # noqa: E402
 from snce_nav.policies.registry import make_policy  # noqa: E402
 from snce_nav.ros import cdr, names, qos  # noqa: E402
 from snce_nav.ros.convert import state_from_sim  # noqa: E402
-from snce_nav.ros.testing import ros_graph  # noqa: E402
+from ros_support import ros_graph  # noqa: E402
 from snce_nav.sim.config import SimConfig  # noqa: E402
 from snce_nav.sim.crowd_sim import CrowdSim  # noqa: E402
 

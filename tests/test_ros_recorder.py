@@ -18,9 +18,8 @@ from snce_nav.data import BagReadError, read_bag, write_episodes  # noqa: E402
 from snce_nav.eval.runner import run_episodes  # noqa: E402
 from snce_nav.policies.registry import make_policy  # noqa: E402
 from snce_nav.ros import names, qos  # noqa: E402
-from snce_nav.ros.replay import count_bag_messages, prepare_episodes, replay  # noqa: E402
-from snce_nav.ros.testing import ros_graph  # noqa: E402
 from snce_nav.sim.config import SimConfig, phase_seeds  # noqa: E402
+from ros_support import count_bag_messages, prepare_episodes, replay, ros_graph  # noqa: E402
 
 BAG_ARRAYS = ("robot_path", "robot_vel", "robot_theta", "robot_goal", "human_paths", "human_vel", "human_radius",
               "human_goals", "actions")

@@ -185,30 +185,3 @@ class EpisodeAssembler:
             robot_theta=robot_theta, human_vel=human_vel, actions=actions, labels=None, phase=str(status.phase),
             episode_id=int(status.episode_id), extra={"human_v_pref": first.human_v_pref.copy()})
 
-
-def episode_messages(record: EpisodeRecord, episode_id: int, start_ns: int = 0) -> tuple[list[CrowdStateData], StatusData]:
-    """The crowd states and final status sim_node publishes for ``record`` (the inverse of ``build``).
-
-    Used by the recorder benchmark and the tests to replay in-process episodes onto a topic.
-    """
-    from snce_nav.data.conventions import FRAME_ID
-    from snce_nav.ros.cdr import agent_row
-
-    T = record.steps
-    n = len(record.human_radius)
-    dt_ns = round(record.dt * 1e9)
-    human_v_pref = np.broadcast_to(np.asarray(record.extra.get("human_v_pref", 0.0), float), (n,))
-    states = []
-    for t in range(T + 1):
-        humans = np.array([agent_row(record.human_paths[t, i], record.human_vel[t, i], record.human_radius[i],
-                                     human_v_pref[i], 0.0, record.human_goals[i]) for i in range(n)]).reshape(n, -1)
-        robot = agent_row(record.robot_path[t], record.robot_vel[t], record.robot_radius, record.v_pref,
-                          float(record.robot_theta[t]), record.robot_goal)
-        states.append(CrowdStateData(stamp_ns=start_ns + t * dt_ns, frame_id=FRAME_ID, episode_id=episode_id, step=t,
-                                     seed=int(record.seed), robot_id=0, robot=robot,
-                                     human_ids=np.arange(1, n + 1, dtype=np.int32), humans=humans))
-    outcome = Outcome.parse(record.outcome)
-    status = StatusData(episode_id=episode_id, seed=int(record.seed), phase=record.phase, outcome=outcome,
-                        time=float(record.time), discounted_return=float(record.ret),
-                        min_separation=float(record.min_separation), steps=T)
-    return states, status

@@ -10,28 +10,23 @@ crowd/state and episode/status and rebuilds each EpisodeRecord (``snce_nav.ros.e
 from __future__ import annotations
 
 import json
-import os
 import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
 
-import rclpy
-from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
-from rclpy.node import Node
 from rcl_interfaces.srv import GetParameters
 from snce_nav_msgs.msg import CrowdState, EpisodeStatus
 from snce_nav_msgs.srv import ResetEpisode
 
-from snce_nav.eval.records import EpisodeRecord
+from snce_nav.sim.episode import EpisodeRecord
 from snce_nav.ros import cdr, names, qos
+from snce_nav.ros.client import GraphClient
 from snce_nav.ros.episodes import EpisodeAssembler
 from snce_nav.ros.errors import GraphError
-from snce_nav.ros.params import SIM_FIELDS, sim_config_from_values, sim_config_to_values, write_params_file
-from snce_nav.ros.spin import FastSpinner
-from snce_nav.ros.processes import NodeProcess, graph_environment, node_command, random_domain_id, stop_all
+from snce_nav.ros.params import SIM_FIELDS, sim_config_from_values, sim_config_to_values
+from snce_nav.ros.processes import NodeGraph, NodeProcess, random_domain_id
 from snce_nav.sim.config import SimConfig
 
 
@@ -56,27 +51,24 @@ class RosRunStats:
                 "startup_s": round(self.startup_s, 3), "policy_node": self.policy}
 
 
-class _Evaluator:
-    """An rclpy node in its own context: reset client, state and status listeners."""
+class _Evaluator(GraphClient):
+    """The evaluation's client node: reset client, state and status listeners."""
 
-    def __init__(self, context: Context, config: SimConfig) -> None:
-        self.context = context
-        self.node = Node("snce_nav_evaluator", context=context)
-        self.executor = SingleThreadedExecutor(context=context)
-        self.executor.add_node(self.node)
+    def __init__(self, config: SimConfig, domain_id: int | None) -> None:
+        super().__init__("snce_nav_evaluator", domain_id)
         self.assembler = EpisodeAssembler(config)
         self.done: dict[int, EpisodeRecord] = {}
         self.last_message = time.monotonic()
         state_sub = self.node.create_subscription(CrowdState, names.CROWD_STATE, self.on_state, qos.reliable(10000),
                                                   raw=True)
-        self.spinner = FastSpinner(self.node, self.executor, [state_sub])
+        self.fast_path([state_sub])
         self.node.create_subscription(EpisodeStatus, names.EPISODE_STATUS, self.on_status,
                                       qos.reliable(qos.STATUS_DEPTH))
         self.reset_client = self.node.create_client(ResetEpisode, names.RESET_SERVICE)
 
     def _collect(self, records: list[EpisodeRecord]) -> None:
         for rec in records:
-            self.done[int(rec.extra["episode_id"])] = rec
+            self.done[int(rec.episode_id)] = rec
 
     def on_state(self, data: bytes) -> None:
         self.last_message = time.monotonic()
@@ -85,22 +77,6 @@ class _Evaluator:
     def on_status(self, msg: EpisodeStatus) -> None:
         self.last_message = time.monotonic()
         self._collect(self.assembler.add_status(msg))
-
-    def spin_until(self, ready, timeout: float, what: str, processes: Sequence[NodeProcess] = ()) -> None:
-        deadline = time.monotonic() + timeout
-        while not ready():
-            if time.monotonic() > deadline:
-                raise GraphError(f"timed out after {timeout:g}s waiting for {what}")
-            for p in processes:
-                if not p.alive():
-                    raise GraphError(f"{p.name} exited with code {p.proc.returncode} while waiting for {what}:\n"
-                                     + p.log_text()[-3000:])
-            self.spinner.spin_once(0.05)
-
-    def call(self, client, request, timeout: float, what: str):
-        future = client.call_async(request)
-        self.spin_until(future.done, timeout, what)
-        return future.result()
 
     def sim_config(self, sim_node: str, timeout: float) -> SimConfig:
         """The running sim_node's SimConfig, read through its parameter service."""
@@ -112,10 +88,6 @@ class _Evaluator:
 
         values = {n: parameter_value_to_python(v) for n, v in zip(SIM_FIELDS, response.values)}
         return sim_config_from_values(values)
-
-    def close(self) -> None:
-        self.executor.shutdown()
-        self.node.destroy_node()
 
 
 def _wait_for_graph(ev: _Evaluator, processes: Sequence[NodeProcess], timeout: float) -> None:
@@ -155,33 +127,29 @@ def evaluate_ros(
     seeds = [int(s) for s in seeds]
     tmp = tempfile.TemporaryDirectory(prefix="snce_nav_ros_")
     work = Path(tmp.name)
-    logs = Path(log_dir) if log_dir is not None else work
-    processes: list[NodeProcess] = []
     domain_id = None if attach else random_domain_id()
+    graph: NodeGraph | None = None
+    processes: list[NodeProcess] = []
     stats = RosRunStats(domain_id=domain_id, attached=attach)
     stats_file = work / "policy_stats.json"
-    context = Context()
     t_start = time.monotonic()
     ev = None
     try:
         if not attach:
+            graph = NodeGraph(work, domain_id, log_dir=work if log_dir is None else log_dir)
             sim_values = sim_config_to_values(config)
-            params = write_params_file(work / "params.yaml", {
-                # A lean graph: nobody listens to /clock or odom here, and in lockstep a state cannot go stale.
-                "sim_node": {**sim_values, "mode": "lockstep", "auto_reset": False, "phase": phase,
-                             "publish_clock": False, "publish_odom": False,
-                             "min_subscribers": 2 if record is None else 3,
-                             "enable_stamped_cmd_vel": stamped},
-                "policy_node": {**sim_values, "policy": policy, "checkpoint": str(checkpoint or ""),
-                                "stale_after": -1.0, "stats_file": str(stats_file), "enable_stamped_cmd_vel": stamped},
-                "recorder_node": {**sim_values, "bag": str(record or ""), "policy": policy},
-            })
-            env = graph_environment(domain_id)
-            for exe in ("sim_node", "policy_node") + (() if record is None else ("recorder_node",)):
-                processes.append(NodeProcess(exe, node_command(exe, params), env, logs / f"{exe}.log"))
-            os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")  # as the nodes (own domain)
-        rclpy.init(context=context, domain_id=domain_id)
-        ev = _Evaluator(context, config)
+            # A lean graph: nobody listens to /clock or odom here, and in lockstep a state cannot go stale.
+            graph.start("sim_node", {**sim_values, "mode": "lockstep", "auto_reset": False, "phase": phase,
+                                     "publish_clock": False, "publish_odom": False,
+                                     "min_subscribers": 2 if record is None else 3,
+                                     "enable_stamped_cmd_vel": stamped})
+            graph.start("policy_node", {**sim_values, "policy": policy, "checkpoint": str(checkpoint or ""),
+                                        "stale_after": -1.0, "stats_file": str(stats_file),
+                                        "enable_stamped_cmd_vel": stamped})
+            if record is not None:
+                graph.start("recorder_node", {**sim_values, "bag": str(record), "policy": policy})
+            processes = list(graph.processes.values())
+        ev = _Evaluator(config, domain_id)
         _wait_for_graph(ev, processes, startup_timeout)
         if attach:
             running = ev.sim_config(sim_node, startup_timeout)
@@ -225,11 +193,10 @@ def evaluate_ros(
             time.sleep(0.5)  # let the recorder take the last episode status before SIGINT closes the bag
         return records, stats
     finally:
-        stop_all(processes)
+        if graph is not None:
+            graph.close()
         if ev is not None:
             ev.close()
-        if context.ok():
-            rclpy.shutdown(context=context)
         if stats_file.exists():
             stats.policy = json.loads(stats_file.read_text(encoding="utf-8"))
         tmp.cleanup()

@@ -72,51 +72,39 @@ def _overrides(args: argparse.Namespace) -> dict[str, dict[str, object]]:
     return {"sim_node": sim, "policy_node": policy, "recorder_node": recorder}
 
 
-def _episode_counter(domain_id: int | None):
-    """A GraphClient that counts the episodes that ended (final EpisodeStatus) and prints each one."""
-    from snce_nav_msgs.msg import EpisodeStatus
+class _EpisodeCounter:
+    """Counts the episodes that ended (final EpisodeStatus), printing each one; listens through its own GraphClient."""
 
-    from snce_nav.data.conventions import outcome_from_status
-    from snce_nav.ros import names, qos
-    from snce_nav.ros.client import GraphClient
+    def __init__(self, domain_id: int | None) -> None:
+        from snce_nav_msgs.msg import EpisodeStatus
 
-    class EpisodeCounter(GraphClient):
-        def __init__(self) -> None:
-            super().__init__("snce_nav_graph", domain_id)
-            self.ended = 0
+        from snce_nav.ros import names, qos
+        from snce_nav.ros.client import GraphClient
+
+        self.client = GraphClient("snce_nav_graph", domain_id)
+        self.ended = 0
         self.seen: set[int] = set()
-        self.node.create_subscription(EpisodeStatus, names.EPISODE_STATUS, self._on_status, qos.status_history())
+        self.client.node.create_subscription(EpisodeStatus, names.EPISODE_STATUS, self._on_status,
+                                             qos.status_history())
 
     def _on_status(self, msg) -> None:
+        from snce_nav.data.conventions import outcome_from_status
+
         if msg.outcome != msg.RUNNING and msg.episode_id not in self.seen:
             self.seen.add(msg.episode_id)
             self.ended += 1
-            outcome = outcome_from_status(msg.outcome, EpisodeStatus).label
+            outcome = outcome_from_status(msg.outcome, type(msg)).label
             print(f"snce-nav-graph: episode {msg.episode_id} seed {msg.seed}: {outcome} "
                   f"after {msg.steps} steps", flush=True)
 
-    def spin_once(self, timeout: float) -> None:
-        self.executor.spin_once(timeout_sec=timeout)
-
-    def close(self) -> None:
-        import rclpy
-
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.shutdown(context=self.context)
-
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from snce_nav.ros.params import read_params_file, write_params_file
-    from snce_nav.ros.processes import NodeProcess, graph_environment, node_command, stop_all
+    from snce_nav.ros.params import read_params_file
+    from snce_nav.ros.processes import NodeGraph
 
     args = build_parser().parse_args(argv)
     params_file = args.params_file or default_params_file()
     read_params_file(params_file)  # fails on a broken YAML file before anything starts
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")  # the listener below, like the nodes
-    env = graph_environment(args.domain_id)
-    if args.domain_id is not None:
-        os.environ["ROS_DOMAIN_ID"] = str(args.domain_id)
     stop = {"signal": None}
 
     def on_signal(signum, _frame) -> None:
@@ -125,33 +113,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     nodes = ["sim_node", "policy_node"] + ([] if args.no_record else ["recorder_node"])
-    processes: list[NodeProcess] = []
+    overrides = _overrides(args)
     counter = None
     with tempfile.TemporaryDirectory(prefix="snce_nav_graph_") as tmp:
-        overrides = _overrides(args)
-        override_sections = [n for n, v in overrides.items() if v and n in nodes]
-        override_file = write_params_file(Path(tmp) / "overrides.yaml",
-                                          {f"/**/{n}": overrides[n] for n in override_sections})
-        if args.log_dir:
-            args.log_dir.mkdir(parents=True, exist_ok=True)
+        graph = NodeGraph(tmp, args.domain_id, log_dir=args.log_dir, grace=15.0)
         try:
             counter = _EpisodeCounter(args.domain_id) if args.episodes else None  # before the first episode
             for name in nodes:
-                cmd = node_command(name, params_file)
-                if overrides.get(name) and name in override_sections:
-                    cmd += ["--params-file", str(override_file)]
-                log = args.log_dir / f"{name}.log" if args.log_dir else None
-                processes.append(NodeProcess(name, cmd, env, log))
-                print(f"snce-nav-graph: started {name} (pid {processes[-1].pid})", flush=True)
+                proc = graph.start(name, overrides[name], params_files=[params_file])
+                print(f"snce-nav-graph: started {name} (pid {proc.pid})", flush=True)
             while stop["signal"] is None:
                 if counter is not None:
-                    counter.spin_once(0.1)
+                    counter.client.spin_once(0.1)
                     if counter.ended >= args.episodes:
                         time.sleep(0.5)  # let the recorder take the last status
                         break
                 else:
                     time.sleep(0.1)
-                dead = [p for p in processes if not p.alive()]
+                dead = graph.exited()
                 if dead:
                     print(f"snce-nav-graph: {dead[0].name} exited with code {dead[0].proc.returncode}",
                           file=sys.stderr)
@@ -160,10 +139,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                   flush=True)
             return 0
         finally:
-            stop_all(processes, grace=15.0)
+            graph.close()
             if counter is not None:
-                counter.close()
-
+                counter.client.close()
 
 if __name__ == "__main__":
     sys.exit(main())

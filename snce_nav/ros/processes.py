@@ -1,4 +1,8 @@
-"""Node processes for pip users (no ros2 launch): environment, command lines, start and a stop that always ends them."""
+"""Node processes for pip users (no ros2 launch): environment, command lines, start and a stop that always ends them.
+
+``NodeGraph`` is the one launcher: ``snce-nav-graph``, the ROS evaluation backend, the recorder benchmark and the
+tests start their node processes through it.
+"""
 from __future__ import annotations
 
 import os
@@ -8,10 +12,13 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import IO, Mapping, Sequence
+from typing import IO, Any, Mapping, Sequence
+
+from snce_nav.ros.params import write_params_file
 
 # module run by ``python -m`` for each node executable (the console scripts of setup.py run the same mains)
 NODE_MODULES = {"sim_node": "sim_node", "policy_node": "policy_node", "recorder_node": "snce_nav.ros.recorder_node"}
+DISCOVERY_RANGE = "ROS_AUTOMATIC_DISCOVERY_RANGE"
 # Fast DDS uses UDP ports 7400 + 250 * domain + ...; above 101 they may collide with Linux's ephemeral range.
 MAX_DOMAIN_ID = 101
 
@@ -26,20 +33,23 @@ def graph_environment(domain_id: int | None = None, base: Mapping[str, str] | No
     env = dict(os.environ if base is None else base)
     if domain_id is not None:
         env["ROS_DOMAIN_ID"] = str(int(domain_id))
-    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env.setdefault(DISCOVERY_RANGE, "LOCALHOST")
     env["PYTHONUNBUFFERED"] = "1"
     env.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
     env.setdefault("OMP_NUM_THREADS", "1")
     return env
 
 
-def node_command(executable: str, params_file: Path | str | None = None, params: Mapping[str, object] | None = None,
+def node_command(executable: str, params_files: Sequence[Path | str] = (), params: Mapping[str, object] | None = None,
                  remaps: Sequence[str] = (), python: str | None = None) -> list[str]:
-    """``python -m <module> --ros-args --params-file F -p k:=v ...`` for one of NODE_MODULES."""
+    """``python -m <module> --ros-args --params-file F1 --params-file F2 -p k:=v ...`` for one of NODE_MODULES.
+
+    Later parameters files override earlier ones, ``-p`` overrides them all.
+    """
     if executable not in NODE_MODULES:
         raise ValueError(f"unknown node executable {executable!r}; known: {sorted(NODE_MODULES)}")
     cmd = [python or sys.executable, "-m", NODE_MODULES[executable], "--ros-args"]
-    if params_file is not None:
+    for params_file in params_files:
         cmd += ["--params-file", str(params_file)]
     for key, value in (params or {}).items():
         text = ("true" if value else "false") if isinstance(value, bool) else str(value)
@@ -113,3 +123,56 @@ def stop_all(processes: Sequence[NodeProcess], grace: float = 10.0) -> None:
     deadline = time.monotonic() + grace
     for p in processes:
         p.stop(grace=max(0.1, deadline - time.monotonic()), sig=None)
+
+
+class NodeGraph:
+    """Node processes on one ROS domain (None: the environment's ROS_DOMAIN_ID); ``close`` ends them all.
+
+    ``start`` runs one node with ``params_files`` and then its own ``params``, written to ``<workdir>/<name>.yaml``
+    (a ``/**/<executable>`` section, so they override those files); its output goes to ``<log_dir>/<name>.log``
+    (nowhere without a ``log_dir``). ``close`` sends SIGINT to every node at once and SIGKILLs what is left after
+    ``grace`` seconds.
+
+    The nodes discover each other on this host only unless ROS_AUTOMATIC_DISCOVERY_RANGE says otherwise
+    (``graph_environment``); the constructor gives this process the same default, so the rclpy participants it
+    makes afterwards (``snce_nav.ros.client.GraphClient``) discover the nodes as they discover each other.
+    """
+
+    def __init__(self, workdir: Path | str, domain_id: int | None, *, log_dir: Path | str | None = None,
+                 grace: float = 10.0) -> None:
+        self.workdir = Path(workdir)
+        self.domain_id = domain_id
+        self.log_dir = None if log_dir is None else Path(log_dir)
+        self.grace = float(grace)
+        self.env = graph_environment(domain_id)
+        os.environ.setdefault(DISCOVERY_RANGE, self.env[DISCOVERY_RANGE])
+        if self.log_dir is not None:
+            self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.processes: dict[str, NodeProcess] = {}
+
+    def start(self, executable: str, params: Mapping[str, Any] | None = None, name: str | None = None, *,
+              params_files: Sequence[Path | str] = (), remaps: Sequence[str] = ()) -> NodeProcess:
+        """Start ``executable`` (one of NODE_MODULES) as the process ``name`` (default: the executable)."""
+        name = name or executable
+        if name in self.processes:
+            raise ValueError(f"a node process named {name!r} was started already")
+        files = list(params_files)
+        if params:
+            files.append(write_params_file(self.workdir / f"{name}.yaml", {f"/**/{executable}": dict(params)}))
+        log = None if self.log_dir is None else self.log_dir / f"{name}.log"
+        proc = NodeProcess(name, node_command(executable, files, remaps=remaps), self.env, log)
+        self.processes[name] = proc
+        return proc
+
+    def exited(self) -> list[NodeProcess]:
+        """The processes that have ended."""
+        return [p for p in self.processes.values() if not p.alive()]
+
+    def close(self) -> None:
+        stop_all(list(self.processes.values()), grace=self.grace)
+
+    def __enter__(self) -> "NodeGraph":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,22 +1,87 @@
-"""Replay in-process episodes onto the graph's topics at a fixed message rate (recorder benchmark and tests).
+"""Support for the multi-process ROS tests and the recorder benchmark (kept out of the shipped package).
 
-The episodes are real CrowdSim episodes (run in process with a policy), published exactly as sim_node
-publishes them, so the recorder's consistency checks apply to them as to a live simulation.
+``ros_graph``: node processes on a private domain and an in-process probe node. Every graph a test starts
+lives on a random ROS_DOMAIN_ID with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, so DDS traffic stays on
+loopback and parallel test runs do not see each other. The node processes are the package's ``NodeGraph``
+(always ended: SIGINT, then SIGKILL; they also die with the test process), the probe its ``GraphClient``.
+
+``prepare_episodes`` / ``replay``: real CrowdSim episodes (run in process with a policy), turned into the
+messages sim_node publishes for them (``episode_messages``, the inverse of ``EpisodeAssembler.build``) and
+published at a fixed message rate exactly as sim_node publishes them, so the recorder's consistency checks
+apply to them as to a live simulation; ``count_bag_messages`` counts what a bag holds.
+
+Tests import this module as ``ros_support`` (conftest.py puts tests/ on sys.path); so does
+benchmarks/recorder_loss.py, which puts tests/ on sys.path itself. rclpy is imported only by ``ros_graph``
+and ``replay``, so the assembler's tests run without it.
 """
 from __future__ import annotations
 
+import os
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Iterator, Sequence
 
-from snce_nav.data.conventions import outcome_to_status
+import numpy as np
+
+from snce_nav.data.conventions import FRAME_ID, outcome_to_status
 from snce_nav.eval.runner import run_episodes
 from snce_nav.policies.registry import make_policy
-from snce_nav.ros.cdr import CrowdStateData, encode_crowd_state
-from snce_nav.ros.episodes import StatusData, episode_messages
+from snce_nav.ros.cdr import CrowdStateData, agent_row, encode_crowd_state
+from snce_nav.ros.episodes import StatusData
+from snce_nav.ros.processes import DISCOVERY_RANGE, NodeGraph, random_domain_id
 from snce_nav.sim.config import SimConfig, phase_seeds
+from snce_nav.sim.episode import EpisodeRecord, Outcome
+
+if TYPE_CHECKING:
+    from snce_nav.ros.client import GraphClient
+
+
+@contextmanager
+def ros_graph(workdir: Path) -> Iterator[tuple[NodeGraph, "GraphClient"]]:
+    """A NodeGraph (parameters files and logs in ``workdir``) and a probe GraphClient on the same fresh domain.
+
+    Both are closed whatever happens, the node processes first.
+    """
+    from snce_nav.ros.client import GraphClient
+
+    os.environ[DISCOVERY_RANGE] = "LOCALHOST"  # for the nodes and the probe alike
+    graph = NodeGraph(workdir, random_domain_id(), log_dir=workdir)
+    probe = None
+    try:
+        probe = GraphClient("probe", graph.domain_id, turn=0.02)
+        yield graph, probe
+    finally:
+        graph.close()
+        if probe is not None:
+            probe.close()
+
 
 Episode = tuple[list[CrowdStateData], StatusData]
+
+
+def episode_messages(record: EpisodeRecord, episode_id: int, start_ns: int = 0) -> tuple[list[CrowdStateData], StatusData]:
+    """The crowd states and final status sim_node publishes for ``record`` (the inverse of
+    ``snce_nav.ros.episodes.EpisodeAssembler.build``)."""
+    T = record.steps
+    n = len(record.human_radius)
+    dt_ns = round(record.dt * 1e9)
+    human_v_pref = np.broadcast_to(np.asarray(record.extra.get("human_v_pref", 0.0), float), (n,))
+    states = []
+    for t in range(T + 1):
+        humans = np.array([agent_row(record.human_paths[t, i], record.human_vel[t, i], record.human_radius[i],
+                                     human_v_pref[i], 0.0, record.human_goals[i]) for i in range(n)]).reshape(n, -1)
+        robot = agent_row(record.robot_path[t], record.robot_vel[t], record.robot_radius, record.v_pref,
+                          float(record.robot_theta[t]), record.robot_goal)
+        states.append(CrowdStateData(stamp_ns=start_ns + t * dt_ns, frame_id=FRAME_ID, episode_id=episode_id, step=t,
+                                     seed=int(record.seed), robot_id=0, robot=robot,
+                                     human_ids=np.arange(1, n + 1, dtype=np.int32), humans=humans))
+    outcome = Outcome.parse(record.outcome)
+    status = StatusData(episode_id=episode_id, seed=int(record.seed), phase=record.phase, outcome=outcome,
+                        time=float(record.time), discounted_return=float(record.ret),
+                        min_separation=float(record.min_separation), steps=T)
+    return states, status
 
 
 def prepare_episodes(messages: int, config: SimConfig | None = None, *, policy: str = "orca",
@@ -129,8 +194,6 @@ def replay(node, episodes: Sequence[Episode], rate_hz: float, *, state_topic: st
 
 def count_bag_messages(bag) -> dict[str, int]:
     """Messages per topic in a bag's MCAP files, counted with the mcap package's reader (not ours)."""
-    from pathlib import Path
-
     from mcap.reader import make_reader
 
     counts: dict[str, int] = {}
