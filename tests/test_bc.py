@@ -125,11 +125,16 @@ def test_reproduce_trains_in_subprocesses_and_writes_the_report(demo_bag, tmp_pa
     assert (jobs[0][2] / "run.json").stat().st_mtime == mtime
 
 
+def shipped_card(name):
+    from snce_nav.policies.bc_policy import CHECKPOINT_DIR
+    return json.loads((CHECKPOINT_DIR / f"{name}.json").read_text())
+
+
 @pytest.mark.parametrize("name", ["bc-vanilla", "bc-random", "bc-snce"])
 def test_shipped_imitation_checkpoints_have_cards_and_drive(name):
-    from snce_nav.policies.bc_policy import CHECKPOINT_DIR, model_card
+    from snce_nav.policies.bc_policy import CHECKPOINT_DIR
     from snce_nav.policies.registry import make_policy
-    card = model_card(name)
+    card = shipped_card(name)
     assert (CHECKPOINT_DIR / card["checkpoint"]).is_file()
     assert card["command"].startswith("snce-nav train-bc") and card["data"]["policy"] == "sarl"
     assert card["config"]["method"] == {"bc-vanilla": "vanilla", "bc-random": "random", "bc-snce": "social"}[name]
@@ -143,9 +148,8 @@ def test_the_shipped_social_nce_card_reproduces_on_the_test_cases():
     # the model card's metrics are what `snce-nav evaluate --policy bc-snce` gives (deterministic)
     from snce_nav.eval.metrics import summarize
     from snce_nav.eval.runner import run_episodes
-    from snce_nav.policies.bc_policy import model_card
     from snce_nav.policies.registry import make_policy
-    card = model_card("bc-snce")["metrics"]["test_500"]
+    card = shipped_card("bc-snce")["metrics"]["test_500"]
     s = summarize(run_episodes(make_policy("bc-snce"), SimConfig(), phase_seeds("test", 500)))
     assert s["collision_rate"] == card["collision_rate"] and s["success_rate"] == card["success_rate"]
     assert abs(s["reward_mean"] - card["reward_mean"]) < 1e-9
@@ -329,7 +333,7 @@ def test_fused_training_follows_autograd_training_and_saves_plain_checkpoints(de
 
 def test_eval_checkpoints_applies_the_protocol_to_a_window_of_epochs(demo_bag, tmp_path, capsys):
     from snce_nav.cli.main import main
-    from snce_nav.learn.bc import evaluate_checkpoints
+    from snce_nav.eval.protocol import evaluate_checkpoints
     run = tmp_path / "run"
     train(BCArgs(data=demo_bag, method="vanilla", demos=40, epochs=3, checkpoint_every=1, seed=3, out=run,
                  eval_last=0, progress=False))
@@ -337,7 +341,7 @@ def test_eval_checkpoints_applies_the_protocol_to_a_window_of_epochs(demo_bag, t
     assert main(["eval-checkpoints", str(run), "--epochs", "2", "3", "--episodes", "6", "--json", str(out)]) == 0
     result = json.loads(out.read_text())
     assert [c["checkpoint"] for c in result["runs"][0]["checkpoints"]] == ["epoch_0002.pt", "epoch_0003.pt"]
-    direct = evaluate_checkpoints([run / "epoch_0002.pt", run / "epoch_0003.pt"], 6, "test")
+    direct = evaluate_checkpoints([run / "epoch_0002.pt", run / "epoch_0003.pt"], SimConfig(), 6, "test")
     assert result["runs"][0]["collision_mean"] == direct["collision_mean"]
     assert result["pooled"]["checkpoints"] == 2 and result["pooled"]["reward"] == pytest.approx(direct["reward_mean"])
     assert "| pooled | 2 |" in capsys.readouterr().out

@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 from snce_nav.eval.metrics import path_length, summarize
-from snce_nav.eval.plot import DPI, PANEL_INCHES, grid_shape, plot_episodes, plot_learning_curve
+from snce_nav.eval.plot import (DPI, PANEL_INCHES, STUDY_DPI, STUDY_FIGSIZE, grid_shape, plot_bars, plot_curves,
+                                plot_episodes, plot_training_curves)
 from snce_nav.sim.episode import EpisodeRecord, Outcome
-from snce_nav.eval.report import format_comparison, format_table, write_json
+from snce_nav.eval.report import format_table, write_json
 
 INF = float("inf")
 
@@ -198,16 +199,6 @@ def test_table_prints_missing_values_as_na():
     assert nav_line.rstrip().endswith("n/a")
 
 
-def test_comparison_is_a_markdown_table_with_one_row_per_policy(mixed_records):
-    rows = {"orca": summarize(mixed_records), "sarl": summarize(mixed_records[:2])}
-    lines = format_comparison(rows).splitlines()
-    assert len(lines) == 2 + len(rows)
-    assert lines[0].startswith("| Policy") and set(lines[1]) <= set("|:-")
-    assert lines[2].startswith("| orca") and "0.60" in lines[2]
-    assert lines[3].startswith("| sarl") and "1.00" in lines[3]
-    assert len({len(line) for line in lines}) == 1  # columns aligned
-
-
 def test_write_json_round_trips(tmp_path, mixed_records):
     s = summarize(mixed_records)
     out = write_json(s, tmp_path / "nested" / "eval.json")
@@ -232,14 +223,31 @@ def test_plot_episodes_shows_at_most_max_episodes(tmp_path, mixed_records):
     assert mpimg.imread(out).shape[:2] == (PANEL_INCHES * DPI, PANEL_INCHES * DPI)
 
 
-def test_learning_curve_writes_png_and_rejects_ragged_curves(tmp_path):
+def test_study_plots_write_pngs_of_the_study_size_and_reject_ragged_data(tmp_path):
     import matplotlib.image as mpimg
 
-    xs = list(range(10))
-    out = plot_learning_curve(
-        xs, {"bc-snce": [0.1 * x for x in xs], "bc-vanilla": [0.05 * x for x in xs]},
-        tmp_path / "curve.png", "epoch", "success rate",
-    )
-    assert mpimg.imread(out).shape[:2] == (400, 640)
-    with pytest.raises(ValueError, match="has 3 values"):
-        plot_learning_curve(xs, {"short": [1, 2, 3]}, tmp_path / "bad.png", "x", "y")
+    size = (round(STUDY_FIGSIZE[1] * STUDY_DPI), round(STUDY_FIGSIZE[0] * STUDY_DPI))
+    bars = plot_bars(["Vanilla", "Social-NCE"], [3.8, 2.3], [1.5, 0.8], tmp_path / "bars.png", "collision (%)", "t")
+    assert mpimg.imread(bars).shape[:2] == size
+    curves = plot_curves({"Vanilla": ([1000, 5000], [6.0, 4.1], [1.5, 1.5]), "Social-NCE": ([1000, 5000], [4.7, 2.3],
+                                                                                         [1.8, 0.8])},
+                         tmp_path / "curves.png", "demonstrations", "collision (%)", "t", log_x=True,
+                         xticks=([1000, 5000], ["1k", "5k"]))
+    assert mpimg.imread(curves).shape[:2] == size
+    with pytest.raises(ValueError, match="as many labels, values and errors"):
+        plot_bars(["a", "b"], [1.0], [0.1], tmp_path / "bad.png", "y", "t")
+    with pytest.raises(ValueError, match="curve 'short' has 2 xs, 1 values"):
+        plot_curves({"short": ([1, 2], [1.0], [0.1])}, tmp_path / "bad.png", "x", "y", "t")
+
+
+def test_training_curves_draw_four_panels(tmp_path):
+    import matplotlib.image as mpimg
+
+    val = [{"episode": e, "success_rate": 0.5 + e / 40, "collision_rate": 0.3, "timeout_rate": 0.2 - e / 40,
+            "nav_time": None if e == 0 else 11.0 - e / 10, "reward_mean": 0.1 + e / 100} for e in (0, 4, 8)]
+    history = {"val": val, "train_episodes": [{"return": 0.01 * i} for i in range(8)], "il_loss": [0.2, 0.1],
+               "rl_loss": [(i, 0.05 / i) for i in range(1, 9)]}
+    out = plot_training_curves(history, tmp_path / "nested" / "curve.png", "SARL")
+    image = mpimg.imread(out)
+    assert image.shape[:2] == (770, 1100)  # 10 x 7 inches at 110 dpi
+    assert image[..., :3].std() > 0.01

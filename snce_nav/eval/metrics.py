@@ -24,7 +24,14 @@ def _finite_or_none(x: float | None) -> float | None:
 
 
 def _mean_std(values: Sequence[float]) -> tuple[float | None, float | None]:
-    """Mean and population std (ddof=0); (None, None) for an empty sequence."""
+    """Mean and population std (ddof=0) of per-episode values; (None, None) for an empty sequence.
+
+    The same rule as the protocol's mean ± std over checkpoints (``snce_nav.eval.protocol.mean_std``), but
+    summed the way numpy sums (pairwise), where the protocol's are correctly rounded. The two differ in
+    the last bit for some inputs (the reward of bc-vanilla on the 500 test cases, for one), and every
+    ``snce-nav evaluate`` figure and every per-checkpoint figure of the committed reports was made this
+    way, so this one stays as it is.
+    """
     if len(values) == 0:
         return None, None
     arr = np.asarray(values, dtype=float)

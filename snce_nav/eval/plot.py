@@ -1,9 +1,11 @@
-"""PNG plots: episode trajectories and learning curves (matplotlib, Agg backend, no display needed)."""
+"""PNG plots (matplotlib, imported when a plot is drawn; Agg backend, no display needed): episode
+trajectories (``snce-nav evaluate --plot``), the SARL trainer's learning curves, and the study plots of
+``snce-nav reproduce`` (bars or curves with error bars)."""
 from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
@@ -109,36 +111,119 @@ def plot_episodes(
     return out_png
 
 
-def plot_learning_curve(
-    xs: Sequence[float],
-    ys: Mapping[str, Sequence[float]],
-    out_png: str | Path,
-    xlabel: str,
-    ylabel: str,
-    title: str = "",
-) -> Path:
-    """One line per entry of `ys` (label -> values, each as long as `xs`) against `xs`; returns the path."""
-    if not ys:
-        raise ValueError("plot_learning_curve() needs at least one curve in ys; got none")
-    for label, values in ys.items():
-        if len(values) != len(xs):
-            raise ValueError(f"curve {label!r} has {len(values)} values but xs has {len(xs)}")
+STUDY_FIGSIZE = (6, 3.6)  # inches, the study plots of snce-nav reproduce
+STUDY_DPI = 110
 
+
+def _save(fig, out_png: str | Path, dpi: float | None = None) -> Path:
+    """Save ``fig`` to ``out_png`` (folders created) at ``dpi``, or at the figure's own."""
+    out_png = Path(out_png)
+    out_png.parent.mkdir(parents=True, exist_ok=True)
+    if dpi is None:
+        fig.savefig(out_png)
+    else:
+        fig.savefig(out_png, dpi=dpi)
+    return out_png
+
+
+def plot_bars(labels: Sequence[str], values: Sequence[float], errors: Sequence[float], out_png: str | Path,
+              ylabel: str, title: str, xlabel: str = "", rotation: float = 0) -> Path:
+    """One bar per label with its ± error (a study of snce-nav reproduce: collision % per configuration)."""
+    if not (len(labels) == len(values) == len(errors)) or not labels:
+        raise ValueError(f"plot_bars() needs as many labels, values and errors, at least one; got "
+                         f"{len(labels)}, {len(values)}, {len(errors)}")
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=DPI)
+    fig, ax = plt.subplots(figsize=STUDY_FIGSIZE)
     try:
-        for label, values in ys.items():
-            ax.plot(xs, values, "-", lw=1.5, label=label)
-        ax.set_xlabel(xlabel)
+        ax.bar(range(len(values)), values, yerr=errors, capsize=3, color="tab:blue")
+        ax.set_xticks(range(len(values)), labels, rotation=rotation)
+        if xlabel:
+            ax.set_xlabel(xlabel)
         ax.set_ylabel(ylabel)
-        if title:
-            ax.set_title(title)
-        ax.grid(True, lw=0.3, alpha=0.5)
-        ax.legend()
+        ax.set_title(title)
+        ax.grid(alpha=0.3)
         fig.tight_layout()
-        out_png = Path(out_png)
-        out_png.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(out_png, dpi=DPI)
+        return _save(fig, out_png, STUDY_DPI)
     finally:
         plt.close(fig)
-    return out_png
+
+
+def plot_curves(curves: Mapping[str, tuple[Sequence[float], Sequence[float], Sequence[float]]], out_png: str | Path,
+                xlabel: str, ylabel: str, title: str, log_x: bool = False,
+                xticks: tuple[Sequence[float], Sequence[str]] | None = None) -> Path:
+    """One line with error bars per entry of ``curves`` (label -> (xs, ys, ± errors), all as long as xs):
+    a study of snce-nav reproduce over a quantity, e.g. collision % against the number of demonstrations."""
+    if not curves:
+        raise ValueError("plot_curves() needs at least one curve; got none")
+    for label, (xs, ys, errs) in curves.items():
+        if not len(xs) == len(ys) == len(errs):
+            raise ValueError(f"curve {label!r} has {len(xs)} xs, {len(ys)} values and {len(errs)} errors")
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=STUDY_FIGSIZE)
+    try:
+        for label, (xs, ys, errs) in curves.items():
+            ax.errorbar(xs, ys, yerr=errs, marker="o", capsize=3, label=label)
+        ax.set_xlabel(xlabel)
+        if log_x:
+            ax.set_xscale("log")
+        if xticks is not None:
+            ax.set_xticks(*xticks)
+        ax.set_ylabel(ylabel)
+        ax.set_title(title)
+        ax.grid(alpha=0.3)
+        ax.legend()
+        fig.tight_layout()
+        return _save(fig, out_png, STUDY_DPI)
+    finally:
+        plt.close(fig)
+
+
+def plot_training_curves(history: Mapping[str, Any], out_png: str | Path, title: str) -> Path:
+    """The SARL trainer's learning curves (``snce-nav train-sarl``), four panels: the val cases' outcome
+    rates, navigation time and return against the RL episode (with the training episodes' return,
+    smoothed), and the training loss.
+
+    ``history``: {"val": [{"episode", "success_rate", "collision_rate", "timeout_rate", "nav_time",
+    "reward_mean"}, ...], "train_episodes": [{"return"}, ...], "il_loss": [per epoch],
+    "rl_loss": [(episode, loss), ...]}.
+    """
+    plt = _pyplot()
+    val = history["val"]
+    x = [v["episode"] for v in val]
+    fig, axes = plt.subplots(2, 2, figsize=(10, 7), dpi=110)
+    try:
+        ax = axes[0, 0]
+        ax.plot(x, [v["success_rate"] for v in val], "o-", label="success")
+        ax.plot(x, [v["collision_rate"] for v in val], "s-", label="collision")
+        ax.plot(x, [v["timeout_rate"] for v in val], "^-", label="timeout")
+        ax.set(xlabel="RL episode", ylabel="rate (val cases)", ylim=(-0.02, 1.02))
+        ax.legend()
+        ax = axes[0, 1]
+        ax.plot(x, [v["nav_time"] if v["nav_time"] is not None else np.nan for v in val], "o-")
+        ax.set(xlabel="RL episode", ylabel="navigation time of successes (s)")
+        ax = axes[1, 0]
+        ax.plot(x, [v["reward_mean"] for v in val], "o-", label="val")
+        train = history["train_episodes"]
+        if train:
+            ret = np.array([t["return"] for t in train])
+            k = max(1, min(200, len(ret) // 10))
+            smooth = np.convolve(ret, np.ones(k) / k, mode="valid")
+            ax.plot(np.arange(k, len(ret) + 1), smooth, lw=1, label=f"train (epsilon-greedy, mean of {k})")
+        ax.set(xlabel="RL episode", ylabel="discounted return")
+        ax.legend()
+        ax = axes[1, 1]
+        il, rl = history["il_loss"], history["rl_loss"]
+        if rl:
+            ax.plot([r[0] for r in rl], [r[1] for r in rl], lw=1, label="RL (mean per episode)")
+        ax.set(xlabel="RL episode", ylabel="MSE loss", yscale="log")
+        if il:
+            ax.set_title(f"imitation: {il[0]:.4f} -> {il[-1]:.4f} over {len(il)} epochs", fontsize=9)
+        if rl:
+            ax.legend()
+        for a in axes.flat:
+            a.grid(True, lw=0.3, alpha=0.5)
+        fig.suptitle(title, fontsize=10)
+        fig.tight_layout()
+        return _save(fig, out_png)
+    finally:
+        plt.close(fig)

@@ -1,4 +1,4 @@
-"""Human-readable views of a metrics summary: a fixed-width table, a markdown comparison, JSON."""
+"""Human-readable views of a metrics summary: a fixed-width table, and JSON."""
 from __future__ import annotations
 
 import json
@@ -59,39 +59,6 @@ def format_table(summary: Mapping[str, Any], title: str = "") -> str:
     if title:
         lines.append(rule)
     return "\n".join(lines)
-
-
-_COMPARISON_COLUMNS: tuple[tuple[str, Any], ...] = (
-    ("Success", lambda s: _num(s["success_rate"], 2)),
-    ("Collision", lambda s: _num(s["collision_rate"], 2)),
-    ("Timeout", lambda s: _num(s["timeout_rate"], 2)),
-    ("Nav. time (s)", lambda s: _num(s.get("nav_time"), 2)),
-    ("Reward", lambda s: _num(s.get("reward_mean"), 4)),
-    ("Discomfort freq.", lambda s: _num(s.get("discomfort_frequency"), 3)),
-    ("Min sep. (m)", lambda s: _num(s.get("min_separation_mean"), 3)),
-    ("Intrusions/ep.", lambda s: _num(s.get("intrusions_per_episode"), 2)),
-    ("Path (m)", lambda s: _num(s.get("path_length_mean"), 2)),
-    ("Episodes", lambda s: str(s["episodes"])),
-)
-
-
-def format_comparison(rows: Mapping[str, Mapping[str, Any]]) -> str:
-    """Markdown table with one row per policy: `rows` maps a policy name to its `summarize()` result."""
-    if not rows:
-        raise ValueError("format_comparison() needs at least one policy summary; got none")
-    header = ["Policy"] + [name for name, _ in _COMPARISON_COLUMNS]
-    body = [[name] + [cell(s) for _, cell in _COMPARISON_COLUMNS] for name, s in rows.items()]
-    widths = [max(len(r[i]) for r in [header] + body) for i in range(len(header))]
-
-    def line(cells: list[str]) -> str:
-        padded = [c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(cells, widths))]
-        return "| " + " | ".join(padded) + " |"
-
-    # Left-align the policy name, right-align numbers.
-    sep = "|" + "|".join(
-        (":" + "-" * (w + 1)) if i == 0 else ("-" * (w + 1) + ":") for i, w in enumerate(widths)
-    ) + "|"
-    return "\n".join([line(header), sep] + [line(r) for r in body])
 
 
 def write_json(summary: Mapping[str, Any], path: str | Path) -> Path:

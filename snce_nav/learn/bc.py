@@ -1,7 +1,8 @@
 """Behavioral cloning with an optional Social-NCE auxiliary loss (``snce-nav train-bc``).
 
 One file, top to bottom: arguments, data, model, the training loop, checkpoints, evaluation of the
-last checkpoints on the 500 test cases (the paper's protocol).
+last checkpoints on the 500 test cases (the paper's protocol, ``snce_nav.eval.protocol``), on the
+simulator settings the demonstration bag was recorded with.
 
     L = MSE(v_pred, v_expert) + lambda * L_SocialNCE(h)        (paper, eq. 8)
 """
@@ -18,36 +19,39 @@ from pathlib import Path
 import torch
 from torch.nn import functional as F
 
+from snce_nav.eval.protocol import EPISODES, PHASE, evaluate_checkpoints
+from snce_nav.flags import add_flags, flag, flag_values
 from snce_nav.learn.demos import DemoTensors, load_demonstrations
 from snce_nav.learn.fused_net import DirectStep, FlatAdam, flatten_parameters, supports_fused
-from snce_nav.policies.bc_policy import ImitationNetwork, ImitationPolicy, load_imitation_network
+from snce_nav.policies.bc_policy import ImitationNetwork
+from snce_nav.sim.config import SimConfig
 from snce_nav.snce import Sampling, SocialNCE, SocialNCEConfig
 
 
 @dataclass
 class BCArgs:
-    data: Path = Path("data/demos")  # demonstration bag (snce-nav collect --policy sarl --noise 0.2)
-    method: str = "social"  # vanilla | random | social
-    demos: int = 5000  # number of demonstration episodes used (the first ones of the bag)
-    successful_only: bool = True  # learn only from the demonstrations that reached the goal
-    encoder: str = "sarl"  # sarl | absolute (the official code's input structure; docs/snce.md ablation)
-    horizon: str = "1-4"  # 1 | 2 | 3 | 4 | 1-4 (steps ahead of the Social-NCE keys)
-    weight: float = 0.1  # lambda, Social-NCE weight
-    temperature: float = 0.1  # tau
-    across_horizons: bool = True  # pair each horizon's positive with the negatives of all horizons
-    epochs: int = 200
-    lr: float = 1e-3  # Adam
-    lr_schedule: str = "constant"  # constant | plateau (the official code's) | cosine; see lr_scheduler()
-    batch_size: int = 128
-    checkpoint_every: int = 5  # epochs
-    seed: int = 0
-    out: Path = Path("runs/bc")
-    eval_last: int = 10  # evaluate the last K checkpoints on the test cases (0: skip)
-    eval_episodes: int = 500
-    eval_phase: str = "test"  # test for results; val for choosing hyper-parameters (the sweep)
-    threads: int = 1  # torch threads
-    fused: bool = True  # hand-written network backward, flat Adam, compiled key kernel; --no-fused: autograd
-    progress: bool = True
+    data: Path = flag(Path("data/demos"), "demonstration bag (snce-nav collect --policy sarl --noise 0.2)")
+    method: str = flag("social", "vanilla | random | social")
+    demos: int = flag(5000, "number of demonstration episodes used (the first ones of the bag)")
+    successful_only: bool = flag(True, "learn only from the demonstrations that reached the goal")
+    encoder: str = flag("sarl", "sarl | absolute (the official code's input structure; docs/snce.md ablation)")
+    horizon: str = flag("1-4", "1 | 2 | 3 | 4 | 1-4 (steps ahead of the Social-NCE keys)")
+    weight: float = flag(0.1, "lambda, Social-NCE weight")
+    temperature: float = flag(0.1, "tau")
+    across_horizons: bool = flag(True, "pair each horizon's positive with the negatives of all horizons")
+    epochs: int = flag(200, "passes over the demonstration samples")
+    lr: float = flag(1e-3, "Adam's learning rate")
+    lr_schedule: str = flag("constant", "constant | plateau (the official code's) | cosine; see lr_scheduler()")
+    batch_size: int = flag(128, "samples per Adam step")
+    checkpoint_every: int = flag(5, "epochs between checkpoints (and the last epoch)")
+    seed: int = flag(0, "seed of torch: initial weights, sample order, Social-NCE's noise")
+    out: Path = flag(Path("runs/bc"), "run directory: checkpoints epoch_NNNN.pt and run.json")
+    eval_last: int = flag(10, "evaluate the last K checkpoints on the cases of --eval-phase (0: skip)")
+    eval_episodes: int = flag(EPISODES, "cases per checkpoint evaluation")
+    eval_phase: str = flag(PHASE, "test for results; val for choosing hyper-parameters (the sweep)")
+    threads: int = flag(1, "torch threads")
+    fused: bool = flag(True, "hand-written network backward, flat Adam, compiled key kernel; --no-fused: autograd")
+    progress: bool = flag(True, "progress bar")
 
     def horizons(self) -> tuple[int, ...]:
         if self.horizon == "1-4":
@@ -68,7 +72,7 @@ class BCResult:
     evaluation: dict = field(default_factory=dict)
 
     def seconds_per_10k_samples(self) -> float:
-        """Mean epoch time scaled to 10,000 samples (the issue's speed figure)."""
+        """Mean epoch time scaled to 10,000 samples (the speed figure of docs/snce.md)."""
         return statistics.fmean(self.epoch_seconds) / self.samples * 10_000
 
 
@@ -101,7 +105,7 @@ SCHEDULES = ("constant", "plateau", "cosine")
 def lr_scheduler(optimizer, args: BCArgs):
     """The learning-rate schedule, stepped once per epoch with that epoch's mean training objective.
 
-    constant: Adam at ``lr`` throughout (the issue's protocol; every table of docs/results so far).
+    constant: Adam at ``lr`` throughout (the protocol of the tables of docs/results unless they say otherwise).
     plateau: the official Social-NCE code's schedule (its run scripts): halve the rate when the training
     objective has not improved by 1 % (relative) for epochs/10 epochs, then wait as long again before
     the next halving; never below 1e-5.
@@ -188,6 +192,11 @@ def train(args: BCArgs) -> BCResult:
     model, snce, optimizer = build(args)  # before the bag is read: a wrong method or schedule is refused first
     scheduler = lr_scheduler(optimizer, args)
     data: DemoTensors = load_demonstrations(args.data, args.demos, horizons, successful_only=args.successful_only)
+    sim_config = bag_sim_config(args.data)  # the checkpoints are evaluated on the bag's simulator settings
+    if sim_config is None and args.eval_last > 0:
+        raise ValueError(f"{args.data}: the bag's metadata records no sim_config (the simulator settings its "
+                         "episodes ran on), so its checkpoints cannot be evaluated on them; --eval-last 0 "
+                         "trains without evaluating")
     gen = torch.Generator().manual_seed(args.seed)
     args.out.mkdir(parents=True, exist_ok=True)
     result = BCResult(checkpoints=[], epoch_seconds=[], losses=[], samples=len(data), episodes=data.episodes)
@@ -217,40 +226,25 @@ def train(args: BCArgs) -> BCResult:
     if bar is not None:
         bar.close()
     if args.eval_last > 0:
-        result.evaluation = evaluate_checkpoints(result.checkpoints[-args.eval_last:], args.eval_episodes,
-                                                 args.eval_phase)
-    write_run(args, result)
+        result.evaluation = evaluate_checkpoints(result.checkpoints[-args.eval_last:], sim_config,
+                                                 args.eval_episodes, args.eval_phase)
+    write_run(args, result, sim_config)
     return result
 
 
-def evaluate_checkpoints(paths: list[Path], episodes: int = 500, phase: str = "test") -> dict:
-    """The paper's protocol: each checkpoint on the cases of ``phase``; mean and std over checkpoints."""
-    from snce_nav.eval.metrics import summarize
-    from snce_nav.eval.runner import run_episodes
-    from snce_nav.sim.config import SimConfig, phase_seeds
+def bag_sim_config(bag: Path | str) -> SimConfig | None:
+    """The simulator settings a demonstration bag was recorded with (``sim_config`` of its metadata, which
+    ``snce-nav collect``, ``evaluate --record`` and the recorder write): the settings its policies are
+    evaluated on. None when the bag does not record them."""
+    from snce_nav.data import read_metadata
 
-    config = SimConfig()
-    seeds = phase_seeds(phase, episodes)
-    per = []
-    for p in paths:
-        s = summarize(run_episodes(ImitationPolicy(load_imitation_network(p)), config, seeds, phase=phase))
-        per.append({"checkpoint": p.name, "reward": s["reward_mean"], "nav_time": s["nav_time"],
-                    "collision": s["collision_rate"], "success": s["success_rate"], "timeout": s["timeout_rate"]})
-
-    def ms(key):
-        vals = [r[key] for r in per if r[key] is not None]
-        if not vals:
-            return None, None
-        return statistics.fmean(vals), (statistics.pstdev(vals) if len(vals) > 1 else 0.0)
-
-    out = {"checkpoints": per, "episodes": episodes, "phase": phase}
-    for key in ("reward", "nav_time", "collision", "success", "timeout"):
-        out[f"{key}_mean"], out[f"{key}_std"] = ms(key)
-    return out
+    meta = read_metadata(bag).get("sim_config")
+    return None if meta is None else SimConfig.from_dict(meta)
 
 
-def write_run(args: BCArgs, result: BCResult) -> None:
+def write_run(args: BCArgs, result: BCResult, sim_config: SimConfig | None) -> None:
     summary = {"args": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(args).items()},
+               "sim_config": None if sim_config is None else sim_config.to_dict(),
                "command": "snce-nav train-bc " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else "",
                "samples": result.samples, "episodes": result.episodes, "epochs": len(result.epoch_seconds),
                "seconds_per_epoch": statistics.fmean(result.epoch_seconds),
@@ -262,19 +256,12 @@ def write_run(args: BCArgs, result: BCResult) -> None:
 
 def register(subparsers) -> None:
     p = subparsers.add_parser("train-bc", help="behavioral cloning (vanilla / random / Social-NCE) from demo bags")
-    defaults = BCArgs()
-    for name, value in asdict(defaults).items():
-        flag = "--" + name.replace("_", "-")
-        if isinstance(value, bool):
-            p.add_argument(flag, action=argparse.BooleanOptionalAction, default=value)
-        else:
-            p.add_argument(flag, type=type(value), default=value)
+    add_flags(p, BCArgs)
     p.set_defaults(func=_run)
 
 
 def _run(ns: argparse.Namespace) -> int:
-    kwargs = {k: getattr(ns, k) for k in asdict(BCArgs())}
-    result = train(BCArgs(**kwargs))
+    result = train(BCArgs(**flag_values(BCArgs, ns)))
     print(f"{result.samples} samples, {statistics.fmean(result.epoch_seconds):.2f} s/epoch "
           f"({result.seconds_per_10k_samples():.3f} s per 10k samples)")
     if result.evaluation:
@@ -286,4 +273,4 @@ def _run(ns: argparse.Namespace) -> int:
     return 0
 
 
-__all__ = ["BCArgs", "build", "evaluate_checkpoints", "register", "run_epoch", "train"]
+__all__ = ["BCArgs", "bag_sim_config", "build", "register", "run_epoch", "train"]

@@ -3,9 +3,10 @@
     snce-nav eval-checkpoints runs/reproduce/social_..._s0 runs/reproduce/social_..._s1 --epochs 90 135
 
 train-bc (and so ``snce-nav reproduce``) evaluates the last 10 checkpoints of a run. This command applies
-the same protocol (each checkpoint on the cases of ``--phase``, mean ± std over the checkpoints, pooled
-over the runs given) to any window of epochs, for example the epochs before a learning-rate schedule
-first changes the rate. It prints a table and, with ``--json``, writes every number.
+the same protocol (``snce_nav.eval.protocol``: each checkpoint on the cases of ``--phase``, mean ± std
+over the checkpoints, pooled over the runs given) to any window of epochs, for example the epochs before
+a learning-rate schedule first changes the rate. The episodes run on the simulator settings of the runs'
+training bag (recorded in their run.json). It prints a table and, with ``--json``, writes every number.
 """
 from __future__ import annotations
 
@@ -13,6 +14,9 @@ import argparse
 import json
 import re
 from pathlib import Path
+
+from snce_nav.eval.protocol import EPISODES, PHASE, evaluate_checkpoints, pool
+from snce_nav.sim.config import SimConfig
 
 _EPOCH = re.compile(r"epoch_(\d+)\.pt$")
 
@@ -31,16 +35,40 @@ def checkpoints_in_window(run_dir: Path, first: int, last: int) -> list[Path]:
     return picked
 
 
-def evaluate_runs(run_dirs: list[Path], first: int, last: int, episodes: int = 500, phase: str = "test") -> dict:
-    from snce_nav.learn.bc import evaluate_checkpoints
-    from snce_nav.learn.reproduce import pool_checkpoints
+def run_sim_config(run_dir: Path) -> SimConfig:
+    """The simulator settings a train-bc run's demonstrations were recorded with: its run.json's
+    ``sim_config``, or, for a run.json without one, its training bag's (``--data``)."""
+    from snce_nav.learn.bc import bag_sim_config
 
+    path = Path(run_dir) / "run.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"{run_dir}: no run.json, which names the run's training bag and its simulator "
+                                "settings (train-bc writes it at the end)")
+    run = json.loads(path.read_text())
+    if run.get("sim_config") is not None:
+        return SimConfig.from_dict(run["sim_config"])
+    bag = Path(run["args"]["data"])
+    config = bag_sim_config(bag) if bag.exists() else None
+    if config is None:
+        raise ValueError(f"{run_dir}: its run.json records no sim_config and its training bag {bag} is missing "
+                         "or does not record one either")
+    return config
+
+
+def evaluate_runs(run_dirs: list[Path], first: int, last: int, episodes: int = EPISODES,
+                  phase: str = PHASE) -> dict:
     if first > last:
         raise ValueError(f"--epochs {first} {last}: the first epoch is after the last")
-    windows = [checkpoints_in_window(Path(d), first, last) for d in run_dirs]  # every check before any episode
-    runs = [{"run": str(d), **evaluate_checkpoints(paths, episodes, phase)} for d, paths in zip(run_dirs, windows)]
-    return {"epochs": [first, last], "phase": phase, "episodes": episodes, "runs": runs,
-            "pooled": pool_checkpoints(runs)}
+    # every check before any episode
+    windows = [checkpoints_in_window(Path(d), first, last) for d in run_dirs]
+    configs = [run_sim_config(Path(d)) for d in run_dirs]
+    if any(c != configs[0] for c in configs[1:]):
+        different = next(d for d, c in zip(run_dirs, configs) if c != configs[0])
+        raise ValueError(f"{different} was trained on other simulator settings than {run_dirs[0]}: "
+                         "their checkpoints are not evaluated on the same cases, so they do not pool")
+    runs = [{"run": str(d), **evaluate_checkpoints(paths, config, episodes, phase)}
+            for d, paths, config in zip(run_dirs, windows, configs)]
+    return {"epochs": [first, last], "phase": phase, "episodes": episodes, "runs": runs, "pooled": pool(runs)}
 
 
 def _run(ns: argparse.Namespace) -> int:
@@ -66,10 +94,10 @@ def register(subparsers) -> None:
     p.add_argument("runs", nargs="+", help="train-bc run directories (their checkpoints are pooled)")
     p.add_argument("--epochs", type=int, nargs=2, metavar=("FIRST", "LAST"), required=True,
                    help="the window of epochs, both ends included")
-    p.add_argument("--episodes", type=int, default=500)
-    p.add_argument("--phase", choices=["test", "val"], default="test")
+    p.add_argument("--episodes", type=int, default=EPISODES)
+    p.add_argument("--phase", choices=["test", "val"], default=PHASE)
     p.add_argument("--json", type=Path, default=None, help="also write every number here")
     p.set_defaults(func=_run)
 
 
-__all__ = ["checkpoints_in_window", "evaluate_runs", "register"]
+__all__ = ["checkpoints_in_window", "evaluate_runs", "register", "run_sim_config"]

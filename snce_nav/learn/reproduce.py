@@ -12,17 +12,25 @@ Each experiment: collect the SARL demonstration bag if it is missing (``snce-nav
 ``snce-nav train-bc`` (``--jobs`` at a time, one torch thread each, the cores shared by the key kernels;
 a run whose ``run.json`` exists is reused, so an interrupted experiment resumes and experiments share
 runs), then write ``docs/results/<experiment>.md`` (table and commands), ``.json`` (every number) and
-``.png``.
+``.png``, and rewrite the results index ``docs/results/README.md`` (when ``--results`` lies in ``--index``).
 
-Protocol (paper): the last 10 checkpoints of each run evaluated on the 500 test cases, reported as mean
-± std over those checkpoints pooled over the seeds. With ``--epochs E`` the checkpoints are taken every
-E/40 epochs, so the last 10 always cover the last quarter of training (every 5 epochs at E = 200).
+    snce-nav reproduce report        # only rewrite docs/results/README.md from the committed report JSON
+
+The index has one row per report JSON under ``--index`` (the reports of ``snce-nav reproduce`` and the
+``--json`` of ``snce-nav eval-checkpoints``): its configurations, collision and reward, and the command
+that made it.
+
+Protocol (paper, ``snce_nav.eval.protocol``): the last 10 checkpoints of each run evaluated on the 500
+test cases, reported as mean ± std over those checkpoints pooled over the seeds. With ``--epochs E`` the
+checkpoints are taken every E/40 epochs, so the last 10 always cover the last quarter of training (every
+5 epochs at E = 200).
 """
 from __future__ import annotations
 
 import argparse
 import json
 import os
+import re
 import statistics
 import subprocess
 import sys
@@ -30,6 +38,8 @@ import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+from snce_nav.eval.protocol import EPISODES, METRICS, PHASE, pool
+from snce_nav.flags import add_flags, flag
 from snce_nav.learn.bc import SCHEDULES, BCArgs
 from snce_nav.policies.bc_policy import ENCODERS
 
@@ -78,7 +88,7 @@ def experiment_specs(experiment: str, weight: float, temperature: float) -> list
         # what drives vanilla's strength: our SARL-style relative inputs vs the official code's absolute ones
         return [s for enc in ("sarl", "absolute") for s in (Spec("vanilla", encoder=enc), soc(encoder=enc))]
     if experiment == "bc-schedule":
-        # the learning-rate schedule (constant: the issue's protocol; plateau: the official code's), on val
+        # the learning-rate schedule (constant: the other studies' protocol; plateau: the official code's), on val
         return [s for sched in ("constant", "plateau", "cosine")
                 for s in (Spec("vanilla", eval_phase="val", schedule=sched),
                           soc(eval_phase="val", schedule=sched))]
@@ -88,7 +98,8 @@ def experiment_specs(experiment: str, weight: float, temperature: float) -> list
     raise ValueError(f"unknown experiment {experiment!r}")
 
 
-def train_command(spec: Spec, data: Path, epochs: int, seed: int, out: Path, eval_episodes: int = 500) -> list[str]:
+def train_command(spec: Spec, data: Path, epochs: int, seed: int, out: Path,
+                  eval_episodes: int = EPISODES) -> list[str]:
     every = max(1, epochs // 40)
     cmd = [sys.executable, "-m", "snce_nav.cli.main", "train-bc", "--data", str(data), "--method", spec.method,
            "--demos", str(spec.demos), "--horizon", spec.horizon, "--epochs", str(epochs),
@@ -133,23 +144,9 @@ def run_all(jobs: list[tuple[str, list[str], Path]], parallel: int) -> None:
         raise RuntimeError(f"train-bc failed for {', '.join(failed)}: see their train.log")
 
 
-METRICS = ("reward", "nav_time", "collision", "success", "timeout")
-
-
-def pool_checkpoints(evaluations: list[dict]) -> dict:
-    """mean ± std of every metric over the checkpoints of several evaluate_checkpoints results together."""
-    checkpoints = [c for e in evaluations for c in e["checkpoints"]]
-    out = {"checkpoints": len(checkpoints)}
-    for key in METRICS:
-        vals = [c[key] for c in checkpoints if c[key] is not None]
-        out[key] = statistics.fmean(vals) if vals else None
-        out[f"{key}_std"] = statistics.pstdev(vals) if len(vals) > 1 else 0.0
-    return out
-
-
 def pooled(runs: list[dict]) -> dict:
-    """mean ± std over the evaluated checkpoints of all seeds, and the per-seed means."""
-    out = {"seeds": len(runs), **pool_checkpoints([r["evaluation"] for r in runs])}
+    """mean ± std over the evaluated checkpoints of all seeds (``protocol.pool``), and the per-seed means."""
+    out = {"seeds": len(runs), **pool([r["evaluation"] for r in runs])}
     for key in METRICS:
         out[f"{key}_per_seed"] = [r["evaluation"][f"{key}_mean"] for r in runs]
     out["seconds_per_epoch_per_10k_samples"] = statistics.fmean(r["seconds_per_epoch_per_10k_samples"] for r in runs)
@@ -181,7 +178,7 @@ def write_report(experiment: str, rows: list[tuple[Spec, dict]], command: str, o
     lines = [f"# {experiment}", "",
              f"Generated by `{command}` on {time.strftime('%Y-%m-%d')}; every number below comes from the run "
              f"directories it lists in `{experiment}.json`.", "",
-             f"Each row: {r0['seeds']} training seed(s) x the last 10 checkpoints, each evaluated on the 500 "
+             f"Each row: {r0['seeds']} training seed(s) x the last 10 checkpoints, each evaluated on the {EPISODES} "
              f"{phase} cases; mean ± std over those {r0['checkpoints']} evaluations "
              "(the paper's protocol pooled over seeds). Collision in %.", "",
              "| configuration | demos | samples | reward | nav time (s) | collision (%) | success | "
@@ -208,47 +205,35 @@ def write_report(experiment: str, rows: list[tuple[Spec, dict]], command: str, o
 
 
 def plot(experiment: str, rows: list[tuple[Spec, dict]], out_dir: Path) -> Path:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    """The experiment's collision rates (%, ± std): curves over the number of demonstrations for
+    bc-low-data, one bar per configuration otherwise."""
+    from snce_nav.eval.plot import plot_bars, plot_curves
 
-    fig, ax = plt.subplots(figsize=(6, 3.6))
+    path = out_dir / f"{experiment}.png"
+    ylabel = f"collision rate (%), {rows[0][0].eval_phase}"
     if experiment == "bc-low-data":
+        curves = {}
         for method in ("vanilla", "social"):
             pts = sorted((s.demos, r) for s, r in rows if s.method == method)
-            ax.errorbar([d for d, _ in pts], [100 * r["collision"] for _, r in pts],
-                        yerr=[100 * r["collision_std"] for _, r in pts], marker="o", capsize=3,
-                        label=METHOD_LABEL[method])
-        ax.set_xlabel("demonstrations (episodes)")
-        ax.set_xscale("log")
-        ax.set_xticks([1000, 2000, 5000, 10000], ["1k", "2k", "5k", "10k"])
-    else:
-        def label(s: Spec) -> str:
-            if experiment == "bc-horizon":
-                return s.horizon
-            if experiment == "bc-table":
-                return METHOD_LABEL[s.method]
-            if experiment == "bc-encoder":
-                return f"{METHOD_LABEL[s.method]}\n{s.encoder}"
-            if experiment == "bc-schedule":
-                return f"{METHOD_LABEL[s.method]}\n{s.schedule}"
-            return "vanilla" if s.method == "vanilla" else f"λ{s.weight:g} τ{s.temperature:g}"
-        labels = [label(s) for s, _ in rows]
-        ax.bar(range(len(rows)), [100 * r["collision"] for _, r in rows],
-               yerr=[100 * r["collision_std"] for _, r in rows], capsize=3, color="tab:blue")
-        ax.set_xticks(range(len(rows)), labels, rotation=30 if experiment == "bc-sweep" else 0)
+            curves[METHOD_LABEL[method]] = ([d for d, _ in pts], [100 * r["collision"] for _, r in pts],
+                                            [100 * r["collision_std"] for _, r in pts])
+        return plot_curves(curves, path, "demonstrations (episodes)", ylabel, experiment, log_x=True,
+                           xticks=([1000, 2000, 5000, 10000], ["1k", "2k", "5k", "10k"]))
+
+    def label(s: Spec) -> str:
         if experiment == "bc-horizon":
-            ax.set_xlabel("Social-NCE horizon (steps)")
-    ax.set_ylabel(f"collision rate (%), {rows[0][0].eval_phase}")
-    ax.set_title(experiment)
-    ax.grid(alpha=0.3)
-    if experiment == "bc-low-data":
-        ax.legend()
-    fig.tight_layout()
-    path = out_dir / f"{experiment}.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+            return s.horizon
+        if experiment == "bc-table":
+            return METHOD_LABEL[s.method]
+        if experiment == "bc-encoder":
+            return f"{METHOD_LABEL[s.method]}\n{s.encoder}"
+        if experiment == "bc-schedule":
+            return f"{METHOD_LABEL[s.method]}\n{s.schedule}"
+        return "vanilla" if s.method == "vanilla" else f"λ{s.weight:g} τ{s.temperature:g}"
+    return plot_bars([label(s) for s, _ in rows], [100 * r["collision"] for _, r in rows],
+                     [100 * r["collision_std"] for _, r in rows], path, ylabel, experiment,
+                     xlabel="Social-NCE horizon (steps)" if experiment == "bc-horizon" else "",
+                     rotation=30 if experiment == "bc-sweep" else 0)
 
 
 SHIP_NAMES = {"vanilla": "bc-vanilla", "random": "bc-random", "social": "bc-snce"}
@@ -256,15 +241,20 @@ SHIP_NAMES = {"vanilla": "bc-vanilla", "random": "bc-random", "social": "bc-snce
 
 def ship(rows: list[tuple[Spec, dict]], runs_dir: Path, epochs: int, seed: int, command: str, data: Path) -> None:
     """Copy each method's final checkpoint of training seed ``seed`` into snce_nav/checkpoints with a model
-    card. The rule is fixed in advance (last epoch, first seed): nothing is selected on the test cases."""
+    card. The rule is fixed in advance (last epoch, first seed): nothing is selected on the test cases.
+    The card's test metrics are measured on the simulator settings of the demonstration bag."""
     import shutil
 
     from snce_nav.eval.metrics import summarize
     from snce_nav.eval.runner import run_episodes
+    from snce_nav.learn.bc import bag_sim_config
     from snce_nav.policies.bc_policy import CHECKPOINT_DIR, ImitationPolicy, load_imitation_network
-    from snce_nav.sim.config import SimConfig, phase_seeds
+    from snce_nav.sim.config import phase_seeds
 
     meta = json.loads((data / "snce_nav_meta.json").read_text())
+    config = bag_sim_config(data)
+    if config is None:
+        raise ValueError(f"{data}: the bag's metadata records no sim_config; the cards' test metrics need it")
     for spec, pooled_row in rows:
         name = SHIP_NAMES[spec.method]
         run_dir = runs_dir / spec.name(epochs, seed)
@@ -272,7 +262,7 @@ def ship(rows: list[tuple[Spec, dict]], runs_dir: Path, epochs: int, seed: int, 
         src = run_dir / run["checkpoints"][-1]
         dst = CHECKPOINT_DIR / f"{name}.pt"
         shutil.copyfile(src, dst)
-        test = summarize(run_episodes(ImitationPolicy(load_imitation_network(dst), name=name), SimConfig(),
+        test = summarize(run_episodes(ImitationPolicy(load_imitation_network(dst), name=name), config,
                                       phase_seeds("test", 500)))
         card = {
             "name": name,
@@ -299,7 +289,131 @@ def ship(rows: list[tuple[Spec, dict]], runs_dir: Path, epochs: int, seed: int, 
               f"{test['collision_rate']:.3f}, reward {test['reward_mean']:.3f}", flush=True)
 
 
+# ---------------------------------------------------------------------------------------- the results index
+INDEX = "README.md"  # in the results directory: one row per report below it
+
+
+def _run_stem(run: str) -> tuple[str, str]:
+    """("social_d5000_..._test", "0") from a run directory "runs/reproduce/social_d5000_..._test_s0"."""
+    m = re.fullmatch(r"(.*)_s(\d+)", Path(run).name)
+    return (m.group(1), m.group(2)) if m else (Path(run).name, "")
+
+
+def index_markdown(root: Path, shown_as: str | None = None) -> str:
+    """The results index of ``root``: one row per report JSON in it or below it, in path order.
+
+    Reports of ``snce-nav reproduce`` (``{"command", "rows"}``) and windows of ``snce-nav eval-checkpoints
+    --json`` (``{"epochs", "runs", "pooled"}``); other JSON is not listed. ``shown_as`` is how ``root``
+    is written in the commands (default: as given).
+    """
+    shown = root.as_posix() if shown_as is None else shown_as
+    reports, windows = [], []
+    for path in sorted(root.rglob("*.json"), key=lambda q: q.relative_to(root).as_posix()):
+        data = json.loads(path.read_text())
+        rel = path.relative_to(root).as_posix()
+        if isinstance(data, dict) and {"command", "rows"} <= set(data):
+            reports.append((rel, data))
+        elif isinstance(data, dict) and {"epochs", "runs", "pooled"} <= set(data):
+            windows.append((rel, data))
+
+    def link(rel: str) -> str:
+        page = rel[:-len(".json")] + ".md"
+        return f"[{rel[:-len('.json')]}]({page if (root / page).is_file() else rel})"
+
+    lines = ["# Results", "",
+             "Generated by `snce-nav reproduce report` (and at the end of every `snce-nav reproduce` experiment) "
+             "from the report JSON in this directory and below it: do not edit it by hand.", "",
+             "Every figure is the paper's protocol: each checkpoint evaluated on the cases, mean ± std over the "
+             "checkpoints of all the runs (training seeds) of a configuration together "
+             "(`snce_nav/eval/protocol.py`). Collision in %. A row's configurations are in the order of its "
+             "figures, separated by \" / \"; the report's page has samples, navigation time, success, the "
+             "figures per seed, the training cost and the plot.", "",
+             "## Experiments (`snce-nav reproduce`)", "",
+             "| report | evaluations | configurations | collision (%) | reward | command |",
+             "| --- | --- | --- | --- | --- | --- |"]
+    for rel, data in reports:
+        rows = [(Spec(**row["spec"]), row) for row in data["rows"]]
+        vary_demos = len({spec.demos for spec, _ in rows}) > 1
+        first = rows[0][1]
+        per_seed = first["checkpoints"] // first["seeds"]
+        cases = (f"{first['seeds']} seed{'s' if first['seeds'] != 1 else ''} × "
+                 f"{per_seed} checkpoint{'s' if per_seed != 1 else ''} × {EPISODES} {rows[0][0].eval_phase} cases")
+        names = " / ".join(describe(spec) + (f", {spec.demos} demos" if vary_demos else "") for spec, _ in rows)
+        collision = " / ".join(fmt(r, "collision", 100, 2) for _, r in rows)
+        reward = " / ".join(fmt(r, "reward") for _, r in rows)
+        lines.append(f"| {link(rel)} | {cases} | {names} | {collision} | {reward} | `{data['command']}` |")
+    if windows:
+        lines += ["", "## Windows of epochs (`snce-nav eval-checkpoints`)", "",
+                  "| report | evaluations | runs | collision (%) | reward | command |",
+                  "| --- | --- | --- | --- | --- | --- |"]
+    for rel, data in windows:
+        first, last = data["epochs"]
+        stems = [_run_stem(r["run"]) for r in data["runs"]]
+        if len({stem for stem, _ in stems}) == 1 and all(seed for _, seed in stems):
+            runs = f"{stems[0][0]}, seeds {', '.join(seed for _, seed in stems)}"
+        else:
+            runs = ", ".join(Path(r["run"]).name for r in data["runs"])
+        p = data["pooled"]
+        cases = (f"{len(data['runs'])} runs, {p['checkpoints']} checkpoints of epochs {first}–{last} × "
+                 f"{data['episodes']} {data['phase']} cases")
+        command = " ".join(["snce-nav eval-checkpoints", *(r["run"] for r in data["runs"]), "--epochs",
+                            str(first), str(last)]
+                           + (["--episodes", str(data["episodes"])] if data["episodes"] != EPISODES else [])
+                           + (["--phase", data["phase"]] if data["phase"] != PHASE else [])
+                           + ["--json", f"{shown}/{rel}"])
+        lines.append(f"| {link(rel)} | {cases} | {runs} | {fmt(p, 'collision', 100, 2)} | {fmt(p, 'reward')} | "
+                     f"`{command}` |")
+    return "\n".join(lines) + "\n"
+
+
+def write_index(root: Path, shown_as: str | None = None) -> Path:
+    """(Re)write ``root/README.md`` from the report JSON in and below ``root``."""
+    if not root.is_dir():
+        raise FileNotFoundError(f"{root}: no results directory (--index)")
+    path = root / INDEX
+    path.write_text(index_markdown(root, shown_as))
+    return path
+
+
+# ---------------------------------------------------------------------------------------- command line
+EXPERIMENTS = ("bc-table", "bc-low-data", "bc-horizon", "bc-sweep", "bc-encoder", "bc-schedule")
+
+
+@dataclass
+class ReproduceArgs:
+    """The options of ``snce-nav reproduce`` (besides the experiment)."""
+
+    data: str = flag("data/demos/sarl_train_10k", "demonstration bag (collected if missing)")
+    runs: str = flag("runs/reproduce", "where the train-bc runs go")
+    results: str = flag("docs/results", "where the report goes")
+    index: str = flag("docs/results", "the results directory whose README.md indexes every report in and below "
+                                      "it; rewritten after an experiment whose --results lies in it")
+    epochs: int = flag(200, "train-bc --epochs; the last 10 checkpoints, every epochs/40, are evaluated")
+    seeds: list[int] = flag(default_factory=lambda: [0, 1, 2], help="training seeds of every configuration")
+    weight: float = flag(BCArgs.weight, "Social-NCE lambda (and random's)")
+    temperature: float = flag(BCArgs.temperature, "tau")
+    methods: list[str] | None = flag(None, "only the configurations of these methods (default: all of the "
+                                           "experiment's)", nargs="+", choices=["vanilla", "random", "social"])
+    demos: int | None = flag(None, "demonstrations for every configuration (default: the experiment's own, 5000)",
+                             type=int)
+    lr_schedule: str | None = flag(None, "train-bc --lr-schedule for every configuration (default: constant, as in "
+                                         "the other studies)", choices=list(SCHEDULES))
+    encoder: str | None = flag(None, "train-bc --encoder for every configuration (default: sarl, ours; absolute: "
+                                     "the official code's inputs)", choices=list(ENCODERS))
+    jobs: int = flag(2, "train-bc processes at a time (one torch thread each)")
+    ship: bool = flag(False, "bc-table: copy each method's final checkpoint of the first seed to "
+                             "snce_nav/checkpoints with a model card")
+
+
+def _inside(path: Path, root: Path) -> bool:
+    return path.resolve().is_relative_to(root.resolve())
+
+
 def reproduce(ns: argparse.Namespace) -> int:
+    index = Path(ns.index)
+    if ns.experiment == "report":
+        print(f"wrote {write_index(index, ns.index)}")
+        return 0
     specs = experiment_specs(ns.experiment, ns.weight, ns.temperature)
     if ns.methods:
         specs = [s for s in specs if s.method in ns.methods]
@@ -351,6 +465,8 @@ def reproduce(ns: argparse.Namespace) -> int:
          "rows": [{"spec": spec.__dict__, "runs": [spec.name(ns.epochs, s) for s in seeds], **r} for spec, r in rows]},
         indent=2) + "\n")
     print(md.read_text())
+    if _inside(Path(ns.results), index):
+        print(f"wrote {write_index(index, ns.index)}", flush=True)
     if ns.ship:
         if ns.experiment != "bc-table":
             raise ValueError("--ship goes with bc-table (it ships bc-vanilla, bc-random and bc-snce)")
@@ -361,29 +477,11 @@ def reproduce(ns: argparse.Namespace) -> int:
 def register(subparsers) -> None:
     p = subparsers.add_parser("reproduce", help="regenerate the paper's imitation experiments (docs/results)",
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("experiment", choices=["bc-table", "bc-low-data", "bc-horizon", "bc-sweep", "bc-encoder",
-                                          "bc-schedule"])
-    p.add_argument("--data", default="data/demos/sarl_train_10k", help="demonstration bag (collected if missing)")
-    p.add_argument("--runs", default="runs/reproduce", help="where the train-bc runs go")
-    p.add_argument("--results", default="docs/results", help="where the report goes")
-    p.add_argument("--epochs", type=int, default=200)
-    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    p.add_argument("--weight", type=float, default=BCArgs.weight, help="Social-NCE lambda (and random's)")
-    p.add_argument("--temperature", type=float, default=BCArgs.temperature, help="tau")
-    p.add_argument("--methods", nargs="+", choices=["vanilla", "random", "social"],
-                   help="only the configurations of these methods (default: all of the experiment's)")
-    p.add_argument("--demos", type=int, default=None,
-                   help="demonstrations for every configuration (default: the experiment's own, 5000)")
-    p.add_argument("--lr-schedule", choices=list(SCHEDULES), default=None,
-                   help="train-bc --lr-schedule for every configuration (default: constant, the issue's protocol)")
-    p.add_argument("--encoder", choices=list(ENCODERS), default=None,
-                   help="train-bc --encoder for every configuration (default: sarl, ours; absolute: the official "
-                        "code's inputs)")
-    p.add_argument("--jobs", type=int, default=2, help="train-bc processes at a time (one torch thread each)")
-    p.add_argument("--ship", action="store_true",
-                   help="bc-table: copy each method's final checkpoint of the first seed to snce_nav/checkpoints "
-                        "with a model card")
+    p.add_argument("experiment", choices=[*EXPERIMENTS, "report"],
+                   help="an experiment, or report: only rewrite the index (--index) from its report JSON")
+    add_flags(p, ReproduceArgs)
     p.set_defaults(func=reproduce)
 
 
-__all__ = ["Spec", "experiment_specs", "pool_checkpoints", "pooled", "register", "reproduce"]
+__all__ = ["ReproduceArgs", "Spec", "experiment_specs", "index_markdown", "pooled", "register", "reproduce",
+           "write_index"]

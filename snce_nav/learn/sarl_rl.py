@@ -1,7 +1,8 @@
 """Train the SARL expert as CrowdNav does: imitation warm start on ORCA demonstrations, then value-based RL.
 
-Reads top to bottom: the arguments, the pieces (demonstrations, targets, updates, evaluation, plot),
-then ``train`` with the whole loop in view. ``snce-nav train-sarl`` runs it (``register`` adds the
+Reads top to bottom: the arguments, the pieces (demonstrations, targets, updates, evaluation), then
+``train`` with the whole loop in view (its learning curves are drawn by
+``snce_nav.eval.plot.plot_training_curves``). ``snce-nav train-sarl`` runs it (``register`` adds the
 subcommand); ``--quick`` trains a toy model in seconds.
 
 CrowdNav's recipe (crowd_nav/train.py, configs/train.config) as followed here:
@@ -28,7 +29,7 @@ import json
 import platform
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -38,7 +39,9 @@ from torch.nn import functional as F
 from tqdm import tqdm
 
 from snce_nav.eval.metrics import summarize
+from snce_nav.eval.plot import plot_training_curves
 from snce_nav.eval.runner import run_episodes
+from snce_nav.flags import add_flags, flag, flag_name, flag_values
 from snce_nav.learn.replay import ReplayBuffer
 from snce_nav.policies.orca_policy import OrcaPolicy
 from snce_nav.policies.sarl import (DEFAULT_CHECKPOINT, JOINT_STATE_DIM, LookaheadMode, SarlPolicy,
@@ -48,48 +51,44 @@ from snce_nav.sim.crowd_sim import CrowdSim
 from snce_nav.sim.episode import Outcome
 
 
-def _arg(default: Any, help: str) -> Any:
-    return field(default=default, metadata={"help": help})
-
-
 @dataclass
 class Args:
     """Every hyper-parameter of the SARL trainer, with CrowdNav's values as defaults unless noted."""
 
-    checkpoint: str = _arg(str(DEFAULT_CHECKPOINT), "where the value network's state_dict is written; "
-                                                   "the model card goes next to it (.json)")
-    plot: str | None = _arg(None, "learning-curve PNG (default: next to the checkpoint, <stem>_curve.png)")
-    seed: int = _arg(0, "seed of torch (initial weights, batches) and of the exploration")
-    threads: int = _arg(1, "torch threads (the networks are small: 1 is about as fast as 2)")
+    checkpoint: str = flag(str(DEFAULT_CHECKPOINT), "where the value network's state_dict is written; "
+                                                  "the model card goes next to it (.json)")
+    plot: str | None = flag(None, "learning-curve PNG (default: next to the checkpoint, <stem>_curve.png)")
+    seed: int = flag(0, "seed of torch (initial weights, batches) and of the exploration")
+    threads: int = flag(1, "torch threads (the networks are small: 1 is about as fast as 2)")
     # imitation warm start
-    il_episodes: int = _arg(3000, "ORCA demonstration episodes (train cases from seed 2000)")
-    il_epochs: int = _arg(50, "imitation epochs over the demonstration states")
-    il_lr: float = _arg(0.01, "imitation learning rate (SGD, momentum below)")
-    orca_safety_space: float = _arg(0.15, "safety space of the demonstrating ORCA robot (m)")
-    il_checkpoint: str | None = _arg(None, "start RL from these imitation weights instead of training them "
-                                           "(the demonstrations still fill the memory)")
-    save_il: str | None = _arg(None, "also write the imitation weights (state_dict) here")
+    il_episodes: int = flag(3000, "ORCA demonstration episodes (train cases from seed 2000)")
+    il_epochs: int = flag(50, "imitation epochs over the demonstration states")
+    il_lr: float = flag(0.01, "imitation learning rate (SGD, momentum below)")
+    orca_safety_space: float = flag(0.15, "safety space of the demonstrating ORCA robot (m)")
+    il_checkpoint: str | None = flag(None, "start RL from these imitation weights instead of training them "
+                                          "(the demonstrations still fill the memory)")
+    save_il: str | None = flag(None, "also write the imitation weights (state_dict) here")
     # reinforcement learning
-    rl_episodes: int = _arg(10000, "RL episodes (train cases following the demonstration ones)")
-    rl_lr: float = _arg(1e-3, "RL learning rate")
-    optimizer: str = _arg("sgd", "sgd | adam (CrowdNav uses SGD; its maintainers found it more stable)")
-    momentum: float = _arg(0.9, "SGD momentum (imitation and RL)")
-    batch_size: int = _arg(100, "states per update")
-    batches_per_episode: int = _arg(20, "updates after each finished RL episode (CrowdNav: 100, 5x the time)")
-    targets: str = _arg("sample", "when the RL targets r + gamma_bar V_target(s') are computed: sample (at every "
-                                  "update, with the current target network) | push (CrowdNav: once, as the "
-                                  "episode is stored)")
-    capacity: int = _arg(100_000, "replay memory capacity (states); shared by imitation and RL")
-    epsilon_start: float = _arg(0.5, "exploration rate of the first RL episode")
-    epsilon_end: float = _arg(0.1, "exploration rate after the decay")
-    epsilon_decay_episodes: int = _arg(4000, "episodes over which epsilon falls linearly")
-    target_update_episodes: int = _arg(50, "the target network copies the model every this many episodes")
-    val_every: int = _arg(1000, "run the val cases every this many RL episodes (and at 0 and at the end)")
-    val_episodes: int = _arg(100, "val cases per validation (seeds 0..)")
-    test_episodes: int = _arg(500, "test cases of the final evaluation in both lookahead modes (0: skip)")
-    parallel_envs: int = _arg(50, "RL episodes simulated at once (auto-reset)")
-    lookahead: str = _arg("oracle", "lookahead mode while training: oracle | constant-velocity")
-    quick: bool = _arg(False, "toy sizes for a smoke test (seconds): overrides the sizes above")
+    rl_episodes: int = flag(10000, "RL episodes (train cases following the demonstration ones)")
+    rl_lr: float = flag(1e-3, "RL learning rate")
+    optimizer: str = flag("sgd", "sgd | adam (CrowdNav uses SGD; its maintainers found it more stable)")
+    momentum: float = flag(0.9, "SGD momentum (imitation and RL)")
+    batch_size: int = flag(100, "states per update")
+    batches_per_episode: int = flag(20, "updates after each finished RL episode (CrowdNav: 100, 5x the time)")
+    targets: str = flag("sample", "when the RL targets r + gamma_bar V_target(s') are computed: sample (at every "
+                                 "update, with the current target network) | push (CrowdNav: once, as the "
+                                 "episode is stored)")
+    capacity: int = flag(100_000, "replay memory capacity (states); shared by imitation and RL")
+    epsilon_start: float = flag(0.5, "exploration rate of the first RL episode")
+    epsilon_end: float = flag(0.1, "exploration rate after the decay")
+    epsilon_decay_episodes: int = flag(4000, "episodes over which epsilon falls linearly")
+    target_update_episodes: int = flag(50, "the target network copies the model every this many episodes")
+    val_every: int = flag(1000, "run the val cases every this many RL episodes (and at 0 and at the end)")
+    val_episodes: int = flag(100, "val cases per validation (seeds 0..)")
+    test_episodes: int = flag(500, "test cases of the final evaluation in both lookahead modes (0: skip)")
+    parallel_envs: int = flag(50, "RL episodes simulated at once (auto-reset)")
+    lookahead: str = flag("oracle", "lookahead mode while training: oracle | constant-velocity")
+    quick: bool = flag(False, "toy sizes for a smoke test (seconds): overrides the sizes above")
 
     def resolved(self) -> "Args":
         """The arguments with ``quick`` applied and values validated."""
@@ -129,8 +128,8 @@ def command_line(args: Args, outputs: bool = False) -> str:
         value, default = getattr(args, f.name), f.default
         if value == default or (f.name in OUTPUT_FIELDS and not outputs):
             continue
-        flag = "--" + f.name.replace("_", "-")
-        parts.append(flag if isinstance(value, bool) else f"{flag} {value}")
+        name = flag_name(f.name)
+        parts.append(name if isinstance(value, bool) else f"{name} {value}")
     return " ".join(parts)
 
 
@@ -257,53 +256,6 @@ def epsilon_at(args: Args, episode: int) -> float:
     if episode >= args.epsilon_decay_episodes:
         return args.epsilon_end
     return args.epsilon_start + (args.epsilon_end - args.epsilon_start) * episode / args.epsilon_decay_episodes
-
-
-def plot_curves(history: dict[str, Any], path: Path, title: str) -> Path:
-    """Four panels: val outcome rates, val navigation time, val return, training loss."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    val = history["val"]
-    x = [v["episode"] for v in val]
-    fig, axes = plt.subplots(2, 2, figsize=(10, 7), dpi=110)
-    ax = axes[0, 0]
-    ax.plot(x, [v["success_rate"] for v in val], "o-", label="success")
-    ax.plot(x, [v["collision_rate"] for v in val], "s-", label="collision")
-    ax.plot(x, [v["timeout_rate"] for v in val], "^-", label="timeout")
-    ax.set(xlabel="RL episode", ylabel="rate (val cases)", ylim=(-0.02, 1.02))
-    ax.legend()
-    ax = axes[0, 1]
-    ax.plot(x, [v["nav_time"] if v["nav_time"] is not None else np.nan for v in val], "o-")
-    ax.set(xlabel="RL episode", ylabel="navigation time of successes (s)")
-    ax = axes[1, 0]
-    ax.plot(x, [v["reward_mean"] for v in val], "o-", label="val")
-    train = history["train_episodes"]
-    if train:
-        ret = np.array([t["return"] for t in train])
-        k = max(1, min(200, len(ret) // 10))
-        smooth = np.convolve(ret, np.ones(k) / k, mode="valid")
-        ax.plot(np.arange(k, len(ret) + 1), smooth, lw=1, label=f"train (epsilon-greedy, mean of {k})")
-    ax.set(xlabel="RL episode", ylabel="discounted return")
-    ax.legend()
-    ax = axes[1, 1]
-    il, rl = history["il_loss"], history["rl_loss"]
-    if rl:
-        ax.plot([r[0] for r in rl], [r[1] for r in rl], lw=1, label="RL (mean per episode)")
-    ax.set(xlabel="RL episode", ylabel="MSE loss", yscale="log")
-    if il:
-        ax.set_title(f"imitation: {il[0]:.4f} -> {il[-1]:.4f} over {len(il)} epochs", fontsize=9)
-    if rl:
-        ax.legend()
-    for a in axes.flat:
-        a.grid(True, lw=0.3, alpha=0.5)
-    fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
 
 
 # ---------------------------------------------------------------------------------------- training
@@ -495,7 +447,7 @@ def train(args: Args, config: SimConfig | None = None, progress: bool = True) ->
     card_path.write_text(json.dumps(card, indent=2) + "\n")
     title = f"SARL: {args.il_episodes} ORCA demos x {args.il_epochs} epochs, {finished} RL episodes"
     if history["val"] or history["il_loss"]:
-        plot_curves(history, plot_path, title)
+        plot_training_curves(history, plot_path, title)
     card["plot"] = str(plot_path)
     card["history"] = history
     return card
@@ -507,19 +459,8 @@ def _cpu_count() -> int | None:
 
 
 # ---------------------------------------------------------------------------------------- command line
-def _add_dataclass_arguments(parser: argparse.ArgumentParser, cls: type) -> None:
-    for f in dataclasses.fields(cls):
-        flag = "--" + f.name.replace("_", "-")
-        help_text = f.metadata.get("help", "")
-        if f.type in (bool, "bool"):
-            parser.add_argument(flag, action="store_true", help=help_text)
-        else:
-            kind = {int: int, float: float}.get(type(f.default), str)
-            parser.add_argument(flag, type=kind, default=f.default, help=f"{help_text} (default: {f.default})")
-
-
 def args_from_namespace(ns: argparse.Namespace) -> Args:
-    return Args(**{f.name: getattr(ns, f.name) for f in dataclasses.fields(Args)})
+    return Args(**flag_values(Args, ns))
 
 
 def _run(ns: argparse.Namespace) -> int:
@@ -537,7 +478,7 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(
         "train-sarl", help="train the SARL expert (ORCA imitation, then value-based RL)",
         description=__doc__.split("\n\n")[0])
-    _add_dataclass_arguments(parser, Args)
+    add_flags(parser, Args)
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     parser.set_defaults(func=_run)
     return parser

@@ -7,7 +7,6 @@ own (goal) features -> h. Head: h -> (vx, vy) in the goal frame, rotated back to
 """
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -186,11 +185,6 @@ def load_imitation_policy(checkpoint: Path | str | None, name: str) -> Imitation
         raise ImitationCheckpointError(f"policy '{name}' needs --checkpoint PATH (an epoch_*.pt of snce-nav train-bc)")
     path = Path(checkpoint) if checkpoint is not None else CHECKPOINT_DIR / f"{name}.pt"
     return ImitationPolicy(load_imitation_network(path), name=name)
-
-
-def model_card(name: str) -> dict:
-    """The shipped checkpoint's model card (config, command, data, metrics)."""
-    return json.loads((CHECKPOINT_DIR / f"{name}.json").read_text())
 
 
 # "bc" takes any imitation checkpoint (--checkpoint); the shipped names only once their state_dict exists.

@@ -1,0 +1,113 @@
+"""Command-line flags from a dataclass: one ``--flag`` per field, its default the field's, its help the field's.
+
+Every subcommand whose options are a dataclass (``train-bc``'s ``BCArgs``, ``train-sarl``'s ``Args``,
+``reproduce``'s ``ReproduceArgs``) is parsed through this module, and so can the simulator's ``SimConfig``:
+
+    names = ("human_num", "scenario", "robot_visible")
+    add_flags(parser.add_argument_group("simulator"), SimConfig, only=names,
+              helps={"human_num": "number of humans"})
+    ...
+    config = SimConfig(**flag_values(SimConfig, ns, only=names))
+
+The rules, by the field's default:
+
+- the flag is ``--`` + the field name with ``_`` written ``-`` (``human_num`` -> ``--human-num``);
+- ``False``: a switch that turns it on (``--quick``); ``True``: ``--name`` / ``--no-name``;
+- an ``Enum`` member: its values are the choices, the value given is the member's value (a string);
+- ``None``: a string unless the field says otherwise; anything else: parsed as the default's type
+  (``int``, ``float``, ``str``, ``Path``); a list default (``default_factory``) takes ``nargs="+"``.
+
+A field says more through its metadata, which ``flag()`` writes: ``help``, and ``type``, ``choices``,
+``nargs``, ``metavar`` passed on to ``add_argument``. Without metadata the help can come from ``helps``.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from enum import Enum
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+_PASSED_ON = ("type", "choices", "nargs", "metavar")
+
+
+def flag(default: Any = dataclasses.MISSING, help: str = "", *, default_factory: Any = dataclasses.MISSING,
+         **options: Any) -> Any:
+    """A dataclass field with its command-line help (and optionally ``type``, ``choices``, ``nargs``,
+    ``metavar``): ``epochs: int = flag(200, "passes over the demonstrations")``."""
+    unknown = sorted(set(options) - set(_PASSED_ON))
+    if unknown:
+        raise TypeError(f"flag() got unknown options {unknown}; it knows {list(_PASSED_ON)}")
+    metadata = {"help": help, **options}
+    if default_factory is not dataclasses.MISSING:
+        return dataclasses.field(default_factory=default_factory, metadata=metadata)
+    return dataclasses.field(default=default, metadata=metadata)
+
+
+def flag_name(field_name: str) -> str:
+    return "--" + field_name.replace("_", "-")
+
+
+def _default(f: dataclasses.Field) -> Any:
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    raise TypeError(f"field {f.name!r} has no default: a flag needs one")
+
+
+def _fields(cls: type, only: Iterable[str] | None, skip: Iterable[str]) -> list[dataclasses.Field]:
+    by_name = {f.name: f for f in dataclasses.fields(cls)}
+    names = list(by_name) if only is None else list(only)
+    unknown = [n for n in names if n not in by_name] + [n for n in skip if n not in by_name]
+    if unknown:
+        raise ValueError(f"{cls.__name__} has no field {unknown[0]!r}")
+    skipped = set(skip)
+    return [by_name[n] for n in names if n not in skipped]
+
+
+def add_flags(parser: argparse.ArgumentParser | argparse._ArgumentGroup, cls: type, *,
+              only: Iterable[str] | None = None, skip: Iterable[str] = (),
+              helps: Mapping[str, str] | None = None) -> list[str]:
+    """Add one flag per field of the dataclass ``cls`` (in field order; ``only`` picks and orders some,
+    ``skip`` leaves some out) to ``parser`` (a parser or an argument group). ``helps`` gives the help of
+    fields without a ``flag()`` help. Returns the names of the fields added."""
+    helps = dict(helps or {})
+    added = []
+    for f in _fields(cls, only, skip):
+        default = _default(f)
+        meta = dict(f.metadata)
+        text = meta.pop("help", "") or helps.get(f.name, "")
+        options = {k: meta[k] for k in _PASSED_ON if k in meta}
+        name = flag_name(f.name)
+        if isinstance(default, bool):
+            if default:
+                parser.add_argument(name, action=argparse.BooleanOptionalAction, default=True,
+                                    help=f"{text} (default: on)" if text else None)
+            else:
+                parser.add_argument(name, action="store_true", help=text or None)
+            added.append(f.name)
+            continue
+        if isinstance(default, Enum):
+            options.setdefault("choices", [m.value for m in type(default)])
+            default = default.value
+        if isinstance(default, list):
+            options.setdefault("nargs", "+")
+            options.setdefault("type", type(default[0]) if default else str)
+        elif default is None:
+            options.setdefault("type", str)
+        else:
+            options.setdefault("type", type(default))
+        shown = " ".join(map(str, default)) if isinstance(default, list) else default
+        parser.add_argument(name, default=default, help=f"{text} (default: {shown})" if text else None, **options)
+        added.append(f.name)
+    return added
+
+
+def flag_values(cls: type, ns: argparse.Namespace, *, only: Iterable[str] | None = None,
+                skip: Iterable[str] = ()) -> dict[str, Any]:
+    """The parsed values of ``cls``'s flags, by field name: ``cls(**flag_values(cls, ns))``."""
+    return {f.name: getattr(ns, f.name) for f in _fields(cls, only, skip)}
+
+
+__all__ = ["add_flags", "flag", "flag_name", "flag_values"]
