@@ -104,7 +104,7 @@ def format_bench(result: dict) -> str:
     ]
     proc = result.get("evaluate_orca500_process")
     if proc is not None:
-        rows.append(("`snce-nav evaluate --policy orca`, whole process",
+        rows.append(("evaluate --policy orca --episodes 500, whole process",
                      f"{proc['median_s']:.3f} s median of {proc['runs']} (range {proc['min_s']:.3f}-"
                      f"{proc['max_s']:.3f} s; start-up included)"))
     w = max(len(k) for k, _ in rows)

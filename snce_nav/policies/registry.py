@@ -1,32 +1,53 @@
-"""Policies by name, as the command line and the ROS nodes name them."""
+"""Policies by name, as the command line and the ROS nodes name them.
+
+A policy's module is imported when that policy is made, not before: importing the registry costs nothing,
+``orca`` loads the simulator's ORCA only, and the learned policies (which import torch) load their own module.
+"""
 from __future__ import annotations
 
 import importlib
 from pathlib import Path
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
-from snce_nav.policies.base import Policy
-from snce_nav.policies.orca_policy import OrcaPolicy
+if TYPE_CHECKING:
+    from snce_nav.policies.base import Policy
 
-_FACTORIES: dict[str, Callable[[Path | None], Policy]] = {
-    "orca": lambda checkpoint: OrcaPolicy(),
+
+def _orca(persistent_simulator: bool) -> Callable[[Path | None], "Policy"]:
+    def make(checkpoint: Path | None) -> "Policy":
+        from snce_nav.policies.orca_policy import OrcaPolicy
+
+        return OrcaPolicy(persistent_simulator=persistent_simulator)
+    return make
+
+
+_FACTORIES: dict[str, Callable[[Path | None], "Policy"]] = {
+    "orca": _orca(False),
     # the reference's robot ORCA exactly, its simulator kept across episodes (see OrcaPolicy)
-    "orca-crowdnav": lambda checkpoint: OrcaPolicy(persistent_simulator=True),
+    "orca-crowdnav": _orca(True),
 }
-# Modules that register learned policies when imported (they import torch, so only on demand).
-_PLUGIN_MODULES = ("snce_nav.policies.sarl", "snce_nav.policies.bc_policy")
+# Modules that register learned policies when imported, with the names they register: making one of those
+# names imports that module only (a name not listed here imports them all before it is refused).
+_PLUGIN_MODULES = {
+    "snce_nav.policies.sarl": ("sarl", "sarl-cv"),
+    "snce_nav.policies.bc_policy": ("bc", "bc-vanilla", "bc-random", "bc-snce"),
+}
+
+
+def _load_plugin(module: str) -> None:
+    try:
+        importlib.import_module(module)
+    except ModuleNotFoundError as exc:  # a module not written yet must not break the rest
+        if exc.name is None or not module.startswith(exc.name):
+            raise
 
 
 def _load_plugins() -> None:
     for module in _PLUGIN_MODULES:
-        try:
-            importlib.import_module(module)
-        except ModuleNotFoundError as exc:
-            if exc.name is None or not module.startswith(exc.name):
-                raise
+        _load_plugin(module)
 
 
-def register_policy(name: str, factory: Callable[[Path | None], Policy]) -> None:
+def register_policy(name: str, factory: Callable[[Path | None], "Policy"]) -> None:
     """Make a policy available by name (factory takes an optional checkpoint path)."""
     _FACTORIES[name] = factory
 
@@ -36,8 +57,12 @@ def available_policies() -> list[str]:
     return sorted(_FACTORIES)
 
 
-def make_policy(name: str, checkpoint: str | Path | None = None) -> Policy:
+def make_policy(name: str, checkpoint: str | Path | None = None) -> "Policy":
     """Build the policy called ``name``; unknown names raise a ValueError listing the known ones."""
+    if name not in _FACTORIES:
+        for module, names in _PLUGIN_MODULES.items():
+            if name in names:
+                _load_plugin(module)
     if name not in _FACTORIES:
         _load_plugins()
     if name not in _FACTORIES:
