@@ -9,6 +9,9 @@ Every subcommand whose options are a dataclass (``train-bc``'s ``BCArgs``, ``tra
     ...
     config = SimConfig(**flag_values(SimConfig, ns, only=names))
 
+and, to let only the flags given override a file's settings, ``add_flags(..., given_only=True)`` and
+``SimConfig.from_dict({**from_file, **flag_values(SimConfig, ns, only=names)})``.
+
 The rules, by the field's default:
 
 - the flag is ``--`` + the field name with ``_`` written ``-`` (``human_num`` -> ``--human-num``);
@@ -68,24 +71,27 @@ def _fields(cls: type, only: Iterable[str] | None, skip: Iterable[str]) -> list[
 
 def add_flags(parser: argparse.ArgumentParser | argparse._ArgumentGroup, cls: type, *,
               only: Iterable[str] | None = None, skip: Iterable[str] = (),
-              helps: Mapping[str, str] | None = None) -> list[str]:
+              helps: Mapping[str, str] | None = None, given_only: bool = False) -> list[str]:
     """Add one flag per field of the dataclass ``cls`` (in field order; ``only`` picks and orders some,
     ``skip`` leaves some out) to ``parser`` (a parser or an argument group). ``helps`` gives the help of
-    fields without a ``flag()`` help. Returns the names of the fields added."""
+    fields without a ``flag()`` help. With ``given_only`` a flag not given leaves no value in the namespace
+    (so ``flag_values`` holds only the flags given, e.g. to override a configuration file); the help still
+    shows the field's default. Returns the names of the fields added."""
     helps = dict(helps or {})
+    unset = {"default": argparse.SUPPRESS} if given_only else {}
     added = []
     for f in _fields(cls, only, skip):
         default = _default(f)
         meta = dict(f.metadata)
-        text = meta.pop("help", "") or helps.get(f.name, "")
+        text = (meta.pop("help", "") or helps.get(f.name, "")).replace("%", "%%")  # argparse formats help with %
         options = {k: meta[k] for k in _PASSED_ON if k in meta}
         name = flag_name(f.name)
         if isinstance(default, bool):
             if default:
-                parser.add_argument(name, action=argparse.BooleanOptionalAction, default=True,
-                                    help=f"{text} (default: on)" if text else None)
+                parser.add_argument(name, action=argparse.BooleanOptionalAction,
+                                    help=f"{text} (default: on)".lstrip(), **{"default": True, **unset})
             else:
-                parser.add_argument(name, action="store_true", help=text or None)
+                parser.add_argument(name, action="store_true", help=text or None, **unset)
             added.append(f.name)
             continue
         if isinstance(default, Enum):
@@ -98,16 +104,18 @@ def add_flags(parser: argparse.ArgumentParser | argparse._ArgumentGroup, cls: ty
             options.setdefault("type", str)
         else:
             options.setdefault("type", type(default))
-        shown = " ".join(map(str, default)) if isinstance(default, list) else default
-        parser.add_argument(name, default=default, help=f"{text} (default: {shown})" if text else None, **options)
+        shown = (" ".join(map(str, default)) if isinstance(default, list) else str(default)).replace("%", "%%")
+        parser.add_argument(name, help=f"{text} (default: {shown})".lstrip(),
+                            **{"default": default, **unset}, **options)
         added.append(f.name)
     return added
 
 
 def flag_values(cls: type, ns: argparse.Namespace, *, only: Iterable[str] | None = None,
                 skip: Iterable[str] = ()) -> dict[str, Any]:
-    """The parsed values of ``cls``'s flags, by field name: ``cls(**flag_values(cls, ns))``."""
-    return {f.name: getattr(ns, f.name) for f in _fields(cls, only, skip)}
+    """The parsed values of ``cls``'s flags, by field name: ``cls(**flag_values(cls, ns))``. Flags added
+    with ``given_only`` and not given are left out."""
+    return {f.name: getattr(ns, f.name) for f in _fields(cls, only, skip) if hasattr(ns, f.name)}
 
 
 __all__ = ["add_flags", "flag", "flag_name", "flag_values"]

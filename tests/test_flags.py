@@ -100,3 +100,20 @@ def test_simulator_settings_as_flags():
     assert "number of humans (default: 5)" in " ".join(parser.format_help().split())
     with pytest.raises(ValueError, match="no field 'humans'"):
         add_flags(argparse.ArgumentParser(), SimConfig, only=("humans",))
+
+
+def test_with_given_only_the_flags_not_given_leave_a_file_s_settings_alone():
+    parser = argparse.ArgumentParser()
+    names = ("human_num", "scenario", "robot_visible", "randomize_attributes")
+    add_flags(parser, SimConfig, only=names, given_only=True)
+    from_file = {"human_num": 8, "randomize_attributes": True}
+    assert flag_values(SimConfig, parser.parse_args([]), only=names) == {}
+    given = flag_values(SimConfig, parser.parse_args(["--scenario", "square_crossing", "--robot-visible"]), only=names)
+    config = SimConfig.from_dict({**from_file, **given})
+    assert (config.human_num, config.scenario, config.robot_visible, config.randomize_attributes) == (
+        8, Scenario.SQUARE_CROSSING, True, True)
+    assert "(default: 5)" in parser.format_help()
+    parser = argparse.ArgumentParser()
+    add_flags(parser, Example, only=("on",), given_only=True)
+    assert flag_values(Example, parser.parse_args([]), only=("on",)) == {}
+    assert flag_values(Example, parser.parse_args(["--no-on"]), only=("on",)) == {"on": False}
