@@ -87,9 +87,10 @@ def add_flags(parser: argparse.ArgumentParser | argparse._ArgumentGroup, cls: ty
         options = {k: meta[k] for k in _PASSED_ON if k in meta}
         name = flag_name(f.name)
         if isinstance(default, bool):
-            if default:
+            if default or given_only:  # overriding a file's setting needs both --x and --no-x
                 parser.add_argument(name, action=argparse.BooleanOptionalAction,
-                                    help=f"{text} (default: on)".lstrip(), **{"default": True, **unset})
+                                    help=f"{text} (default: {'on' if default else 'off'})".lstrip(),
+                                    **{"default": default, **unset})
             else:
                 parser.add_argument(name, action="store_true", help=text or None, **unset)
             added.append(f.name)

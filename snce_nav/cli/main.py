@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Sequence
 
 from snce_nav.errors import SnceNavError
+from snce_nav.flags import add_flags, flag_values
 from snce_nav.jobs.evaluate import BACKENDS
 from snce_nav.sim.config import Phase, SimConfig
 from snce_nav.sim.errors import ConfigError
@@ -25,23 +26,19 @@ PLUGIN_COMMANDS = {"train-sarl": "snce_nav.learn.sarl_rl", "train-bc": "snce_nav
                    "reproduce": "snce_nav.learn.reproduce", "eval-checkpoints": "snce_nav.learn.eval_runs"}
 
 
+SIM_FLAGS = ("human_num", "scenario", "robot_visible", "kinematics", "randomize_attributes")
+SIM_HELP = {"human_num": "number of humans", "scenario": "where starts and goals lie",
+            "robot_visible": "humans react to the robot", "kinematics": "the robot's action space",
+            "randomize_attributes": "humans' v_pref ~ U[0.5, 1.5] and radius ~ U[0.3, 0.5]"}
+
+
 def add_sim_arguments(p: argparse.ArgumentParser) -> None:
-    """Simulator options shared by every command that runs episodes. Their defaults are None: a flag given
-    overrides --sim-config's value, a flag not given leaves the file's (or SimConfig's default)."""
+    """Simulator options shared by every command that runs episodes, made from SimConfig's fields. A flag
+    given overrides --sim-config's value; a flag not given leaves the file's (or SimConfig's default)."""
     g = p.add_argument_group("simulator")
-    g.add_argument("--human-num", type=int, default=None, help=f"number of humans (default {SimConfig.human_num})")
-    g.add_argument("--scenario", default=None,
-                   help=f"circle_crossing | square_crossing (default {SimConfig.scenario.value})")
-    g.add_argument("--robot-visible", action=argparse.BooleanOptionalAction, default=None,
-                   help="humans react to the robot (default: not)")
-    g.add_argument("--kinematics", default=None, help=f"holonomic | unicycle (default {SimConfig.kinematics.value})")
-    g.add_argument("--randomize-attributes", action=argparse.BooleanOptionalAction, default=None,
-                   help="humans' v_pref ~ U[0.5, 1.5] and radius ~ U[0.3, 0.5] (default: not)")
+    add_flags(g, SimConfig, only=SIM_FLAGS, helps=SIM_HELP, given_only=True)
     g.add_argument("--sim-config", type=Path, default=None,
                    help="YAML/JSON file of SimConfig fields (the options above, when given, override it)")
-
-
-SIM_FLAGS = ("human_num", "scenario", "robot_visible", "kinematics", "randomize_attributes")
 
 
 def read_sim_config_file(path: Path) -> SimConfig:
@@ -80,7 +77,7 @@ def sim_config_from_args(args: argparse.Namespace) -> SimConfig:
     """--sim-config's file sets the configuration (SimConfig's defaults without one); the simulator flags
     given on the command line override it."""
     config = SimConfig() if args.sim_config is None else read_sim_config_file(args.sim_config)
-    overrides = {name: getattr(args, name) for name in SIM_FLAGS if getattr(args, name) is not None}
+    overrides = flag_values(SimConfig, args, only=SIM_FLAGS)
     return dataclasses.replace(config, **overrides) if overrides else config
 
 
