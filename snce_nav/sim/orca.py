@@ -18,19 +18,24 @@ from dataclasses import dataclass
 
 import numpy as np
 
-try:  # numba compiles the kernel; without it the same code runs as (slow) Python.
-    from numba import njit
-except ImportError:  # pragma: no cover - numba is a pinned dependency
-    def njit(*args, **kwargs):  # type: ignore[no-redef]
-        if args and callable(args[0]):
-            return args[0]
-        return lambda f: f  # noqa: E731
+from snce_nav.sim import orca_aot
 
 F32 = np.float32
 _ZERO = np.float32(0.0)
 _HALF = np.float32(0.5)
 _ONE = np.float32(1.0)
 _EPS = np.float32(0.00001)  # RVO_EPSILON
+
+
+# The compiled functions, by name, as written here (plain Python). They are compiled either ahead of time
+# (orca_aot: an extension module in the user's kernel cache, loaded without importing numba) or by numba's JIT
+# when the process first calls them (use_jit). Both compile this same code with numba, error_model="numpy".
+_KERNELS: dict = {}
+
+
+def _kernel(func):
+    _KERNELS[func.__name__] = func
+    return func
 
 
 @dataclass(frozen=True)
@@ -44,7 +49,7 @@ class OrcaParams:
     time_step: float = 0.25  # RVO2 uses it only when two agents already overlap
 
 
-@njit(cache=True, error_model="numpy")
+@_kernel
 def _lp1(lpx, lpy, ldx, ldy, line_no, radius, optx, opty, direction_opt, res):
     """RVO2 linearProgram1: optimum on line ``line_no`` subject to earlier lines. res: (2,) in/out."""
     dot = lpx[line_no] * ldx[line_no] + lpy[line_no] * ldy[line_no]
@@ -89,7 +94,7 @@ def _lp1(lpx, lpy, ldx, ldy, line_no, radius, optx, opty, direction_opt, res):
     return True
 
 
-@njit(cache=True, error_model="numpy")
+@_kernel
 def _lp2(lpx, lpy, ldx, ldy, n, radius, optx, opty, direction_opt, res):
     """RVO2 linearProgram2 over the first ``n`` lines; returns the index of the failing line or n."""
     if direction_opt:
@@ -114,7 +119,7 @@ def _lp2(lpx, lpy, ldx, ldy, n, radius, optx, opty, direction_opt, res):
     return n
 
 
-@njit(cache=True, error_model="numpy")
+@_kernel
 def _lp3(lpx, lpy, ldx, ldy, n, begin, radius, res):
     """RVO2 linearProgram3 (no obstacle lines): least-penetration velocity when LP2 is infeasible."""
     distance = _ZERO
@@ -151,7 +156,7 @@ def _lp3(lpx, lpy, ldx, ldy, n, begin, radius, res):
             distance = ldx[i] * (lpy[i] - res[1]) - ldy[i] * (lpx[i] - res[0])
 
 
-@njit(cache=True, error_model="numpy")
+@_kernel
 def _solve(sx, sy, svx, svy, sr, vmax, prefx, prefy, opos, ovel, orad, ovalid, n_other,
            range_sq, max_neighbors, inv_th, inv_ts, scratch, nb_d, nb_i, res):
     """One agent's new velocity (Agent::computeNeighbors + computeNewVelocity). Result in res."""
@@ -235,7 +240,7 @@ def _solve(sx, sy, svx, svy, sr, vmax, prefx, prefy, opos, ovel, orad, ovalid, n
         _lp3(lpx, lpy, ldx, ldy, count, fail, vmax, res)
 
 
-@njit(cache=True, error_model="numpy")
+@_kernel
 def _orca_kernel(pos, vel, radius, valid, max_speed, pref, range_sq, max_neighbors, inv_th, inv_ts, out):
     P, K = radius.shape
     scratch = np.empty((4, K), dtype=np.float32)
@@ -250,7 +255,7 @@ def _orca_kernel(pos, vel, radius, valid, max_speed, pref, range_sq, max_neighbo
         out[p, 1] = res[1]
 
 
-@njit(cache=True, error_model="numpy")
+@_kernel
 def _crowd_kernel(pos, vel, goal, radius, valid, solve, max_speed, safety, range_sq, max_neighbors,
                   inv_th, inv_ts, out):
     """All agents of E episodes at once. pos, vel, goal: (E, M, 2) float64; radius, valid, solve,
@@ -294,6 +299,39 @@ def _crowd_kernel(pos, vel, goal, radius, valid, solve, max_speed, safety, range
                    range_sq, max_neighbors, inv_th, inv_ts, scratch, nb_d, nb_i, res)
             out[e, i, 0] = res[0]
             out[e, i, 1] = res[1]
+
+
+KERNEL = "python"  # which kernels this process runs: "aot", "jit" (numba) or "python" (no numba)
+_JIT: dict = {}
+
+
+def use_jit(cache: bool = True) -> None:
+    """Run numba's JIT-compiled kernels (compiled at their first call, or loaded from numba's cache); without
+    numba the same code runs as (slow) Python. Module globals: the kernels call one another by name."""
+    global KERNEL
+    if cache not in _JIT:
+        try:
+            from numba import njit
+        except ImportError:  # pragma: no cover - numba is a pinned dependency
+            _JIT[cache] = dict(_KERNELS)
+        else:
+            _JIT[cache] = {name: njit(cache=cache, error_model="numpy")(func) for name, func in _KERNELS.items()}
+    globals().update(_JIT[cache])
+    KERNEL = "python" if _JIT[cache]["_crowd_kernel"] is _KERNELS["_crowd_kernel"] else "jit"
+
+
+def use_aot(module) -> None:
+    """Run the ahead-of-time compiled kernels of ``module`` (an extension module orca_aot built)."""
+    global KERNEL, _orca_kernel, _crowd_kernel
+    _orca_kernel, _crowd_kernel = module.orca_kernel, module.crowd_kernel
+    KERNEL = "aot"
+
+
+_aot_module = orca_aot.load()
+if _aot_module is not None:
+    use_aot(_aot_module)
+else:
+    use_jit()
 
 
 def orca_velocities(
