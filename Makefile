@@ -16,6 +16,9 @@ $(STAMP): requirements.txt setup.py setup.cfg msg_defs/CMakeLists.txt msg_defs/p
 	rm -rf msg_defs/build
 	$(BIN)/pip install --disable-pip-version-check -q --no-deps --no-build-isolation ./msg_defs
 	$(BIN)/pip install --disable-pip-version-check -q --no-deps --no-build-isolation -e .
+	# ORCA kernels compiled ahead of time into the user's kernel cache (start-up without numba); without a C
+	# compiler this prints one line and numba's JIT is used
+	$(BIN)/snce-nav build-kernels --optional
 	touch $(STAMP)
 
 venv: $(STAMP)

@@ -4,6 +4,7 @@ load from numba's cache in a later process instead of compiling again."""
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 
@@ -22,14 +23,17 @@ print(json.dumps({k: sorted(v) for k, v in steps.items()}))
 """
 
 
-def _python(code: str) -> str:
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+def _python(code: str, kernel_cache=None) -> str:
+    """The last line ``code`` prints in a new interpreter; ``kernel_cache``: its $SNCE_NAV_KERNEL_CACHE (an
+    empty directory: no ORCA kernels compiled ahead of time, so numba's JIT runs them)."""
+    env = None if kernel_cache is None else dict(os.environ, SNCE_NAV_KERNEL_CACHE=str(kernel_cache))
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return proc.stdout.strip().splitlines()[-1]
 
 
-def test_the_registry_imports_a_policys_module_only_when_that_policy_is_made():
-    steps = json.loads(_python(REGISTRY_PROBE))
+def test_the_registry_imports_a_policys_module_only_when_that_policy_is_made(tmp_path):
+    steps = json.loads(_python(REGISTRY_PROBE, kernel_cache=tmp_path))  # JIT: orca imports numba
     assert steps["import"] == []
     assert steps["orca"] == ["numba", "snce_nav.policies.orca_policy"]
     assert "snce_nav.policies.sarl" in steps["sarl"] and "snce_nav.policies.bc_policy" not in steps["sarl"]
@@ -67,7 +71,8 @@ print(json.dumps({name: [sum(d.stats.cache_hits.values()), sum(d.stats.cache_mis
 """
 
 
-def test_the_compiled_kernels_load_from_the_cache_in_a_second_process():
-    _python(CACHE_PROBE)  # compiles and saves where the cache is cold (a fresh checkout)
-    second = json.loads(_python(CACHE_PROBE))
+def test_the_compiled_kernels_load_from_the_cache_in_a_second_process(tmp_path):
+    # numba's JIT and its cache (an empty kernel cache: the ORCA kernels compiled ahead of time are not there)
+    _python(CACHE_PROBE, kernel_cache=tmp_path)  # compiles and saves where the cache is cold (a fresh checkout)
+    second = json.loads(_python(CACHE_PROBE, kernel_cache=tmp_path))
     assert second == {"orca": [1, 0], "fused": [1, 0]}, second  # [cache hits, compilations]

@@ -125,6 +125,12 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_build_kernels(args: argparse.Namespace) -> int:
+    from snce_nav.sim.orca_aot import build_kernels
+
+    return build_kernels(force=args.force, optional=args.optional)
+
+
 def cmd_policies(args: argparse.Namespace) -> int:
     from snce_nav.policies.registry import available_policies
 
@@ -164,6 +170,13 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     p.add_argument("--process-runs", type=int, default=5,
                    help="whole-process runs of `snce-nav evaluate --policy orca` timed (median reported; 0: skip)")
     p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser("build-kernels",
+                       help="compile the ORCA kernels ahead of time into the kernel cache (faster start-up)")
+    p.add_argument("--force", action="store_true", help="build again even if the cache has the current kernels")
+    p.add_argument("--optional", action="store_true",
+                   help="a failed build (no C compiler) is not an error: one line, exit 0, numba's JIT is used")
+    p.set_defaults(func=cmd_build_kernels)
 
     p = sub.add_parser("policies", help="list the policy names")
     p.set_defaults(func=cmd_policies)

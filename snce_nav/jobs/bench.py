@@ -45,10 +45,14 @@ def whole_process_seconds(runs: int = 5, command: list[str] | None = None) -> di
             raise RuntimeError(f"{' '.join(command)} exited {proc.returncode}: {proc.stderr.strip()[-500:]}")
         return wall
 
+    from snce_nav.sim import orca_aot
+
     once()
     walls = [once() for _ in range(max(1, runs))]
+    # The runs inherit this environment, so they find (or miss) the same compiled kernels as this check.
     return {"median_s": round(statistics.median(walls), 3), "min_s": round(min(walls), 3),
-            "max_s": round(max(walls), 3), "runs": len(walls), "command": " ".join(command)}
+            "max_s": round(max(walls), 3), "runs": len(walls), "command": " ".join(command),
+            "orca_kernel": orca_aot.status()}
 
 
 def run_bench(repeats: int = 3, b1_episodes: int = 50, process_runs: int = 5) -> dict:
@@ -107,6 +111,7 @@ def format_bench(result: dict) -> str:
         rows.append(("evaluate --policy orca --episodes 500, whole process",
                      f"{proc['median_s']:.3f} s median of {proc['runs']} (range {proc['min_s']:.3f}-"
                      f"{proc['max_s']:.3f} s; start-up included)"))
+        rows.append(("ORCA kernels of those runs", proc.get("orca_kernel", "?")))
     w = max(len(k) for k, _ in rows)
     return "\n".join(f"{k:<{w}} | {v}" for k, v in rows)
 

@@ -221,6 +221,10 @@ def build_kernels(directory: Path | None = None, force: bool = False, optional: 
 if __name__ == "__main__":  # the build's child process: python -m snce_nav.sim.orca_aot OUT_DIR MODULE_NAME
     try:
         _compile(sys.argv[1], sys.argv[2])
-    except KernelBuildError as exc:
-        print(exc, file=sys.stderr)
+    except Exception as exc:  # the parent reports the last line: the error's first line
+        import traceback
+
+        traceback.print_exc()
+        first = (str(exc).strip().splitlines() or [""])[0]
+        print(f"{type(exc).__name__}: {first}" if not isinstance(exc, KernelBuildError) else first, file=sys.stderr)
         sys.exit(1)
