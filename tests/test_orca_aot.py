@@ -209,3 +209,13 @@ def test_importing_the_sim_config_imports_no_kernels():
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert proc.stdout.strip() == "[]"
+
+
+def test_the_key_follows_the_library_versions(monkeypatch):
+    import numba
+
+    assert numba.__version__.encode() in orca_aot._package_version_text("numba")
+    current = orca_aot.key()
+    real = orca_aot._package_version_text
+    monkeypatch.setattr(orca_aot, "_package_version_text", lambda name: real(name).replace(b"0", b"9"))
+    assert orca_aot.key() != current
