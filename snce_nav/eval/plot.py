@@ -227,3 +227,41 @@ def plot_training_curves(history: Mapping[str, Any], out_png: str | Path, title:
         return _save(fig, out_png)
     finally:
         plt.close(fig)
+
+
+def plot_scene_markers(markers: Sequence[Any], path: Path | str, title: str = "") -> Path:
+    """A top-down view of visualization markers (cylinders as discs, arrows as arrows) as RViz draws them
+    in the x-y plane; ``markers`` are visualization_msgs/Marker objects or anything with their fields."""
+    from matplotlib.patches import Circle, FancyArrow
+
+    CYLINDER, ARROW = 3, 0  # visualization_msgs/Marker type constants
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(PANEL_INCHES * 1.5, PANEL_INCHES * 1.5), dpi=DPI)
+    xs, ys = [], []
+    for m in markers:
+        rgba = (m.color.r, m.color.g, m.color.b, m.color.a)
+        if m.type == CYLINDER and m.action == 0:
+            x, y = m.pose.position.x, m.pose.position.y
+            ax.add_patch(Circle((x, y), m.scale.x / 2, color=rgba, label=m.ns))
+            xs.append(x)
+            ys.append(y)
+        elif m.type == ARROW and m.action == 0 and len(m.points) == 2:
+            a, b = m.points
+            ax.add_patch(FancyArrow(a.x, a.y, b.x - a.x, b.y - a.y, width=m.scale.x, head_width=m.scale.y,
+                                    head_length=m.scale.z, length_includes_head=True, color=rgba))
+    handles, labels = ax.get_legend_handles_labels()
+    unique = dict(zip(labels, handles))
+    ax.legend(unique.values(), unique.keys(), loc="upper right", fontsize=8)
+    if xs:
+        ax.set_xlim(min(xs) - 1.5, max(xs) + 1.5)
+        ax.set_ylim(min(ys) - 1.5, max(ys) + 1.5)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m), frame map")
+    ax.set_ylabel("y (m)")
+    ax.set_title(title, fontsize=10)
+    ax.grid(True, lw=0.3, alpha=0.5)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, bbox_inches="tight")
+    plt.close(fig)
+    return path
