@@ -25,6 +25,19 @@ FRAME_ID = "map"
 CUSTOM_DATA_KEY = "snce_nav"
 SIDECAR_NAME = "snce_nav_meta.json"
 
+# The QoS each topic is published with in the graph (snce_nav/ros/qos.py; sim_node's default state_qos_depth),
+# as plain data so that snce_nav.data stays free of rclpy. The bag writer lists them per topic in
+# metadata.yaml (`offered_qos_profiles`, rosbag2 v9) and in the MCAP channel metadata, so `ros2 bag play`
+# replays /episode/status transient-local like the live graph. Deadline, lifespan and liveliness lease are
+# the ROS defaults (infinite), liveliness automatic.
+TOPIC_QOS: dict[str, dict[str, str | int]] = {
+    TOPIC_CROWD_STATE: {"history": "keep_last", "depth": 1000, "reliability": "reliable", "durability": "volatile"},
+    TOPIC_CMD_VEL: {"history": "keep_last", "depth": 10, "reliability": "reliable", "durability": "volatile"},
+    TOPIC_EXPERT_CMD_VEL: {"history": "keep_last", "depth": 10, "reliability": "reliable", "durability": "volatile"},
+    TOPIC_EPISODE_STATUS: {"history": "keep_last", "depth": 100, "reliability": "reliable",
+                           "durability": "transient_local"},
+}
+
 
 def outcome_to_status(outcome: Outcome | int | str, status_type: Any) -> int:
     """The EpisodeStatus constant (``status_type.SUCCESS``, ...) of an outcome, matched by name.

@@ -11,7 +11,10 @@ Per episode of T steps the bag holds, stamped with simulation time:
 
 Episode k+1 starts one dt after the final state of episode k, so stamps grow across the bag. Each episode
 is sealed in its own MCAP chunk and flushed, so a writer killed mid-run leaves every finished episode
-readable (`read_bag(..., allow_partial=True)`). Bag-level metadata (generator, policy, seeds, config) is
+readable (`read_bag(..., allow_partial=True)`). The MCAP file is written by the `mcap` package with every
+CRC the format has (each chunk's records, the data section, the summary), so the reader detects damaged
+bytes instead of decoding them; metadata.yaml is rosbags' (rosbag2 v9), with each topic's offered QoS
+(`conventions.TOPIC_QOS`). Bag-level metadata (generator, policy, seeds, config) is
 stored as JSON in metadata.yaml's custom_data["snce_nav"] and in a sidecar `snce_nav_meta.json` that is
 written when the bag opens.
 """
@@ -19,6 +22,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Iterable, Mapping
+from importlib.metadata import version
 from dataclasses import asdict, is_dataclass
 from enum import Enum
 from pathlib import Path
@@ -26,8 +30,10 @@ from types import TracebackType
 from typing import Any
 
 import numpy as np
+from mcap.writer import CompressionType
+from mcap.writer import Writer as McapFileWriter
+from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
-from rosbags.rosbag2.storage_mcap import McapWriter
 
 from snce_nav.data import messages as m
 from snce_nav.data.conventions import (
@@ -38,6 +44,7 @@ from snce_nav.data.conventions import (
     TOPIC_CROWD_STATE,
     TOPIC_EPISODE_STATUS,
     TOPIC_EXPERT_CMD_VEL,
+    TOPIC_QOS,
     Kinematics,
     actions_to_twists,
     outcome_to_status,
@@ -48,6 +55,79 @@ from snce_nav.sim.episode import EpisodeRecord, Outcome
 BAG_FORMAT = "snce_nav_crowd/1"
 ROSBAG2_VERSION = 9
 _INT64 = (-(2**63), 2**63 - 1)
+
+
+# rmw's infinite duration (INT64_MAX ns), as rosbag2 writes the default deadline, lifespan and lease
+_INFINITE = QosTime(sec=9223372036, nsec=854775807)
+
+
+def offered_qos(topic: str) -> list[Qos]:
+    """The offered QoS profiles of `topic` (one: the graph's publisher, see conventions.TOPIC_QOS)."""
+    plain = TOPIC_QOS[topic]
+    return [Qos(
+        history=QosHistory[str(plain["history"]).upper()],
+        depth=int(plain["depth"]),
+        reliability=QosReliability[str(plain["reliability"]).upper()],
+        durability=QosDurability[str(plain["durability"]).upper()],
+        deadline=_INFINITE,
+        lifespan=_INFINITE,
+        liveliness=QosLiveliness.AUTOMATIC,
+        liveliness_lease_duration=_INFINITE,
+        avoid_ros_namespace_conventions=False,
+    )]
+
+
+class _McapStorage:
+    """rosbags' storage interface for one MCAP file, written by the `mcap` package with all CRCs on.
+
+    rosbags' own MCAP storage leaves the CRC fields 0 ("not computed"); this one fills in the chunk CRCs,
+    the data-section CRC and the summary CRC. Records are the ones a rosbag2 MCAP file holds: profile
+    "ros2", one schema per message type, one channel per topic with its `offered_qos_profiles`, and the
+    "rosbag2" metadata record with the bag's metadata.yaml text at close.
+    """
+
+    def __init__(self, path: Path, compression: object) -> None:
+        _ = compression  # the bag is written uncompressed
+        self.path = path / f"{path.name}.mcap"
+        self._file = self.path.open("xb")
+        self._mcap = McapFileWriter(self._file, compression=CompressionType.NONE, enable_crcs=True,
+                                    enable_data_crcs=True)
+        self._mcap.start(profile="ros2", library=f"snce_nav (mcap-python {version('mcap')})")
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[int, int] = {}  # rosbags connection id -> MCAP channel id
+
+    def add_msgtype(self, connection: Any) -> None:
+        encoding = "ros2idl" if connection.msgdef.format.name == "IDL" else "ros2msg"
+        self._schemas[connection.msgtype] = self._mcap.register_schema(
+            connection.msgtype, encoding, connection.msgdef.data.encode())
+
+    def add_connection(self, connection: Any, offered_qos_profiles: str) -> None:
+        self._channels[connection.id] = self._mcap.register_channel(
+            connection.topic, connection.ext.serialization_format, self._schemas[connection.msgtype],
+            {"offered_qos_profiles": offered_qos_profiles})
+
+    def write(self, connection: Any, timestamp: int, data: bytes | memoryview) -> None:
+        self._mcap.add_message(self._channels[connection.id], timestamp, bytes(data), timestamp)
+
+    def seal(self) -> None:
+        """End the pending chunk (with its CRC) and flush the file: everything so far survives a crash."""
+        self._mcap.flush()
+
+    def close(self, version: int, metadata: str) -> None:
+        _ = version
+        self._mcap.flush()
+        self._mcap.add_metadata("rosbag2", {"serialized_metadata": metadata})
+        self._mcap.finish()
+        self._file.close()
+
+    def abort(self) -> None:
+        self._file.close()
+
+
+class _RosbagWriter(Writer):
+    """rosbags' rosbag2 writer (metadata.yaml, connections, counts) over the CRC-writing MCAP storage."""
+
+    STORAGE_PLUGINS = {StoragePlugin.MCAP: _McapStorage}  # type: ignore[dict-item]
 
 
 def validate_record(record: EpisodeRecord) -> None:
@@ -171,7 +251,7 @@ class BagWriter:
         """Create the bag directory, its topics and the metadata sidecar."""
         if self.path.exists():
             raise BagWriteError(f"{self.path}: exists already, not overwriting")
-        writer = Writer(self.path, version=ROSBAG2_VERSION, storage_plugin=StoragePlugin.MCAP)
+        writer = _RosbagWriter(self.path, version=ROSBAG2_VERSION, storage_plugin=StoragePlugin.MCAP)
         try:
             writer.open()
         except (WriterError, OSError) as err:
@@ -302,7 +382,8 @@ class BagWriter:
     # -- helpers ---------------------------------------------------------------------------------
     def _connect(self, topic: str, msgtype: str) -> None:
         assert self._writer is not None
-        self._connections[topic] = self._writer.add_connection(topic, msgtype, typestore=self._store)
+        self._connections[topic] = self._writer.add_connection(topic, msgtype, typestore=self._store,
+                                                               offered_qos_profiles=offered_qos(topic))
 
     def _write(self, topic: str, msgtype: str, msg: object, stamp_ns: int) -> None:
         assert self._writer is not None
@@ -325,16 +406,13 @@ class BagWriter:
         )
 
     def _seal_chunk(self) -> None:
-        """End the pending MCAP chunk and flush it, so the finished episode survives a crash.
-
-        rosbags buffers up to 1 MiB per chunk and writes nothing readable until then; its MCAP storage
-        object exposes close_chunk(), which we call at each episode boundary.
-        """
+        """End the episode's MCAP chunk and flush it, so the finished episode survives a crash."""
         storage = self._writer.storage if self._writer is not None else None
-        if isinstance(storage, McapWriter):
-            if storage.chunk.bio.tell():
-                storage.close_chunk()
-            storage.bio.flush()
+        if isinstance(storage, _McapStorage):
+            try:
+                storage.seal()
+            except OSError as err:
+                raise BagWriteError(f"{self.path}: cannot write episode chunk: {err}") from err
 
     def _bag_facts(self) -> dict[str, Any]:
         return {
