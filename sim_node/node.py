@@ -7,10 +7,16 @@ Publishes (names relative, see snce_nav.ros.names): crowd/state (CrowdState, eve
 
 Modes:
 - lockstep: each state waits for its command; the command advances the simulation by exactly one dt.
-  A reset waits for the reply to the last published state (or ``reply_timeout``) so that reply is never
-  taken as the first command of the next episode. Deterministic, and as fast as the round trip.
+  The protocol (start-up, reset handshake, re-publish, abort) is ``snce_nav.ros.lockstep.LockstepProtocol``;
+  this node only feeds it ROS events. The first state goes out once the policy (the node publishing
+  cmd_vel) has a crowd/state subscription this node's publisher matched; a state without reply for
+  ``reply_timeout`` is published again; after ``abort_after`` s without a step the episode ends ABORTED.
+  Deterministic, and as fast as the round trip.
 - realtime: a 1/dt wall-clock timer steps with the latest command; a command older than ``cmd_timeout``
   is stale and the robot gets zero velocity.
+
+Commands: a non-finite one is ignored; one faster than the robot's v_pref is scaled down to v_pref
+(throttled warning), in both modes.
 
 Sim time starts at 0 and never jumps back: episode k+1 starts one dt after the final state of episode k
 (the same clock the bag writer uses).
@@ -34,6 +40,7 @@ from snce_nav.data.conventions import FRAME_ID, outcome_to_status, twists_to_act
 from snce_nav.ros import cdr, names, qos
 from snce_nav.ros.convert import state_from_sim
 from snce_nav.ros.errors import MalformedMessageError
+from snce_nav.ros.lockstep import LockstepProtocol
 from snce_nav.ros.params import SIM_NODE_DEFAULTS, declare_parameters, declare_sim_config
 from snce_nav.sim.config import SEED_OFFSETS, Phase
 from snce_nav.sim.crowd_sim import CrowdSim
@@ -42,13 +49,39 @@ from snce_nav.sim.errors import SimError
 from snce_nav.sim.rules import discounted_return
 
 LOCKSTEP, REALTIME = "lockstep", "realtime"
+# sim_node's parameters beyond SIM_NODE_DEFAULTS
+LOCKSTEP_DEFAULTS = {
+    "abort_after": 10.0,  # s (lockstep): no reply for this long ends the episode ABORTED (<= 0: never)
+}
+# how long the policy's crowd/state subscription must be in the graph before this node's publisher is taken
+# to have matched it when the matched count says nothing (another subscriber may be incompatible)
+MATCH_GRACE_S = 1.0
+
+
+# A command may exceed v_pref by this fraction untouched: ORCA's solver (the simulator's own robot policy,
+# in process too) overshoots v_pref by up to about 1e-4, and such commands must step exactly as in process.
+SPEED_TOLERANCE = 1e-3
+
+
+def clamp_speed(action: np.ndarray, holonomic: bool, v_pref: float) -> tuple[np.ndarray, bool]:
+    """The action with its speed scaled down to ``v_pref`` (holonomic: |(vx, vy)|; unicycle: |v|) when it is
+    faster than ``v_pref * (1 + SPEED_TOLERANCE)``, and whether it had to be."""
+    limit = v_pref * (1.0 + SPEED_TOLERANCE)
+    if holonomic:
+        speed = float(math.hypot(action[0], action[1]))
+        if speed > limit:
+            return action * (v_pref / speed), True
+        return action, False
+    if abs(action[0]) > limit:
+        return np.array([math.copysign(v_pref, action[0]), action[1]]), True
+    return action, False
 
 
 class SimNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__("sim_node", **kwargs)
         self.config = declare_sim_config(self)
-        p = declare_parameters(self, SIM_NODE_DEFAULTS)
+        p = declare_parameters(self, {**SIM_NODE_DEFAULTS, **LOCKSTEP_DEFAULTS})
         self.p = p
         if p["mode"] not in (LOCKSTEP, REALTIME):
             raise ValueError(f"parameter 'mode': {p['mode']!r} is not '{LOCKSTEP}' or '{REALTIME}'")
@@ -61,17 +94,16 @@ class SimNode(Node):
         self.dt_ns = round(self.config.dt * 1e9)
         self.clock_ns = 0  # sim time of the current state
         self.episode_id = -1
-        self.running = False  # an episode is in progress (its last state awaits a step)
-        self.outstanding = False  # lockstep: a published state has had no command yet
-        self.outstanding_since = 0.0
-        self.pending_reset: tuple[str, int] | None = None
+        self.running = False  # realtime: an episode is in progress
+        self.pending_reset: tuple[str, int] | None = None  # realtime: the next episode
+        self.policy_seen_at: float | None = None  # lockstep: when the policy's subscription appeared
         self.next_case = {ph.value: 0 for ph in Phase}
         self.episodes_started = 0
         self.rewards: list[float] = []
         self.min_separation = math.inf
         self.latest_cmd: np.ndarray | None = None  # (2,) action
         self.latest_cmd_time = -math.inf
-        self.ignored_commands = 0
+        self.clamped_commands = 0
         self.steps_total = 0
         self.yaw_rate = 0.0  # rad/s of the last step (unicycle), for odom
 
@@ -86,7 +118,13 @@ class SimNode(Node):
         cmd_type = TwistStamped if self.stamped else Twist
         cmd_sub = self.create_subscription(cmd_type, names.CMD_VEL, self.on_cmd, qos.reliable(qos.COMMAND_DEPTH),
                                            raw=True)
+        self.cmd_sub = cmd_sub
         self.hot_subscriptions = [cmd_sub]  # served by snce_nav.ros.spin.FastSpinner
+        self.protocol = LockstepProtocol(
+            clock=time.monotonic, start=self.start_episode, publish=self.publish_state, advance=self.step,
+            end=self.end_episode, ready=self.policy_ready, peers=self.peers, warn=self.warn_lockstep,
+            reply_timeout=p["reply_timeout"], abort_after=p["abort_after"], stamped=self.stamped) \
+            if self.lockstep else None
         self.create_service(ResetEpisode, names.RESET_SERVICE, self.on_reset)
         # The node is the graph's clock, so its own timers always run on the steady clock.
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -94,7 +132,7 @@ class SimNode(Node):
         if not self.lockstep:
             self.create_timer(self.config.dt, self.on_tick, clock=steady)
         if p["auto_reset"]:
-            self.pending_reset = (self.phase, -1)
+            self.request_reset(self.phase, -1)
         self.get_logger().info(
             f"{p['mode']} simulation, {self.config.human_num} humans ({self.config.scenario.value}), "
             f"dt={self.config.dt}s, phase {self.phase}, auto_reset={p['auto_reset']}")
@@ -118,31 +156,65 @@ class SimNode(Node):
         seed = self._resolve_seed(phase, int(request.seed))
         response.success, response.seed = True, seed
         response.episode_id = self.episode_id + 1
-        self.pending_reset = (phase, seed)
-        self.housekeeping()  # starts now unless a reply is still due
+        self.request_reset(phase, seed)  # starts now unless a reply is still due
         return response
 
+    def request_reset(self, phase: str, seed: int) -> None:
+        if self.protocol is not None:
+            self.protocol.request_reset(phase, seed)
+        else:
+            self.pending_reset = (phase, seed)
+            self.housekeeping()
+
     def housekeeping(self) -> None:
-        """Start a pending reset once allowed; in lockstep, first wait for the policy and for due replies."""
-        if self.pending_reset is None:
+        """Lockstep: let the protocol start, re-publish or abort. Realtime: start a pending reset."""
+        if self.protocol is not None:
+            self.protocol.poll()
             return
-        if self.pub_state.get_subscription_count() < self.p["min_subscribers"]:
-            return
-        if self.lockstep:
-            if self.outstanding and time.monotonic() - self.outstanding_since < self.p["reply_timeout"]:
-                return
-            if self.p["wait_for_policy"] and self.count_publishers(names.CMD_VEL) == 0:
-                return
-        limit = self.p["episodes"]
-        if self.p["auto_reset"] and limit > 0 and self.episodes_started >= limit and self.pending_reset[1] < 0:
-            self.pending_reset = None
-            self.get_logger().info(f"{limit} episodes done; waiting for reset requests")
+        if self.pending_reset is None or self.pub_state.get_subscription_count() < self.p["min_subscribers"]:
             return
         phase, seed = self.pending_reset
         self.pending_reset = None
-        self.start_episode(phase, self._resolve_seed(phase, seed))
+        self.start_episode(phase, seed)
+        self.running = True
+        self.publish_state()
+
+    def policy_ready(self) -> bool:
+        """Lockstep start-up: crowd/state has ``min_subscribers`` and, with ``wait_for_policy``, the policy
+        (a node publishing cmd_vel) has a crowd/state subscription that this node's publisher matched.
+
+        The graph (discovery) may list a subscription before this publisher has matched it; then a state
+        sent would not reach it. So every listed subscription must be matched, or the policy's must have
+        been listed for MATCH_GRACE_S (a listed subscription with incompatible QoS never matches); a state
+        that got lost anyway is published again after ``reply_timeout``.
+        """
+        matched = self.pub_state.get_subscription_count()
+        if matched < self.p["min_subscribers"]:
+            return False
+        if not self.p["wait_for_policy"]:
+            return True
+        policy = {(i.node_namespace, i.node_name) for i in self.get_publishers_info_by_topic(
+            self.resolve_topic_name(names.CMD_VEL))}
+        subs = self.get_subscriptions_info_by_topic(self.resolve_topic_name(names.CROWD_STATE))
+        if not any((i.node_namespace, i.node_name) in policy for i in subs):
+            self.policy_seen_at = None
+            return False
+        now = time.monotonic()
+        if self.policy_seen_at is None:
+            self.policy_seen_at = now
+        return matched >= len(subs) or now - self.policy_seen_at >= MATCH_GRACE_S
+
+    def peers(self) -> tuple[int, int]:
+        """Changes when a policy (or another peer) comes or goes: the matched counts of both topics."""
+        return self.pub_state.get_subscription_count(), self.cmd_sub.get_publisher_count()
+
+    def warn_lockstep(self, text: str) -> None:
+        where = f"episode {self.episode_id} (seed {int(self.sim.seeds[0])}) step {int(self.sim.steps[0])}"
+        self.get_logger().warn(f"{where}: {text}", throttle_duration_sec=1.0)
 
     def start_episode(self, phase: str, seed: int) -> None:
+        """Reset the simulator to a new episode and announce it (the caller publishes its first state)."""
+        seed = self._resolve_seed(phase, seed)
         if self.episode_id < 0:
             self.sim.reset([seed])
         else:
@@ -153,11 +225,23 @@ class SimNode(Node):
         self.phase_of_episode = phase
         self.rewards, self.min_separation = [], math.inf
         self.latest_cmd, self.latest_cmd_time = None, -math.inf
-        self.running = True
         self.publish_status(Outcome.RUNNING)
         if self.pub_goal is not None:
             self.pub_goal.publish(self.goal_message())
-        self.publish_state()
+
+    def end_episode(self, outcome: Outcome) -> None:
+        """The episode ended (its final state is out; ABORTED: the policy stopped answering)."""
+        self.publish_status(outcome)
+        if outcome is Outcome.ABORTED:
+            self.get_logger().error(f"episode {self.episode_id} (seed {int(self.sim.seeds[0])}) aborted after "
+                                    f"{int(self.sim.steps[0])} steps: no reply on {names.CMD_VEL} for "
+                                    f"{self.p['abort_after']:g}s")
+        if self.p["auto_reset"]:
+            limit = self.p["episodes"]
+            if limit > 0 and self.episodes_started >= limit:
+                self.get_logger().info(f"{limit} episodes done; waiting for reset requests")
+            else:
+                self.request_reset(self.phase, -1)
 
     # ------------------------------------------------------------------------ commands and steps
     def on_cmd(self, data: bytes) -> None:
@@ -169,25 +253,25 @@ class SimNode(Node):
         except MalformedMessageError as err:
             self.get_logger().warn(f"{names.CMD_VEL}: {err}; ignored", throttle_duration_sec=1.0)
             return
+        if not np.isfinite(twist).all():
+            self.get_logger().warn(f"{names.CMD_VEL}: non-finite command {twist.tolist()}; ignored",
+                                   throttle_duration_sec=1.0)
+            return
         action = twists_to_actions(twist[[0, 1, 5]][None], self.config.kinematics, self.config.dt)[0]
         if not np.isfinite(action).all():
             self.get_logger().warn(f"{names.CMD_VEL}: non-finite command {twist.tolist()}; ignored",
                                    throttle_duration_sec=1.0)
             return
+        action, clamped = clamp_speed(action, self.sim.holonomic, float(self.sim.robot_v_pref[0]))
+        if clamped:
+            self.clamped_commands += 1
+            self.get_logger().warn(f"{names.CMD_VEL}: command {twist.tolist()} is faster than the robot's v_pref "
+                                   f"{float(self.sim.robot_v_pref[0]):g} m/s; scaled down to it",
+                                   throttle_duration_sec=1.0)
         if not self.lockstep:
             self.latest_cmd, self.latest_cmd_time = action, time.monotonic()
             return
-        if self.stamped and stamp_ns != self.clock_ns:
-            self.ignored_commands += 1  # the reply to another state (e.g. the previous episode's last one)
-            return
-        if not self.outstanding:
-            self.ignored_commands += 1
-            return
-        self.outstanding = False
-        if self.pending_reset is not None or not self.running:
-            self.housekeeping()  # this was the reply to the last state: the reset may go ahead
-            return
-        self.step(action)
+        self.protocol.on_reply(action, stamp_ns == self.clock_ns if self.stamped else None)
 
     def on_tick(self) -> None:
         if not self.running:
@@ -195,38 +279,35 @@ class SimNode(Node):
         fresh = self.latest_cmd is not None and time.monotonic() - self.latest_cmd_time <= self.p["cmd_timeout"]
         if not fresh and self.latest_cmd is not None:
             self.get_logger().warn("cmd_vel is stale: zero velocity", throttle_duration_sec=1.0)
-        self.step(self.latest_cmd if fresh else np.zeros(2))
+        outcome = self.step(self.latest_cmd if fresh else np.zeros(2))
+        if outcome is None:
+            self.running = False
+            return
+        self.publish_state()
+        if outcome.final:
+            self.running = False
+            self.end_episode(outcome)
 
-    def step(self, action: np.ndarray) -> None:
+    def step(self, action: np.ndarray) -> Outcome | None:
+        """Advance the simulator by one dt; the step's outcome (RUNNING while the episode goes on), or None
+        when the simulator refused the step (logged; the episode ends without a status)."""
         try:
             _, info = self.sim.step(np.asarray(action, dtype=np.float64)[None])
         except SimError as err:  # an invalid command or state: end the node's episode loudly, keep running
             self.get_logger().error(f"episode {self.episode_id} (seed {self.sim.seeds[0]}): {err}")
-            self.running = False
-            return
+            return None
         self.yaw_rate = 0.0 if self.sim.holonomic else float(action[1]) / self.config.dt
         self.rewards.append(float(info.reward[0]))
         self.min_separation = min(self.min_separation, float(info.d_min[0]))
         self.clock_ns += self.dt_ns
         self.steps_total += 1
-        done = bool(info.done[0])
-        if done:
-            self.running = False
-        self.publish_state()
-        if done:
-            self.publish_status(Outcome(int(info.outcome[0])))
-            if self.p["auto_reset"]:
-                self.pending_reset = (self.phase, -1)
-                if not self.lockstep:
-                    self.housekeeping()
+        return Outcome(int(info.outcome[0]))
 
     # ------------------------------------------------------------------------ publishing
     def publish_state(self) -> None:
         if self.pub_clock is not None:
             self.pub_clock.publish(cdr.encode_clock(self.clock_ns))
         state = state_from_sim(self.sim, 0, episode_id=self.episode_id, stamp_ns=self.clock_ns)
-        if self.lockstep:
-            self.outstanding, self.outstanding_since = True, time.monotonic()
         self.pub_state.publish(cdr.encode_crowd_state(state))
         if self.pub_odom is not None:
             self.pub_odom.publish(self.odom_message())

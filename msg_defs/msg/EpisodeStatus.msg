@@ -6,6 +6,8 @@ uint8 RUNNING=0
 uint8 SUCCESS=1
 uint8 COLLISION=2
 uint8 TIMEOUT=3
+# The graph ended the episode: the policy stopped answering (sim_node's abort_after).
+uint8 ABORTED=4
 
 uint32 episode_id
 int64 seed

@@ -127,6 +127,8 @@ def summarize(
         "success_rate": outcomes.count(Outcome.SUCCESS) / n,
         "collision_rate": outcomes.count(Outcome.COLLISION) / n,
         "timeout_rate": outcomes.count(Outcome.TIMEOUT) / n,
+        "aborted_rate": outcomes.count(Outcome.ABORTED) / n,  # the graph gave up: the policy stopped answering
+        "aborted_seeds": [int(r.seed) for r, o in zip(records, outcomes) if o is Outcome.ABORTED],
         "nav_time": nav_time,
         "nav_time_std": nav_time_std,
         "reward_mean": reward_mean,

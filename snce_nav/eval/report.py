@@ -34,6 +34,8 @@ def _table_rows(summary: Mapping[str, Any]) -> list[tuple[str, str]]:
         ("success", _rate(summary, "success_rate")),
         ("collision", _rate(summary, "collision_rate")),
         ("timeout", _rate(summary, "timeout_rate")),
+        *([("aborted", _rate(summary, "aborted_rate") + " seeds " + ", ".join(map(str, summary["aborted_seeds"])))]
+          if summary.get("aborted_rate") else []),
         ("nav time (s)", _pm(summary.get("nav_time"), summary.get("nav_time_std"), 2)),
         ("discounted reward", _pm(summary.get("reward_mean"), summary.get("reward_std"), 4)),
         (

@@ -147,7 +147,8 @@ class EpisodeAssembler:
         c = self.config
         T = int(status.steps)
         where = f"episode {status.episode_id} (seed {status.seed})"
-        if T < 1:
+        aborted = status.outcome is Outcome.ABORTED  # the graph gave up: the simulator never ended it
+        if T < (0 if aborted else 1):
             raise EpisodeAssemblyError(f"{where}: final status after {T} steps")
         seq = [states[t] for t in range(T + 1)]
         n = len(seq[0].humans)
@@ -160,16 +161,21 @@ class EpisodeAssembler:
         human_pos = np.stack([s.human_pos for s in seq]).reshape(T + 1, n, 2)
         human_vel = np.stack([s.human_vel for s in seq]).reshape(T + 1, n, 2)
         first = seq[0]
-        actions = np.stack([executed_action(seq[t], seq[t + 1], holonomic) for t in range(T)])  # (T, 2)
+        actions = np.stack([executed_action(seq[t], seq[t + 1], holonomic) for t in range(T)]) if T \
+            else np.zeros((0, 2))  # (T, 2)
         radius = first.robot_radius
         time = np.array([episode_time(t, c.dt) for t in range(T)])
-        reward, outcome, d_min = rules.step_outcome(
-            c, time, robot_pos[:-1], np.broadcast_to(first.robot_goal, (T, 2)), robot_theta[:-1],
-            np.full(T, radius), actions, human_pos[:-1], human_vel[:-1],
-            np.broadcast_to(first.human_radius, (T, n)))
-        reward, outcome, d_min = np.asarray(reward, float), np.asarray(outcome), np.asarray(d_min, float)
+        if T:
+            reward, outcome, d_min = rules.step_outcome(
+                c, time, robot_pos[:-1], np.broadcast_to(first.robot_goal, (T, 2)), robot_theta[:-1],
+                np.full(T, radius), actions, human_pos[:-1], human_vel[:-1],
+                np.broadcast_to(first.human_radius, (T, n)))
+        else:
+            reward, outcome, d_min = (), (), ()
+        reward, outcome, d_min = np.asarray(reward, float), np.asarray(outcome, int), np.asarray(d_min, float)
         final = status.outcome
-        if int(outcome[-1]) != final or np.any(outcome[:-1] != Outcome.RUNNING):
+        expected_last = Outcome.RUNNING if aborted else final
+        if (T and int(outcome[-1]) != expected_last) or np.any(outcome[:-1] != Outcome.RUNNING):
             ended = np.flatnonzero(outcome != Outcome.RUNNING).tolist()
             raise EpisodeAssemblyError(
                 f"{where}: the simulator reported {final.label} after {T} steps, the "

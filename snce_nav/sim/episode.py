@@ -18,13 +18,16 @@ class Outcome(IntEnum):
     """How an episode ended (CrowdNav's ReachGoal / Collision / Timeout); RUNNING until then.
 
     The integer values are the codes the batched simulator stores per episode (``CrowdSim.outcome``).
-    A record read from a bag whose stream stopped before the episode ended keeps RUNNING.
+    A record read from a bag whose stream stopped before the episode ended keeps RUNNING. ABORTED is an
+    episode the ROS graph ended because the policy stopped answering (``snce_nav.ros.lockstep``); the
+    simulator itself never produces it.
     """
 
     RUNNING = 0
     SUCCESS = 1
     COLLISION = 2
     TIMEOUT = 3
+    ABORTED = 4
 
     @property
     def label(self) -> str:

@@ -1,0 +1,198 @@
+"""The lockstep protocol between a simulator and a policy, as a plain class with no transport.
+
+sim_node drives it over rclpy; any other transport can drive the same class. The transport supplies a
+clock, the callbacks below and the events (a reply came, a reset was asked for, time passed); the class
+decides when a state is published, which reply steps the simulation, when an episode starts and when it
+is given up.
+
+The rules (docs/ros.md, "The lockstep protocol", has the sequence diagram):
+
+1. Every published state waits for exactly one reply; that reply advances the simulation by one step and
+   the next state is published. Any other reply is ignored (counted in ``ignored``).
+2. Start-up: a pending episode starts only once ``ready()`` says the policy can hear it (the transport
+   checks that the policy's subscription has matched, not only that a command publisher exists).
+3. Reset handshake: a reset waits until the last published state has been answered (or ``reply_timeout``
+   has passed), so that reply never becomes the first command of the next episode.
+4. Retry: a state with no reply for ``reply_timeout`` is published again, and again every
+   ``reply_timeout``, so a restarted or late policy gets it.
+5. Abort: after ``abort_after`` seconds without a step the episode ends with ``Outcome.ABORTED``.
+
+Matching replies to states. With stamped replies (TwistStamped carrying the state's stamp) the transport
+says whether a reply answers the current state, and the first such reply steps it; later ones (answers
+to re-published copies) carry an old stamp and are ignored. Plain replies carry nothing: every copy of a
+state the policy received is answered once, in order, so the class keeps the copies it published and not
+yet saw answered in a FIFO (``owed``) and gives each reply to the oldest one. A reply that falls to a
+copy of the current state steps it; one that falls to a copy of an older state is that copy's late answer
+and is ignored. Copies whose answers will never come (the policy that got them died, or the state went
+out before the policy's subscription matched) are written off when a state times out and either the set
+of peers changed since the oldest copy went out (``peers()``), or a reply was already given to an old copy
+since the last publish and still none answered the current state. So matching is exact as long as the
+policy answers within ``reply_timeout``; a policy slower than that should use stamped replies.
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+from typing import Any, Callable, Hashable
+
+from snce_nav.sim.episode import Outcome
+
+
+@dataclass
+class _Copy:
+    serial: int  # which state (one number per new state, copies share it)
+    at: float  # when it was published
+    peers: Hashable  # the transport's peer set at that moment
+
+
+class LockstepProtocol:
+    """One simulator's side of the lockstep protocol.
+
+    Callbacks (all called from the methods below, never from elsewhere):
+
+    - ``start(phase, seed)``: reset the simulator to a new episode (the transport also announces it);
+    - ``publish()``: send the simulator's current state (again, for a re-publish);
+    - ``advance(action)``: step the simulator with ``action``; returns the step's Outcome (RUNNING while the
+      episode goes on) or None when the step failed and the episode cannot go on;
+    - ``end(outcome)``: the episode ended (after its final state went out; ABORTED without one);
+    - ``ready()``: whether the policy is there to hear a first state;
+    - ``peers()``: any hashable value that changes when the transport's peers change (optional);
+    - ``warn(text)``: a warning for the log (the class throttles nothing itself; the transport may).
+
+    ``clock()`` returns seconds on a monotonic clock. ``abort_after`` <= 0 never aborts.
+    """
+
+    def __init__(self, *, clock: Callable[[], float], start: Callable[[str, int], None], publish: Callable[[], None],
+                 advance: Callable[[Any], Outcome | None], end: Callable[[Outcome], None],
+                 ready: Callable[[], bool] = lambda: True, peers: Callable[[], Hashable] = lambda: None,
+                 warn: Callable[[str], None] = lambda text: None, reply_timeout: float = 0.5,
+                 abort_after: float = 10.0, stamped: bool = False) -> None:
+        if not (reply_timeout > 0 and math.isfinite(reply_timeout)):
+            raise ValueError(f"parameter 'reply_timeout': must be a finite number > 0, got {reply_timeout!r}")
+        if math.isnan(abort_after):
+            raise ValueError("parameter 'abort_after': must be a number, got nan")
+        self.clock, self._start, self._publish, self._advance, self._end = clock, start, publish, advance, end
+        self._ready, self._peers, self._warn = ready, peers, warn
+        self.reply_timeout = float(reply_timeout)
+        self.abort_after = float(abort_after)
+        self.stamped = bool(stamped)
+        self.pending_reset: tuple[str, int] | None = None
+        self.running = False  # an episode is in progress; its current state awaits a reply
+        self.answered = True  # the current state got its reply (or none is due)
+        self.serial = -1  # number of the current state
+        self.owed: deque[_Copy] = deque()  # plain replies: copies published and not yet answered, oldest first
+        self.last_publish = -math.inf  # when the current state was last (re)published
+        self.last_progress = -math.inf  # when the current state was first published
+        self.old_reply_since_publish = False
+        # figures
+        self.steps = 0
+        self.ignored = 0  # replies that stepped nothing
+        self.republished = 0
+        self.written_off = 0  # copies whose replies were given up on
+        self.aborted = 0
+
+    # ------------------------------------------------------------------------------ events
+    def request_reset(self, phase: str, seed: int) -> None:
+        """Start an episode of ``phase`` with ``seed`` as soon as the rules allow (a later request replaces it)."""
+        self.pending_reset = (phase, int(seed))
+        self.poll()
+
+    def cancel_reset(self) -> None:
+        self.pending_reset = None
+
+    def on_reply(self, action: Any, matches: bool | None = None) -> bool:
+        """A command came. ``matches``: for stamped replies, whether it carries the current state's stamp.
+
+        Returns whether it stepped the simulation.
+        """
+        if self.stamped:
+            if not matches or self.answered:
+                self.ignored += 1
+                return False
+            self.owed.clear()
+        else:
+            if not self.owed:
+                self.ignored += 1  # nobody asked for it
+                return False
+            copy = self.owed.popleft()
+            if copy.serial != self.serial or self.answered:
+                self.ignored += 1  # the late answer to an older copy
+                self.old_reply_since_publish = True
+                return False
+        self.answered = True
+        if self.pending_reset is not None or not self.running:
+            self.poll()  # the reply to the last state of an episode: a reset may go ahead
+            return False
+        self.steps += 1
+        outcome = self._advance(action)
+        if outcome is None:  # the step failed; the transport reported it
+            self.running = False
+            self.poll()
+            return True
+        self._new_state()
+        if outcome.final:
+            self.running = False
+            self._end(outcome)
+        return True
+
+    def poll(self) -> None:
+        """Let time pass: start a pending reset, re-publish an unanswered state, abort a dead episode."""
+        now = self.clock()
+        if self.pending_reset is not None:
+            if not self._ready():
+                return
+            if not self.answered:
+                if now - self.last_publish < self.reply_timeout:
+                    return
+                self._write_off(now)
+            phase, seed = self.pending_reset
+            self.pending_reset = None
+            self.running = True
+            self._start(phase, seed)
+            self._new_state()
+            return
+        if not self.running or self.answered:
+            return
+        if self.abort_after > 0 and now - self.last_progress >= self.abort_after:
+            self.running = False
+            self.answered = True
+            self.aborted += 1
+            self._warn(f"no reply for {now - self.last_progress:.1f}s (abort_after {self.abort_after:g}s): "
+                       "episode aborted")
+            self._end(Outcome.ABORTED)
+            return
+        if now - self.last_publish >= self.reply_timeout:
+            self._write_off(now)
+            self.republished += 1
+            self._warn(f"no reply for {now - self.last_progress:.1f}s: state published again "
+                       f"(reply_timeout {self.reply_timeout:g}s)")
+            self._send(now)
+
+    # ------------------------------------------------------------------------------ internals
+    def _new_state(self) -> None:
+        now = self.clock()
+        self.serial += 1
+        self.answered = False
+        self.last_progress = now
+        self._send(now)
+
+    def _send(self, now: float) -> None:
+        self.last_publish = now
+        self.old_reply_since_publish = False
+        if not self.stamped:
+            self.owed.append(_Copy(self.serial, now, self._peers()))
+        self._publish()
+
+    def _write_off(self, now: float) -> None:
+        """A state timed out: give up on copies whose answers cannot come (see the module's docstring)."""
+        if not self.owed:
+            return
+        if self.old_reply_since_publish or self.owed[0].peers != self._peers():
+            self.written_off += len(self.owed)
+            self.owed.clear()
+        self.old_reply_since_publish = False
+
+    def figures(self) -> dict:
+        return {"steps": self.steps, "ignored_replies": self.ignored, "republished": self.republished,
+                "written_off": self.written_off, "aborted": self.aborted}

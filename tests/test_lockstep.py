@@ -1,0 +1,205 @@
+"""The lockstep protocol (snce_nav.ros.lockstep) without any transport: a fake clock, a recording simulator
+and a scripted policy. State -> exactly one reply -> step; start-up gate; the reset handshake; re-publish of
+an unanswered state; matching plain and stamped replies when copies were re-published; ABORTED."""
+from __future__ import annotations
+
+import pytest
+
+from snce_nav.ros.lockstep import LockstepProtocol
+from snce_nav.sim.episode import Outcome
+
+
+class World:
+    """A simulator whose episodes last ``length`` steps, a clock, and the list of everything published."""
+
+    def __init__(self, length: int = 3, **kwargs) -> None:
+        self.now = 0.0
+        self.length = length
+        self.step_no = 0
+        self.episode = -1
+        self.sent: list[tuple[int, int]] = []  # (episode, step) of every published state, copies included
+        self.actions: list[tuple[int, int, object]] = []  # (episode, step, action) of every executed step
+        self.ended: list[tuple[int, Outcome]] = []
+        self.is_ready = True
+        self.peer_set = 1
+        self.warnings: list[str] = []
+        self.p = LockstepProtocol(clock=lambda: self.now, start=self.start, publish=self.publish,
+                                  advance=self.advance, end=lambda o: self.ended.append((self.episode, o)),
+                                  ready=lambda: self.is_ready, peers=lambda: self.peer_set,
+                                  warn=self.warnings.append, **kwargs)
+
+    def start(self, phase, seed):
+        self.episode += 1
+        self.step_no = 0
+
+    def publish(self):
+        self.sent.append((self.episode, self.step_no))
+
+    def advance(self, action):
+        self.actions.append((self.episode, self.step_no, action))
+        self.step_no += 1
+        return Outcome.SUCCESS if self.step_no >= self.length else Outcome.RUNNING
+
+    def wait(self, seconds: float, tick: float = 0.02) -> None:
+        end = self.now + seconds
+        while self.now < end - 1e-12:
+            self.now = min(end, self.now + tick)
+            self.p.poll()
+
+    @property
+    def current(self) -> tuple[int, int]:
+        return self.episode, self.step_no
+
+
+def test_every_state_gets_one_reply_which_steps_it_and_a_reset_waits_for_the_last_reply():
+    w = World(length=2)
+    w.p.request_reset("test", 7)
+    assert w.sent == [(0, 0)]
+    assert w.p.on_reply("a0") and w.sent == [(0, 0), (0, 1)]
+    assert w.p.on_reply("a1")  # the final step: state (0, 2) goes out, the episode ends
+    assert w.sent[-1] == (0, 2) and w.ended == [(0, Outcome.SUCCESS)]
+    assert not w.p.on_reply("reply to the final state")  # steps nothing
+    assert not w.p.on_reply("unsolicited")  # nothing awaits a reply
+    w.p.request_reset("test", 8)  # the final state was answered: the reset goes ahead at once
+    assert w.sent[-1] == (1, 0)
+    assert [a for _, _, a in w.actions] == ["a0", "a1"] and w.p.ignored == 1  # the unsolicited one
+
+
+def test_a_reset_waits_for_the_reply_to_the_last_state_or_reply_timeout():
+    w = World(length=1, reply_timeout=0.5)
+    w.p.request_reset("test", 1)
+    w.p.on_reply("a0")  # episode 0 ends; its final state awaits a reply
+    w.p.request_reset("test", 2)
+    assert w.episode == 0  # waiting for the reply to the final state
+    w.p.on_reply("late reply to the final state")
+    assert w.sent[-1] == (1, 0) and len(w.actions) == 1  # consumed, it stepped nothing
+    w.p.on_reply("a0 of episode 1")
+    w.p.request_reset("test", 3)
+    w.wait(0.4)
+    assert w.episode == 1
+    w.wait(0.2)  # reply_timeout passed: the reset goes ahead
+    assert w.sent[-1] == (2, 0)
+
+
+def test_start_up_waits_until_the_policy_is_ready():
+    w = World()
+    w.is_ready = False
+    w.p.request_reset("test", 1)
+    w.wait(5.0)
+    assert w.sent == [] and w.ended == []
+    w.is_ready = True
+    w.wait(0.05)
+    assert w.sent == [(0, 0)]
+
+
+def test_a_state_without_reply_is_published_again_every_reply_timeout_and_stepped_once():
+    w = World(length=5, reply_timeout=0.5)
+    w.p.request_reset("test", 1)
+    w.wait(1.3)  # the state got lost (e.g. it went out before the policy's subscription matched)
+    assert w.sent == [(0, 0)] * 3 and w.p.republished == 2 and w.warnings
+    w.peer_set = 2  # the policy came (a new peer)
+    w.wait(0.25)
+    assert w.sent == [(0, 0)] * 4  # the 4th copy, after the peers changed
+    assert w.p.on_reply("r")  # the policy answers the copy it got
+    assert w.actions == [(0, 0, "r")] and w.sent[-1] == (0, 1)
+    assert w.p.on_reply("r1") and w.actions[-1] == (0, 1, "r1")  # no stale copies left to absorb it
+
+
+def test_a_slow_policy_that_answers_every_copy_never_has_a_copy_taken_for_the_next_state():
+    w = World(length=5, reply_timeout=0.5)
+    w.p.request_reset("test", 1)
+    w.wait(0.55)  # the policy is slow: state 0 goes out twice, the policy answers both, in order
+    assert w.sent == [(0, 0), (0, 0)]
+    assert w.p.on_reply("answer to copy 1")
+    assert w.sent[-1] == (0, 1)
+    assert not w.p.on_reply("answer to copy 2")  # the late answer to the old copy: ignored
+    assert w.p.on_reply("answer to state 1")
+    assert [(s, a) for _, s, a in w.actions] == [(0, "answer to copy 1"), (1, "answer to state 1")]
+
+
+def test_a_restarted_policy_resumes_the_episode():
+    w = World(length=10, reply_timeout=0.5, abort_after=30.0)
+    w.p.request_reset("test", 1)
+    w.p.on_reply("a0")
+    w.p.on_reply("a1")
+    assert w.current == (0, 2)
+    # the policy dies holding state 2; 3 s later a new one is up
+    w.wait(3.0)
+    w.peer_set = 2
+    w.wait(0.5)
+    assert w.p.on_reply("new policy, state 2")  # it answers the copy it got
+    assert w.actions[-1] == (0, 2, "new policy, state 2") and w.current == (0, 3)
+    # the dead policy's copies are written off at the next timeout at the latest; then every reply steps
+    for k in range(3, 9):
+        if not w.p.on_reply(f"s{k}"):
+            w.wait(0.5)
+            assert w.p.on_reply(f"s{k}")
+    assert [s for _, s, _ in w.actions] == list(range(9)) and w.ended == []
+
+
+def test_a_lost_reply_costs_at_most_two_timeouts_then_the_steps_go_on():
+    w = World(length=20, reply_timeout=0.5)
+    w.p.request_reset("test", 1)
+    w.wait(0.5)  # the reply to copy 1 got lost; copy 2 goes out, same peers (nothing says copy 1 is lost)
+    assert w.p.on_reply("answer to copy 2") and w.current == (0, 1)
+    lost = 0
+    for k in range(1, 6):
+        while not w.p.on_reply(f"s{k}"):
+            lost += 1
+            w.wait(0.5)
+    assert lost <= 1 and [s for _, s, _ in w.actions] == list(range(6))
+
+
+def test_stamped_replies_are_matched_exactly():
+    w = World(length=2, reply_timeout=0.5, stamped=True)
+    w.p.request_reset("test", 1)
+    w.wait(0.55)  # two copies of state 0
+    assert not w.p.on_reply("other stamp", matches=False)
+    assert w.p.on_reply("copy 1", matches=True)
+    assert not w.p.on_reply("copy 2", matches=False)  # carries state 0's stamp, the current is state 1
+    assert w.p.on_reply("state 1", matches=True)
+    assert [(s, a) for _, s, a in w.actions] == [(0, "copy 1"), (1, "state 1")]
+    assert w.ended == [(0, Outcome.SUCCESS)] and not w.p.on_reply("reply to the final state", matches=True)
+    assert not w.p.on_reply("its duplicate", matches=True)  # answered already
+    assert len(w.actions) == 2
+
+
+def test_no_reply_for_abort_after_ends_the_episode_aborted_and_the_next_one_can_start():
+    w = World(length=10, reply_timeout=0.5, abort_after=3.0)
+    w.p.request_reset("test", 1)
+    w.p.on_reply("a0")
+    w.wait(2.9)
+    assert w.ended == []
+    w.wait(0.2)
+    assert w.ended == [(0, Outcome.ABORTED)] and w.p.aborted == 1
+    n = len(w.sent)
+    w.wait(2.0)
+    assert len(w.sent) == n  # an aborted episode is not published any more
+    w.p.request_reset("test", 2)  # the next episode starts at once
+    assert w.sent[-1] == (1, 0)
+
+
+def test_abort_after_zero_never_aborts():
+    w = World(reply_timeout=0.5, abort_after=0.0)
+    w.p.request_reset("test", 1)
+    w.wait(60.0, tick=0.1)
+    assert w.ended == [] and w.p.republished >= 100
+
+
+def test_a_failed_step_ends_the_episode_without_a_state():
+    w = World()
+    w.advance = lambda action: None
+    w.p._advance = w.advance
+    w.p.request_reset("test", 1)
+    assert w.p.on_reply("bad")
+    assert not w.p.running and w.sent == [(0, 0)]
+    w.wait(2.0)
+    assert w.sent == [(0, 0)]  # nothing re-published for a dead episode
+
+
+@pytest.mark.parametrize("kwargs, field", [({"reply_timeout": 0.0}, "reply_timeout"),
+                                           ({"reply_timeout": float("inf")}, "reply_timeout"),
+                                           ({"abort_after": float("nan")}, "abort_after")])
+def test_bad_settings_name_the_parameter(kwargs, field):
+    with pytest.raises(ValueError, match=f"'{field}'"):
+        World(**kwargs)
