@@ -2,6 +2,8 @@
 # Used by launch/snce_nav.launch.py (ROS 2 installs) and by `snce-nav-graph` (pip installs).
 # Every value equals the default in the code (snce_nav/sim/config.py SimConfig, snce_nav/ros/params.py);
 # tests/test_ros_params.py keeps them equal. Floats must stay floats (0.0, not 0) for other ROS tools.
+# Precedence (docs/ros.md, snce_nav/ros/params.py): later --params-file over earlier, within a file a node's
+# own section over /**, -p over every file. A name a node does not know is an error (exit 2).
 /**:
   ros__parameters:
     # --- the simulator (SimConfig; CrowdNav's env.config), read by all three nodes ---
@@ -49,13 +51,18 @@
 
 /**/policy_node:
   ros__parameters:
-    use_sim_time: true                # follow the simulator's /clock
+    use_sim_time: true                # node clock = /clock (staleness works without it too)
     policy: bc-snce                   # see `snce-nav policies` (the shipped Social-NCE policy)
     checkpoint: ""                    # "" = the policy's shipped weights
     enable_stamped_cmd_vel: false
-    stale_after: 0.0                  # s; 0: 2 * dt; < 0: never stale
+    stale_after: 0.0                  # s (sim time behind the newest; wall time without states); 0: 2 * dt; < 0: off
     latency_log_period: 10.0          # s between decision-latency log lines
     stats_file: ""                    # JSON with the latency figures at shutdown ("" = none)
+    autostart: true                   # configure + activate at start-up (false: lifecycle services)
+    max_speed: 20.0                   # m/s; states with faster agents are refused (zero velocity)
+    max_v_pref: 10.0                  # m/s; states with a larger v_pref are refused
+    max_position: 1000.0              # m; states with a coordinate beyond +-this are refused
+    max_radius: 10.0                  # m; states with a larger radius are refused
 
 /**/recorder_node:
   ros__parameters:

@@ -1,10 +1,20 @@
 """policy_node: a snce_nav policy on the ROS graph. Subscribes crowd/state, publishes cmd_vel.
 
-Every state gets exactly one command in reply (the lockstep simulator counts on it). The watchdog: a state
-that does not decode, holds NaN/inf or impossible values, or is older than ``stale_after`` (default 2 dt,
-measured on the node's clock, i.e. sim time with use_sim_time) is answered with zero velocity and a
-throttled warning; so is a policy that raises. When no fresh state has come for ``stale_after``, one zero
-command is sent (the robot stops). The node never dies of bad input.
+A managed (lifecycle) node, as Nav2's servers are: ``configure`` loads the policy and its checkpoint and
+creates the topics, ``activate`` starts answering states, ``deactivate`` sends one zero command (the
+robot stops) and stops answering, ``cleanup`` frees the policy and the topics, ``shutdown`` stops the robot
+if it was active. With ``autostart`` (default true) the node configures and activates itself at start-up,
+so ``ros2 run snce_nav policy_node`` answers states right away; otherwise drive it through its
+``~/change_state`` service (``ros2 lifecycle set /policy_node configure``).
+
+While active, every state gets exactly one command in reply (the lockstep simulator counts on it). The
+guards (``snce_nav.ros.policy_guard``): a state that does not decode, holds NaN/inf, impossible values
+(radius or v_pref <= 0) or values outside the sane bounds (``max_speed``, ``max_v_pref``,
+``max_position``, ``max_radius``), or lags the newest sim time seen by more than ``stale_after`` (default
+2 dt; sim time from the states' own stamps, and from /clock under use_sim_time, so no YAML is needed) is
+answered with zero velocity and a throttled warning; so is a policy that raises. The command's speed never
+exceeds the robot's v_pref. When no fresh state has come for ``stale_after`` seconds of wall time, one
+zero command is sent (the robot stops), whatever the time source. The node never dies of bad input.
 
 Decision latency (state received -> command published, wall clock) is logged as p50/p99 every
 ``latency_log_period`` seconds and at shutdown, and written to ``stats_file`` (JSON) when that is set.
@@ -19,66 +29,123 @@ from pathlib import Path
 import numpy as np
 from geometry_msgs.msg import Twist, TwistStamped
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from snce_nav_msgs.msg import CrowdState
 
 from snce_nav.data.conventions import FRAME_ID, actions_to_twists
+from snce_nav.errors import SnceNavError
 from snce_nav.policies.registry import make_policy
 from snce_nav.ros import cdr, names, qos
 from snce_nav.ros.convert import human_next_velocities, observation_from_state
-from snce_nav.ros.errors import MalformedMessageError
+from snce_nav.ros.errors import MalformedMessageError, ParameterError
 from snce_nav.ros.latency import LatencyStats
-from snce_nav.ros.params import POLICY_NODE_DEFAULTS, declare_parameters, declare_sim_config
+from snce_nav.ros.params import POLICY_NODE_DEFAULTS, check_unknown, declare_parameters, declare_sim_config
+from snce_nav.ros.policy_guard import Bounds, SimTime, Watchdog, check_state, clamp_speed
+
+__all__ = ["PolicyNode", "check_state", "main"]
 
 
-def check_state(state: cdr.CrowdStateData) -> None:
-    """Raise MalformedMessageError unless the state is usable by a policy."""
-    if not np.isfinite(state.robot).all():
-        raise MalformedMessageError(f"CrowdState seed={state.seed} step={state.step}: robot holds NaN/inf")
-    if not np.isfinite(state.humans).all():
-        bad = np.argwhere(~np.isfinite(state.humans))[0]
-        raise MalformedMessageError(
-            f"CrowdState seed={state.seed} step={state.step}: humans[{bad[0]}] holds NaN/inf (column {bad[1]})")
-    if state.robot_radius <= 0 or state.robot_v_pref <= 0:
-        raise MalformedMessageError(f"CrowdState seed={state.seed} step={state.step}: robot radius "
-                                    f"{state.robot_radius} / v_pref {state.robot_v_pref} must be > 0")
-    if len(state.humans) and (state.human_radius <= 0).any():
-        raise MalformedMessageError(f"CrowdState seed={state.seed} step={state.step}: a human radius is <= 0")
+class PolicyNode(LifecycleNode):
+    node_name = "policy_node"
 
-
-class PolicyNode(Node):
     def __init__(self, **kwargs) -> None:
-        super().__init__("policy_node", **kwargs)
+        super().__init__(self.node_name, **kwargs)
         self.config = declare_sim_config(self)
         p = declare_parameters(self, POLICY_NODE_DEFAULTS)
         self.p = p
-        self.policy = make_policy(p["policy"], p["checkpoint"] or None)
+        check_unknown(self)  # before anything is loaded: a typo is one line and exit 2
+        self.bounds = Bounds(p["max_speed"], p["max_v_pref"], p["max_position"], p["max_radius"])
         self.stamped = p["enable_stamped_cmd_vel"]
         # stale_after > 0: seconds; 0: 2 dt; < 0: no staleness check (lockstep evaluation without /clock)
         self.stale_ns = round((p["stale_after"] or 2 * self.config.dt) * 1e9) if p["stale_after"] >= 0 else None
+        self.sim_time = SimTime(self.stale_ns)
+        self.watchdog_state = Watchdog(None if self.stale_ns is None else self.stale_ns / 1e9)
+        self.use_sim_time = bool(self.get_parameter("use_sim_time").value)
+        self.policy = None
+        self.pub_cmd = None
+        self.state_sub = None
+        self.active = False
+        self.hot_subscriptions: list = []
         self.episode_id: int | None = None
-        self.last_fresh_ns: int | None = None  # node-clock time of the last good state
-        self.stopped = True
         self.latency = LatencyStats()
         self.decisions = 0
         self.zero_replies = 0
+        self.clamped = 0
         self._warned: dict[str, float] = {}
-        self.warm_up()
 
+        # Timers on the steady clock: the watchdog must run when sim time has stopped with the simulator.
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        if self.stale_ns is not None:
+            self.create_timer(self.stale_ns / 2e9, self.watchdog, clock=steady)
+        self.create_timer(p["latency_log_period"], self.log_latency, clock=steady)
+        self._failure: str | None = None
+        if p["autostart"]:  # a failure here is the process's one error line (run_node), exit 2
+            if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+                raise ParameterError(self._failure or "configure failed")
+            self.trigger_activate()
+
+    # ------------------------------------------------------------------------ lifecycle
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        p = self.p
+        try:
+            try:
+                self.policy = make_policy(p["policy"], p["checkpoint"] or None)
+            except ValueError as err:
+                if isinstance(err, SnceNavError):
+                    raise
+                raise ParameterError(f"parameter 'policy': {err}") from None
+            self.warm_up()
+        except SnceNavError as err:
+            self._failure = str(err)
+            if not self.p["autostart"]:
+                self.get_logger().error(f"configure failed: {err}")
+            self.policy = None
+            return TransitionCallbackReturn.FAILURE
         cmd_type = TwistStamped if self.stamped else Twist
         self.pub_cmd = self.create_publisher(cmd_type, names.CMD_VEL, qos.reliable(qos.COMMAND_DEPTH))
-        state_sub = self.create_subscription(CrowdState, names.CROWD_STATE, self.on_state,
-                                             qos.reliable(qos.COMMAND_DEPTH), raw=True)
+        self.state_sub = self.create_subscription(CrowdState, names.CROWD_STATE, self.on_state,
+                                                  qos.reliable(qos.COMMAND_DEPTH), raw=True)
         # served by snce_nav.ros.spin.FastSpinner; with use_sim_time, so is rclpy's /clock subscription
-        self.hot_subscriptions = [state_sub] + [s for s in self.subscriptions if s.topic_name == names.CLOCK]
-        if self.stale_ns is not None:
-            self.create_timer(self.stale_ns / 1e9, self.watchdog)  # node clock: sim time under use_sim_time
-        steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.create_timer(p["latency_log_period"], self.log_latency, clock=steady)
+        self.hot_subscriptions = [self.state_sub] + [s for s in self.subscriptions if s.topic_name == names.CLOCK]
         privileged = " (privileged: human next velocities recomputed from the state)" \
             if getattr(self.policy, "privileged", False) else ""
         stale = "never stale" if self.stale_ns is None else f"stale after {self.stale_ns / 1e9:g}s"
-        self.get_logger().info(f"policy '{p['policy']}'{privileged}, {stale}")
+        self.get_logger().info(f"configured: policy '{p['policy']}'{privileged}, {stale}")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.episode_id = None
+        self.sim_time.reset()
+        self.active = True
+        self.get_logger().info("active: answering states")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.active = False
+        self.publish(np.zeros(2), None)  # the robot stops
+        self.watchdog_state.fired = True
+        self.get_logger().info("inactive: zero velocity sent, states are no longer answered")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._release()
+        self.get_logger().info("cleaned up: policy and topics freed")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        if self.active:
+            self.active = False
+            self.publish(np.zeros(2), None)
+        self._release()
+        return TransitionCallbackReturn.SUCCESS
+
+    def _release(self) -> None:
+        self.hot_subscriptions = []
+        if self.state_sub is not None:
+            self.destroy_subscription(self.state_sub)
+        if self.pub_cmd is not None:
+            self.destroy_publisher(self.pub_cmd)
+        self.state_sub = self.pub_cmd = self.policy = None
 
     def warm_up(self) -> None:
         """One decision on a real first state, so compiled kernels and lazy imports load before any timing."""
@@ -94,6 +161,8 @@ class PolicyNode(Node):
 
     # ------------------------------------------------------------------------ decisions
     def on_state(self, data: bytes) -> None:
+        if not self.active:
+            return
         t0 = time.perf_counter()
         stamp_ns = None
         stage = "undecodable"  # what went wrong, for the throttled warning
@@ -101,24 +170,31 @@ class PolicyNode(Node):
             state = cdr.decode_crowd_state(data)
             stamp_ns = state.stamp_ns
             stage = "invalid"
-            check_state(state)
-            now = self.get_clock().now().nanoseconds
-            if self.stale_ns is not None and now - state.stamp_ns > self.stale_ns:
+            check_state(state, self.bounds)
+            clock_ns = self.get_clock().now().nanoseconds if self.use_sim_time else None
+            if self.sim_time.stale(state.stamp_ns, clock_ns):
                 stage = "stale"
                 raise MalformedMessageError(
                     f"CrowdState seed={state.seed} step={state.step} is stale: "
-                    f"{(now - state.stamp_ns) / 1e9:.3f}s old, limit {self.stale_ns / 1e9:g}s")
+                    f"{self.sim_time.age_ns(state.stamp_ns, clock_ns) / 1e9:.3f}s behind the newest sim time, "
+                    f"limit {self.stale_ns / 1e9:g}s")
+            self.sim_time.observe(state.stamp_ns)
             stage = "policy"
             action = self.decide(state)
-        except Exception as err:  # the watchdog: any failure answers zero velocity, never a crash
+            action, clamped = clamp_speed(action, state.robot_v_pref, self.config.kinematics)
+        except Exception as err:  # the guards: any failure answers zero velocity, never a crash
             self.zero_replies += 1
             self.warn(stage, f"{err}; zero velocity")
             self.publish(np.zeros(2), stamp_ns)
             return
         self.publish(action, stamp_ns)
-        self.last_fresh_ns, self.stopped = self.get_clock().now().nanoseconds, False
+        self.watchdog_state.fresh(time.monotonic())
         self.decisions += 1
         self.latency.add(time.perf_counter() - t0)
+        if clamped:
+            self.clamped += 1
+            self.warn("clamped", f"policy '{self.p['policy']}' asked for more than v_pref "
+                                 f"{state.robot_v_pref:g} m/s (seed={state.seed} step={state.step}); clamped")
 
     def warn(self, kind: str, text: str, period: float = 1.0) -> None:
         """A warning at most once per ``period`` seconds per kind (rclpy's own throttling is per call site
@@ -142,6 +218,8 @@ class PolicyNode(Node):
         return action
 
     def publish(self, action: np.ndarray, stamp_ns: int | None) -> None:
+        if self.pub_cmd is None:
+            return
         lx, ly, az = actions_to_twists(action[None], self.config.kinematics, self.config.dt)[0]
         if self.stamped:
             stamp = self.get_clock().now().nanoseconds if stamp_ns is None else stamp_ns
@@ -151,16 +229,15 @@ class PolicyNode(Node):
 
     # ------------------------------------------------------------------------ watchdog and figures
     def watchdog(self) -> None:
-        if self.stopped or self.last_fresh_ns is None:
-            return
-        if self.get_clock().now().nanoseconds - self.last_fresh_ns > self.stale_ns:
-            self.stopped = True
-            self.warn("no state", f"no fresh {names.CROWD_STATE} for {self.stale_ns / 1e9:g}s: zero velocity")
+        if self.active and self.watchdog_state.due(time.monotonic()):
+            self.sim_time.reset()  # the simulator went away; a restarted one starts its clock again
+            self.warn("no state", f"no fresh {names.CROWD_STATE} for {self.stale_ns / 1e9:g}s of wall time: "
+                                  "zero velocity")
             self.publish(np.zeros(2), None)
 
     def figures(self) -> dict:
         return {"policy": self.p["policy"], "decisions": self.decisions, "zero_replies": self.zero_replies,
-                **self.latency.summary_ms()}
+                "clamped": self.clamped, **self.latency.summary_ms()}
 
     def log_latency(self) -> None:
         if self.latency.count:

@@ -18,3 +18,8 @@ class EpisodeAssemblyError(RosLayerError):
 
 class GraphError(RosLayerError):
     """The ROS graph (nodes, services) did not come up or stopped answering."""
+
+
+class ParameterError(RosLayerError, ValueError):
+    """A node parameter with a wrong type, an out-of-range value or an unknown name; the message names it
+    and where it was set."""

@@ -8,10 +8,14 @@ YAML file is accepted for a float field; SimConfig then validates the values.
 from __future__ import annotations
 
 import dataclasses
+import math
+import re
+import sys
 from enum import Enum
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping, Sequence
 
+from snce_nav.ros.errors import ParameterError
 from snce_nav.sim.config import SimConfig
 
 
@@ -37,7 +41,7 @@ def _coerce(name: str, value: Any, default: Any) -> Any:
     elif isinstance(default, str):
         if isinstance(value, str):
             return value
-    raise ValueError(f"parameter '{name}': expected {type(default).__name__}, got {value!r}")
+    raise ParameterError(f"parameter '{name}': expected {type(default).__name__}, got {value!r}")
 
 
 def sim_config_from_values(values: Mapping[str, Any]) -> SimConfig:
@@ -52,14 +56,23 @@ def sim_config_to_values(config: SimConfig) -> dict[str, Any]:
 
 
 def declare_parameters(node: Any, defaults: Mapping[str, Any]) -> dict[str, Any]:
-    """Declare ``defaults`` on an rclpy node (dynamic typing) and return their values, type-checked."""
+    """Declare ``defaults`` on an rclpy node (dynamic typing) and return their values, type-checked and
+    range-checked (``RANGES``); the values follow this module's precedence rules, not rcl's."""
     from rcl_interfaces.msg import ParameterDescriptor
 
+    resolved = node_overrides(node)
     out = {}
     for name, default in defaults.items():
         descriptor = ParameterDescriptor(dynamic_typing=True)
-        value = node.declare_parameter(name, default, descriptor).value
-        out[name] = _coerce(name, value, default)
+        value = resolved.values.get(name, default)
+        if value is None:  # an empty YAML value: keep the default
+            value = default
+        try:
+            value = node.declare_parameter(name, value, descriptor, ignore_override=True).value
+            out[name] = check_value(name, _coerce(name, value, default))
+        except ParameterError as err:
+            where = resolved.where.get(name)
+            raise ParameterError(f"{err} (set by {where})" if where else str(err)) from None
     return out
 
 
@@ -107,9 +120,15 @@ POLICY_NODE_DEFAULTS: dict[str, Any] = {
     "policy": "bc-snce",  # a name of snce_nav.policies.registry (default: the shipped Social-NCE policy)
     "checkpoint": "",  # state_dict file for learned policies ("" = the policy's default)
     "enable_stamped_cmd_vel": False,
-    "stale_after": 0.0,  # s; an older state gets zero velocity (0: 2 * dt; < 0: never stale)
+    "stale_after": 0.0,  # s; a state this much older than the newest sim time seen gets zero velocity, and
+    # this much wall time without a fresh state sends one zero command (0: 2 * dt; < 0: neither)
     "latency_log_period": 10.0,  # s of wall time between decision-latency log lines
     "stats_file": "",  # write decision-latency figures as JSON here at shutdown ("" = don't)
+    "autostart": True,  # configure and activate at start-up (lifecycle node; false: wait for change_state)
+    "max_speed": 20.0,  # m/s: a state with a faster robot or human is refused (zero velocity)
+    "max_v_pref": 10.0,  # m/s: a state with a larger robot or human v_pref is refused
+    "max_position": 1000.0,  # m: a state with a position or goal coordinate beyond +-this is refused
+    "max_radius": 10.0,  # m: a state with a larger robot or human radius is refused
 }
 RECORDER_NODE_DEFAULTS: dict[str, Any] = {
     "bag": "",  # bag directory to create ("" = bags/crowd_<date>_<time>)
@@ -118,3 +137,239 @@ RECORDER_NODE_DEFAULTS: dict[str, Any] = {
     "qos_depth": 10000,  # KEEP_LAST depth of the reliable subscriptions
     "policy": "",  # written into the bag's metadata (what drove the robot)
 }
+
+
+# ---------------------------------------------------------------------------- ranges and unknown names
+def _at_least(lo: float) -> tuple[Callable[[Any], bool], str]:
+    return (lambda v: v >= lo), f"must be >= {lo:g}"
+
+
+def _above(lo: float) -> tuple[Callable[[Any], bool], str]:
+    return (lambda v: v > lo), f"must be > {lo:g}"
+
+
+def _one_of(*choices: str) -> tuple[Callable[[Any], bool], str]:
+    return (lambda v: v in choices), "must be one of " + ", ".join(choices)
+
+
+# Checks beyond the type, by parameter name (SimConfig checks its own fields; these are the ones it lets pass
+# or that belong to the nodes). Every float parameter must also be finite.
+RANGES: dict[str, tuple[Callable[[Any], bool], str]] = {
+    "human_num": _at_least(1),
+    "mode": _one_of("lockstep", "realtime"),
+    "phase": _one_of("train", "val", "test"),
+    "seed_offset": _at_least(-1),
+    "episodes": _at_least(0),
+    "cmd_timeout": _above(0),
+    "reply_timeout": _above(0),
+    "min_subscribers": _at_least(0),
+    "state_qos_depth": _at_least(1),
+    "latency_log_period": _above(0),
+    "max_speed": _above(0),
+    "max_v_pref": _above(0),
+    "max_position": _above(0),
+    "max_radius": _above(0),
+    "qos_depth": _at_least(1),
+}
+
+
+def check_value(name: str, value: Any) -> Any:
+    """``value`` if it is in range for parameter ``name``, else ParameterError naming both."""
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ParameterError(f"parameter '{name}': {value!r} is not a finite number")
+    check = RANGES.get(name)
+    if check is not None and not check[0](value):
+        raise ParameterError(f"parameter '{name}': {value!r} {check[1]}")
+    return value
+
+
+# Parameters every rclpy node declares itself.
+BUILTIN_PARAMETERS = frozenset({"use_sim_time", "start_type_description_service"})
+
+
+def graph_parameters() -> frozenset[str]:
+    """Every parameter some node of the graph declares: what a ``/**`` section may hold."""
+    return frozenset(SIM_FIELDS) | frozenset(SIM_NODE_DEFAULTS) | frozenset(POLICY_NODE_DEFAULTS) \
+        | frozenset(RECORDER_NODE_DEFAULTS) | BUILTIN_PARAMETERS
+
+
+# ---------------------------------------------------------------------------- precedence
+# ROS arguments that take a value (other than the two read here), so their values are skipped.
+_ROS_FLAGS_WITH_VALUE = {"-r", "--remap", "--log-level", "--log-config-file", "-e", "--enclave",
+                         "--log-file-name"}
+
+
+@dataclasses.dataclass
+class Resolved:
+    """Parameter values for one node, with where each was set and which names must be the node's own."""
+
+    values: dict[str, Any] = dataclasses.field(default_factory=dict)
+    where: dict[str, str] = dataclasses.field(default_factory=dict)
+    own: set[str] = dataclasses.field(default_factory=set)  # from -p or a section naming the node
+    shared: set[str] = dataclasses.field(default_factory=set)  # from a /** section only
+
+
+def ros_arguments(argv: Sequence[str]) -> list[tuple[str, str]]:
+    """The ``--params-file`` and ``-p`` arguments of ``argv``'s ``--ros-args`` parts, in order, as
+    ("file", path) and ("param", "name:=value")."""
+    out: list[tuple[str, str]] = []
+    in_ros, i = False, 0
+    argv = list(argv)
+    while i < len(argv):
+        arg = argv[i]
+        if arg == "--ros-args":
+            in_ros = True
+        elif arg == "--":
+            in_ros = False
+        elif in_ros and arg == "--params-file" and i + 1 < len(argv):
+            out.append(("file", argv[i + 1]))
+            i += 1
+        elif in_ros and arg in ("-p", "--param") and i + 1 < len(argv):
+            out.append(("param", argv[i + 1]))
+            i += 1
+        elif in_ros and arg in _ROS_FLAGS_WITH_VALUE:
+            i += 1
+        i += 1
+    return out
+
+
+def _pattern_regex(pattern: str) -> re.Pattern:
+    """rcl's node-name patterns: ``*`` one name token (or part of one), ``**`` any number of them."""
+    if not pattern.startswith("/"):
+        pattern = "/" + pattern
+    out = ""
+    for token in pattern.strip("/").split("/"):
+        if token == "**":
+            out += "(/[^/]+)*"
+        else:
+            out += "/" + re.escape(token).replace(r"\*", "[^/]*")
+    return re.compile(out + "$")
+
+
+def section_matches(pattern: str, fqn: str) -> bool:
+    return bool(_pattern_regex(pattern).match(fqn))
+
+
+def _specificity(pattern: str) -> int:
+    """0: ``/**`` (every node), 1: a pattern with wildcards, 2: a node's exact name."""
+    p = pattern.strip("/")
+    if p in ("**", "*"):
+        return 0
+    return 1 if "*" in p else 2
+
+
+def _flatten(values: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in values.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            out.update(_flatten(value, name + "."))
+        else:
+            out[name] = value
+    return out
+
+
+def _load_sections(path: str) -> dict[str, dict[str, Any]]:
+    import yaml
+
+    try:
+        doc = yaml.safe_load(Path(path).read_text(encoding="utf-8")) or {}
+    except OSError as err:
+        raise ParameterError(f"parameters file {path}: {err.strerror or err}") from None
+    except yaml.YAMLError as err:
+        first = str(err).splitlines()[0] if str(err) else type(err).__name__
+        raise ParameterError(f"parameters file {path}: not valid YAML ({first})") from None
+    if not isinstance(doc, Mapping):
+        raise ParameterError(f"parameters file {path}: expected node-name sections at the top level")
+    sections = {}
+    for node, body in doc.items():
+        params = body.get("ros__parameters") if isinstance(body, Mapping) else None
+        if not isinstance(params, Mapping):
+            raise ParameterError(f"parameters file {path}: section {node!r} has no ros__parameters mapping")
+        sections[str(node)] = _flatten(params)
+    return sections
+
+
+def resolve_overrides(argv: Sequence[str], fqn: str) -> Resolved:
+    """The parameter values the arguments ``argv`` give the node ``fqn`` (e.g. "/policy_node"), by the
+    module's precedence rules: files in order, the node's own section over ``/**`` within a file, -p last."""
+    import yaml
+
+    out = Resolved()
+    params: list[str] = []
+    for kind, text in ros_arguments(argv):
+        if kind == "param":
+            params.append(text)
+            continue
+        matching = [(pattern, values) for pattern, values in _load_sections(text).items()
+                    if section_matches(pattern, fqn)]
+        for pattern, values in sorted(matching, key=lambda pv: _specificity(pv[0])):  # stable: file order
+            for name, value in values.items():
+                out.values[name] = value
+                out.where[name] = f"{text} [{pattern}]"
+                (out.own if _specificity(pattern) else out.shared).add(name)
+    for text in params:
+        name, sep, value = text.partition(":=")
+        if not sep or not name:
+            raise ParameterError(f"-p {text}: expected name:=value")
+        try:
+            out.values[name] = yaml.safe_load(value) if value.strip() else ""
+        except yaml.YAMLError:
+            out.values[name] = value
+        out.where[name] = f"-p {text}"
+        out.own.add(name)
+    out.shared -= out.own
+    return out
+
+
+# The arguments of this process's rclpy.init (set by snce_nav.ros.spin.run_node; sys.argv otherwise).
+_process_arguments: list[str] | None = None
+
+
+def use_arguments(argv: Sequence[str] | None) -> None:
+    """Record the arguments rclpy was initialised with, which ``declare_parameters`` resolves."""
+    global _process_arguments
+    _process_arguments = None if argv is None else list(argv)
+
+
+def node_overrides(node: Any) -> Resolved:
+    """The node's resolved parameter values (computed once per node; also corrects ``use_sim_time``, which
+    rclpy declares with rcl's precedence before any of the node's code runs)."""
+    resolved = getattr(node, "_snce_resolved", None)
+    if resolved is None:
+        argv = sys.argv if _process_arguments is None else _process_arguments
+        resolved = resolve_overrides(argv, node.get_fully_qualified_name())
+        node._snce_resolved = resolved
+        if "use_sim_time" in resolved.values:
+            from rclpy.parameter import Parameter
+
+            value = resolved.values["use_sim_time"]
+            if not isinstance(value, bool):
+                raise ParameterError(f"parameter 'use_sim_time': expected bool, got {value!r} "
+                                     f"(set by {resolved.where['use_sim_time']})")
+            if node.get_parameter("use_sim_time").value != value:
+                node.set_parameters([Parameter("use_sim_time", value=value)])
+    return resolved
+
+
+def check_unknown(node: Any) -> None:
+    """ParameterError if the arguments set a parameter ``node`` never declared (a typo such as human_nun):
+    names from -p or a section naming the node must be the node's own, names in ``/**`` some graph node's."""
+    resolved = node_overrides(node)
+    declared = set(node._parameters) | BUILTIN_PARAMETERS
+    graph = graph_parameters()
+    for name in sorted(resolved.own | resolved.shared):
+        if name.startswith("qos_overrides."):
+            continue
+        known = declared if name in resolved.own else declared | graph
+        if name not in known:
+            close = _close_names(name, declared | graph)
+            hint = f"; did you mean {close}?" if close else ""
+            raise ParameterError(f"unknown parameter '{name}' for {node.get_name()} "
+                                 f"(set by {resolved.where[name]}){hint}")
+
+
+def _close_names(name: str, names: set[str]) -> str:
+    import difflib
+
+    return " or ".join(f"'{n}'" for n in difflib.get_close_matches(name, sorted(names), n=2))

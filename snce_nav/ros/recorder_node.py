@@ -23,7 +23,7 @@ from snce_nav.data.writer import BagWriter
 from snce_nav.ros import cdr, names, qos
 from snce_nav.ros.episodes import EpisodeAssembler
 from snce_nav.ros.errors import EpisodeAssemblyError, MalformedMessageError
-from snce_nav.ros.params import RECORDER_NODE_DEFAULTS, declare_parameters, declare_sim_config
+from snce_nav.ros.params import RECORDER_NODE_DEFAULTS, check_unknown, declare_parameters, declare_sim_config
 
 
 class RecorderNode(Node):
@@ -32,6 +32,7 @@ class RecorderNode(Node):
         self.config = declare_sim_config(self)
         p = declare_parameters(self, RECORDER_NODE_DEFAULTS)
         self.p = p
+        check_unknown(self)  # a typo is one line and exit 2, before the bag is created
         bag = p["bag"] or time.strftime("bags/crowd_%Y%m%d_%H%M%S")
         self.bag = Path(bag)
         self.bag.parent.mkdir(parents=True, exist_ok=True)

@@ -10,6 +10,7 @@ with, so a node behaves the same under either spinner.
 """
 from __future__ import annotations
 
+import re
 import signal
 import sys
 import threading
@@ -20,6 +21,9 @@ import rclpy
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
+
+from snce_nav.errors import SnceNavError
+from snce_nav.ros import params
 
 
 class FastSpinner:
@@ -32,6 +36,7 @@ class FastSpinner:
         self._rclpy = rclpy_implementation
         self.node = node
         self.executor = executor
+        self._hot_source = hot
         self.hot = {sub.handle.pointer: sub for sub in hot}
         self.slow_period = float(slow_period)
         self._sigint = SignalHandlerGuardCondition(context=node.context)
@@ -41,6 +46,10 @@ class FastSpinner:
 
     def _build(self):
         n = self.node
+        hot = getattr(n, "hot_subscriptions", self._hot_source)
+        if hot is not self._hot_source:  # a lifecycle node makes and destroys its subscriptions
+            self._hot_source = hot
+            self.hot = {sub.handle.pointer: sub for sub in hot}
         subs, timers = list(n.subscriptions), list(n.timers)
         clients, services = list(n.clients), list(n.services)
         sizes = (len(subs), 1, len(timers), len(clients), len(services), 0)
@@ -88,8 +97,14 @@ class FastSpinner:
 def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> None:
     """Spin the node made by ``factory`` until SIGINT/SIGTERM, then close it cleanly.
 
-    A node may list ``hot_subscriptions`` (served by FastSpinner) and define ``close()``, which runs after
-    spinning ends, however it ended, before the node is destroyed and rclpy shuts down.
+    A node may list ``hot_subscriptions`` (served by FastSpinner; it may replace the list later) and define
+    ``close()``, which runs after spinning ends, however it ended, before the node is destroyed and rclpy
+    shuts down.
+
+    A user's mistake while the node is made (a parameter of the wrong type, out of range or unknown to the
+    node, a checkpoint that does not load: any ``SnceNavError``) is logged as one line and the process
+    exits with code 2, without a traceback. The node's parameters follow ``snce_nav.ros.params``'s
+    precedence rules, resolved from the same arguments rclpy gets.
 
     SIGINT and SIGTERM only set a flag, which the spin loop reads between turns (at least every 0.1 s);
     the node is then closed, destroyed and rclpy shut down, in that order, by this thread alone. rclpy's
@@ -104,14 +119,26 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> None
     if threading.current_thread() is threading.main_thread():
         for signum in (signal.SIGINT, signal.SIGTERM):
             previous[signum] = signal.signal(signum, lambda *_: stop.set())
-    rclpy.init(args=sys.argv if args is None else args, signal_handler_options=SignalHandlerOptions.NO)
+    argv = sys.argv if args is None else list(args)
+    failed: str | None = None
     node = None
     try:
-        node = factory()
+        params.use_arguments(argv)
+        try:
+            rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+        except Exception as err:  # rcl refuses the arguments (e.g. a parameters file it cannot parse)
+            failed = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+            return
+        try:
+            node = factory()
+            params.check_unknown(node)
+        except SnceNavError as err:
+            failed = str(err)
+            return
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        hot = getattr(node, "hot_subscriptions", ())
-        spinner = FastSpinner(node, executor, hot) if hot else None
+        hot = getattr(node, "hot_subscriptions", None)
+        spinner = FastSpinner(node, executor, hot) if hot is not None else None
         while not stop.is_set():
             if spinner is not None:
                 spinner.spin_once(0.1)
@@ -129,3 +156,8 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> None
             rclpy.shutdown()
         for signum, handler in previous.items():
             signal.signal(signum, handler)
+        if failed is not None:
+            name = getattr(factory, "node_name", None) or \
+                re.sub(r"(?<!^)(?=[A-Z])", "_", getattr(factory, "__name__", "node")).lower()  # SimNode: sim_node
+            print(f"[FATAL] [{name}]: {failed}", file=sys.stderr, flush=True)
+            raise SystemExit(2)
