@@ -83,3 +83,75 @@ def test_a_signal_stops_the_node_cleanly_every_time(tmp_path, sig):
             assert policy.stop(sig=sig) == 0, policy.log_text()[-3000:]
             assert "decision latency p50=" in policy.log_text()
             probe.spin_until(lambda: probe.node.count_publishers(names.CMD_VEL) == 0, 10, "the node to leave")
+
+
+def _policy_probe(graph, probe, params):
+    """policy_node started with ``params``, a cmd_vel listener and a crowd/state publisher, all matched."""
+    policy = graph.start("policy_node", params)
+    replies: list[tuple[float, np.ndarray]] = []
+    probe.node.create_subscription(Twist, names.CMD_VEL, lambda m: replies.append(
+        (time.monotonic(), np.array([m.linear.x, m.linear.y, m.angular.z]))), qos.reliable(100))
+    pub = probe.node.create_publisher(CrowdState, names.CROWD_STATE, qos.reliable(10))
+    probe.spin_until(lambda: pub.get_subscription_count() >= 1 and probe.node.count_publishers(names.CMD_VEL) >= 1,
+                     60, "policy_node")
+    probe.spin_for(0.3)
+
+    def send(state) -> np.ndarray:
+        before = len(replies)
+        pub.publish(cdr.encode_crowd_state(state))
+        probe.spin_until(lambda: len(replies) > before, 10, "a reply")
+        probe.spin_for(0.05)
+        assert len(replies) == before + 1, "exactly one command per state"
+        return replies[-1][1]
+
+    return policy, replies, send
+
+
+def test_without_the_yaml_sim_stamped_states_are_answered_and_insane_ones_refused(tmp_path):
+    # no use_sim_time: every state stamped in sim time (0, 0.25 s, ...) used to be "stale" -> zero velocity
+    sim = CrowdSim(SimConfig())
+    sim.reset([1000])
+    orca = make_policy("orca")
+    orca.reset(SimConfig(), 1)
+    expected = np.append(orca.act(sim.observe())[0], 0.0)
+    with ros_graph(tmp_path) as (graph, probe):
+        policy, replies, send = _policy_probe(graph, probe, {"policy": "orca"})
+        np.testing.assert_array_equal(send(state_from_sim(sim, 0, episode_id=0, stamp_ns=0)), expected)
+        huge = state_from_sim(sim, 0, episode_id=0, stamp_ns=0)
+        huge.robot[7] = 1e6  # v_pref 1e6 made the policy publish 158 km/s
+        assert not send(huge).any()
+        fast = state_from_sim(sim, 0, episode_id=0, stamp_ns=0)
+        fast.humans[1, 3] = 1e6
+        assert not send(fast).any()
+        quick = state_from_sim(sim, 0, episode_id=1, stamp_ns=0)
+        quick.robot[7] = 3.0  # within the bounds: answered, and never faster than v_pref
+        assert 0 < np.hypot(*send(quick)[:2]) <= 3.0 * (1 + 1e-9)
+        assert policy.stop() == 0
+    log = policy.log_text()
+    assert "robot v_pref 1e+06 exceeds max_v_pref=10" in log and "is stale" not in log  # (one warning a second)
+
+
+def test_the_watchdog_stops_the_robot_on_wall_time_when_sim_time_stops_with_the_simulator(tmp_path):
+    # use_sim_time: the watchdog measured on sim time, which stops with /clock, so it never fired
+    from rosgraph_msgs.msg import Clock as ClockMsg
+
+    sim = CrowdSim(SimConfig())
+    sim.reset([1000])
+    with ros_graph(tmp_path) as (graph, probe):
+        policy, replies, send = _policy_probe(graph, probe, {"policy": "orca", "use_sim_time": True,
+                                                             "stale_after": 0.5})
+        clock = probe.node.create_publisher(ClockMsg, names.CLOCK, qos.reliable(10))
+        probe.spin_until(lambda: clock.get_subscription_count() >= 1, 30, "policy_node's /clock subscription")
+        for step in range(4):
+            stamp = 10 * 10**9 + step * 250_000_000
+            clock.publish(cdr.encode_clock(stamp))
+            probe.spin_for(0.05)
+            assert send(state_from_sim(sim, 0, episode_id=0, stamp_ns=stamp)).any()
+        last = time.monotonic()  # the simulator is gone: no /clock, no states
+        count = len(replies)
+        probe.spin_until(lambda: len(replies) > count, 3.0, "the watchdog's zero command")
+        probe.spin_for(1.0)
+        assert len(replies) == count + 1 and not replies[-1][1].any()  # one stop command, not a stream
+        assert replies[-1][0] - last <= 2 * 0.5  # within 2 stale_after of wall time
+        assert policy.stop() == 0
+    assert "no fresh crowd/state for 0.5s of wall time" in policy.log_text()
