@@ -6,6 +6,12 @@ uses the graph already running in the current ROS environment instead (its sim_n
 ``auto_reset:=false``). Episodes run one after another through the reset service; the evaluator listens to
 crowd/state and episode/status and rebuilds each EpisodeRecord (``snce_nav.ros.episodes``), so
 ``snce_nav.eval.metrics.summarize`` gives the same JSON as the in-process backend.
+
+A policy that stops answering does not end the run: sim_node publishes the unanswered state again (see
+``snce_nav.ros.lockstep``) and, after its ``abort_after``, ends the episode ABORTED, which is counted and
+reported with its seed. A policy_node process of the evaluator's own graph that dies is started again; every
+new cmd_vel publisher seen (a restarted policy, in attached graphs too) is counted in ``policy_restarts``,
+with the seeds that were running, and printed.
 """
 from __future__ import annotations
 
@@ -14,13 +20,13 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
+from typing import Callable, Sequence
 
 from rcl_interfaces.srv import GetParameters
 from snce_nav_msgs.msg import CrowdState, EpisodeStatus
 from snce_nav_msgs.srv import ResetEpisode
 
-from snce_nav.sim.episode import EpisodeRecord
+from snce_nav.sim.episode import EpisodeRecord, Outcome
 from snce_nav.ros import cdr, names, qos
 from snce_nav.ros.client import GraphClient
 from snce_nav.ros.episodes import EpisodeAssembler
@@ -40,6 +46,9 @@ class RosRunStats:
     wall_s: float = 0.0
     startup_s: float = 0.0
     policy: dict = field(default_factory=dict)  # the policy node's decision-latency figures
+    policy_restarts: int = 0  # new cmd_vel publishers seen after the first (a policy node came back)
+    restart_seeds: list = field(default_factory=list)  # the seed running at each restart
+    aborted_seeds: list = field(default_factory=list)  # episodes sim_node ended ABORTED
 
     @property
     def env_steps_per_s(self) -> float:
@@ -48,7 +57,9 @@ class RosRunStats:
     def to_dict(self) -> dict:
         return {"domain_id": self.domain_id, "attached": self.attached, "env_steps": self.env_steps,
                 "wall_s": round(self.wall_s, 3), "env_steps_per_s": round(self.env_steps_per_s, 1),
-                "startup_s": round(self.startup_s, 3), "policy_node": self.policy}
+                "startup_s": round(self.startup_s, 3), "policy_node": self.policy,
+                "policy_restarts": self.policy_restarts, "restart_seeds": self.restart_seeds,
+                "aborted_seeds": self.aborted_seeds}
 
 
 class _Evaluator(GraphClient):
@@ -65,6 +76,20 @@ class _Evaluator(GraphClient):
         self.node.create_subscription(EpisodeStatus, names.EPISODE_STATUS, self.on_status,
                                       qos.reliable(qos.STATUS_DEPTH))
         self.reset_client = self.node.create_client(ResetEpisode, names.RESET_SERVICE)
+        self.policy_publishers: set[bytes] = set()  # endpoint GIDs of the cmd_vel publishers seen so far
+        self.last_graph_check = 0.0
+
+    def new_policy_publishers(self) -> int:
+        """How many cmd_vel publishers appeared since the last call (checked at most every 0.2 s)."""
+        now = time.monotonic()
+        if now - self.last_graph_check < 0.2:
+            return 0
+        self.last_graph_check = now
+        gids = {bytes(i.endpoint_gid) for i in self.node.get_publishers_info_by_topic(
+            self.node.resolve_topic_name(names.CMD_VEL))}
+        new = gids - self.policy_publishers
+        self.policy_publishers |= gids
+        return len(new)
 
     def _collect(self, records: list[EpisodeRecord]) -> None:
         for rec in records:
@@ -116,6 +141,7 @@ def evaluate_ros(
     progress: bool = False,
     log_dir: Path | None = None,
     record: Path | None = None,
+    on_episode: Callable[[int, EpisodeRecord], None] | None = None,
 ) -> tuple[list[EpisodeRecord], RosRunStats]:
     """Run one episode per seed through the graph; records in seed order and the run's figures.
 
@@ -123,6 +149,8 @@ def evaluate_ros(
     with SIGINT at the end, as the graph launcher does).
 
     ``stamped``: cmd_vel as TwistStamped (stamped with the state's time, so sim_node matches replies to states).
+
+    ``on_episode(index, record)`` is called after each finished episode.
     """
     seeds = [int(s) for s in seeds]
     tmp = tempfile.TemporaryDirectory(prefix="snce_nav_ros_")
@@ -143,14 +171,18 @@ def evaluate_ros(
                                      "publish_clock": False, "publish_odom": False,
                                      "min_subscribers": 2 if record is None else 3,
                                      "enable_stamped_cmd_vel": stamped})
-            graph.start("policy_node", {**sim_values, "policy": policy, "checkpoint": str(checkpoint or ""),
-                                        "stale_after": -1.0, "stats_file": str(stats_file),
-                                        "enable_stamped_cmd_vel": stamped})
+            policy_params = {**sim_values, "policy": policy, "checkpoint": str(checkpoint or ""),
+                             "stale_after": -1.0, "stats_file": str(stats_file), "enable_stamped_cmd_vel": stamped}
+            graph.start("policy_node", policy_params)
             if record is not None:
                 graph.start("recorder_node", {**sim_values, "bag": str(record), "policy": policy})
             processes = list(graph.processes.values())
         ev = _Evaluator(config, domain_id)
         _wait_for_graph(ev, processes, startup_timeout)
+        ev.new_policy_publishers()
+        ev.last_graph_check = 0.0
+        policy_proc = graph.processes["policy_node"] if graph is not None else None
+        others = [p for p in processes if p is not policy_proc]
         if attach:
             running = ev.sim_config(sim_node, startup_timeout)
             if running != config:
@@ -175,13 +207,33 @@ def evaluate_ros(
                 ev.last_message = time.monotonic()
 
                 def finished() -> bool:
+                    nonlocal policy_proc
                     if time.monotonic() - ev.last_message > stall_timeout:
                         raise GraphError(f"no message for {stall_timeout:g}s during seed {seed}; assembler: "
                                          f"{ev.assembler.problems[-3:]}")
+                    if policy_proc is not None and not policy_proc.alive():
+                        restarts = sum(1 for n in graph.processes if n.startswith("policy_node"))
+                        print(f"note: policy_node exited with code {policy_proc.proc.returncode} during seed "
+                              f"{seed}; starting it again", flush=True)
+                        policy_proc.stop()
+                        policy_proc = graph.start("policy_node", policy_params, name=f"policy_node.{restarts}")
+                    new = ev.new_policy_publishers()
+                    if new:
+                        stats.policy_restarts += new
+                        stats.restart_seeds += [seed] * new
+                        print(f"note: a new policy on {names.CMD_VEL} during seed {seed} (restart "
+                              f"{stats.policy_restarts})", flush=True)
                     return episode_id in ev.done
 
-                ev.spin_until(finished, 3600.0, f"the end of seed {seed}", processes)
-                records.append(ev.done.pop(episode_id))
+                ev.spin_until(finished, 3600.0, f"the end of seed {seed}", others)
+                rec = ev.done.pop(episode_id)
+                records.append(rec)
+                if rec.outcome is Outcome.ABORTED:
+                    stats.aborted_seeds.append(seed)
+                    print(f"note: seed {seed} aborted by sim_node after {rec.steps} steps (no reply from the "
+                          "policy)", flush=True)
+                if on_episode is not None:
+                    on_episode(len(records) - 1, rec)
                 if bar is not None:
                     bar.update(1)
         finally:

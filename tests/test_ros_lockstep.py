@@ -1,0 +1,180 @@
+"""The lockstep protocol through real DDS: start-up in any order with the recorder on, a policy_node SIGKILLed
+and restarted mid-run, `evaluate --backend ros` surviving a policy restart.
+
+``start_in_order`` is also the 50-start benchmark: ``.venv/bin/python tests/test_ros_lockstep.py 50``.
+"""
+from __future__ import annotations
+
+import os
+import random
+import signal
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("snce_nav_msgs")
+from snce_nav_msgs.msg import CrowdState, EpisodeStatus  # noqa: E402
+
+from snce_nav.eval.runner import run_episodes  # noqa: E402
+from snce_nav.policies.registry import make_policy  # noqa: E402
+from snce_nav.ros import cdr, names, qos  # noqa: E402
+from snce_nav.ros.evaluate import evaluate_ros  # noqa: E402
+from snce_nav.sim.config import SimConfig, phase_seeds  # noqa: E402
+from snce_nav.sim.episode import Outcome  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from ros_support import ros_graph  # noqa: E402
+
+YAML = Path(__file__).resolve().parents[1] / "config" / "snce_nav.yaml"
+NODES = {"sim_node": {"min_subscribers": 1, "auto_reset": True, "episodes": 2},
+         "policy_node": {"policy": "orca"},
+         "recorder_node": {"policy": "orca"}}
+
+
+def _listen(probe) -> dict:
+    got = {"states": [], "final": []}
+    probe.node.create_subscription(
+        CrowdState, names.CROWD_STATE,
+        lambda d: got["states"].append((time.monotonic(), *(lambda s: (s.episode_id, s.step))(cdr.decode_crowd_state(d)))),
+        qos.reliable(1000), raw=True)
+    probe.node.create_subscription(EpisodeStatus, names.EPISODE_STATUS,
+                                   lambda m: m.outcome != m.RUNNING and got["final"].append(m), qos.status_history())
+    return got
+
+
+def start_in_order(workdir: Path, order: list[str], delay: float, timeout: float = 60.0) -> str | None:
+    """Start the three nodes with the shipped YAML in ``order``, ``delay`` s apart; None if 2 episodes end
+    within ``timeout`` s after the last start, else what went wrong."""
+    with ros_graph(workdir) as (graph, probe):
+        got = _listen(probe)
+        for i, name in enumerate(order):
+            if i:
+                probe.spin_for(delay)
+            graph.start(name, {**NODES[name], **({"bag": str(workdir / "bag")} if name == "recorder_node" else {})},
+                        params_files=[YAML])
+        end = time.monotonic() + timeout
+        while len(got["final"]) < 2:
+            if time.monotonic() > end:
+                return f"{order} delay {delay:g}s: {len(got['final'])} episodes ended, {len(got['states'])} states"
+            dead = graph.exited()
+            if dead:
+                return f"{order}: {dead[0].name} exited: {dead[0].log_text()[-1500:]}"
+            probe.spin_once(0.05)
+        if any(m.outcome == EpisodeStatus.ABORTED for m in got["final"]):
+            return f"{order}: an episode was aborted"
+    return None
+
+
+def test_start_up_in_any_order_with_the_recorder_on_never_stalls(tmp_path):
+    # the trap first (policy 3 s after sim_node and recorder, the shipped YAML), then random orders
+    rng = random.Random(int(os.environ.get("SNCE_STARTS_SEED", "0")))
+    runs = [(["sim_node", "recorder_node", "policy_node"], 3.0)]
+    for _ in range(int(os.environ.get("SNCE_STARTS", "2"))):
+        order = list(NODES)
+        rng.shuffle(order)
+        runs.append((order, rng.uniform(0.0, 2.0)))
+    for k, (order, delay) in enumerate(runs):
+        problem = start_in_order(tmp_path / f"run{k}", order, delay)
+        assert problem is None, problem
+
+
+def _policy_gids(probe) -> set:
+    return {bytes(i.endpoint_gid) for i in probe.node.get_publishers_info_by_topic(
+        probe.node.resolve_topic_name(names.CMD_VEL))}
+
+
+def test_a_policy_killed_mid_run_and_restarted_resumes_within_2_s(tmp_path):
+    with ros_graph(tmp_path) as (graph, probe):
+        got = _listen(probe)
+        graph.start("sim_node", {"min_subscribers": 1, "publish_odom": False}, params_files=[YAML])
+        first = graph.start("policy_node", {"policy": "orca"}, params_files=[YAML])
+        probe.spin_until(lambda: len(got["states"]) > 40, 60, "40 states")
+        first.send(signal.SIGKILL)
+        first.stop()
+        probe.spin_for(1.5)
+        seen = {(e, s) for _, e, s in got["states"]}
+        last = max(seen)
+        late = [(e, s) for t, e, s in got["states"][-5:]]
+        assert all(x == last for x in late[-2:])  # nothing moves without a policy; the state goes out again
+        before = _policy_gids(probe)
+        graph.start("policy_node", {"policy": "orca"}, "policy_node_2", params_files=[YAML])
+        probe.spin_until(lambda: _policy_gids(probe) - before, 60, "the restarted policy's cmd_vel publisher")
+        ready = time.monotonic()
+        probe.spin_until(lambda: max((e, s) for _, e, s in got["states"]) > last, 10, "progress")
+        resumed = next(t for t, e, s in got["states"] if (e, s) > last) - ready
+        assert resumed < 2.0, resumed
+        n_final = len(got["final"])
+        probe.spin_until(lambda: len(got["final"]) > n_final + 1, 60, "two more episodes")
+        assert not any(m.outcome == EpisodeStatus.ABORTED for m in got["final"])
+        # no state was stepped twice: each episode's distinct steps are 0..T without gaps
+        for ep in {e for _, e, _ in got["states"]}:
+            steps = sorted({s for _, e, s in got["states"] if e == ep})
+            assert steps == list(range(steps[0], steps[-1] + 1)), ep
+
+
+def _child_pid(module: str) -> int:
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+            cmd = (entry / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if int(stat[1]) == os.getpid() and module.encode() in cmd:
+            return int(entry.name)
+    raise LookupError(f"no child process running {module}")
+
+
+def test_evaluate_survives_a_policy_restart_and_reports_it():
+    config = SimConfig()
+    seeds = phase_seeds("test", 5, 1000)
+    killed = []
+
+    def on_episode(index, record):
+        if index == 1:
+            pid = _child_pid("policy_node")
+            os.kill(pid, signal.SIGKILL)
+            killed.append(pid)
+
+    records, stats = evaluate_ros("orca", config, seeds, on_episode=on_episode)
+    reference = run_episodes(make_policy("orca"), config, seeds)
+    assert killed and [r.seed for r in records] == seeds
+    for got, ref in zip(records, reference):
+        assert (got.outcome, got.time, got.ret) == (ref.outcome, ref.time, ref.ret), got.seed
+        np.testing.assert_array_equal(got.robot_path, ref.robot_path)
+    assert stats.policy_restarts == 1 and stats.restart_seeds == [seeds[2]] and stats.aborted_seeds == []
+    assert stats.to_dict()["policy_restarts"] == 1
+
+
+def test_a_policy_that_never_answers_gets_the_episode_aborted_and_reported(tmp_path):
+    with ros_graph(tmp_path) as (graph, probe):
+        got = _listen(probe)
+        graph.start("sim_node", {"min_subscribers": 1, "wait_for_policy": False, "abort_after": 1.5,
+                                 "reply_timeout": 0.3, "episodes": 2})
+        probe.spin_until(lambda: len(got["final"]) >= 2, 30, "two aborted episodes")
+        assert [m.outcome for m in got["final"][:2]] == [EpisodeStatus.ABORTED] * 2
+        assert [m.seed for m in got["final"][:2]] == [1000, 1001] and got["final"][0].steps == 0
+        assert len(got["states"]) >= 4  # state 0 was published again while it waited
+        assert Outcome.ABORTED.final
+
+
+if __name__ == "__main__":  # the start-up benchmark: N starts in random order
+    import tempfile
+
+    n = int(sys.argv[1]) if len(sys.argv) > 1 else 50
+    rng = random.Random(1)
+    stalls, t0 = [], time.monotonic()
+    with tempfile.TemporaryDirectory() as tmp:
+        for k in range(n):
+            order = list(NODES)
+            rng.shuffle(order)
+            problem = start_in_order(Path(tmp) / f"run{k}", order, rng.uniform(0.0, 3.0))
+            print(f"start {k}: {order} {'ok' if problem is None else problem}", flush=True)
+            if problem is not None:
+                stalls.append(problem)
+    print(f"{n - len(stalls)}/{n} starts ran 2 episodes, {len(stalls)} stalls, {time.monotonic() - t0:.0f} s")
+    sys.exit(1 if stalls else 0)
