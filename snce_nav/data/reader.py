@@ -10,13 +10,18 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import struct
+import zlib
 from dataclasses import dataclass, field
+from io import BytesIO
 from pathlib import Path, PurePath
 from typing import Any
 
 import numpy as np
-from mcap.records import Channel, DataEnd, Message, Schema
-from mcap.stream_reader import StreamReader
+from mcap.data_stream import ReadDataStream
+from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Schema
+from mcap.stream_reader import get_chunk_data_stream
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 from ruamel.yaml import YAML
@@ -102,21 +107,17 @@ def read_metadata(path: Path | str) -> dict[str, Any]:
 
 
 # -- MCAP scanning ---------------------------------------------------------------------------------
-class _Truncated(Exception):
-    pass
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+_HEADER, _FOOTER, _SCHEMA, _CHANNEL, _MESSAGE, _CHUNK, _DATA_END = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06, 0x0F
+_PREFIX = struct.Struct("<BQ")  # every MCAP record: opcode, body length
 
 
-class _ExactFile:
-    """A file whose short reads raise, so a record cut by truncation is never parsed from partial bytes."""
+class _Damage(Exception):
+    """A file is unreadable from byte `offset` on; `truncated` when the bytes simply end there."""
 
-    def __init__(self, handle: Any) -> None:
-        self._handle = handle
-
-    def read(self, size: int = -1) -> bytes:
-        data = self._handle.read(size)
-        if size > 0 and len(data) < size:
-            raise _Truncated(f"file ends inside a record ({len(data)} of {size} bytes)")
-        return data
+    def __init__(self, offset: int, text: str, truncated: bool = False) -> None:
+        super().__init__(text)
+        self.offset, self.text, self.truncated = offset, text, truncated
 
 
 @dataclass
@@ -126,30 +127,161 @@ class _Scan:
     messages: list[tuple[int, int, int, bytes]] = field(default_factory=list)  # (log_time, seq, channel, data)
     complete: bool = True
     problem: str = ""
+    truncated: bool = False
+
+    def add(self, records: list[Any]) -> None:
+        for record in records:
+            if isinstance(record, Message):
+                self.messages.append((record.log_time, len(self.messages), record.channel_id, record.data))
+            elif isinstance(record, Channel):
+                self.channels.setdefault(record.id, record)
+            elif isinstance(record, Schema):
+                self.schemas.setdefault(record.id, record)
 
 
-def _scan(files: list[Path]) -> _Scan:
-    """Every record readable from `files`, front to back; stops at the first damaged file."""
+class _Exact(BytesIO):
+    """A record body whose short reads raise: a damaged length never yields a shortened field."""
+
+    def read(self, size: int | None = -1) -> bytes:
+        data = super().read(size)
+        if size is not None and size > 0 and len(data) < size:
+            raise ValueError(f"field of {size} bytes runs past the end of the record")
+        return data
+
+
+def _parse(opcode: int, body: bytes) -> Any:
+    """The mcap record of `body`; fields that run past the body raise (trailing bytes are padding)."""
+    stream = ReadDataStream(_Exact(body))
+    if opcode == _MESSAGE:
+        return Message.read(stream, len(body))
+    kind = {_HEADER: Header, _SCHEMA: Schema, _CHANNEL: Channel, _CHUNK: Chunk, _DATA_END: DataEnd, _FOOTER: Footer}
+    return kind[opcode].read(stream)
+
+
+def _chunk_records(chunk: Chunk, offset: int, checked: bool) -> list[Any]:
+    """The schemas, channels and messages of a chunk whose CRC matches (`checked`: the file has CRCs)."""
+    if chunk.uncompressed_crc == 0 and checked:
+        raise _Damage(offset, "chunk without CRC in a file whose chunks carry CRCs")
+    try:
+        stream, size = get_chunk_data_stream(chunk)
+        data = stream.read(size) if size else b""
+    except Exception as err:  # unknown or damaged compression
+        raise _Damage(offset, f"chunk does not decompress ({chunk.compression!r}): {err}") from None
+    if len(data) != chunk.uncompressed_size:
+        raise _Damage(offset, f"chunk holds {len(data)} bytes, its header says {chunk.uncompressed_size}")
+    if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
+        raise _Damage(offset, f"chunk CRC mismatch (stored {chunk.uncompressed_crc:#010x}, "
+                              f"computed {zlib.crc32(data):#010x})")
+    records, at, end = [], 0, len(data)
+    while at < end:
+        if at + 9 > end:
+            raise _Damage(offset, f"chunk ends inside a record at chunk byte {at}")
+        opcode, length = _PREFIX.unpack_from(data, at)
+        if at + 9 + length > end:
+            raise _Damage(offset, f"record at chunk byte {at} runs past the end of the chunk")
+        if opcode in (_SCHEMA, _CHANNEL, _MESSAGE):
+            try:
+                records.append(_parse(opcode, data[at + 9:at + 9 + length]))
+            except Exception as err:
+                raise _Damage(offset, f"record at chunk byte {at} does not parse: {err!r}") from None
+        at += 9 + length
+    return records
+
+
+def _check_summary(handle: Any, size: int, summary_from: int) -> None:
+    """Check the magic, footer and summary CRC after the data section (which ends at `summary_from`)."""
+    footer_at = size - len(MCAP_MAGIC) - 9 - 20
+    handle.seek(summary_from)
+    rest = handle.read()
+    if footer_at < summary_from or rest[-len(MCAP_MAGIC):] != MCAP_MAGIC:
+        raise _Damage(max(summary_from, size - len(MCAP_MAGIC)), "no MCAP magic at the end of the file")
+    prefix = rest[footer_at - summary_from:footer_at - summary_from + 9]
+    if _PREFIX.unpack(prefix) != (_FOOTER, 20):
+        raise _Damage(footer_at, "no MCAP footer before the closing magic")
+    footer = _parse(_FOOTER, rest[footer_at - summary_from + 9:footer_at - summary_from + 29])
+    start = footer.summary_start or footer_at
+    if not summary_from <= start <= footer_at:
+        raise _Damage(footer_at, f"footer's summary start {footer.summary_start} is outside the summary section")
+    if footer.summary_crc:
+        crc = zlib.crc32(rest[start - summary_from:footer_at - summary_from + 25])
+        if crc != footer.summary_crc:
+            raise _Damage(start, f"summary CRC mismatch (stored {footer.summary_crc:#010x}, computed {crc:#010x})")
+
+
+def _scan_file(file: Path, scan: _Scan, summary: bool) -> None:
+    """Add the records of one MCAP file to `scan`; raises _Damage at the first problem.
+
+    Chunks are added only when their CRC matches (or the file carries no CRCs at all); records outside
+    chunks only once the data-section CRC confirms them. `summary`: check the summary section too.
+    """
+    with file.open("rb") as handle:
+        size = os.fstat(handle.fileno()).st_size
+        magic = handle.read(len(MCAP_MAGIC))
+        if magic != MCAP_MAGIC:
+            if MCAP_MAGIC.startswith(magic):
+                raise _Damage(len(magic), "file ends inside the MCAP magic", truncated=True)
+            raise _Damage(0, "no MCAP magic at the start of the file")
+        offset, crc = len(MCAP_MAGIC), zlib.crc32(MCAP_MAGIC)
+        checked: bool | None = None  # whether the file's chunks carry CRCs (the first chunk decides)
+        loose: list[Any] = []  # records outside chunks, held until the data-section CRC confirms them
+        while True:
+            prefix = handle.read(9)
+            if len(prefix) < 9:
+                raise _Damage(offset, "file ends before the MCAP data-end record", truncated=True)
+            opcode, length = _PREFIX.unpack(prefix)
+            if offset == len(MCAP_MAGIC) and opcode != _HEADER:
+                raise _Damage(offset, f"first record is opcode {opcode:#04x}, not the MCAP header")
+            if length > size - offset - 9:
+                raise _Damage(offset, f"record (opcode {opcode:#04x}) of {length} bytes runs past the end of the "
+                                      f"file ({size} bytes)", truncated=offset + 9 + length > size)
+            body = handle.read(length)
+            if opcode == _DATA_END:
+                if length < 4:
+                    raise _Damage(offset, f"data-end record of {length} bytes (expected 4)")
+                stored = _parse(_DATA_END, body).data_section_crc
+                if stored and stored != crc:
+                    raise _Damage(offset, f"data section CRC mismatch (stored {stored:#010x}, computed {crc:#010x})")
+                if loose and checked and not stored:
+                    raise _Damage(offset, "records outside chunks and no data-section CRC to check them, in a "
+                                          "file whose chunks carry CRCs")
+                scan.add(loose)  # checked by the data-section CRC, or a file without any CRC
+                if summary:
+                    _check_summary(handle, size, offset + 9 + length)
+                return
+            crc = zlib.crc32(body, zlib.crc32(prefix, crc))
+            if opcode == _HEADER:
+                try:
+                    _parse(_HEADER, body)
+                except Exception as err:
+                    raise _Damage(offset, f"MCAP header record does not parse: {err!r}") from None
+            elif opcode == _CHUNK:
+                try:
+                    chunk = _parse(_CHUNK, body)
+                except Exception as err:
+                    raise _Damage(offset, f"chunk record does not parse: {err!r}") from None
+                if checked is None:
+                    checked = chunk.uncompressed_crc != 0
+                scan.add(_chunk_records(chunk, offset, checked))
+            elif opcode in (_SCHEMA, _CHANNEL, _MESSAGE):
+                try:
+                    loose.append(_parse(opcode, body))
+                except Exception as err:
+                    raise _Damage(offset, f"record (opcode {opcode:#04x}) does not parse: {err!r}") from None
+            offset += 9 + length
+
+
+def _scan(files: list[Path], summary: bool) -> _Scan:
+    """Every verified record of `files`, front to back; stops at the first damaged file."""
     scan = _Scan()
     for file in files:
-        seen_end = False
         try:
-            with file.open("rb") as handle:
-                for record in StreamReader(_ExactFile(handle), record_size_limit=2**32).records:
-                    if isinstance(record, Message):
-                        scan.messages.append((record.log_time, len(scan.messages), record.channel_id, record.data))
-                    elif isinstance(record, Channel):
-                        scan.channels.setdefault(record.id, record)
-                    elif isinstance(record, Schema):
-                        scan.schemas.setdefault(record.id, record)
-                    elif isinstance(record, DataEnd):
-                        seen_end = True
-                        break  # the summary section repeats schemas/channels; nothing new after here
-        except Exception as err:  # mcap raises struct/EOF/magic/decompression errors on damaged bytes
-            scan.complete, scan.problem = False, f"{file}: unreadable after byte offset: {err!r}"
+            _scan_file(file, scan, summary)
+        except _Damage as damage:
+            scan.complete, scan.truncated = False, damage.truncated
+            scan.problem = f"{file}: {damage.text} at byte offset {damage.offset}"
             return scan
-        if not seen_end:
-            scan.complete, scan.problem = False, f"{file}: ends before the MCAP data-end record"
+        except OSError as err:
+            scan.complete, scan.problem = False, f"{file}: cannot read: {err}"
             return scan
     return scan
 
@@ -306,8 +438,10 @@ def read_bag(path: Path | str, allow_partial: bool = False) -> list[EpisodeRecor
     A bag holds no per-step rewards or distances: ``rewards`` and ``d_min`` are None, ``ret`` and
     ``min_separation`` are the values the episode's status reported.
 
-    A bag cut short (crash, copy in progress) raises BagReadError unless `allow_partial`, which returns
-    the episodes that ended in the readable part. A finished bag whose last episode has no final status
+    A bag cut short (crash, copy in progress) or damaged raises BagReadError naming the file and the byte
+    offset, unless `allow_partial`, which returns the episodes that ended in the readable part. Every CRC
+    the MCAP file carries is checked (chunks, data section, summary; 0 means "not computed"), so damaged
+    bytes are an error, never different values. A finished bag whose last episode has no final status
     returns it with outcome RUNNING (return and minimum separation NaN). Bags without a /crowd/state topic raise BagReadError.
     """
     path = Path(path)
@@ -316,9 +450,13 @@ def read_bag(path: Path | str, allow_partial: bool = False) -> list[EpisodeRecor
         listed = [t["topic_metadata"]["name"] for t in info.get("topics_with_message_count", [])]
         if TOPIC_CROWD_STATE not in listed:
             raise BagReadError(f"{path}: not a snce_nav crowd bag: no {TOPIC_CROWD_STATE} topic (topics: {listed})")
-    scan = _scan(files)
+    scan = _scan(files, summary=not allow_partial)
     if not scan.complete and not allow_partial:
-        raise BagReadError(f"{path}: bag is truncated or damaged ({scan.problem}); allow_partial=True reads the rest")
+        state = "truncated or damaged" if scan.truncated else "damaged"
+        raise BagReadError(f"{path}: bag is {state} ({scan.problem}); allow_partial=True reads the rest")
+    undeclared = sorted({cid for _, _, cid, _ in scan.messages} - set(scan.channels))
+    if undeclared:
+        raise BagReadError(f"{path}: messages on channel ids {undeclared[:5]} that no MCAP channel record declares")
 
     by_topic: dict[str, Channel] = {}
     for channel in scan.channels.values():
