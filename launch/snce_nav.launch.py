@@ -3,6 +3,11 @@
     ros2 launch snce_nav snce_nav.launch.py policy:=orca mode:=lockstep bag:=bags/demo record:=true
 
 pip installs have no ros2 launch; ``snce-nav-graph`` starts the same graph (snce_nav/ros/graph.py).
+
+launch_ros writes each Node's dict below into a ``/**:`` parameters file passed after ``params_file``. rcl alone
+would let the YAML's ``/**/<node>:`` sections win over it; the nodes resolve the precedence themselves (a later
+file wins, snce_nav/ros/params.py), so these arguments take effect. policy_node is a lifecycle node that
+configures and activates itself (``autostart``); pass ``autostart:=false`` to drive it with a lifecycle manager.
 """
 import os
 
@@ -25,6 +30,7 @@ def generate_launch_description():
         DeclareLaunchArgument("episodes", default_value="0", description="stop the simulation after N (0: never)"),
         DeclareLaunchArgument("record", default_value="true", description="start recorder_node"),
         DeclareLaunchArgument("bag", default_value="", description="bag directory (default bags/crowd_<time>)"),
+        DeclareLaunchArgument("autostart", default_value="true", description="policy_node configures and activates itself"),
     ]
     params_file = LaunchConfiguration("params_file")
 
@@ -36,7 +42,8 @@ def generate_launch_description():
              parameters=[params_file, {"mode": text("mode"),
                                        "episodes": ParameterValue(LaunchConfiguration("episodes"), value_type=int)}]),
         Node(package="snce_nav", executable="policy_node", name="policy_node", output="screen",
-             parameters=[params_file, {"policy": text("policy"), "checkpoint": text("checkpoint")}]),
+             parameters=[params_file, {"policy": text("policy"), "checkpoint": text("checkpoint"),
+                                       "autostart": ParameterValue(LaunchConfiguration("autostart"), value_type=bool)}]),
         Node(package="snce_nav", executable="recorder_node", name="recorder_node", output="screen",
              condition=IfCondition(LaunchConfiguration("record")),
              parameters=[params_file, {"bag": text("bag"), "policy": text("policy")}]),

@@ -38,7 +38,7 @@ def test_the_command_never_exceeds_v_pref_and_a_respectful_policy_is_left_bit_fo
     assert changed and np.isclose(np.hypot(*a), 1.0) and np.allclose(a, [0.6, 0.8])
     a, changed = clamp_speed(np.array([-7.0, 0.3]), 2.0, "unicycle")
     assert changed and a.tolist() == [-2.0, 0.3]
-    for action in (np.array([0.6, 0.8]), np.array([0.6, 0.8]) * (1 + 1e-12), np.array([0.1, -0.2])):
+    for action in (np.array([0.6, 0.8]), np.array([0.6, 0.8]) * (1 + 1e-4), np.array([0.1, -0.2])):
         out, changed = clamp_speed(action, 1.0, "holonomic")
         assert not changed and out is action
 

@@ -125,7 +125,7 @@ def test_without_the_yaml_sim_stamped_states_are_answered_and_insane_ones_refuse
         assert not send(fast).any()
         quick = state_from_sim(sim, 0, episode_id=1, stamp_ns=0)
         quick.robot[7] = 3.0  # within the bounds: answered, and never faster than v_pref
-        assert 0 < np.hypot(*send(quick)[:2]) <= 3.0 * (1 + 1e-9)
+        assert 0 < np.hypot(*send(quick)[:2]) <= 3.0 * (1 + 1e-3)
         assert policy.stop() == 0
     log = policy.log_text()
     assert "robot v_pref 1e+06 exceeds max_v_pref=10" in log and "is stale" not in log  # (one warning a second)

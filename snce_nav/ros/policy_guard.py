@@ -5,8 +5,8 @@ watchdog that stops the robot when the states cease.
 - ``check_state``: a state a policy can use holds finite numbers, positive radii and v_pref, and stays within
   ``Bounds`` (speeds, v_pref, coordinates, radii); otherwise MalformedMessageError naming the field.
 - ``clamp_speed``: the command never asks for more than the robot's v_pref (holonomic: the velocity's norm,
-  unicycle: |v|). Commands within a relative 1e-9 of v_pref (the rounding of a policy that already
-  respects it) pass unchanged, so a correct policy's output is bit for bit what it returned.
+  unicycle: |v|). Commands within a relative 1e-3 of v_pref (ORCA overshoots it by up to about 1e-4, in
+  process too) pass unchanged, so a policy is answered bit for bit as in process (sim_node allows the same).
 - ``SimTime``: the newest sim time seen (state stamps, and the node's ROS clock under use_sim_time); a
   state more than ``stale_after`` behind it is stale. This needs no shared clock between the nodes, so
   policy_node judges sim-stamped states correctly with or without use_sim_time.
@@ -24,7 +24,7 @@ from snce_nav.sim.config import Kinematics
 from snce_nav.ros import cdr
 from snce_nav.ros.errors import MalformedMessageError
 
-SPEED_TOLERANCE = 1e-9  # relative: commands up to v_pref * (1 + this) are left as the policy made them
+SPEED_TOLERANCE = 1e-3  # relative: ORCA overshoots v_pref by up to ~1e-4; such commands stay bit for bit as made
 
 
 @dataclasses.dataclass(frozen=True)
@@ -51,7 +51,7 @@ def check_state(state: cdr.CrowdStateData, bounds: Bounds | None = None) -> None
     n = len(state.humans)
     if n and (state.human_radius <= 0).any():
         raise MalformedMessageError(f"{where}: a human radius is <= 0")
-    if bounds is None:
+    if bounds is None or _within(state, bounds):
         return
     checks = [("robot speed", np.hypot(*state.robot_vel), bounds.max_speed, "max_speed"),
               ("robot v_pref", state.robot_v_pref, bounds.max_v_pref, "max_v_pref"),
@@ -71,6 +71,33 @@ def check_state(state: cdr.CrowdStateData, bounds: Bounds | None = None) -> None
             i = int(np.argmax(values))
             which = f"{label}" if label.startswith("robot") else f"{label} of humans[{i}]"
             raise MalformedMessageError(f"{where}: {which} {float(values[i]):g} exceeds {param}={limit:g}")
+
+
+def _within(state: cdr.CrowdStateData, b: Bounds) -> bool:
+    """The fast path of the bounds check (a few microseconds); the detailed one names what is out."""
+    x, y, _, vx, vy, _, radius, v_pref, _, gx, gy, _ = state.robot.tolist()
+    if not (vx * vx + vy * vy <= b.max_speed ** 2 and v_pref <= b.max_v_pref and radius <= b.max_radius
+            and max(abs(x), abs(y), abs(gx), abs(gy)) <= b.max_position):
+        return False
+    h = state.humans
+    if not len(h):
+        return True
+    limits = _limits_row(b)
+    return bool((np.abs(h) <= limits).all() and ((h[:, 3] ** 2 + h[:, 4] ** 2) <= b.max_speed ** 2).all())
+
+
+_LIMITS: dict[Bounds, np.ndarray] = {}
+
+
+def _limits_row(b: Bounds) -> np.ndarray:
+    """Per-column limits of an agent row (``cdr.agent_row``'s layout): |position|, |goal|, radius, v_pref."""
+    row = _LIMITS.get(b)
+    if row is None:
+        inf = np.inf
+        row = np.array([b.max_position, b.max_position, inf, inf, inf, inf, b.max_radius, b.max_v_pref, inf,
+                        b.max_position, b.max_position, inf])
+        _LIMITS[b] = row
+    return row
 
 
 def clamp_speed(action: np.ndarray, v_pref: float, kinematics: Kinematics | str) -> tuple[np.ndarray, bool]:
