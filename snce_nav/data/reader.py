@@ -110,6 +110,7 @@ def read_metadata(path: Path | str) -> dict[str, Any]:
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 _HEADER, _FOOTER, _SCHEMA, _CHANNEL, _MESSAGE, _CHUNK, _DATA_END = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06, 0x0F
 _PREFIX = struct.Struct("<BQ")  # every MCAP record: opcode, body length
+_MESSAGE_FIELDS = struct.Struct("<HIQQ")  # a message record's channel id, sequence, log time, publish time
 
 
 class _Damage(Exception):
@@ -131,7 +132,9 @@ class _Scan:
 
     def add(self, records: list[Any]) -> None:
         for record in records:
-            if isinstance(record, Message):
+            if isinstance(record, tuple):  # (log_time, channel_id, data) of a message
+                self.messages.append((record[0], len(self.messages), record[1], record[2]))
+            elif isinstance(record, Message):
                 self.messages.append((record.log_time, len(self.messages), record.channel_id, record.data))
             elif isinstance(record, Channel):
                 self.channels.setdefault(record.id, record)
@@ -179,7 +182,12 @@ def _chunk_records(chunk: Chunk, offset: int, checked: bool) -> list[Any]:
         opcode, length = _PREFIX.unpack_from(data, at)
         if at + 9 + length > end:
             raise _Damage(offset, f"record at chunk byte {at} runs past the end of the chunk")
-        if opcode in (_SCHEMA, _CHANNEL, _MESSAGE):
+        if opcode == _MESSAGE:  # the hot path: channel id, sequence, log time, publish time, data
+            if length < 22:
+                raise _Damage(offset, f"message record at chunk byte {at} of {length} bytes (at least 22)")
+            channel_id, _, log_time, _ = _MESSAGE_FIELDS.unpack_from(data, at + 9)
+            records.append((log_time, channel_id, data[at + 31:at + 9 + length]))
+        elif opcode in (_SCHEMA, _CHANNEL):
             try:
                 records.append(_parse(opcode, data[at + 9:at + 9 + length]))
             except Exception as err:
