@@ -17,4 +17,5 @@ class BagWriteError(BagError):
 
 
 class BagReadError(BagError):
-    """A bag is unreadable, truncated, or not a snce_nav crowd bag."""
+    """A bag is unreadable, truncated, damaged (a CRC or record check failed: file and byte offset), or not a
+    snce_nav crowd bag."""

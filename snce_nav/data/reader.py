@@ -5,6 +5,10 @@ directory without metadata.yaml, and, with `allow_partial=True`, a file cut shor
 decoded with the schemas embedded in the bag. An episode is the run of `/crowd/state` messages from step 0
 to the `/episode/status` with a final outcome; `/cmd_vel` (and `/expert/cmd_vel`) messages received after
 state t and before state t+1 are action t, exactly one per step. A command after the final state is ignored.
+
+Nothing is decoded before it is checked: the MCAP records are walked here (not by mcap's StreamReader) so
+that every CRC the file carries (chunks, data section, summary) is verified and any damage is reported
+with the file and the byte offset of the damaged record; `allow_partial` keeps only verified chunks.
 """
 from __future__ import annotations
 
