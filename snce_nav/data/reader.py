@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 from mcap.data_stream import ReadDataStream
+from mcap.exceptions import UnsupportedCompressionError
 from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Schema
 from mcap.stream_reader import get_chunk_data_stream
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
@@ -172,7 +173,9 @@ def _chunk_records(chunk: Chunk, offset: int, checked: bool) -> list[Any]:
     try:
         stream, size = get_chunk_data_stream(chunk)
         data = stream.read(size) if size else b""
-    except Exception as err:  # unknown or damaged compression
+    except UnsupportedCompressionError as err:
+        raise _Damage(offset, f"chunk compression {chunk.compression!r} is not supported here: {err}") from None
+    except Exception as err:  # damaged compressed data
         raise _Damage(offset, f"chunk does not decompress ({chunk.compression!r}): {err}") from None
     if len(data) != chunk.uncompressed_size:
         raise _Damage(offset, f"chunk holds {len(data)} bytes, its header says {chunk.uncompressed_size}")
