@@ -249,7 +249,8 @@ def validate_record(record: EpisodeRecord) -> None:
     except ValueError:
         final = False
     if not final:
-        fail(f"field 'outcome' must be success, collision or timeout, got {record.outcome!r}")
+        finals = ", ".join(o.label for o in Outcome if o.final)
+        fail(f"field 'outcome' must be a final outcome ({finals}), got {record.outcome!r}")
     if record.actions is None:
         fail("field 'actions' is None; a bag stores the executed commands")
     steps = len(record.actions)
