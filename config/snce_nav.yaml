@@ -41,13 +41,15 @@
     episodes: 0                       # with auto_reset: stop after this many (0: no limit)
     enable_stamped_cmd_vel: false     # cmd_vel is TwistStamped (Nav2's name for the switch)
     cmd_timeout: 0.5                  # s (realtime): older commands are stale -> zero velocity
-    reply_timeout: 0.5                # s (lockstep): a reset waits this long for the last reply
-    wait_for_policy: true             # lockstep: first state only once a cmd_vel publisher is seen
+    reply_timeout: 0.5                # s (lockstep): an unanswered state goes out again after this
+    abort_after: 10.0                 # s (lockstep): no step for this long ends the episode ABORTED
+    wait_for_policy: true             # lockstep: first state once the policy's subscription matched
     min_subscribers: 1                # start an episode once crowd/state has this many subscribers
     publish_odom: true                # odom (nav_msgs/Odometry) and goal_pose (PoseStamped)
     publish_clock: true               # /clock
     base_frame: base_link
     state_qos_depth: 1000             # crowd/state: reliable, KEEP_LAST 1000
+    markers_rate: 10.0                # Hz: crowd/markers (visualization_msgs/MarkerArray); 0: none
 
 /**/policy_node:
   ros__parameters:

@@ -2,7 +2,8 @@
 
 Publishes (names relative, see snce_nav.ros.names): crowd/state (CrowdState, every step), episode/status
 (EpisodeStatus: RUNNING at reset, the outcome at the end), odom (nav_msgs/Odometry), goal_pose
-(PoseStamped, latched), /clock (sim time). Subscribes cmd_vel (Twist, or TwistStamped with
+(PoseStamped, latched), /clock (sim time), crowd/markers (visualization_msgs/MarkerArray of the scene, at
+most ``markers_rate`` per second of wall time; ``snce_nav.ros.markers``). Subscribes cmd_vel (Twist, or TwistStamped with
 ``enable_stamped_cmd_vel``). Serves crowd/reset (snce_nav_msgs/srv/ResetEpisode).
 
 Modes:
@@ -33,6 +34,7 @@ from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
+from visualization_msgs.msg import MarkerArray
 from snce_nav_msgs.msg import CrowdState, EpisodeStatus
 from snce_nav_msgs.srv import ResetEpisode
 
@@ -41,50 +43,28 @@ from snce_nav.ros import cdr, names, qos
 from snce_nav.ros.convert import state_from_sim
 from snce_nav.ros.errors import MalformedMessageError
 from snce_nav.ros.lockstep import LockstepProtocol
-from snce_nav.ros.params import SIM_NODE_DEFAULTS, declare_parameters, declare_sim_config
+from snce_nav.ros.markers import MarkerThrottle, scene_markers
+from snce_nav.ros.params import SIM_NODE_DEFAULTS, check_unknown, declare_parameters, declare_sim_config
+from snce_nav.ros.policy_guard import clamp_speed
 from snce_nav.sim.config import SEED_OFFSETS, Phase
 from snce_nav.sim.crowd_sim import CrowdSim
 from snce_nav.sim.episode import Outcome
 from snce_nav.sim.errors import SimError
 from snce_nav.sim.rules import discounted_return
 
-LOCKSTEP, REALTIME = "lockstep", "realtime"
-# sim_node's parameters beyond SIM_NODE_DEFAULTS
-LOCKSTEP_DEFAULTS = {
-    "abort_after": 10.0,  # s (lockstep): no reply for this long ends the episode ABORTED (<= 0: never)
-}
+LOCKSTEP = "lockstep"  # the other mode is "realtime"
 # how long the policy's crowd/state subscription must be in the graph before this node's publisher is taken
 # to have matched it when the matched count says nothing (another subscriber may be incompatible)
 MATCH_GRACE_S = 1.0
-
-
-# A command may exceed v_pref by this fraction untouched: ORCA's solver (the simulator's own robot policy,
-# in process too) overshoots v_pref by up to about 1e-4, and such commands must step exactly as in process.
-SPEED_TOLERANCE = 1e-3
-
-
-def clamp_speed(action: np.ndarray, holonomic: bool, v_pref: float) -> tuple[np.ndarray, bool]:
-    """The action with its speed scaled down to ``v_pref`` (holonomic: |(vx, vy)|; unicycle: |v|) when it is
-    faster than ``v_pref * (1 + SPEED_TOLERANCE)``, and whether it had to be."""
-    limit = v_pref * (1.0 + SPEED_TOLERANCE)
-    if holonomic:
-        speed = float(math.hypot(action[0], action[1]))
-        if speed > limit:
-            return action * (v_pref / speed), True
-        return action, False
-    if abs(action[0]) > limit:
-        return np.array([math.copysign(v_pref, action[0]), action[1]]), True
-    return action, False
 
 
 class SimNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__("sim_node", **kwargs)
         self.config = declare_sim_config(self)
-        p = declare_parameters(self, {**SIM_NODE_DEFAULTS, **LOCKSTEP_DEFAULTS})
+        p = declare_parameters(self, SIM_NODE_DEFAULTS)  # ranges and choices checked there
+        check_unknown(self)  # a typo is one line and exit 2
         self.p = p
-        if p["mode"] not in (LOCKSTEP, REALTIME):
-            raise ValueError(f"parameter 'mode': {p['mode']!r} is not '{LOCKSTEP}' or '{REALTIME}'")
         self.lockstep = p["mode"] == LOCKSTEP
         self.phase = Phase(p["phase"]).value
         self.stamped = p["enable_stamped_cmd_vel"]
@@ -115,6 +95,9 @@ class SimNode(Node):
             if p["publish_odom"] else None
         self.pub_goal = self.create_publisher(PoseStamped, names.GOAL_POSE, qos.latched()) \
             if p["publish_odom"] else None
+        self.pub_markers = self.create_publisher(MarkerArray, names.MARKERS, qos.reliable(qos.COMMAND_DEPTH)) \
+            if p["markers_rate"] > 0 else None
+        self.markers_due = MarkerThrottle(p["markers_rate"])
         cmd_type = TwistStamped if self.stamped else Twist
         cmd_sub = self.create_subscription(cmd_type, names.CMD_VEL, self.on_cmd, qos.reliable(qos.COMMAND_DEPTH),
                                            raw=True)
@@ -265,7 +248,7 @@ class SimNode(Node):
             self.get_logger().warn(f"{names.CMD_VEL}: non-finite command {twist.tolist()}; ignored",
                                    throttle_duration_sec=1.0)
             return
-        action, clamped = clamp_speed(action, self.sim.holonomic, float(self.sim.robot_v_pref[0]))
+        action, clamped = clamp_speed(action, float(self.sim.robot_v_pref[0]), self.config.kinematics)
         if clamped:
             self.clamped_commands += 1
             self.get_logger().warn(f"{names.CMD_VEL}: command {twist.tolist()} is faster than the robot's v_pref "
@@ -314,6 +297,8 @@ class SimNode(Node):
         self.pub_state.publish(cdr.encode_crowd_state(state))
         if self.pub_odom is not None:
             self.pub_odom.publish(self.odom_message())
+        if self.pub_markers is not None and self.markers_due.due(time.monotonic(), state.step):
+            self.pub_markers.publish(scene_markers(state))
 
     def _stamp(self, header) -> None:
         header.stamp.sec, header.stamp.nanosec = divmod(self.clock_ns, 10**9)

@@ -47,7 +47,7 @@ def test_a_status_code_that_no_outcome_names_is_refused() -> None:
 def test_outcome_parses_codes_and_labels_and_refuses_the_rest() -> None:
     assert Outcome.parse("Success") is Outcome.SUCCESS
     assert Outcome.parse(3) is Outcome.TIMEOUT
-    assert [o.label for o in Outcome] == ["running", "success", "collision", "timeout"]
+    assert [o.label for o in Outcome] == ["running", "success", "collision", "timeout", "aborted"]
     with pytest.raises(ValueError, match="unknown outcome 'crash'"):
         Outcome.parse("crash")
 
@@ -85,3 +85,19 @@ def test_min_separation_comes_from_the_per_step_distances_when_they_are_known() 
                         robot_radius=0.3, human_radius=np.full(1, 0.3), dt=0.25, v_pref=1.0,
                         d_min=np.array([0.4, 0.2]))
     assert rec.outcome is Outcome.SUCCESS and rec.min_separation == 0.2 and rec.steps == 2
+
+
+def test_an_aborted_episode_is_counted_named_by_seed_and_kept_through_a_bag(tmp_path: Path) -> None:
+    from snce_nav.eval.metrics import summarize
+    from snce_nav.eval.report import format_table
+
+    config = SimConfig()
+    records = run_episodes(OrcaPolicy(), config, phase_seeds("test", 3))
+    aborted = dataclasses.replace(records[1], outcome=Outcome.ABORTED)  # the graph gave up on seed 1001
+    summary = summarize([records[0], aborted, records[2]])
+    assert summary["aborted_rate"] == pytest.approx(1 / 3) and summary["aborted_seeds"] == [1001]
+    assert summary["success_rate"] + summary["collision_rate"] + summary["timeout_rate"] == pytest.approx(2 / 3)
+    assert "aborted" in format_table(summary) and "1001" in format_table(summary)
+    assert "aborted" not in format_table(summarize(records))  # no row when nothing was aborted
+    back = read_bag(write_episodes(tmp_path / "bag", [records[0], aborted], {"sim_config": config.to_dict()}))
+    assert [r.outcome for r in back] == [records[0].outcome, Outcome.ABORTED]

@@ -15,6 +15,7 @@ from snce_nav_msgs.msg import CrowdState  # noqa: E402
 from snce_nav.policies.registry import make_policy  # noqa: E402
 from snce_nav.ros import cdr, names, qos  # noqa: E402
 from snce_nav.ros.convert import state_from_sim  # noqa: E402
+from snce_nav.ros.policy_guard import SPEED_TOLERANCE  # noqa: E402
 from ros_support import ros_graph  # noqa: E402
 from snce_nav.sim.config import SimConfig  # noqa: E402
 from snce_nav.sim.crowd_sim import CrowdSim  # noqa: E402
@@ -74,10 +75,14 @@ def test_a_signal_stops_the_node_cleanly_every_time(tmp_path, sig):
     sim.reset([1000])
     with ros_graph(tmp_path) as (graph, probe):
         pub = probe.node.create_publisher(CrowdState, names.CROWD_STATE, qos.reliable(10))
+        replies = []
+        probe.node.create_subscription(Twist, names.CMD_VEL, replies.append, qos.reliable(100))
         for run in range(3):
             policy = graph.start("policy_node", {"policy": "orca"}, name=f"policy{run}")
             probe.spin_until(lambda: probe.node.count_publishers(names.CMD_VEL) >= 1, 60, "policy_node")
-            for _ in range(3):
+            before, deadline = len(replies), time.monotonic() + 60
+            while len(replies) < before + 3:  # states until three are answered (the node is active)
+                assert time.monotonic() < deadline, "policy_node answered no state"
                 pub.publish(cdr.encode_crowd_state(state_from_sim(sim, 0, episode_id=0, stamp_ns=time.time_ns())))
                 probe.spin_for(0.05)
             assert policy.stop(sig=sig) == 0, policy.log_text()[-3000:]
@@ -125,7 +130,7 @@ def test_without_the_yaml_sim_stamped_states_are_answered_and_insane_ones_refuse
         assert not send(fast).any()
         quick = state_from_sim(sim, 0, episode_id=1, stamp_ns=0)
         quick.robot[7] = 3.0  # within the bounds: answered, and never faster than v_pref
-        assert 0 < np.hypot(*send(quick)[:2]) <= 3.0 * (1 + 1e-3)
+        assert 0 < np.hypot(*send(quick)[:2]) <= 3.0 * (1 + SPEED_TOLERANCE)
         assert policy.stop() == 0
     log = policy.log_text()
     assert "robot v_pref 1e+06 exceeds max_v_pref=10" in log and "is stale" not in log  # (one warning a second)

@@ -108,13 +108,17 @@ SIM_NODE_DEFAULTS: dict[str, Any] = {
     "episodes": 0,  # with auto_reset: stop after this many episodes (0: no limit)
     "enable_stamped_cmd_vel": False,  # cmd_vel is geometry_msgs/TwistStamped (Nav2's parameter name)
     "cmd_timeout": 0.5,  # s (realtime): a command older than this is stale and the robot gets zero velocity
-    "reply_timeout": 0.5,  # s (lockstep): how long a reset waits for the reply to the last state
-    "wait_for_policy": True,  # lockstep: publish the first state only once a cmd_vel publisher is matched
+    "reply_timeout": 0.5,  # s (lockstep): an unanswered state is published again after this; a reset waits
+    # this long for the reply to the last state
+    "abort_after": 10.0,  # s (lockstep): no step for this long ends the episode ABORTED (<= 0: never)
+    "wait_for_policy": True,  # lockstep: the first state goes out once the cmd_vel publisher's node has a
+    # matched crowd/state subscription
     "min_subscribers": 1,  # start an episode only once crowd/state has this many subscriptions (e.g. + recorder)
     "publish_odom": True,  # nav_msgs/Odometry on odom and geometry_msgs/PoseStamped on goal_pose
     "publish_clock": True,  # rosgraph_msgs/Clock on /clock (the graph's sim time)
     "base_frame": "base_link",
     "state_qos_depth": 1000,  # KEEP_LAST depth of crowd/state (reliable): 1 s of history at 1 kHz
+    "markers_rate": 10.0,  # Hz of wall time: visualization_msgs/MarkerArray on crowd/markers (0: none)
 }
 POLICY_NODE_DEFAULTS: dict[str, Any] = {
     "policy": "bc-snce",  # a name of snce_nav.policies.registry (default: the shipped Social-NCE policy)
@@ -163,6 +167,7 @@ RANGES: dict[str, tuple[Callable[[Any], bool], str]] = {
     "cmd_timeout": _above(0),
     "reply_timeout": _above(0),
     "min_subscribers": _at_least(0),
+    "markers_rate": _at_least(0),
     "state_qos_depth": _at_least(1),
     "latency_log_period": _above(0),
     "max_speed": _above(0),

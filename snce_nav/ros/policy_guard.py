@@ -5,8 +5,9 @@ watchdog that stops the robot when the states cease.
 - ``check_state``: a state a policy can use holds finite numbers, positive radii and v_pref, and stays within
   ``Bounds`` (speeds, v_pref, coordinates, radii); otherwise MalformedMessageError naming the field.
 - ``clamp_speed``: the command never asks for more than the robot's v_pref (holonomic: the velocity's norm,
-  unicycle: |v|). Commands within a relative 1e-3 of v_pref (ORCA overshoots it by up to about 1e-4, in
-  process too) pass unchanged, so a policy is answered bit for bit as in process (sim_node allows the same).
+  unicycle: |v|). Commands within ``SPEED_TOLERANCE`` (10 %) of v_pref pass unchanged (ORCA overshoots it
+  by up to 5 %, in process too), so a policy is answered bit for bit as in process; faster ones are scaled
+  down to v_pref. sim_node applies the same function to the commands it receives.
 - ``SimTime``: the newest sim time seen (state stamps, and the node's ROS clock under use_sim_time); a
   state more than ``stale_after`` behind it is stale. This needs no shared clock between the nodes, so
   policy_node judges sim-stamped states correctly with or without use_sim_time.
@@ -24,7 +25,12 @@ from snce_nav.sim.config import Kinematics
 from snce_nav.ros import cdr
 from snce_nav.ros.errors import MalformedMessageError
 
-SPEED_TOLERANCE = 1e-3  # relative: ORCA overshoots v_pref by up to ~1e-4; such commands stay bit for bit as made
+# Relative margin over v_pref that a command may have untouched, in sim_node and policy_node alike. ORCA itself
+# (RVO2's arithmetic, bit for bit, in process too) overshoots v_pref where its third linear program runs: on the
+# 600 val and test cases 4,959 of 28,167 ORCA robot commands are above v_pref, 5 by more than 1e-4, one by
+# 5.1 % (val case 1). Episodes through ROS must equal the in-process ones, so the margin is 10 %; anything
+# faster (a bad policy, 1e6 m/s) is scaled down to v_pref itself.
+SPEED_TOLERANCE = 0.1
 
 
 @dataclasses.dataclass(frozen=True)
