@@ -66,6 +66,7 @@ class PolicyNode(LifecycleNode):
         self.state_sub = None
         self.active = False
         self.hot_subscriptions: list = []
+        self.hot_services: list = []  # parameter and lifecycle services: served on the spinner's slow turn
         self.episode_id: int | None = None
         self.latency = LatencyStats()
         self.decisions = 0

@@ -51,7 +51,12 @@ class FastSpinner:
             self._hot_source = hot
             self.hot = {sub.handle.pointer: sub for sub in hot}
         subs, timers = list(n.subscriptions), list(n.timers)
-        clients, services = list(n.clients), list(n.services)
+        clients = list(n.clients)
+        # Services wake the fast loop only when the node names them (``hot_services``, e.g. sim_node's reset);
+        # the others (parameters, lifecycle) are served by the executor's turn, at least every slow_period:
+        # every entity in the wait set costs each wait, and the turn is on every lockstep step.
+        hot_services = getattr(n, "hot_services", None)
+        services = list(n.services) if hot_services is None else list(hot_services)
         sizes = (len(subs), 1, len(timers), len(clients), len(services), 0)
         if sizes != self._sizes:
             self._wait_set = self._rclpy.WaitSet(*sizes, n.context.handle)
