@@ -25,8 +25,10 @@ from typing import Any
 import numpy as np
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import UnsupportedCompressionError
+from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Schema
 from mcap.stream_reader import get_chunk_data_stream
+from mcap.writer import MCAP0_MAGIC
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 from ruamel.yaml import YAML
@@ -112,8 +114,9 @@ def read_metadata(path: Path | str) -> dict[str, Any]:
 
 
 # -- MCAP scanning ---------------------------------------------------------------------------------
-MCAP_MAGIC = b"\x89MCAP0\r\n"
-_HEADER, _FOOTER, _SCHEMA, _CHANNEL, _MESSAGE, _CHUNK, _DATA_END = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06, 0x0F
+# the opcodes read here, as plain ints (compared on every record)
+_HEADER, _FOOTER, _SCHEMA, _CHANNEL, _MESSAGE, _CHUNK, _DATA_END = (int(o) for o in (
+    Opcode.HEADER, Opcode.FOOTER, Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE, Opcode.CHUNK, Opcode.DATA_END))
 _PREFIX = struct.Struct("<BQ")  # every MCAP record: opcode, body length
 _MESSAGE_FIELDS = struct.Struct("<HIQQ")  # a message record's channel id, sequence, log time, publish time
 
@@ -205,11 +208,11 @@ def _chunk_records(chunk: Chunk, offset: int, checked: bool) -> list[Any]:
 
 def _check_summary(handle: Any, size: int, summary_from: int) -> None:
     """Check the magic, footer and summary CRC after the data section (which ends at `summary_from`)."""
-    footer_at = size - len(MCAP_MAGIC) - 9 - 20
+    footer_at = size - len(MCAP0_MAGIC) - 9 - 20
     handle.seek(summary_from)
     rest = handle.read()
-    if footer_at < summary_from or rest[-len(MCAP_MAGIC):] != MCAP_MAGIC:
-        raise _Damage(max(summary_from, size - len(MCAP_MAGIC)), "no MCAP magic at the end of the file")
+    if footer_at < summary_from or rest[-len(MCAP0_MAGIC):] != MCAP0_MAGIC:
+        raise _Damage(max(summary_from, size - len(MCAP0_MAGIC)), "no MCAP magic at the end of the file")
     prefix = rest[footer_at - summary_from:footer_at - summary_from + 9]
     if _PREFIX.unpack(prefix) != (_FOOTER, 20):
         raise _Damage(footer_at, "no MCAP footer before the closing magic")
@@ -231,12 +234,12 @@ def _scan_file(file: Path, scan: _Scan, summary: bool) -> None:
     """
     with file.open("rb") as handle:
         size = os.fstat(handle.fileno()).st_size
-        magic = handle.read(len(MCAP_MAGIC))
-        if magic != MCAP_MAGIC:
-            if MCAP_MAGIC.startswith(magic):
+        magic = handle.read(len(MCAP0_MAGIC))
+        if magic != MCAP0_MAGIC:
+            if MCAP0_MAGIC.startswith(magic):
                 raise _Damage(len(magic), "file ends inside the MCAP magic", truncated=True)
             raise _Damage(0, "no MCAP magic at the start of the file")
-        offset, crc = len(MCAP_MAGIC), zlib.crc32(MCAP_MAGIC)
+        offset, crc = len(MCAP0_MAGIC), zlib.crc32(MCAP0_MAGIC)
         checked: bool | None = None  # whether the file's chunks carry CRCs (the first chunk decides)
         loose: list[Any] = []  # records outside chunks, held until the data-section CRC confirms them
         while True:
@@ -244,7 +247,7 @@ def _scan_file(file: Path, scan: _Scan, summary: bool) -> None:
             if len(prefix) < 9:
                 raise _Damage(offset, "file ends before the MCAP data-end record", truncated=True)
             opcode, length = _PREFIX.unpack(prefix)
-            if offset == len(MCAP_MAGIC) and opcode != _HEADER:
+            if offset == len(MCAP0_MAGIC) and opcode != _HEADER:
                 raise _Damage(offset, f"first record is opcode {opcode:#04x}, not the MCAP header")
             if length > size - offset - 9:
                 raise _Damage(offset, f"record (opcode {opcode:#04x}) of {length} bytes runs past the end of the "

@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
+from mcap.writer import MCAP0_MAGIC
 from mcap.records import (
     Channel,
     Chunk,
@@ -92,7 +93,7 @@ def offered_qos(topic: str) -> list[Qos]:
 
 
 _MESSAGE_PREFIX = struct.Struct("<BQHIQQ")  # opcode, length, channel id, sequence, log time, publish time
-_MCAP_MAGIC = b"\x89MCAP0\r\n"
+_MESSAGE_OPCODE = int(Opcode.MESSAGE)
 
 
 def _records(*records: Any) -> bytes:
@@ -128,7 +129,7 @@ class _McapStorage:
         self._metadata_indexes: list[MetadataIndex] = []
         self._start, self._end = 2**64 - 1, 0
         self._new_chunk()
-        self._put(_MCAP_MAGIC + _records(Header(profile="ros2", library=f"snce_nav (mcap {version('mcap')})")))
+        self._put(MCAP0_MAGIC + _records(Header(profile="ros2", library=f"snce_nav (mcap {version('mcap')})")))
 
     def _new_chunk(self) -> None:
         self._chunk = bytearray()
@@ -160,7 +161,7 @@ class _McapStorage:
     def write(self, connection: Any, timestamp: int, data: bytes | memoryview) -> None:
         cid = connection.id
         self._chunk_index.setdefault(cid, []).append((timestamp, len(self._chunk)))
-        self._chunk += _MESSAGE_PREFIX.pack(0x05, 22 + len(data), cid, 0, timestamp, timestamp)
+        self._chunk += _MESSAGE_PREFIX.pack(_MESSAGE_OPCODE, 22 + len(data), cid, 0, timestamp, timestamp)
         self._chunk += data
         self._counts[cid] += 1
         self._chunk_start, self._chunk_end = min(self._chunk_start, timestamp), max(self._chunk_end, timestamp)
@@ -222,7 +223,7 @@ class _McapStorage:
         summary += _records(*offsets)
         footer = struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, summary_offset_start)
         summary_crc = zlib.crc32(footer, zlib.crc32(summary))
-        self._put(bytes(summary) + footer + struct.pack("<I", summary_crc) + _MCAP_MAGIC, data_section=False)
+        self._put(bytes(summary) + footer + struct.pack("<I", summary_crc) + MCAP0_MAGIC, data_section=False)
         self._file.close()
 
     def abort(self) -> None:
