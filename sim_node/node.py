@@ -239,12 +239,8 @@ class SimNode(Node):
         except MalformedMessageError as err:
             self.get_logger().warn(f"{names.CMD_VEL}: {err}; ignored", throttle_duration_sec=1.0)
             return
-        if not np.isfinite(twist).all():
-            self.get_logger().warn(f"{names.CMD_VEL}: non-finite command {twist.tolist()}; ignored",
-                                   throttle_duration_sec=1.0)
-            return
         action = twists_to_actions(twist[[0, 1, 5]][None], self.config.kinematics, self.config.dt)[0]
-        if not np.isfinite(action).all():
+        if not (np.isfinite(twist).all() and np.isfinite(action).all()):  # any field, and what it becomes
             self.get_logger().warn(f"{names.CMD_VEL}: non-finite command {twist.tolist()}; ignored",
                                    throttle_duration_sec=1.0)
             return

@@ -143,5 +143,6 @@ def main(argv: Sequence[str] | None = None) -> int:
             if counter is not None:
                 counter.client.close()
 
+
 if __name__ == "__main__":
     sys.exit(main())

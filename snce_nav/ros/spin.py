@@ -108,7 +108,8 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> None
 
     A user's mistake while the node is made (a parameter of the wrong type, out of range or unknown to the
     node, a checkpoint that does not load: any ``SnceNavError``) is logged as one line and the process
-    exits with code 2, without a traceback. The node's parameters follow ``snce_nav.ros.params``'s
+    exits with code 2, without a traceback (the nodes call ``params.check_unknown`` right after declaring
+    their parameters, before they load a policy or create a bag). The node's parameters follow ``snce_nav.ros.params``'s
     precedence rules, resolved from the same arguments rclpy gets.
 
     SIGINT and SIGTERM only set a flag, which the spin loop reads between turns (at least every 0.1 s);
@@ -135,8 +136,7 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> None
             failed = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
             return
         try:
-            node = factory()
-            params.check_unknown(node)
+            node = factory()  # each node checks its parameters' names itself (params.check_unknown), early
         except SnceNavError as err:
             failed = str(err)
             return
