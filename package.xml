@@ -20,6 +20,8 @@
   <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <!-- eclipse-zenoh is pip-only (pinned in requirements.txt); the key follows rosdep's python3-NAME-pip form -->
+  <exec_depend>python3-eclipse-zenoh-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 
