@@ -26,6 +26,8 @@
     success_reward: 1.0
     collision_penalty: -0.25
     gamma: 0.9                        # discount of the reported return, gamma^(t * dt * v_pref)
+    reward: crowdnav                  # crowdnav | dense (the Social-NCE paper's, for RL; docs/rainbow.md)
+    dense_alpha: 0.08                 # dense reward: weight of the progress towards the goal
     orca_neighbor_dist: 10.0          # the humans' ORCA
     orca_max_neighbors: 10
     orca_time_horizon: 5.0

@@ -9,10 +9,14 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from snce_nav.sim.config import SimConfig
 from snce_nav.sim.episode import EpisodeRecord, Outcome
+from snce_nav.sim.rules import dense_rewards_of_path, discounted_return
 
 DISCOMFORT_DIST = 0.2  # m, CrowdNav's discomfort distance (body to body)
 PERSONAL_SPACE = 0.5  # m, body to body; see `summarize`
+DENSE_ALPHA = SimConfig.dense_alpha  # the dense reward's progress weight and the return's discount: SimConfig's
+GAMMA = SimConfig.gamma
 
 
 def _finite_or_none(x: float | None) -> float | None:
@@ -48,6 +52,15 @@ def path_length(robot_path: np.ndarray) -> float:
     return float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
 
 
+def dense_return(rec: EpisodeRecord, alpha: float = DENSE_ALPHA, gamma: float = GAMMA) -> float | None:
+    """The episode's return under the Social-NCE paper's dense reward (``rules.dense_reward``), discounted
+    as CrowdNav's return (gamma^(t dt v_pref)); None when the record has no per-step d_min (bags)."""
+    if rec.d_min is None:
+        return None
+    rewards = dense_rewards_of_path(alpha, rec.robot_path, rec.robot_goal, rec.d_min, rec.outcome)
+    return discounted_return(rewards, gamma, rec.dt, rec.v_pref)
+
+
 def _per_episode(rec: EpisodeRecord) -> dict[str, Any]:
     return {
         "seed": int(rec.seed),
@@ -67,12 +80,17 @@ def summarize(
     *,
     discomfort_dist: float = DISCOMFORT_DIST,
     personal_space: float = PERSONAL_SPACE,
+    dense_alpha: float = DENSE_ALPHA,
+    gamma: float = GAMMA,
 ) -> dict[str, Any]:
     """Aggregate finished episodes into the `snce-nav evaluate` JSON contract.
 
     Rates are fractions of episodes. `nav_time` / `nav_time_std` are the mean and population std of
     the time of successful episodes (s). `reward_mean` / `reward_std` are the mean and population std
-    of the discounted return `ret` over all episodes.
+    of the discounted return `ret` over all episodes (the reward the simulator gave: CrowdNav's unless
+    configured otherwise). `dense_reward_mean` / `dense_reward_std`: the same for the return under the
+    Social-NCE paper's dense reward (`dense_return`, progress weight `dense_alpha`, discount `gamma`),
+    over the episodes whose records have per-step distances (None for bag records).
 
     Social metrics use the per-step closest body-to-body distance `d_min` (radii already subtracted):
     - `min_separation_mean`: mean over episodes of each episode's smallest `d_min` (episodes without
@@ -102,6 +120,8 @@ def summarize(
 
     nav_time, nav_time_std = _mean_std([r.time for r in successes])
     reward_mean, reward_std = _mean_std([r.ret for r in records])
+    dense = [dense_return(r, dense_alpha, gamma) for r in records]
+    dense_mean, dense_std = _mean_std([d for d in dense if d is not None])
 
     min_seps = [r.min_separation for r in records]
     finite_seps = [s for s in min_seps if math.isfinite(s)]
@@ -133,6 +153,8 @@ def summarize(
         "nav_time_std": nav_time_std,
         "reward_mean": reward_mean,
         "reward_std": reward_std,
+        "dense_reward_mean": dense_mean,
+        "dense_reward_std": dense_std,
         "min_separation_mean": min_sep_mean,
         "min_separation_min": _finite_or_none(min(min_seps)),
         "discomfort_frequency": danger_steps / total_steps if total_steps else None,

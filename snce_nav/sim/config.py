@@ -19,6 +19,14 @@ class Kinematics(str, Enum):
     UNICYCLE = "unicycle"
 
 
+class Reward(str, Enum):
+    """Which reward the simulator gives: CrowdNav's (the default, reported by every evaluation) or the
+    Social-NCE paper's dense reward for reinforcement learning (``snce_nav.sim.rules.dense_reward``)."""
+
+    CROWDNAV = "crowdnav"
+    DENSE = "dense"
+
+
 class Phase(str, Enum):
     TRAIN = "train"
     VAL = "val"
@@ -53,6 +61,8 @@ class SimConfig:
     success_reward: float = 1.0
     collision_penalty: float = -0.25
     gamma: float = 0.9  # discount of the reported return: gamma^(t*dt*v_pref)
+    reward: Reward = Reward.CROWDNAV  # the reward of each step; evaluation reports CrowdNav's return regardless
+    dense_alpha: float = 0.08  # dense reward: weight of the progress towards the goal (m)
     # Humans' ORCA (crowd_nav/policy/orca.py)
     orca_neighbor_dist: float = 10.0
     orca_max_neighbors: int = 10
@@ -66,6 +76,11 @@ class SimConfig:
         except ValueError:
             raise ConfigError("scenario", self.scenario,
                               f"unknown scenario; choose one of {[s.value for s in Scenario]}") from None
+        try:
+            object.__setattr__(self, "reward", Reward(self.reward))
+        except ValueError:
+            raise ConfigError("reward", self.reward,
+                              f"unknown reward; choose one of {[r.value for r in Reward]}") from None
         try:
             object.__setattr__(self, "kinematics", Kinematics(self.kinematics))
         except ValueError:
@@ -86,7 +101,7 @@ class SimConfig:
                 raise ConfigError(name, value, "must be an integer")
             if value < 0:
                 raise ConfigError(name, value, "must be >= 0")
-        for name in ("discomfort_dist", "discomfort_penalty_factor", "human_safety_space"):
+        for name in ("discomfort_dist", "discomfort_penalty_factor", "human_safety_space", "dense_alpha"):
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
                 raise ConfigError(name, value, "must be a finite number >= 0")
@@ -104,6 +119,7 @@ class SimConfig:
         d = asdict(self)
         d["scenario"] = self.scenario.value
         d["kinematics"] = self.kinematics.value
+        d["reward"] = self.reward.value
         return d
 
     @classmethod

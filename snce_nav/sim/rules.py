@@ -7,8 +7,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from snce_nav.sim.config import SimConfig
+from snce_nav.sim.config import Reward, SimConfig
 from snce_nav.sim.episode import Outcome
+
+# The dense reward's constants (Social-NCE paper, appendix); its progress weight alpha is SimConfig.dense_alpha.
+DENSE_COLLISION = -1.0
+DENSE_SUCCESS = 1.0
+DENSE_NEAR_DIST = 0.1  # m, body to body: closer than this costs 10 * d_min - 1 (from -1 at contact to 0)
+DENSE_NEAR_SLOPE = 10.0
 
 
 def swept_distance(rel_pos: np.ndarray, rel_vel: np.ndarray, dt: float) -> np.ndarray:
@@ -75,11 +81,46 @@ def step_outcome(
     # termination in the reference's order: timeout, collision, goal; then the discomfort penalty
     outcome = np.where(timeout, int(Outcome.TIMEOUT), np.where(collision, int(Outcome.COLLISION),
                        np.where(reaching_goal, int(Outcome.SUCCESS), int(Outcome.RUNNING))))
+    if config.reward is Reward.DENSE:
+        progress = np.hypot(*np.moveaxis(robot_goal - robot_pos, -1, 0)) - np.hypot(*np.moveaxis(to_goal, -1, 0))
+        return dense_reward(config.dense_alpha, progress, d_min, outcome), outcome, d_min
     discomfort = np.where(d_min < config.discomfort_dist,
                           (d_min - config.discomfort_dist) * config.discomfort_penalty_factor * config.dt, 0.0)
     reward = np.where(timeout, 0.0, np.where(collision, config.collision_penalty,
                       np.where(reaching_goal, config.success_reward, discomfort)))
     return reward, outcome, d_min
+
+
+def dense_reward(alpha: float, progress: np.ndarray, d_min: np.ndarray, outcome: np.ndarray) -> np.ndarray:
+    """The Social-NCE paper's dense reward of steps, from what ``step_outcome`` decides:
+
+        r = alpha * (d_goal(t-1) - d_goal(t)) + { -1            collision (d_min < 0)
+                                                  +1            goal reached
+                                                  10 d_min - 1  d_min < 0.1
+                                                  0             otherwise (and on a timeout) }
+
+    progress: (...,) d_goal before minus after the step (m); d_min: (...,) closest body distance of the step;
+    outcome: (...,) the step's Outcome codes. The cases are taken in the simulator's termination order
+    (timeout, collision, goal, then the nearness penalty), so the reward agrees with the outcome: a step
+    that reaches the goal while passing within 0.1 m of a human is a success and earns +1.
+    """
+    near = np.where(d_min < DENSE_NEAR_DIST, DENSE_NEAR_SLOPE * d_min - 1.0, 0.0)
+    event = np.where(outcome == int(Outcome.TIMEOUT), 0.0, np.where(
+        outcome == int(Outcome.COLLISION), DENSE_COLLISION,
+        np.where(outcome == int(Outcome.SUCCESS), DENSE_SUCCESS, near)))
+    return alpha * progress + event
+
+
+def dense_rewards_of_path(alpha: float, robot_path: np.ndarray, robot_goal: np.ndarray, d_min: np.ndarray,
+                          final_outcome: Outcome | int) -> np.ndarray:
+    """The dense reward of every step of a recorded episode: robot_path (T+1, 2), robot_goal (2,),
+    d_min (T,) -> (T,). Every step but the last is RUNNING; the last ends with ``final_outcome``."""
+    dist = np.hypot(*np.moveaxis(np.asarray(robot_path, float) - np.asarray(robot_goal, float), -1, 0))
+    T = len(dist) - 1
+    outcome = np.full(T, int(Outcome.RUNNING))
+    if T:
+        outcome[-1] = int(final_outcome)
+    return dense_reward(alpha, dist[:-1] - dist[1:], np.asarray(d_min, float), outcome)
 
 
 def discounted_return(rewards: np.ndarray, gamma: float, dt: float, v_pref: float) -> float:
