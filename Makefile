@@ -46,7 +46,7 @@ colcon-check: $(STAMP)
 	cd $(COLCON_WS) && PATH=$(abspath $(BIN)):$$PATH VIRTUAL_ENV=$(abspath $(VENV)) $(abspath $(BIN))/colcon \
 		--log-base log build --base-paths $(CURDIR) $(CURDIR)/msg_defs --build-base build --install-base install \
 		--event-handlers console_direct-
-	for exe in sim_node policy_node recorder_node; do test -x $(COLCON_WS)/install/snce_nav/lib/snce_nav/$$exe || exit 1; done
+	for exe in sim_node policy_node recorder_node zenoh_bridge; do test -x $(COLCON_WS)/install/snce_nav/lib/snce_nav/$$exe || exit 1; done
 	test -f $(COLCON_WS)/install/snce_nav/share/snce_nav/launch/snce_nav.launch.py
 	test -f $(COLCON_WS)/install/snce_nav/share/snce_nav/config/snce_nav.yaml
 	ls -d $(COLCON_WS)/install/snce_nav_msgs/lib/python3*/site-packages/snce_nav_msgs > /dev/null

@@ -49,6 +49,7 @@ setup(
             "sim_node = sim_node.node:main",
             "policy_node = policy_node.node:main",
             "recorder_node = snce_nav.ros.recorder_node:main",
+            "zenoh_bridge = snce_nav.ros.zenoh_bridge:main",
             "snce-nav-graph = snce_nav.ros.graph:main",
         ],
     },

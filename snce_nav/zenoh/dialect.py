@@ -118,6 +118,11 @@ def service_key(dialect: Dialect | str, name: str, srv_type: str, *, domain_id: 
     return topic_key(dialect, name, srv_type, domain_id=domain_id, namespace=namespace)
 
 
+def bridge_stats_key(domain_id: int = 0) -> str:
+    """The bridge's own queryable: JSON with what it forwarded and dropped (not a ROS key in either dialect)."""
+    return f"@snce_nav/{int(domain_id)}/zenoh_bridge/stats"
+
+
 # --- type hashes -------------------------------------------------------------------------------------------
 
 def interface_prefixes() -> list[Path]:

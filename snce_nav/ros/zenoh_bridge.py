@@ -1,0 +1,310 @@
+"""zenoh_bridge: the graph's topics and reset service between DDS and Zenoh, raw CDR bytes both ways.
+
+DDS -> Zenoh: crowd/state, episode/status, odom and crowd/markers (and cmd_vel with ``cmd_vel_source: dds``).
+Zenoh -> DDS: cmd_vel (default ``cmd_vel_source: zenoh``, so a remote policy drives the simulator). The reset
+service crowd/reset is a Zenoh queryable whose queries become calls of the DDS service. For each namespace in
+``namespaces`` (comma-separated; empty: the node's own) the same set is bridged under that namespace.
+
+Keys and discovery follow ``dialect`` (``snce_nav.zenoh.dialect``): ``rmw_zenoh`` (default) puts samples on
+``<domain_id>/<name>/<DDS type>/<RIHS01 hash>`` with rmw_zenoh's attachment and declares a liveliness token for
+this node and for every bridged endpoint, so a ROS 2 machine with ``RMW_IMPLEMENTATION=rmw_zenoh_cpp``
+connected to the bridge lists, echoes and publishes the topics; ``ros2dds`` uses zenoh-bridge-ros2dds's keys.
+``domain_id`` is the domain of the Zenoh keys, independent of the DDS domain the node runs on.
+
+The session (``snce_nav.zenoh.session``): ``zenoh_mode`` router by default, so the robot side needs no Zenoh
+daemon; ``listen`` defaults to tcp/127.0.0.1:7447 and a listen endpoint beyond loopback is refused unless
+``allow_remote``; ``connect``; ``zenoh_config`` (a JSON5 base the parameters override); ``user``/``password``
+(what this session presents), ``credentials_file`` (the user:password lines it accepts) and ``tls_root_ca``,
+``tls_cert``, ``tls_key`` (mutual TLS).
+
+Hot path: the DDS subscriptions are raw and served by ``FastSpinner``; each message's bytes go out with one
+Zenoh put. Zenoh samples arrive on Zenoh's threads and are published there with the rclpy publisher, as bytes.
+Payloads from Zenoh that do not decode as the topic's type (or carry a malformed attachment) are dropped and
+counted; the counts are logged (at most every ``stats_period`` s) and served as JSON on the queryable
+``dialect.bridge_stats_key(domain_id)``.
+"""
+from __future__ import annotations
+
+import json
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import zenoh
+from geometry_msgs.msg import Twist, TwistStamped
+from nav_msgs.msg import Odometry
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.serialization import deserialize_message, serialize_message
+from snce_nav_msgs.msg import CrowdState, EpisodeStatus
+from snce_nav_msgs.srv import ResetEpisode
+from visualization_msgs.msg import MarkerArray
+
+from snce_nav.ros import cdr, names, qos
+from snce_nav.ros.errors import MalformedMessageError, ParameterError
+from snce_nav.ros.params import check_unknown, declare_parameters
+from snce_nav.zenoh import dialect as zd
+from snce_nav.zenoh.errors import MalformedPayloadError
+from snce_nav.zenoh.session import TlsFiles, open_session, session_config
+
+NODE_NAME = "zenoh_bridge"
+ZENOH_BRIDGE_DEFAULTS: dict[str, object] = {
+    "dialect": zd.Dialect.RMW_ZENOH.value,  # rmw_zenoh | ros2dds
+    "zenoh_mode": "router",  # router | peer | client
+    "listen": "tcp/127.0.0.1:7447",  # comma-separated Zenoh endpoints ("" with zenoh_mode client)
+    "connect": "",  # comma-separated Zenoh endpoints
+    "allow_remote": False,  # allow listen endpoints beyond loopback
+    "namespaces": "",  # comma-separated namespaces to bridge ("" = this node's namespace)
+    "domain_id": 0,  # domain of the rmw_zenoh keys and tokens (not the DDS domain)
+    "zenoh_config": "",  # JSON5 Zenoh config file, the base the parameters override
+    "user": "",  # usrpwd credentials this session presents
+    "password": "",
+    "credentials_file": "",  # user:password lines this session accepts
+    "tls_root_ca": "",  # mutual TLS: CA, this side's certificate and key (PEM)
+    "tls_cert": "",
+    "tls_key": "",
+    "cmd_vel_source": "zenoh",  # zenoh: remote commands drive the DDS side | dds: DDS commands go out on Zenoh
+    "enable_stamped_cmd_vel": False,  # cmd_vel is geometry_msgs/TwistStamped
+    "open_timeout": 10.0,  # s to open the Zenoh session (and reach a connect endpoint)
+    "service_timeout": 5.0,  # s a reset query waits for the DDS service
+    "stats_period": 5.0,  # s between log lines about dropped payloads (only when the count grew)
+}
+CHOICES = {"dialect": tuple(d.value for d in zd.Dialect), "zenoh_mode": ("router", "peer", "client"),
+           "cmd_vel_source": ("zenoh", "dds")}
+DDS_TO_ZENOH = {names.CROWD_STATE: CrowdState, names.EPISODE_STATUS: EpisodeStatus, names.ODOM: Odometry,
+                names.MARKERS: MarkerArray}
+
+
+def _split(text: str) -> list[str]:
+    return [part.strip() for part in text.split(",") if part.strip()]
+
+
+@dataclass
+class Counters:
+    """What the bridge forwarded and dropped, per fully qualified name (read and written under ``lock``)."""
+
+    forwarded: dict[str, int] = field(default_factory=dict)
+    dropped: dict[str, int] = field(default_factory=dict)
+    last_error: dict[str, str] = field(default_factory=dict)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def drop(self, name: str, why: str) -> None:
+        with self.lock:
+            self.dropped[name] = self.dropped.get(name, 0) + 1
+            self.last_error[name] = why
+
+    def as_json(self) -> str:
+        with self.lock:
+            return json.dumps({"forwarded": dict(self.forwarded), "dropped": dict(self.dropped),
+                               "last_error": dict(self.last_error)}, sort_keys=True)
+
+
+class ZenohOut:
+    """One DDS -> Zenoh topic: its Zenoh publisher, the attachment's sequence and gid."""
+
+    def __init__(self, session: zenoh.Session, key: str, gid: bytes, fq_name: str, counters: Counters) -> None:
+        self.publisher = session.declare_publisher(key, express=True,
+                                                   congestion_control=zenoh.CongestionControl.BLOCK)
+        self.gid = gid
+        self.fq_name = fq_name
+        self.sequence = 0
+        self.counters = counters
+        counters.forwarded[fq_name] = 0
+
+    def __call__(self, data: bytes) -> None:
+        self.sequence += 1
+        self.publisher.put(data, attachment=zd.Attachment(self.sequence, time.time_ns(), self.gid).encode())
+        self.counters.forwarded[self.fq_name] += 1  # only this (the spinning) thread writes it
+
+
+class ZenohBridge(Node):
+    node_name = NODE_NAME
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        p = declare_parameters(self, ZENOH_BRIDGE_DEFAULTS)
+        check_unknown(self)
+        for name, choices in CHOICES.items():
+            if p[name] not in choices:
+                raise ParameterError(f"parameter '{name}': {p[name]!r} must be one of {', '.join(choices)}")
+        self.p = p
+        self.dialect = zd.Dialect(p["dialect"])
+        self.domain_id = int(p["domain_id"])
+        self.counters = Counters()
+        self.cmd_type, self.check_cmd = (TwistStamped, cdr.decode_twist_stamped) if p["enable_stamped_cmd_vel"] \
+            else (Twist, cdr.decode_twist)
+        self.cmd_ros_type = "geometry_msgs/msg/TwistStamped" if p["enable_stamped_cmd_vel"] else zd.TOPIC_TYPES[names.CMD_VEL]
+        self.session = open_session(self._config(p), p["open_timeout"])
+        self.zid = str(self.session.zid())
+        self.tokens: list = []
+        self.entity_id = 0
+        self.hot_subscriptions: list = []
+        self.zenoh_subscribers: list = []
+        self.queryables: list[tuple] = []
+        self.closing = threading.Event()
+        self._token(zd.node_token(domain_id=self.domain_id, zid=self.zid, node_id=0, node_name=NODE_NAME,
+                                  namespace=self.get_namespace()))
+        for ns in _split(p["namespaces"]) or [self.get_namespace()]:
+            self._bridge_namespace(ns)
+        self.stats_queryable = self.session.declare_queryable(zd.bridge_stats_key(self.domain_id), self._on_stats)
+        self.reported_drops = 0
+        self.create_timer(p["stats_period"], self._log_drops, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.get_logger().info(
+            f"{self.dialect.value} bridge, zenoh {p['zenoh_mode']} {self.zid} (listen {p['listen'] or 'none'}, "
+            f"connect {p['connect'] or 'none'}), {len(self.hot_subscriptions)} topics to Zenoh, "
+            f"{len(self.zenoh_subscribers)} from Zenoh, {len(self.queryables)} services")
+
+    # ------------------------------------------------------------------------ set-up
+    def _config(self, p: dict) -> zenoh.Config:
+        tls_files = (p["tls_root_ca"], p["tls_cert"], p["tls_key"])
+        if any(tls_files) and not all(tls_files):
+            raise ParameterError("parameters 'tls_root_ca', 'tls_cert', 'tls_key': set all three or none")
+        return session_config(
+            mode=p["zenoh_mode"], listen=_split(p["listen"]) if p["zenoh_mode"] != "client" else None,
+            connect=_split(p["connect"]), config_file=Path(p["zenoh_config"]) if p["zenoh_config"] else None,
+            user=p["user"] or None, password=p["password"] or None,
+            credentials_file=Path(p["credentials_file"]) if p["credentials_file"] else None,
+            tls=TlsFiles(*map(Path, tls_files)) if all(tls_files) else None, allow_remote=p["allow_remote"])
+
+    def _token(self, key: str) -> str:
+        if self.dialect is zd.Dialect.RMW_ZENOH:
+            self.tokens.append(self.session.liveliness().declare_token(key))
+        return key
+
+    def _endpoint(self, kind: str, fq_name: str, ros_type: str, qos_text: str) -> bytes:
+        """Declare the liveliness token of one bridged endpoint; its gid for the attachments."""
+        self.entity_id += 1
+        builder = {"MP": zd.publisher_token, "MS": zd.subscription_token, "SS": zd.service_token}[kind]
+        key = builder(domain_id=self.domain_id, zid=self.zid, node_id=0, entity_id=self.entity_id,
+                      node_name=NODE_NAME, name=fq_name, ros_type=ros_type, namespace=self.get_namespace(),
+                      qos=qos_text)
+        return zd.entity_gid(self._token(key))
+
+    def _key(self, fq_name: str, ros_type: str) -> str:
+        return zd.topic_key(self.dialect, fq_name, ros_type, domain_id=self.domain_id)
+
+    def _bridge_namespace(self, ns: str) -> None:
+        out_topics = dict(DDS_TO_ZENOH)
+        if self.p["cmd_vel_source"] == "dds":
+            out_topics[names.CMD_VEL] = self.cmd_type
+        for name, msg_type in out_topics.items():
+            fq = zd.fully_qualified_name(name, ns)
+            ros_type = self.cmd_ros_type if name == names.CMD_VEL else zd.TOPIC_TYPES[name]
+            depth = qos.STATUS_DEPTH if name == names.EPISODE_STATUS else qos.COMMAND_DEPTH
+            gid = self._endpoint("MP", fq, ros_type, zd.qos_token(depth=depth))
+            out = ZenohOut(self.session, self._key(fq, ros_type), gid, fq, self.counters)
+            self.hot_subscriptions.append(self.create_subscription(msg_type, fq, out, qos.reliable(depth), raw=True))
+        if self.p["cmd_vel_source"] == "zenoh":
+            fq = zd.fully_qualified_name(names.CMD_VEL, ns)
+            self._endpoint("MS", fq, self.cmd_ros_type, zd.qos_token(depth=qos.COMMAND_DEPTH))
+            publisher = self.create_publisher(self.cmd_type, fq, qos.reliable(qos.COMMAND_DEPTH))
+            self.counters.forwarded[fq] = 0
+            self.zenoh_subscribers.append(self.session.declare_subscriber(
+                self._key(fq, self.cmd_ros_type), lambda sample, fq=fq, pub=publisher: self._to_dds(sample, fq, pub)))
+        for name, srv_type in zd.SERVICE_TYPES.items():
+            fq = zd.fully_qualified_name(name, ns)
+            self._endpoint("SS", fq, srv_type, zd.qos_token(depth=qos.COMMAND_DEPTH))
+            client = self.create_client(ResetEpisode, fq)
+            key = zd.service_key(self.dialect, fq, srv_type, domain_id=self.domain_id)
+            queryable = self.session.declare_queryable(key, zenoh.handlers.FifoChannel(64))
+            worker = threading.Thread(target=self._serve_queries, args=(queryable, key, client, fq),
+                                      name=f"reset {fq}", daemon=True)
+            self.queryables.append((queryable, worker))
+            worker.start()
+
+    # ------------------------------------------------------------------------ Zenoh -> DDS
+    def _check_attachment(self, attachment: zenoh.ZBytes | None) -> zd.Attachment | None:
+        return None if attachment is None else zd.Attachment.decode(attachment.to_bytes())
+
+    def _to_dds(self, sample: zenoh.Sample, fq: str, publisher) -> None:
+        """Zenoh's thread: publish the sample's bytes on DDS, or drop and count what does not decode."""
+        if self.closing.is_set():
+            return
+        data = sample.payload.to_bytes()
+        try:
+            self._check_attachment(sample.attachment)
+            self.check_cmd(data)
+        except (MalformedMessageError, MalformedPayloadError) as err:
+            self.counters.drop(fq, str(err))
+            return
+        publisher.publish(data)
+        with self.counters.lock:
+            self.counters.forwarded[fq] += 1
+
+    def _serve_queries(self, queryable, key: str, client, fq: str) -> None:
+        """One thread per reset service: each query becomes a call of the DDS service; the reply carries the
+        response and rmw_zenoh's attachment (the request's sequence number and gid)."""
+        for query in queryable:
+            try:
+                self._answer(query, key, client, fq)
+            except Exception as err:  # a query must never end the thread; the far side gets the reason
+                self.counters.drop(fq, f"{type(err).__name__}: {err}")
+                query.reply_err(f"{fq}: {err}".encode())
+            finally:
+                query.drop()
+
+    def _answer(self, query: zenoh.Query, key: str, client, fq: str) -> None:
+        payload = query.payload.to_bytes() if query.payload is not None else b""
+        try:
+            attachment = self._check_attachment(query.attachment)
+            if len(payload) < 4 or payload[:2] != cdr.CDR_LE[:2]:
+                raise MalformedPayloadError(f"not little-endian CDR (header {payload[:4].hex()})")
+            request = deserialize_message(payload, ResetEpisode.Request)
+        except Exception as err:  # rclpy's deserializer raises its own errors on bytes that do not decode
+            self.counters.drop(fq, f"malformed ResetEpisode request: {err}")
+            query.reply_err(f"{fq}: malformed ResetEpisode request ({err})".encode())
+            return
+        timeout = self.p["service_timeout"]
+        if not client.wait_for_service(timeout_sec=timeout):
+            query.reply_err(f"{fq}: the DDS service is not available (waited {timeout:g} s)".encode())
+            return
+        done = threading.Event()
+        future = client.call_async(request)
+        future.add_done_callback(lambda _: done.set())
+        if not done.wait(timeout) or future.result() is None:
+            client.remove_pending_request(future)
+            query.reply_err(f"{fq}: the DDS service did not answer within {timeout:g} s".encode())
+            return
+        reply = zd.Attachment(attachment.sequence_number if attachment else 0, time.time_ns(),
+                              attachment.source_gid if attachment else bytes(zd.GID_SIZE))
+        query.reply(key, serialize_message(future.result()), attachment=reply.encode())
+        with self.counters.lock:
+            self.counters.forwarded[fq] = self.counters.forwarded.get(fq, 0) + 1
+
+    # ------------------------------------------------------------------------ figures and shutdown
+    def _on_stats(self, query: zenoh.Query) -> None:
+        query.reply(zd.bridge_stats_key(self.domain_id), self.counters.as_json())
+
+    def _log_drops(self) -> None:
+        with self.counters.lock:
+            total, last = sum(self.counters.dropped.values()), dict(self.counters.last_error)
+        if total > self.reported_drops:
+            self.reported_drops = total
+            self.get_logger().warn(f"dropped {total} malformed payloads from Zenoh so far; last: "
+                                   + "; ".join(f"{k}: {v}" for k, v in sorted(last.items())))
+
+    def close(self) -> None:
+        """Undeclare the Zenoh side first (no callback may touch a publisher being destroyed), then log."""
+        self.closing.set()
+        for sub in self.zenoh_subscribers:
+            sub.undeclare()
+        for queryable, _ in self.queryables:
+            queryable.undeclare()
+        for _, worker in self.queryables:
+            worker.join(timeout=self.p["service_timeout"] + 1.0)
+        self.stats_queryable.undeclare()
+        for token in self.tokens:
+            token.undeclare()
+        self.session.close()
+        self.get_logger().info(f"bridge figures: {self.counters.as_json()}")
+
+
+def main(args: list[str] | None = None) -> None:
+    from snce_nav.ros.spin import run_node
+
+    run_node(ZenohBridge, args)
+
+
+if __name__ == "__main__":
+    main()
