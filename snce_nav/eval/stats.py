@@ -1,0 +1,141 @@
+"""95 % intervals for the imitation study: a bootstrap over training seeds and evaluation cases.
+
+A configuration's figure (collision rate, reward) is a mean over S training seeds, the K evaluated
+checkpoints of each, and C cases (the 500 test or validation cases); its uncertainty comes from the
+seeds (another seed trains another model) and from the cases (other cases, other outcomes). One
+bootstrap replicate draws S seeds with replacement, then C cases with replacement, and takes the mean
+over the drawn seeds, all their checkpoints and the drawn cases; the 2.5 and 97.5 percentiles of the
+replicates are the interval (the percentile bootstrap). The checkpoints are the protocol's fixed choice,
+not a sample, so they are averaged, never resampled.
+
+Two configurations evaluated on the same cases are compared *paired*: every replicate draws one set of
+seed indices and one set of case indices and applies them to both, so that what the cases share (a
+hard case is hard for every policy) cancels in the difference. ``paired=False`` draws them
+independently, for comparison: the unpaired interval of a difference is wider whenever the cases are
+positively correlated across methods (``tests/test_stats.py``).
+
+With few seeds (5), the seed part of the bootstrap under-covers somewhat (the resampled spread of 5
+values is on average 4/5 of their variance); the intervals are the honest spread of what was measured,
+not a guarantee.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from snce_nav.errors import SnceNavError
+
+REPLICATES = 2000
+LEVEL = 0.95
+SEED = 0  # of the bootstrap's own generator: the same data give the same interval
+
+
+class StatsError(SnceNavError):
+    """Data an interval cannot be computed from (no values, ragged or unpaired shapes)."""
+
+
+@dataclass(frozen=True)
+class Interval:
+    mean: float
+    lo: float
+    hi: float
+
+    def excludes_zero(self) -> bool:
+        return self.lo > 0.0 or self.hi < 0.0
+
+    def format(self, scale: float = 1.0, digits: int = 2) -> str:
+        """``mean [lo, hi]`` (``scale`` 100 for percentages)."""
+        return (f"{self.mean * scale:.{digits}f} [{self.lo * scale:.{digits}f}, "
+                f"{self.hi * scale:.{digits}f}]")
+
+    def to_dict(self) -> dict:
+        return {"mean": self.mean, "lo": self.lo, "hi": self.hi}
+
+
+def per_seed_case(values) -> np.ndarray:
+    """(S, K, C) values (seeds x checkpoints x cases) -> (S, C), the mean over each seed's checkpoints."""
+    arr = np.asarray(values, dtype=np.float64)
+    if arr.ndim != 3 or 0 in arr.shape:
+        raise StatsError(f"expected values of shape (seeds, checkpoints, cases), got {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise StatsError("the values hold NaN or infinity")
+    return arr.mean(axis=1)
+
+
+def _weights(rng: np.random.Generator, n: int, replicates: int) -> np.ndarray:
+    """(replicates, n) how often each of n units is drawn in each replicate (n draws with replacement)."""
+    idx = rng.integers(0, n, size=(replicates, n)) + n * np.arange(replicates)[:, None]
+    return np.bincount(idx.ravel(), minlength=replicates * n).reshape(replicates, n).astype(np.float64)
+
+
+def _replicates(m: np.ndarray, ws: np.ndarray, wc: np.ndarray) -> np.ndarray:
+    """The replicate means sum_s sum_c ws[b, s] m[s, c] wc[b, c] / (S C), for every replicate b."""
+    S, C = m.shape
+    return ((ws @ m) * wc).sum(axis=1) / (S * C)
+
+
+def _interval(mean: float, reps: np.ndarray, level: float) -> Interval:
+    tail = (1.0 - level) / 2 * 100
+    lo, hi = np.percentile(reps, [tail, 100 - tail])
+    return Interval(float(mean), float(lo), float(hi))
+
+
+def bootstrap_interval(values, replicates: int = REPLICATES, level: float = LEVEL, seed: int = SEED) -> Interval:
+    """The mean of (S, K, C) ``values`` and its bootstrap interval over seeds and cases."""
+    m = per_seed_case(values)
+    rng = np.random.default_rng(seed)
+    S, C = m.shape
+    reps = _replicates(m, _weights(rng, S, replicates), _weights(rng, C, replicates))
+    return _interval(m.mean(), reps, level)
+
+
+def paired_difference(a, b, replicates: int = REPLICATES, level: float = LEVEL, seed: int = SEED,
+                      paired: bool = True) -> Interval:
+    """mean(a) - mean(b) and its interval; a and b (S, K, C) on the same C cases (same order) and the same
+    number of seeds. ``paired``: one draw of seeds and cases for both (see the module's docstring)."""
+    ma, mb = per_seed_case(a), per_seed_case(b)
+    if ma.shape[1] != mb.shape[1]:
+        raise StatsError(f"a difference needs the same cases: {ma.shape[1]} cases against {mb.shape[1]}")
+    if paired and ma.shape[0] != mb.shape[0]:
+        raise StatsError(f"a paired difference needs as many seeds on both sides: {ma.shape[0]} against "
+                         f"{mb.shape[0]}")
+    rng = np.random.default_rng(seed)
+    ws = _weights(rng, ma.shape[0], replicates)
+    wc = _weights(rng, ma.shape[1], replicates)
+    if paired:
+        reps = _replicates(ma, ws, wc) - _replicates(mb, ws, wc)
+    else:
+        reps = _replicates(ma, ws, wc) - _replicates(mb, _weights(rng, mb.shape[0], replicates),
+                                                     _weights(rng, mb.shape[1], replicates))
+    return _interval(ma.mean() - mb.mean(), reps, level)
+
+
+def case_values(runs: Sequence[dict], metric: str) -> np.ndarray:
+    """(S, K, C) values of ``metric`` ("collision", "success", "timeout" or "reward") from the
+    ``evaluation`` of train-bc run.json files (one per seed; ``eval_runs.evaluate_with_cases``)."""
+    out = []
+    for run in runs:
+        cases = run.get("evaluation", {}).get("cases")
+        if cases is None:
+            raise StatsError(f"{run.get('args', {}).get('out', 'a run')}: its evaluation has no per-case results "
+                             "(a run.json of an older train-bc)")
+        if metric == "reward":
+            out.append(cases["reward"])
+        elif metric in ("collision", "success", "timeout"):
+            code = metric[0].upper()
+            out.append([[1.0 if o == code else 0.0 for o in row] for row in cases["outcome"]])
+        else:
+            raise StatsError(f"no per-case metric {metric!r}: collision, success, timeout or reward")
+    shapes = {np.shape(v) for v in out}
+    if len(shapes) != 1:
+        raise StatsError(f"the runs were evaluated on different numbers of checkpoints or cases: {sorted(shapes)}")
+    seeds = [tuple(r["evaluation"]["cases"]["seeds"]) for r in runs]
+    if len(set(seeds)) != 1:
+        raise StatsError("the runs were evaluated on different cases")
+    return np.asarray(out, dtype=np.float64)
+
+
+__all__ = ["LEVEL", "REPLICATES", "Interval", "StatsError", "bootstrap_interval", "case_values",
+           "paired_difference", "per_seed_case"]
