@@ -147,7 +147,8 @@ class ZenohBridge(Node):
                                   namespace=self.get_namespace()))
         for ns in _split(p["namespaces"]) or [self.get_namespace()]:
             self._bridge_namespace(ns)
-        self.stats_queryable = self.session.declare_queryable(zd.bridge_stats_key(self.domain_id), self._on_stats)
+        self.stats_queryable = self.session.declare_queryable(zd.bridge_stats_key(self.domain_id), self._on_stats,
+                                                            complete=True)
         self.reported_drops = 0
         self.create_timer(p["stats_period"], self._log_drops, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(
@@ -207,7 +208,7 @@ class ZenohBridge(Node):
             self._endpoint("SS", fq, srv_type, zd.qos_token(depth=qos.COMMAND_DEPTH))
             client = self.create_client(ResetEpisode, fq)
             key = zd.service_key(self.dialect, fq, srv_type, domain_id=self.domain_id)
-            queryable = self.session.declare_queryable(key, zenoh.handlers.FifoChannel(64))
+            queryable = self.session.declare_queryable(key, zenoh.handlers.FifoChannel(64), complete=True)
             worker = threading.Thread(target=self._serve_queries, args=(queryable, key, client, fq),
                                       name=f"reset {fq}", daemon=True)
             self.queryables.append((queryable, worker))

@@ -12,6 +12,7 @@ from __future__ import annotations
 import ipaddress
 import json
 import re
+import socket
 import threading
 import time
 from collections.abc import Sequence
@@ -34,6 +35,13 @@ class TlsFiles:
     root_ca: Path
     cert: Path
     key: Path
+
+
+def free_loopback_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago (for a listen endpoint of a test or a local serve)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        return int(probe.getsockname()[1])
 
 
 def endpoint_host(endpoint: str) -> str:
