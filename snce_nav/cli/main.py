@@ -23,7 +23,8 @@ USER_ERRORS = (SnceNavError, ValueError, OSError)
 # Subcommands that live with their algorithm (learn/*.py), each module exposing register(subparsers).
 # They import torch, so they are imported only when asked for (or for the full --help).
 PLUGIN_COMMANDS = {"train-sarl": "snce_nav.learn.sarl_rl", "train-bc": "snce_nav.learn.bc",
-                   "reproduce": "snce_nav.learn.reproduce", "eval-checkpoints": "snce_nav.learn.eval_runs"}
+                   "reproduce": "snce_nav.learn.reproduce", "eval-checkpoints": "snce_nav.learn.eval_runs",
+                   "train-rainbow": "snce_nav.rl.train"}
 
 
 SIM_FLAGS = ("human_num", "scenario", "robot_visible", "kinematics", "randomize_attributes")

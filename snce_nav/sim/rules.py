@@ -84,11 +84,17 @@ def step_outcome(
     if config.reward is Reward.DENSE:
         progress = np.hypot(*np.moveaxis(robot_goal - robot_pos, -1, 0)) - np.hypot(*np.moveaxis(to_goal, -1, 0))
         return dense_reward(config.dense_alpha, progress, d_min, outcome), outcome, d_min
+    return crowdnav_reward(config, d_min, outcome), outcome, d_min
+
+
+def crowdnav_reward(config: SimConfig, d_min: np.ndarray, outcome: np.ndarray) -> np.ndarray:
+    """CrowdNav's reward of steps from their d_min and Outcome codes: 0 on a timeout, the collision
+    penalty, the success reward, else the discomfort penalty (d_min - discomfort_dist) * factor * dt."""
     discomfort = np.where(d_min < config.discomfort_dist,
                           (d_min - config.discomfort_dist) * config.discomfort_penalty_factor * config.dt, 0.0)
-    reward = np.where(timeout, 0.0, np.where(collision, config.collision_penalty,
-                      np.where(reaching_goal, config.success_reward, discomfort)))
-    return reward, outcome, d_min
+    return np.where(outcome == int(Outcome.TIMEOUT), 0.0, np.where(
+        outcome == int(Outcome.COLLISION), config.collision_penalty,
+        np.where(outcome == int(Outcome.SUCCESS), config.success_reward, discomfort)))
 
 
 def dense_reward(alpha: float, progress: np.ndarray, d_min: np.ndarray, outcome: np.ndarray) -> np.ndarray:

@@ -1,0 +1,72 @@
+"""The Rainbow policies: greedy over the 81 holonomic actions of a trained ``RainbowNetwork``.
+
+``rainbow`` (no auxiliary task) and ``rainbow-snce`` (Social-NCE, social negatives) are the shipped
+checkpoints (snce_nav/checkpoints/rainbow*.pt, model cards next to them; docs/rainbow.md). The network is
+evaluated at its mean weights (noisy layers without noise), one forward for the whole batch; it sees
+only the current state (deployable: not privileged).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+import snce_nav
+from snce_nav.errors import SnceNavError
+from snce_nav.policies.layers import load_checked_state_dict
+from snce_nav.policies.registry import register_policy
+from snce_nav.policies.sarl import observation_state
+from snce_nav.rl.rainbow import RainbowNetwork, world_actions
+from snce_nav.sim.config import Kinematics, SimConfig
+from snce_nav.sim.crowd_sim import CrowdObservation
+
+CHECKPOINT_DIR = Path(snce_nav.__file__).parent / "checkpoints"
+SHIPPED = {"rainbow": "rainbow.pt", "rainbow-snce": "rainbow-snce.pt"}
+
+
+class RainbowCheckpointError(SnceNavError):
+    """A file that is not a Rainbow network's state_dict (names the file and what is wrong)."""
+
+
+class RainbowPolicy:
+    """Greedy action of the expected return under the network's return distribution, per episode."""
+
+    privileged = False
+
+    def __init__(self, model: RainbowNetwork, name: str = "rainbow") -> None:
+        self.model = model.eval()
+        self.name = name
+
+    def reset(self, config: SimConfig, batch_size: int) -> None:
+        if config.kinematics is not Kinematics.HOLONOMIC:
+            raise ValueError(f"the {self.name} policy has holonomic actions only (kinematics='holonomic')")
+
+    def act(self, obs: CrowdObservation) -> np.ndarray:
+        """World-frame (vx, vy) per episode (B, 2); finished episodes get (0, 0)."""
+        out = np.zeros((obs.batch_size, 2))
+        active = np.flatnonzero(obs.active)
+        if len(active):
+            sub = obs.select(active)
+            state, mask = observation_state(sub)
+            with torch.inference_mode():
+                best = self.model.q_values(torch.from_numpy(state), torch.from_numpy(mask)).argmax(1).numpy()
+            out[active] = world_actions(best, sub.robot_pos, sub.robot_goal, sub.robot_v_pref)
+        return out
+
+
+def load_rainbow_network(checkpoint: Path | str) -> RainbowNetwork:
+    """A ``RainbowNetwork`` with the weights at ``checkpoint`` (weights only, every key and shape checked)."""
+    model = load_checked_state_dict(checkpoint, RainbowNetwork(), RainbowCheckpointError, "a Rainbow network",
+                                    hint=" (train one with `snce-nav train-rainbow`)")
+    return model.eval()
+
+
+def _factory(name: str):
+    def make(checkpoint: Path | None) -> RainbowPolicy:
+        return RainbowPolicy(load_rainbow_network(checkpoint or CHECKPOINT_DIR / SHIPPED[name]), name=name)
+    return make
+
+
+for _name in SHIPPED:
+    register_policy(_name, _factory(_name))
