@@ -66,11 +66,17 @@ def is_loopback(endpoint: str) -> bool:
         return False
 
 
+def _zenoh_reason(exc: Exception) -> str:
+    """The first line of a zenoh error, without the Rust source locations it appends."""
+    text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    return re.sub(r" at \S+\.rs:\d+\.?", "", text)
+
+
 def _insert(config: zenoh.Config, key: str, value) -> None:
     try:
         config.insert_json5(key, json.dumps(value))
     except Exception as exc:  # zenoh raises its own ZError for a value the schema rejects
-        raise SessionError(f"Zenoh config {key}={value!r}: {exc}") from exc
+        raise SessionError(f"Zenoh config {key}={value!r}: {_zenoh_reason(exc)}") from exc
 
 
 def _listen_endpoints(config: zenoh.Config, mode: str) -> list[str]:
@@ -101,10 +107,12 @@ def session_config(*, mode: str = "peer", listen: Sequence[str] | None = None, c
         try:
             config = zenoh.Config.from_file(str(path))
         except Exception as exc:
-            raise SessionError(f"{path}: not a valid Zenoh JSON5 config ({exc})") from exc
+            raise SessionError(f"{path}: not a valid Zenoh JSON5 config ({_zenoh_reason(exc)})") from exc
     else:
         config = zenoh.Config()
     _insert(config, "mode", mode)
+    for endpoint in (*(listen or ()), *connect):
+        endpoint_host(endpoint)  # a malformed endpoint is named here, before zenoh's longer message
     if mode == "client":
         if listen:
             raise SessionError("a Zenoh client does not listen: drop the listen endpoints or use mode peer/router")
@@ -174,8 +182,7 @@ def open_session(config: zenoh.Config, timeout_s: float = 5.0) -> zenoh.Session:
     if thread.is_alive():
         raise SessionError(f"Zenoh {where}: did not open within {timeout_s:g} s")
     if "error" in result:
-        reason = re.sub(r" at \S+\.rs:\d+\.?", "", str(result["error"]).strip().splitlines()[0]) or "refused"
-        raise SessionError(f"Zenoh {where}: could not open: {reason}")
+        raise SessionError(f"Zenoh {where}: could not open: {_zenoh_reason(result['error'])}")
     session = result["session"]
     if connect:
         _wait_connected(session, where, timeout_s)
