@@ -1,8 +1,9 @@
 """zenoh_bridge between a real lockstep sim_node and Zenoh clients, all processes on loopback.
 
-One graph for the module: sim_node (lockstep, auto-reset) on a random DDS domain, bridge A in the rmw_zenoh
-dialect (remote commands drive the simulator) and bridge B in the ros2dds dialect (it also forwards the DDS
-cmd_vel to Zenoh), each a Zenoh router on its own free port. The clients: zenoh-ros2-sdk, an rmw_zenoh-dialect
+One graph for the module: sim_node (lockstep, auto-reset) on a random DDS domain and a second one in the
+namespace /lane1, bridge A in the rmw_zenoh dialect for both namespaces (remote commands drive the simulators)
+and bridge B in the ros2dds dialect for the root namespace (it also forwards the DDS cmd_vel to Zenoh), each a
+Zenoh router on its own free port. The clients: zenoh-ros2-sdk, an rmw_zenoh-dialect
 implementation nobody here wrote (it computes the type hashes itself from the .msg files and decodes with
 rosbags), and plain zenoh sessions decoding with snce_nav.ros.cdr.
 """
@@ -65,9 +66,10 @@ class Graph:
     def __init__(self, workdir: Path) -> None:
         self.graph = NodeGraph(workdir, random_domain_id(), log_dir=workdir)
         self.port_rmw, self.port_dds = free_loopback_port(), free_loopback_port()
-        self.graph.start("sim_node", {"mode": "lockstep", "auto_reset": True, "markers_rate": 0.0,
-                                      "abort_after": 60.0})
-        for name, port, params in (("bridge_rmw", self.port_rmw, {}),
+        sim = {"mode": "lockstep", "auto_reset": True, "markers_rate": 0.0, "abort_after": 60.0}
+        self.graph.start("sim_node", sim)
+        self.graph.start("sim_node", {**sim, "phase": "val"}, "sim_node_lane1", remaps=["__ns:=/lane1"])
+        for name, port, params in (("bridge_rmw", self.port_rmw, {"namespaces": "/,/lane1"}),
                                    ("bridge_dds", self.port_dds, {"dialect": "ros2dds", "cmd_vel_source": "dds"})):
             cmd = bridge_command(listen=f"tcp/127.0.0.1:{port}", stats_period=0.5, **params)
             self.graph.processes[name] = NodeProcess(name, cmd, self.graph.env, workdir / f"{name}.log")
@@ -187,6 +189,44 @@ def test_ros2dds_dialect_with_plain_zenoh(graph):
     np.testing.assert_array_equal(commands[0], [0.2, -0.1, 0.0, 0.0, 0.0, 0.0])
 
 
+def test_ros2dds_reset_and_a_second_namespace(graph):
+    """Bridge B serves the reset on the bare key ``crowd/reset``; bridge A bridges /lane1 next to the root
+    namespace, under ``0/lane1/...``, driving that lane's own simulator."""
+    from rclpy.serialization import deserialize_message, serialize_message
+    from snce_nav_msgs.srv import ResetEpisode
+
+    rmw, dds = connect(graph.port_rmw), connect(graph.port_dds)
+    try:
+        request = serialize_message(ResetEpisode.Request(phase="test", seed=1010))
+        (reply,) = list(dds.get("crowd/reset", payload=request, timeout=10.0))
+        assert reply.ok is not None, reply.err.payload.to_bytes()
+        assert deserialize_message(reply.ok.payload.to_bytes(), ResetEpisode.Response).seed == 1010
+        (reply,) = list(rmw.get(zd.service_key("rmw_zenoh", "crowd/reset", "snce_nav_msgs/srv/ResetEpisode",
+                                               namespace="/lane1"), payload=serialize_message(
+            ResetEpisode.Request(phase="val", seed=3)), timeout=10.0))
+        assert deserialize_message(reply.ok.payload.to_bytes(), ResetEpisode.Response).seed == 3
+        lane1 = []
+        cmd_key = zd.topic_key("rmw_zenoh", "cmd_vel", "geometry_msgs/msg/Twist", namespace="/lane1")
+
+        def on_lane1(sample: zenoh.Sample) -> None:
+            state = cdr.decode_crowd_state(sample.payload.to_bytes())
+            lane1.append((state.seed, state.step, state.robot_vel.copy()))
+            rmw.put(cmd_key, cdr.encode_twist(-0.4, 0.0, 0.0))
+
+        sub = rmw.declare_subscriber(zd.topic_key("rmw_zenoh", "crowd/state", "snce_nav_msgs/msg/CrowdState",
+                                                  namespace="/lane1"), on_lane1)
+        try:
+            wait_for(lambda: sum(seed == 3 and step > 0 for seed, step, _ in lane1) >= 5, STARTUP_S,
+                     f"lane1's states of seed 3\n{graph.logs()}")
+        finally:
+            sub.undeclare()
+    finally:
+        rmw.close()
+        dds.close()
+    moved = [vel for seed, step, vel in lane1 if seed == 3 and step > 0]
+    np.testing.assert_allclose(moved, np.tile([-0.4, 0.0], (len(moved), 1)), atol=1e-12)
+
+
 def test_garbage_from_zenoh_is_dropped_counted_and_the_bridge_keeps_bridging(graph):
     from rclpy.serialization import deserialize_message, serialize_message
     from snce_nav_msgs.srv import ResetEpisode
@@ -250,11 +290,12 @@ def test_liveliness_tokens_list_the_bridged_graph(graph):
     assert None not in parsed, keys
     bridge = [p for p in parsed if p["node_name"] == "zenoh_bridge"]
     endpoints = {(p["kind"].value, p["name"], p["ros_type"]) for p in bridge if p["kind"] is not zd.EntityKind.NODE}
-    assert endpoints == {("MP", "/crowd/state", "snce_nav_msgs/msg/CrowdState"),
-                         ("MP", "/episode/status", "snce_nav_msgs/msg/EpisodeStatus"),
-                         ("MP", "/odom", "nav_msgs/msg/Odometry"),
-                         ("MP", "/crowd/markers", "visualization_msgs/msg/MarkerArray"),
-                         ("MS", "/cmd_vel", "geometry_msgs/msg/Twist"),
-                         ("SS", "/crowd/reset", "snce_nav_msgs/srv/ResetEpisode")}
+    root = {("MP", "/crowd/state", "snce_nav_msgs/msg/CrowdState"),
+            ("MP", "/episode/status", "snce_nav_msgs/msg/EpisodeStatus"),
+            ("MP", "/odom", "nav_msgs/msg/Odometry"),
+            ("MP", "/crowd/markers", "visualization_msgs/msg/MarkerArray"),
+            ("MS", "/cmd_vel", "geometry_msgs/msg/Twist"),
+            ("SS", "/crowd/reset", "snce_nav_msgs/srv/ResetEpisode")}
+    assert endpoints == root | {(kind, "/lane1" + name, ros_type) for kind, name, ros_type in root}
     assert sum(p["kind"] is zd.EntityKind.NODE for p in bridge) == 1
     assert all(p["type_hash"] == zd.type_hash(p["ros_type"]) for p in bridge if "type_hash" in p)
