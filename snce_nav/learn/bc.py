@@ -5,10 +5,16 @@ last checkpoints on the 500 test cases (the paper's protocol, ``snce_nav.eval.pr
 simulator settings the demonstration bag was recorded with.
 
     L = MSE(v_pred, v_expert) + lambda * L_SocialNCE(h)        (paper, eq. 8)
+
+``--preset official`` / ``--preset ours`` set many fields at once (``snce_nav.learn.presets``); flags
+given on the command line override the preset's values. A run directory holds the whole configuration
+(``config.json``, written first): a directory trained with another configuration is refused, never
+overwritten.
 """
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import statistics
 import sys
@@ -19,9 +25,11 @@ from pathlib import Path
 import torch
 from torch.nn import functional as F
 
-from snce_nav.eval.protocol import EPISODES, PHASE, evaluate_checkpoints
+from snce_nav.eval.protocol import EPISODES, PHASE
 from snce_nav.flags import add_flags, flag, flag_values
-from snce_nav.learn.demos import DemoTensors, load_demonstrations
+from snce_nav.errors import SnceNavError
+from snce_nav.learn.demos import DemoTensors, first_samples, load_demonstrations, official_split
+from snce_nav.learn.eval_runs import evaluate_with_cases
 from snce_nav.learn.fused_net import DirectStep, FlatAdam, flatten_parameters, supports_fused
 from snce_nav.policies.bc_policy import ImitationNetwork
 from snce_nav.sim.config import SimConfig
@@ -34,7 +42,25 @@ class BCArgs:
     method: str = flag("social", "vanilla | random | social")
     demos: int = flag(5000, "number of demonstration episodes used (the first ones of the bag)")
     successful_only: bool = flag(True, "learn only from the demonstrations that reached the goal")
-    encoder: str = flag("sarl", "sarl | absolute (the official code's input structure; docs/snce.md ablation)")
+    encoder: str = flag("sarl", "sarl | absolute (the official code's input structure in the goal frame) | world "
+                                "(the official network on world-frame inputs)", choices=["sarl", "absolute", "world"])
+    head: str = flag("mlp", "mlp: h -> 64 -> 2 | linear: one Linear(h, 2), the official planner (query = its input)",
+                     choices=["mlp", "linear"])
+    speed_clip: bool = flag(True, "deploy with the speed clipped to v_pref (--no-speed-clip: as the official code)")
+    holdout_fraction: float = flag(0.0, "official split: the last fraction of the samples is held out (0.3)")
+    sample_fraction: float = flag(1.0, "official split: train on this leading fraction of the rest (0.5)")
+    key_frame: str = flag("goal", "Social-NCE keys in the goal frame | world axes (official); both relative to "
+                                  "the robot", choices=["goal", "world"])
+    key_validity: str = flag("ours", "ours: each horizon's keys while it lies in the episode | official: a sample "
+                                     "keeps its keys only if its longest horizon does", choices=["ours", "official"])
+    noise_distribution: str = flag("gaussian", "noise of the keys: gaussian N(0, 0.05^2) | uniform U(-0.025, 0.025) "
+                                               "(official)", choices=["gaussian", "uniform"])
+    event_encoder: str = flag("joint", "joint: one first layer on [x, y] + horizon term | official: separate "
+                                       "time and space layers (a spatial encoder for one horizon)",
+                              choices=["joint", "official"])
+    event_hidden: int = flag(16, "event encoder's hidden width (official 8)")
+    projection_hidden: int = flag(32, "projection head's hidden width (official 16)")
+    random_noise: bool = flag(False, "random baseline: noise on its negatives too (the official local sampling)")
     horizon: str = flag("1-4", "1 | 2 | 3 | 4 | 1-4 (steps ahead of the Social-NCE keys)")
     weight: float = flag(0.1, "lambda, Social-NCE weight")
     temperature: float = flag(0.1, "tau")
@@ -52,6 +78,22 @@ class BCArgs:
     threads: int = flag(1, "torch threads")
     fused: bool = flag(True, "hand-written network backward, flat Adam, compiled key kernel; --no-fused: autograd")
     progress: bool = flag(True, "progress bar")
+
+    def config(self) -> dict:
+        """Every field that shapes the run's results: all but where it is written and the progress bar, and
+        for vanilla the fields only the Social-NCE loss reads (``presets.SNCE_FIELDS``), for social the
+        random baseline's ``random_noise``, so that runs which train the same model share one configuration."""
+        from snce_nav.learn.presets import SNCE_FIELDS
+
+        unused = {"out", "progress"} | (set(SNCE_FIELDS) if self.method == "vanilla" else set())
+        if self.method == "social":
+            unused.add("random_noise")
+        return {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(self).items() if k not in unused}
+
+    def config_hash(self) -> str:
+        """A short digest of ``config()``: equal configurations, equal hash."""
+        text = json.dumps(self.config(), sort_keys=True)
+        return hashlib.sha256(text.encode()).hexdigest()[:10]
 
     def horizons(self) -> tuple[int, ...]:
         if self.horizon == "1-4":
@@ -85,18 +127,69 @@ def build(args: BCArgs):
     """
     if args.method not in ("vanilla", "random", "social"):
         raise ValueError(f"--method must be vanilla, random or social, got {args.method!r}")
-    model = ImitationNetwork(args.encoder)
+    model = ImitationNetwork(args.encoder, args.head, clip_speed=args.speed_clip)
     snce = None
     if args.method != "vanilla":
         snce = SocialNCE(model.encoder.feature_dim, SocialNCEConfig(
             sampling=Sampling.SOCIAL if args.method == "social" else Sampling.RANDOM, horizons=args.horizons(),
-            temperature=args.temperature, across_horizons=args.across_horizons, fused=args.fused))
+            temperature=args.temperature, across_horizons=args.across_horizons, fused=args.fused,
+            noise_distribution=args.noise_distribution, event_encoder=args.event_encoder,
+            event_hidden_dim=args.event_hidden, hidden_dim=args.projection_hidden, random_noise=args.random_noise))
     modules = [model] + ([snce] if snce is not None else [])
     if args.fused:  # one flat buffer per module; Adam's fused kernel over them, without Adam.step's overhead
         optimizer = FlatAdam([flatten_parameters(m.parameters()) for m in modules], lr=args.lr)
     else:  # one kernel for all parameters
         optimizer = torch.optim.Adam([p for m in modules for p in m.parameters()], lr=args.lr, fused=True)
     return model, snce, optimizer
+
+
+def training_samples(args: BCArgs, horizons: tuple[int, ...]) -> DemoTensors:
+    """What train-bc learns from: the first ``--demos`` episodes of the bag (only the successful ones with
+    ``--successful-only``) in the encoder's inputs (world-frame for ``--encoder world``), with the keys of
+    ``--key-frame`` / ``--key-validity``; with ``--holdout-fraction`` / ``--sample-fraction``, only the
+    leading samples of the official code's split of them (``demos.official_split``)."""
+    data = load_demonstrations(args.data, args.demos, horizons, successful_only=args.successful_only,
+                               inputs="world" if args.encoder == "world" else "rotated",
+                               key_frame=args.key_frame, key_validity=args.key_validity)
+    if args.holdout_fraction == 0.0 and args.sample_fraction == 1.0:
+        return data
+    return first_samples(data, official_split(len(data), args.holdout_fraction, args.sample_fraction))
+
+
+class RunDirError(SnceNavError):
+    """A run directory that already holds a run of another configuration (or of an unknown one)."""
+
+
+CONFIG_FILE = "config.json"  # in a run directory: BCArgs.config() of the run it holds, written first
+
+
+def claim_run_dir(args: BCArgs) -> None:
+    """Create ``args.out`` for this configuration, or accept it when it holds the same one.
+
+    A directory whose config.json differs, or that holds checkpoints or a run.json without one, is
+    refused naming the first field that differs: nothing of another run is ever overwritten.
+    """
+    out, config = args.out, args.config()
+    path = out / CONFIG_FILE
+    if path.is_file():
+        old = json.loads(path.read_text())
+        if old != config:
+            key = next(k for k in sorted(set(old) | set(config)) if old.get(k, "(none)") != config.get(k, "(none)"))
+            raise RunDirError(f"{out}: holds a run of another configuration ({key} = {old.get(key, '(none)')!r} "
+                              f"there, {config.get(key, '(none)')!r} now); it is not overwritten: choose another --out")
+    elif out.is_dir() and ((out / "run.json").is_file() or any(out.glob("epoch_*.pt"))):
+        raise RunDirError(f"{out}: holds a run without {CONFIG_FILE} (its configuration is unknown); it is not "
+                          "overwritten: choose another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(config, indent=2, sort_keys=True) + "\n")
+
+
+def check_args(args: BCArgs) -> None:
+    """The checks no single option can make, before anything is read or trained."""
+    if not 0.0 <= args.holdout_fraction < 1.0:
+        raise ValueError(f"--holdout-fraction must lie in [0, 1), got {args.holdout_fraction}")
+    if not 0.0 < args.sample_fraction <= 1.0:
+        raise ValueError(f"--sample-fraction must lie in (0, 1], got {args.sample_fraction}")
 
 
 SCHEDULES = ("constant", "plateau", "cosine")
@@ -189,16 +282,17 @@ def train(args: BCArgs) -> BCResult:
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
     horizons = args.horizons()
+    check_args(args)
     model, snce, optimizer = build(args)  # before the bag is read: a wrong method or schedule is refused first
     scheduler = lr_scheduler(optimizer, args)
-    data: DemoTensors = load_demonstrations(args.data, args.demos, horizons, successful_only=args.successful_only)
+    data = training_samples(args, horizons)
     sim_config = bag_sim_config(args.data)  # the checkpoints are evaluated on the bag's simulator settings
     if sim_config is None and args.eval_last > 0:
         raise ValueError(f"{args.data}: the bag's metadata records no sim_config (the simulator settings its "
                          "episodes ran on), so its checkpoints cannot be evaluated on them; --eval-last 0 "
                          "trains without evaluating")
     gen = torch.Generator().manual_seed(args.seed)
-    args.out.mkdir(parents=True, exist_ok=True)
+    claim_run_dir(args)
     result = BCResult(checkpoints=[], epoch_seconds=[], losses=[], samples=len(data), episodes=data.episodes)
     bar = None
     if args.progress:
@@ -226,8 +320,8 @@ def train(args: BCArgs) -> BCResult:
     if bar is not None:
         bar.close()
     if args.eval_last > 0:
-        result.evaluation = evaluate_checkpoints(result.checkpoints[-args.eval_last:], sim_config,
-                                                 args.eval_episodes, args.eval_phase)
+        result.evaluation = evaluate_with_cases(result.checkpoints[-args.eval_last:], sim_config,
+                                                args.eval_episodes, args.eval_phase)
     write_run(args, result, sim_config)
     return result
 
@@ -255,13 +349,20 @@ def write_run(args: BCArgs, result: BCResult, sim_config: SimConfig | None) -> N
 
 
 def register(subparsers) -> None:
+    from snce_nav.learn.presets import PRESETS
+
     p = subparsers.add_parser("train-bc", help="behavioral cloning (vanilla / random / Social-NCE) from demo bags")
-    add_flags(p, BCArgs)
+    p.add_argument("--preset", choices=PRESETS, default=None,
+                   help="official: the official Social-NCE code's configuration; ours: the defaults below "
+                        "(snce_nav/learn/presets.py, docs/snce.md); the flags given override it")
+    add_flags(p, BCArgs, given_only=True)
     p.set_defaults(func=_run)
 
 
 def _run(ns: argparse.Namespace) -> int:
-    result = train(BCArgs(**flag_values(BCArgs, ns)))
+    from snce_nav.learn.presets import resolve
+
+    result = train(resolve(ns.preset, flag_values(BCArgs, ns)))
     print(f"{result.samples} samples, {statistics.fmean(result.epoch_seconds):.2f} s/epoch "
           f"({result.seconds_per_10k_samples():.3f} s per 10k samples)")
     if result.evaluation:

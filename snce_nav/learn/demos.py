@@ -4,6 +4,12 @@ Every step t of every episode becomes one sample: the rotated joint state at t (
 whose x-axis points to the goal), the expert's clean action in that frame, and for each horizon dt
 the robot's and the humans' positions at t + dt in the same frame (relative to the robot at t),
 with a mask that is False when t + dt runs past the end of the episode.
+
+Options give the official Social-NCE code's variants (docs/snce.md, "Two presets"): ``inputs="world"``
+(world-frame joint state and label, ``bc_policy.world_joint_state``), ``key_frame="world"`` (futures in
+world axes, relative to the robot at t) and ``key_validity="official"`` (a sample's keys exist only when
+its longest horizon stays within the episode's recorded pre-action states), and ``first_samples`` (the
+official code trains on a leading fraction of the samples, not of the episodes).
 """
 from __future__ import annotations
 
@@ -15,6 +21,7 @@ import numpy as np
 import torch
 
 from snce_nav.data import read_bag
+from snce_nav.policies.bc_policy import world_joint_state
 from snce_nav.policies.sarl import goal_frame, rotate_joint_state, to_goal_frame
 from snce_nav.sim.episode import EpisodeRecord, Outcome
 
@@ -23,10 +30,10 @@ from snce_nav.sim.episode import EpisodeRecord, Outcome
 class DemoTensors:
     """S samples, N humans, H horizons. All float32 except masks (bool) and ids (int64)."""
 
-    state: torch.Tensor  # (S, N, 13) rotated joint state
+    state: torch.Tensor  # (S, N, 13) rotated joint state; (S, N, 10) world joint state with inputs="world"
     human_mask: torch.Tensor  # (S, N)
-    label: torch.Tensor  # (S, 2) expert velocity in the rotated frame
-    robot_future: torch.Tensor  # (S, H, 2) rotated frame, relative to the robot at t
+    label: torch.Tensor  # (S, 2) expert velocity in the rotated frame (world frame with inputs="world")
+    robot_future: torch.Tensor  # (S, H, 2) key frame (goal or world axes), relative to the robot at t
     human_future: torch.Tensor  # (S, H, N, 2)
     future_mask: torch.Tensor  # (S, H)
     episode: torch.Tensor  # (S,) index of the episode the sample comes from
@@ -37,24 +44,43 @@ class DemoTensors:
         return int(self.state.shape[0])
 
 
-def episode_samples(ep: EpisodeRecord, horizons: Sequence[int]) -> dict[str, np.ndarray]:
-    """The samples of one episode (T of them) as numpy arrays."""
+INPUTS = ("rotated", "world")
+KEY_FRAMES = ("goal", "world")
+KEY_VALIDITY = ("ours", "official")
+
+
+def episode_samples(ep: EpisodeRecord, horizons: Sequence[int], inputs: str = "rotated", key_frame: str = "goal",
+                    key_validity: str = "ours") -> dict[str, np.ndarray]:
+    """The samples of one episode (T of them) as numpy arrays (the options: the module's docstring)."""
     if ep.labels is None:
         raise ValueError(f"episode seed={ep.seed} has no expert labels (/expert/cmd_vel); collect with --noise")
+    for name, value, allowed in (("inputs", inputs, INPUTS), ("key_frame", key_frame, KEY_FRAMES),
+                                 ("key_validity", key_validity, KEY_VALIDITY)):
+        if value not in allowed:
+            raise ValueError(f"{name} must be one of {', '.join(allowed)}, got {value!r}")
     T, N = ep.steps, ep.human_paths.shape[1]
     rp, rv = ep.robot_path[:T], ep.robot_vel[:T]
     goal = np.broadcast_to(ep.robot_goal, rp.shape)
-    state = rotate_joint_state(rp, rv, goal, np.full(T, ep.robot_radius), np.full(T, ep.v_pref),
-                               ep.human_paths[:T], ep.human_vel[:T], np.broadcast_to(ep.human_radius, (T, N)))
     cos, sin = goal_frame(rp, goal)
-    label = to_goal_frame(ep.labels, cos, sin)
+    if inputs == "world":
+        state = world_joint_state(rp, rv, goal, ep.human_paths[:T], ep.human_vel[:T])
+        label = np.asarray(ep.labels, dtype=np.float64)
+    else:
+        state = rotate_joint_state(rp, rv, goal, np.full(T, ep.robot_radius), np.full(T, ep.v_pref),
+                                   ep.human_paths[:T], ep.human_vel[:T], np.broadcast_to(ep.human_radius, (T, N)))
+        label = to_goal_frame(ep.labels, cos, sin)
+    if key_frame == "world":  # world axes: the identity rotation
+        cos, sin = np.ones(T), np.zeros(T)
     H = len(horizons)
     robot_future = np.zeros((T, H, 2))
     human_future = np.zeros((T, H, N, 2))
     future_mask = np.zeros((T, H), dtype=bool)
     t = np.arange(T)
     for k, dt in enumerate(horizons):
-        ok = t + dt <= T  # state T (after the last action) exists in the bag
+        # ours: state T (after the last action) exists in the bag. official (dataset.py, sampling.py
+        # _valid_check): the seeds come from the T pre-action states, and a sample whose longest horizon
+        # leaves the episode loses all its keys
+        ok = t + dt <= T if key_validity == "ours" else t + max(horizons) <= T - 1
         idx = np.minimum(t + dt, T)
         future_mask[:, k] = ok
         robot_future[:, k] = to_goal_frame(ep.robot_path[idx] - rp, cos, sin)
@@ -69,11 +95,14 @@ def load_demonstrations(
     horizons: Sequence[int] = (1, 2, 3, 4),
     allow_partial: bool = False,
     successful_only: bool = False,
+    **options: str,
 ) -> DemoTensors:
     """Read a demonstration bag and turn its first ``max_episodes`` episodes into tensors.
 
     ``successful_only`` then drops the episodes that did not reach the goal (the reference keeps only
-    samples of positive value, which amounts to the same).
+    samples of positive value, which amounts to the same up to the rare samples of a successful
+    episode whose discounted return is not positive: a bag does not store per-step rewards).
+    ``options``: ``inputs``, ``key_frame``, ``key_validity`` of ``episode_samples``.
     """
     episodes = read_bag(bag, allow_partial=allow_partial)
     if max_episodes is not None:
@@ -82,11 +111,12 @@ def load_demonstrations(
         episodes = episodes[:max_episodes]
     if successful_only:
         episodes = [ep for ep in episodes if ep.outcome is Outcome.SUCCESS]
-    return demonstrations_from_episodes(episodes, horizons)
+    return demonstrations_from_episodes(episodes, horizons, **options)
 
 
-def demonstrations_from_episodes(episodes: Sequence[EpisodeRecord], horizons: Sequence[int] = (1, 2, 3, 4)) -> DemoTensors:
-    parts = [episode_samples(ep, horizons) for ep in episodes if ep.steps > 0]
+def demonstrations_from_episodes(episodes: Sequence[EpisodeRecord], horizons: Sequence[int] = (1, 2, 3, 4),
+                                 **options: str) -> DemoTensors:
+    parts = [episode_samples(ep, horizons, **options) for ep in episodes if ep.steps > 0]
     if not parts:
         raise ValueError("no demonstration steps to learn from")
     cat = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
@@ -97,3 +127,23 @@ def demonstrations_from_episodes(episodes: Sequence[EpisodeRecord], horizons: Se
                        human_future=f32(cat["human_future"]), future_mask=torch.as_tensor(cat["future_mask"]),
                        episode=torch.as_tensor(episode, dtype=torch.int64), horizons=tuple(horizons),
                        episodes=len(parts))
+
+
+def official_split(samples: int, holdout: float, fraction: float) -> int:
+    """How many leading samples the official code trains on (``crowd_nav/utils/dataset.py``
+    ``split_dataset``): the last ``int(holdout * S)`` samples are its validation set, and it trains on
+    the first ``int((S - int(holdout * S)) * fraction)`` (``percent_label``) of the rest."""
+    held = int(holdout * samples)
+    return int((samples - held) * fraction)
+
+
+def first_samples(data: DemoTensors, count: int) -> DemoTensors:
+    """The first ``count`` samples (in bag order; the last episode may be cut), episodes counted anew."""
+    if not 0 < count <= len(data):
+        raise ValueError(f"first_samples: {count} samples asked of {len(data)}")
+    cut = slice(0, count)
+    episode = data.episode[cut]
+    return DemoTensors(state=data.state[cut], human_mask=data.human_mask[cut], label=data.label[cut],
+                       robot_future=data.robot_future[cut], human_future=data.human_future[cut],
+                       future_mask=data.future_mask[cut], episode=episode, horizons=data.horizons,
+                       episodes=int(episode[-1]) + 1)

@@ -15,8 +15,9 @@ import json
 import re
 from pathlib import Path
 
-from snce_nav.eval.protocol import EPISODES, PHASE, evaluate_checkpoints, pool
-from snce_nav.sim.config import SimConfig
+from snce_nav.eval.protocol import _SUMMARY_KEYS, EPISODES, METRICS, PHASE, evaluate_checkpoints, mean_std, pool
+from snce_nav.sim.config import SimConfig, phase_seeds
+from snce_nav.sim.episode import Outcome
 
 _EPOCH = re.compile(r"epoch_(\d+)\.pt$")
 
@@ -33,6 +34,34 @@ def checkpoints_in_window(run_dir: Path, first: int, last: int) -> list[Path]:
         raise ValueError(f"{run_dir}: no checkpoint between epochs {first} and {last} "
                          f"(it has epochs {found[0][0]}-{found[-1][0]})")
     return picked
+
+
+OUTCOME_CODES = {Outcome.SUCCESS: "S", Outcome.COLLISION: "C", Outcome.TIMEOUT: "T", Outcome.ABORTED: "A",
+                 Outcome.RUNNING: "R"}
+
+
+def evaluate_with_cases(paths: list[Path], config: SimConfig, episodes: int = EPISODES, phase: str = PHASE) -> dict:
+    """``protocol.evaluate_checkpoints``'s result (the same numbers) with every case of every checkpoint:
+    ``cases`` {"seeds": [...], "outcome": ["SSC...", ...] (one letter per case: S success, C collision,
+    T timeout), "reward": [[return per case], ...]}, one entry per checkpoint, so that the intervals of
+    ``snce_nav.eval.stats`` can resample the cases (paired across methods by their seed)."""
+    from snce_nav.eval.metrics import summarize
+    from snce_nav.eval.runner import run_episodes
+    from snce_nav.policies.bc_policy import ImitationPolicy, load_imitation_network
+
+    seeds = phase_seeds(phase, episodes)
+    per, outcomes, rewards = [], [], []
+    for p in paths:
+        records = run_episodes(ImitationPolicy(load_imitation_network(p)), config, seeds, phase=phase)
+        s = summarize(records)
+        per.append({"checkpoint": Path(p).name, **{key: s[_SUMMARY_KEYS[key]] for key in METRICS}})
+        outcomes.append("".join(OUTCOME_CODES[r.outcome] for r in records))
+        rewards.append([round(float(r.ret), 6) for r in records])
+    out = {"checkpoints": per, "episodes": episodes, "phase": phase,
+           "cases": {"seeds": [int(x) for x in seeds], "outcome": outcomes, "reward": rewards}}
+    for key in METRICS:
+        out[f"{key}_mean"], out[f"{key}_std"] = mean_std(c[key] for c in per)
+    return out
 
 
 def run_sim_config(run_dir: Path) -> SimConfig:
@@ -100,4 +129,5 @@ def register(subparsers) -> None:
     p.set_defaults(func=_run)
 
 
-__all__ = ["checkpoints_in_window", "evaluate_runs", "register", "run_sim_config"]
+__all__ = ["OUTCOME_CODES", "checkpoints_in_window", "evaluate_runs", "evaluate_with_cases", "register",
+           "run_sim_config"]

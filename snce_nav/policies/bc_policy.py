@@ -115,23 +115,95 @@ class AbsoluteStateEncoder(nn.Module):
         return self.joint(torch.cat([self.task(task), crowd], dim=-1))
 
 
-ENCODERS = {"sarl": SocialAttentionEncoder, "absolute": AbsoluteStateEncoder}
+WORLD_STATE_DIM = 10  # world joint state row: robot (px, py, vx, vy, gx, gy), human i (px, py, vx, vy)
+
+
+def world_joint_state(robot_pos: np.ndarray, robot_vel: np.ndarray, robot_goal: np.ndarray,
+                      human_pos: np.ndarray, human_vel: np.ndarray) -> np.ndarray:
+    """The official imitation network's inputs as one row per human, in the world frame (float32).
+
+    (..., 2) robot arrays and (..., N, 2) human arrays -> (..., N, 10): the robot's state
+    [px, py, vx, vy, gx, gy] (``sail.py``'s ``robot_state``) repeated on every row, then human i's
+    [px, py, vx, vy] (its ``human_state``).
+    """
+    robot = np.concatenate([robot_pos, robot_vel, robot_goal], axis=-1)
+    N = human_pos.shape[-2]
+    robot = np.broadcast_to(robot[..., None, :], robot.shape[:-1] + (N, 6))
+    return np.concatenate([robot, human_pos, human_vel], axis=-1).astype(np.float32)
+
+
+class WorldStateEncoder(nn.Module):
+    """The official code's imitation network (``crowd_nav/policy/sail.py``, ``ExtendedNetwork``) up to
+    its joint feature, on world-frame inputs (``world_joint_state``).
+
+    robot (px, py, vx, vy) -> 32-32; human i [px, py, vx, vy, (s_j - s_i) for j != i] (its
+    ``MultiAgentTransform``) -> 64-64, then 64-32; pair [robot, human] -> 64; pairwise feature 64-64-64,
+    attention 64-64-1 (softmax over the humans, absent ones masked); crowd = sum_i a_i feature_i; task
+    (g - p, v) -> 64-64; h = relu(W [task, crowd]) (64), the input of the official ``Linear(64, 2)`` planner.
+    """
+
+    def __init__(self, width: int = 64, local_dim: int = 32, max_humans: int = 5) -> None:
+        super().__init__()
+        self.max_humans = max_humans
+        self.robot_encoder = mlp(4, [local_dim, local_dim], last_relu=True)
+        self.human_encoder = mlp(4 * max_humans, [width, width], last_relu=True)
+        self.human_head = mlp(width, [local_dim], last_relu=True)
+        self.joint_embedding = mlp(2 * local_dim, [width], last_relu=True)
+        self.pairwise = mlp(width, [width, width])
+        self.attention = mlp(width, [width, 1])
+        self.task_encoder = mlp(4, [width, width], last_relu=True)
+        self.joint_encoder = mlp(2 * width, [width], last_relu=True)
+        self.feature_dim = width
+
+    def forward(self, state: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        B, N, _ = state.shape
+        if N != self.max_humans:
+            raise ValueError(f"WorldStateEncoder was built for {self.max_humans} humans, got {N}")
+        robot = state[:, 0, :6]
+        human = state[..., 6:10]  # (B, N, 4)
+        offsets = human[:, None, :, :] - human[:, :, None, :]  # (B, i, j, 4): s_j - s_i
+        others = ~torch.eye(N, dtype=torch.bool, device=state.device)
+        offsets = offsets[:, others].reshape(B, N, (N - 1) * 4)  # j != i, in order
+        emb_human = self.human_head(self.human_encoder(torch.cat([human, offsets], dim=-1)))
+        emb_robot = self.robot_encoder(robot[:, :4])[:, None, :].expand(B, N, -1)
+        pair = self.joint_embedding(torch.cat([emb_robot, emb_human], dim=-1))
+        scores = self.attention(pair).squeeze(-1).masked_fill(~mask, -1e9)
+        crowd = (torch.softmax(scores, dim=1).unsqueeze(-1) * self.pairwise(pair)).sum(1)
+        task = self.task_encoder(torch.cat([robot[:, 4:6] - robot[:, :2], robot[:, 2:4]], dim=-1))
+        return self.joint_encoder(torch.cat([task, crowd], dim=-1))
+
+
+ENCODERS = {"sarl": SocialAttentionEncoder, "absolute": AbsoluteStateEncoder, "world": WorldStateEncoder}
+HEADS = ("mlp", "linear")  # mlp: h -> 64 -> 2 (ours); linear: h -> 2 (the official planner)
+_UNCLIPPED = "speed_unclipped"  # a buffer whose presence in a state_dict says: deploy without the speed clip
 
 
 class ImitationNetwork(nn.Module):
-    """Encoder + velocity head. forward -> (velocity in the goal frame (B, 2), h (B, feature_dim)).
+    """Encoder + velocity head. forward -> (velocity (B, 2), h (B, feature_dim)).
 
-    ``encoder``: "sarl" (the default, SocialAttentionEncoder) or "absolute" (AbsoluteStateEncoder, the
-    official code's input structure, for the representation ablation).
+    ``encoder``: "sarl" (the default, SocialAttentionEncoder), "absolute" (AbsoluteStateEncoder, the
+    official code's input structure in the goal frame) or "world" (WorldStateEncoder, the official network
+    on world-frame inputs). The velocity is in the goal frame, or in the world frame for "world".
+    ``head``: "mlp" (h -> 64 -> 2, the default) or "linear" (one Linear(h, 2), the official planner, so
+    that h, the query of Social-NCE, is the last hidden layer). ``clip_speed=False`` deploys the policy
+    without clipping its speed to v_pref (the official code's ``ActionXY(action)``); it is recorded in the
+    state_dict as a buffer, so the checkpoint says how it is deployed.
     """
 
-    def __init__(self, encoder: str = "sarl") -> None:
+    def __init__(self, encoder: str = "sarl", head: str = "mlp", clip_speed: bool = True) -> None:
         super().__init__()
         if encoder not in ENCODERS:
             raise ValueError(f"encoder must be one of {sorted(ENCODERS)}, got {encoder!r}")
+        if head not in HEADS:
+            raise ValueError(f"head must be one of {', '.join(HEADS)}, got {head!r}")
         self.encoder_kind = encoder
+        self.head_kind = head
+        self.clip_speed = clip_speed
         self.encoder = ENCODERS[encoder]()
-        self.head = mlp(self.encoder.feature_dim, [64, 2], last_relu=False)
+        dims = [64, 2] if head == "mlp" else [2]
+        self.head = mlp(self.encoder.feature_dim, dims, last_relu=False)
+        if not clip_speed:
+            self.register_buffer(_UNCLIPPED, torch.ones(()))
 
     def forward(self, state: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         h = self.encoder(state, mask)
@@ -141,7 +213,8 @@ class ImitationNetwork(nn.Module):
 class ImitationPolicy:
     """Batched deployable policy: current observation only (no privileged information).
 
-    The predicted velocity is clipped to the robot's v_pref (its maximum speed).
+    The predicted velocity is clipped to the robot's v_pref (its maximum speed), unless the network
+    was trained to be deployed without (``ImitationNetwork(clip_speed=False)``).
     """
 
     privileged = False
@@ -156,11 +229,18 @@ class ImitationPolicy:
 
     @torch.no_grad()
     def act(self, obs: CrowdObservation) -> np.ndarray:
-        state = rotate_joint_state(obs.robot_pos, obs.robot_vel, obs.robot_goal, obs.robot_radius,
-                                   obs.robot_v_pref, obs.human_pos, obs.human_vel, obs.human_radius,
-                                   obs.human_mask)
-        v, _ = self.model(torch.as_tensor(state), torch.as_tensor(obs.human_mask))
-        world = from_goal_frame(v.numpy().astype(np.float64), *goal_frame(obs.robot_pos, obs.robot_goal))
+        if self.model.encoder_kind == "world":
+            state = world_joint_state(obs.robot_pos, obs.robot_vel, obs.robot_goal, obs.human_pos, obs.human_vel)
+            v, _ = self.model(torch.as_tensor(state), torch.as_tensor(obs.human_mask))
+            world = v.numpy().astype(np.float64)
+        else:
+            state = rotate_joint_state(obs.robot_pos, obs.robot_vel, obs.robot_goal, obs.robot_radius,
+                                       obs.robot_v_pref, obs.human_pos, obs.human_vel, obs.human_radius,
+                                       obs.human_mask)
+            v, _ = self.model(torch.as_tensor(state), torch.as_tensor(obs.human_mask))
+            world = from_goal_frame(v.numpy().astype(np.float64), *goal_frame(obs.robot_pos, obs.robot_goal))
+        if not self.model.clip_speed:
+            return np.where(obs.active[:, None], world, 0.0)
         speed = np.hypot(world[:, 0], world[:, 1])
         scale = np.minimum(1.0, obs.robot_v_pref / np.maximum(speed, 1e-12))
         return np.where(obs.active[:, None], world * scale[:, None], 0.0)
@@ -172,12 +252,19 @@ class ImitationCheckpointError(ValueError):
 
 def encoder_of(state: dict) -> str:
     """Which encoder a train-bc state_dict was made with (its parameter names tell)."""
-    return "absolute" if any(str(k).startswith("encoder.human_branch.") for k in state) else "sarl"
+    if any(str(k).startswith("encoder.human_branch.") for k in state):
+        return "absolute"
+    return "world" if any(str(k).startswith("encoder.task_encoder.") for k in state) else "sarl"
+
+
+def network_of(state: dict) -> ImitationNetwork:
+    """The (untrained) ImitationNetwork a train-bc state_dict fits: encoder, head and deployment from its keys."""
+    head = "mlp" if "head.2.weight" in state else "linear"
+    return ImitationNetwork(encoder_of(state), head, clip_speed=_UNCLIPPED not in state)
 
 
 def load_imitation_network(path: Path | str) -> ImitationNetwork:
-    return load_checked_state_dict(path, lambda state: ImitationNetwork(encoder_of(state)),
-                                   ImitationCheckpointError, "an imitation-policy")
+    return load_checked_state_dict(path, network_of, ImitationCheckpointError, "an imitation-policy")
 
 
 def load_imitation_policy(checkpoint: Path | str | None, name: str) -> ImitationPolicy:

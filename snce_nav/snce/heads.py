@@ -38,3 +38,40 @@ class EventEncoder(nn.Module):
         dt = horizon.to(location).unsqueeze(-1) / self.max_horizon  # (..., 1), broadcast below
         hidden = torch.relu(self.spatial(location) + self.temporal(dt))
         return F.normalize(self.out(hidden), dim=-1)
+
+
+class OfficialEventEncoder(nn.Module):
+    """The official code's key encoders (``crowd_nav/snce/model.py``), as one module.
+
+    With ``temporal`` (its ``EventEncoder``, used for multi-horizon social sampling): the time input
+    goes through Linear(1, E) + ReLU and the location through Linear(2, E) + ReLU, separately, then
+    [time, location] through Linear(2E, E) + ReLU + Linear(E, D). The time input of horizon k (k = 0
+    for the first of H horizons) is k - (H - 1) / 2 (``contrastive.py``: ``arange(H) - (H - 1) * 0.5``).
+    Without (its ``SpatialEncoder``, used for single-horizon sampling): Linear(2, E) + ReLU + Linear(E, D)
+    on the location only. Keys are normalized, as ``contrastive.py`` does after the encoder.
+    """
+
+    def __init__(self, hidden_dim: int = 8, embed_dim: int = 8, horizons: tuple[int, ...] = (1, 2, 3, 4),
+                 temporal: bool = True) -> None:
+        super().__init__()
+        self.horizons = tuple(int(h) for h in horizons)
+        self.temporal = nn.Sequential(nn.Linear(1, hidden_dim), nn.ReLU()) if temporal else None
+        self.spatial = nn.Sequential(nn.Linear(2, hidden_dim), nn.ReLU())
+        width = 2 * hidden_dim if temporal else hidden_dim
+        layers = [nn.Linear(width, hidden_dim), nn.ReLU()] if temporal else []
+        self.encoder = nn.Sequential(*layers, nn.Linear(hidden_dim, embed_dim))
+
+    def time_input(self, horizon: torch.Tensor) -> torch.Tensor:
+        """k - (H - 1) / 2 for the k-th of the encoder's H horizons (horizon given in steps)."""
+        index = torch.zeros_like(horizon)
+        for k, h in enumerate(self.horizons):
+            index = torch.where(horizon == h, torch.full_like(horizon, float(k)), index)
+        return index - (len(self.horizons) - 1) / 2
+
+    def forward(self, location: torch.Tensor, horizon: torch.Tensor) -> torch.Tensor:
+        """location: (..., 2) m; horizon: broadcastable to location[..., 0] (steps) -> (..., embed_dim)."""
+        space = self.spatial(location)
+        if self.temporal is None:
+            return F.normalize(self.encoder(space), dim=-1)
+        t = self.time_input(horizon.to(location)).expand(location.shape[:-1]).unsqueeze(-1)
+        return F.normalize(self.encoder(torch.cat([self.temporal(t), space], dim=-1)), dim=-1)

@@ -8,7 +8,7 @@ import torch
 from torch import nn
 
 from snce_nav.snce.fused import fused_info_nce
-from snce_nav.snce.heads import EventEncoder, ProjectionHead
+from snce_nav.snce.heads import EventEncoder, OfficialEventEncoder, ProjectionHead
 from snce_nav.snce.sampling import positive_samples, random_negatives, social_negatives
 
 
@@ -61,6 +61,9 @@ class SocialNCEConfig:
     hidden_dim: int = 32  # projection head's hidden layer
     event_hidden_dim: int = 16  # event encoder's hidden layer: it embeds ~160 keys per sample, keep it small
     fused: bool = True  # CPU: compute the key side with the compiled kernel of snce/fused.py (same numbers)
+    noise_distribution: str = "gaussian"  # of eps: gaussian N(0, noise^2) | uniform U(-noise/2, noise/2) (official)
+    event_encoder: str = "joint"  # joint: EventEncoder | official: OfficialEventEncoder (heads.py)
+    random_noise: bool = False  # random baseline: eps on the negatives too (the official `local` sampling)
 
 
 class SocialNCE(nn.Module):
@@ -77,7 +80,13 @@ class SocialNCE(nn.Module):
         self.config = config or SocialNCEConfig()
         c = self.config
         self.projection_head = ProjectionHead(feature_dim, c.hidden_dim, c.embed_dim)
-        self.event_encoder = EventEncoder(c.event_hidden_dim, c.embed_dim, max(c.horizons))
+        if c.event_encoder == "joint":
+            self.event_encoder = EventEncoder(c.event_hidden_dim, c.embed_dim, max(c.horizons))
+        elif c.event_encoder == "official":  # the official code's: time branch only for several horizons
+            self.event_encoder = OfficialEventEncoder(c.event_hidden_dim, c.embed_dim, c.horizons,
+                                                      temporal=len(c.horizons) > 1)
+        else:
+            raise ValueError(f"event_encoder must be joint or official, got {c.event_encoder!r}")
         self.register_buffer("horizons", torch.tensor(c.horizons, dtype=torch.float32), persistent=False)
 
     def forward(
@@ -90,14 +99,17 @@ class SocialNCE(nn.Module):
         generator: torch.Generator | None = None,
     ) -> torch.Tensor:
         c = self.config
-        positives = positive_samples(robot_future, c.noise, generator)
+        positives = positive_samples(robot_future, c.noise, generator, c.noise_distribution)
         if Sampling(c.sampling) is Sampling.SOCIAL:
-            negatives, neg_mask = social_negatives(human_future, human_mask, c.comfort_distance, c.noise, generator)
+            negatives, neg_mask = social_negatives(human_future, human_mask, c.comfort_distance, c.noise, generator,
+                                                   c.noise_distribution)
         else:
-            negatives, neg_mask = random_negatives(robot_future, c.num_random, generator=generator)
+            negatives, neg_mask = random_negatives(robot_future, c.num_random, generator=generator,
+                                                   noise=c.noise if c.random_noise else 0.0,
+                                                   distribution=c.noise_distribution)
         query = self.projection_head(h)  # (B, D)
         hz = self.horizons.to(h)
-        if c.fused and h.device.type == "cpu":
+        if c.fused and h.device.type == "cpu" and c.event_encoder == "joint":  # the kernel knows EventEncoder only
             return fused_info_nce(query, self.event_encoder, positives, negatives, future_mask, neg_mask, hz,
                                   c.temperature, c.across_horizons)
         key_pos = self.event_encoder(positives, hz[None, :])  # (B, H, D)
