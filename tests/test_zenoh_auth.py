@@ -143,10 +143,12 @@ def test_bridge_with_tls_and_password(tmp_path, pki):
             except SessionError:
                 assert bridge.alive() and time.monotonic() < deadline, bridge.log_text()
                 time.sleep(0.2)
-        try:
-            replies = list(session.get(zd.bridge_stats_key(0), timeout=5.0))
-            assert replies and replies[0].ok is not None
-            assert "forwarded" in json.loads(replies[0].ok.payload.to_bytes())
+        try:  # the session opens as soon as the bridge listens; the stats queryable comes once it is set up
+            replies: list = []
+            while not replies:
+                replies = [r.ok for r in session.get(zd.bridge_stats_key(0), timeout=1.0) if r.ok is not None]
+                assert time.monotonic() < deadline, bridge.log_text()
+            assert "forwarded" in json.loads(replies[0].payload.to_bytes())
         finally:
             session.close()
         with pytest.raises(SessionError):

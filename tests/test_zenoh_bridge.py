@@ -38,15 +38,20 @@ def bridge_command(**params) -> list[str]:
 
 
 def connect(port: int, deadline_s: float = STARTUP_S) -> zenoh.Session:
-    """A client session to the bridge on ``port``, retried until the bridge listens."""
+    """A client session to the bridge on ``port``, once the bridge is set up (its stats queryable answers)."""
     deadline = time.monotonic() + deadline_s
     while True:
         try:
-            return open_session(session_config(mode="client", connect=[f"tcp/127.0.0.1:{port}"]), 1.0)
+            session = open_session(session_config(mode="client", connect=[f"tcp/127.0.0.1:{port}"]), 1.0)
+            break
         except Exception:
             if time.monotonic() > deadline:
                 raise
             time.sleep(0.2)
+    while not any(r.ok is not None for r in session.get(zd.bridge_stats_key(0), timeout=1.0)):
+        assert time.monotonic() < deadline, f"the bridge on port {port} did not finish setting up"
+        time.sleep(0.1)
+    return session
 
 
 def stats(session: zenoh.Session) -> dict:

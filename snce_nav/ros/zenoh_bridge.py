@@ -21,7 +21,7 @@ Hot path: the DDS subscriptions are raw and served by ``FastSpinner``; each mess
 Zenoh put. Zenoh samples arrive on Zenoh's threads and are published there with the rclpy publisher, as bytes.
 Payloads from Zenoh that do not decode as the topic's type (or carry a malformed attachment) are dropped and
 counted; the counts are logged (at most every ``stats_period`` s) and served as JSON on the queryable
-``dialect.bridge_stats_key(domain_id)``.
+``dialect.bridge_stats_key(domain_id)``, declared last: once it answers, every bridged endpoint is set up.
 """
 from __future__ import annotations
 
