@@ -6,15 +6,21 @@
     snce-nav reproduce bc-horizon    # horizons 1, 2, 3, 4 and 1-4 (paper, ablation)
     snce-nav reproduce bc-encoder    # vanilla / Social-NCE with our inputs vs the official code's (ablation)
     snce-nav reproduce bc-schedule   # constant / plateau (the official code's) / cosine learning rate, on val
+    snce-nav reproduce bc-table --preset official   # the paper's table in the official code's configuration
+    snce-nav reproduce bc-ablation   # official -> ours one departure at a time, on val; both ends on test
+    snce-nav reproduce covariate-shift   # robot-human distances of the expert, bc-vanilla and bc-snce
 
 Each experiment: collect the SARL demonstration bag if it is missing (``snce-nav collect --policy sarl
 --episodes 10000 --noise 0.2 --phase train``), train every configuration and seed with
 ``snce-nav train-bc`` (``--jobs`` at a time, one torch thread each, the cores shared by the key kernels;
 a run whose ``run.json`` exists is reused, so an interrupted experiment resumes and experiments share
-runs), then write ``docs/results/<experiment>.md`` (table and commands), ``.json`` (every number) and
+runs; a run directory's name is its key fields and a hash of its whole configuration, and a directory
+holding another configuration is refused, never overwritten), copy each run's ``run.json`` (with every
+case of every evaluated checkpoint) to ``<results>/runs/<run name>.json``, then write ``docs/results/<experiment>.md`` (table and commands), ``.json`` (every number) and
 ``.png``, and rewrite the results index ``docs/results/README.md`` (when ``--results`` lies in ``--index``).
 
     snce-nav reproduce report        # only rewrite docs/results/README.md from the committed report JSON
+    snce-nav reproduce bc-table --preset official --report-only   # the report from <results>/runs/ only
 
 The index has one row per report JSON under ``--index`` (the reports of ``snce-nav reproduce`` and the
 ``--json`` of ``snce-nav eval-checkpoints``): its configurations, collision and reward, and the command
@@ -23,7 +29,9 @@ that made it.
 Protocol (paper, ``snce_nav.eval.protocol``): the last 10 checkpoints of each run evaluated on the 500
 test cases, reported as mean ± std over those checkpoints pooled over the seeds. With ``--epochs E`` the
 checkpoints are taken every E/40 epochs, so the last 10 always cover the last quarter of training (every
-5 epochs at E = 200).
+5 epochs at E = 200). Reports of runs evaluated case by case (every run of this version) also give 95 %
+intervals, a bootstrap over seeds and cases (``snce_nav.eval.stats``), and each method's difference to
+vanilla (bc-table) or to the previous row (bc-ablation) as a paired interval.
 """
 from __future__ import annotations
 
@@ -35,12 +43,13 @@ import statistics
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
 from snce_nav.eval.protocol import EPISODES, METRICS, PHASE, pool
 from snce_nav.flags import add_flags, flag
-from snce_nav.learn.bc import SCHEDULES, BCArgs
+from snce_nav.learn.bc import CONFIG_FILE, SCHEDULES, BCArgs, RunDirError
+from snce_nav.learn.presets import DEPARTURES, PRESETS, ablation_values, preset_values
 from snce_nav.policies.bc_policy import ENCODERS
 
 PAPER = {  # Social-NCE paper (ICCV 2021), imitation learning on 5k demonstrations: reward, nav time, collision %
@@ -62,8 +71,16 @@ class Spec:
     eval_phase: str = "test"
     encoder: str = "sarl"
     schedule: str = "constant"  # train-bc --lr-schedule
+    preset: str | None = None  # official | ours: the preset's values instead of the fields above
+    steps: int | None = None  # with preset official: the first `steps` departures of presets.DEPARTURES applied
+    preset_demos: int | None = None  # with a preset: fewer demonstrations than it sets (quick checks)
 
     def name(self, epochs: int, seed: int) -> str:
+        """The run's readable stem (``run_name`` adds the hash of its whole configuration)."""
+        if self.preset is not None:
+            steps = "" if self.steps is None else f"_a{self.steps}"
+            demos = "" if self.preset_demos is None else f"_d{self.preset_demos}"
+            return f"{self.method}_{self.preset}{steps}{demos}_e{epochs}_{self.eval_phase}_s{seed}"
         parts = [self.method, f"d{self.demos}"]
         if self.encoder != "sarl":
             parts.append(f"enc-{self.encoder}")
@@ -74,8 +91,62 @@ class Spec:
         parts += [f"e{epochs}", self.eval_phase, f"s{seed}"]
         return "_".join(parts)
 
+    def preset_base(self) -> dict:
+        """The values train-bc's ``--preset`` sets for this spec's method ({} without a preset)."""
+        return preset_values(self.preset, self.method)
 
-def experiment_specs(experiment: str, weight: float, temperature: float) -> list[Spec]:
+    def bc_args(self, data: Path, epochs: int, seed: int, out: Path, eval_episodes: int = EPISODES) -> BCArgs:
+        """The train-bc configuration of one seed of this spec (checkpoints every epochs/40)."""
+        run = {"data": Path(data), "method": self.method, "epochs": epochs, "checkpoint_every": max(1, epochs // 40),
+               "seed": seed, "out": Path(out), "eval_phase": self.eval_phase, "eval_episodes": eval_episodes,
+               "progress": False, "threads": 1}
+        if self.preset is not None:
+            values = ablation_values(self.steps, self.method) if self.steps is not None else self.preset_base()
+            if self.preset_demos is not None:
+                values = {**values, "demos": self.preset_demos}
+            return BCArgs(**{**values, **run})
+        legacy = {"demos": self.demos, "horizon": self.horizon, "encoder": self.encoder, "lr_schedule": self.schedule}
+        if self.method != "vanilla":
+            legacy.update(weight=self.weight, temperature=self.temperature)
+        return BCArgs(**{**legacy, **run})
+
+    def run_name(self, data: Path, epochs: int, seed: int, eval_episodes: int = EPISODES) -> str:
+        """``name`` and the hash of the run's whole configuration (``BCArgs.config_hash``)."""
+        return f"{self.name(epochs, seed)}_{self.bc_args(data, epochs, seed, Path('.'), eval_episodes).config_hash()}"
+
+
+def ablation_specs(methods: tuple[str, ...] = ("vanilla", "social")) -> list[Spec]:
+    """bc-ablation's rows: for each method the official configuration, then one departure more per row
+    (a departure that changes nothing for the method, e.g. the loss's for vanilla, is no row of its own),
+    each on the validation cases; then the two ends, official and ours, on the test cases, once each."""
+    specs = []
+    for method in methods:
+        seen = []
+        for steps in range(len(DEPARTURES) + 1):
+            values = BCArgs(**ablation_values(steps, method), method=method).config()
+            if values in seen:
+                continue
+            seen.append(values)
+            specs.append(_ablation_spec(method, steps, "val"))
+    return specs + [_ablation_spec(m, steps, "test") for steps in (0, len(DEPARTURES)) for m in methods]
+
+
+def _ablation_spec(method: str, steps: int, phase: str) -> Spec:
+    """Row ``steps`` of the ablation; its ends are the presets themselves (their runs are shared)."""
+    if steps == 0:
+        return Spec(method, eval_phase=phase, preset="official")
+    if steps == len(DEPARTURES):
+        return Spec(method, eval_phase=phase, preset="ours")
+    return Spec(method, eval_phase=phase, preset="official", steps=steps)
+
+
+def experiment_specs(experiment: str, weight: float, temperature: float, preset: str | None = None) -> list[Spec]:
+    if preset is not None:
+        if experiment != "bc-table":
+            raise ValueError(f"--preset goes with bc-table (bc-ablation runs both presets); not with {experiment}")
+        return [Spec(m, preset=preset) for m in ("vanilla", "random", "social")]
+    if experiment == "bc-ablation":
+        return ablation_specs()
     soc = lambda **kw: Spec("social", weight=weight, temperature=temperature, **kw)  # noqa: E731
     if experiment == "bc-table":
         return [Spec("vanilla"), Spec("random", weight=weight, temperature=temperature), soc()]
@@ -100,17 +171,22 @@ def experiment_specs(experiment: str, weight: float, temperature: float) -> list
 
 def train_command(spec: Spec, data: Path, epochs: int, seed: int, out: Path,
                   eval_episodes: int = EPISODES) -> list[str]:
-    every = max(1, epochs // 40)
-    cmd = [sys.executable, "-m", "snce_nav.cli.main", "train-bc", "--data", str(data), "--method", spec.method,
-           "--demos", str(spec.demos), "--horizon", spec.horizon, "--epochs", str(epochs),
-           "--checkpoint-every", str(every), "--seed", str(seed), "--out", str(out),
-           "--eval-phase", spec.eval_phase, "--eval-episodes", str(eval_episodes), "--no-progress", "--threads", "1"]
-    if spec.method != "vanilla":
-        cmd += ["--weight", str(spec.weight), "--temperature", str(spec.temperature)]
-    if spec.encoder != "sarl":
-        cmd += ["--encoder", spec.encoder]
-    if spec.schedule != "constant":
-        cmd += ["--lr-schedule", spec.schedule]
+    """The train-bc command of one seed of ``spec``: ``--preset`` (if any) and every field whose value
+    differs from what the preset (or train-bc's default) would set."""
+    args = spec.bc_args(data, epochs, seed, out, eval_episodes)
+    base = spec.preset_base()
+    cmd = [sys.executable, "-m", "snce_nav.cli.main", "train-bc"]
+    if spec.preset is not None:
+        cmd += ["--preset", spec.preset]
+    for f in fields(BCArgs):
+        value = getattr(args, f.name)
+        if value == base.get(f.name, f.default):
+            continue
+        name = "--" + f.name.replace("_", "-")
+        if isinstance(value, bool):
+            cmd.append(name if value else "--no-" + name[2:])
+        else:
+            cmd += [name, str(value)]
     return cmd
 
 
@@ -151,17 +227,30 @@ def pooled(runs: list[dict]) -> dict:
         out[f"{key}_per_seed"] = [r["evaluation"][f"{key}_mean"] for r in runs]
     out["seconds_per_epoch_per_10k_samples"] = statistics.fmean(r["seconds_per_epoch_per_10k_samples"] for r in runs)
     out["samples"] = runs[0]["samples"]
+    out["episodes"] = runs[0].get("episodes")
+    out["cases"] = runs[0]["evaluation"].get("episodes", EPISODES)
     out["train_minutes"] = statistics.fmean(r["seconds_per_epoch"] * r["epochs"] for r in runs) / 60
     return out
 
 
-def fmt(r: dict, key: str, scale: float = 1.0, digits: int = 3) -> str:
+def fmt_std(r: dict, key: str, scale: float = 1.0, digits: int = 3) -> str:
+    """The protocol's mean ± std over checkpoints."""
     if r[key] is None:
         return "-"
     return f"{r[key] * scale:.{digits}f} ± {r[key + '_std'] * scale:.{digits}f}"
 
 
+def fmt(r: dict, key: str, scale: float = 1.0, digits: int = 3) -> str:
+    """mean [lo, hi] where the row has a bootstrap interval of ``key``, else the protocol's mean ± std."""
+    if f"{key}_ci" in r:
+        return _interval_text(r[f"{key}_ci"], scale, digits)
+    return fmt_std(r, key, scale, digits)
+
+
 def describe(spec: Spec) -> str:
+    if spec.preset is not None:
+        step = "" if spec.steps is None else f" + {', '.join(d.name for d in DEPARTURES[:spec.steps])}"
+        return f"{METHOD_LABEL[spec.method]} ({spec.preset}{step})"
     details = [] if spec.method == "vanilla" else [
         f"h {spec.horizon}", f"λ {spec.weight:g}", f"τ {spec.temperature:g}"]
     if spec.encoder != "sarl":
@@ -171,14 +260,11 @@ def describe(spec: Spec) -> str:
     return METHOD_LABEL[spec.method] + (f" ({', '.join(details)})" if details else "")
 
 
-def write_report(experiment: str, rows: list[tuple[Spec, dict]], command: str, out_dir: Path) -> Path:
-    out_dir.mkdir(parents=True, exist_ok=True)
+def protocol_table(experiment: str, rows: list[tuple[Spec, dict]]) -> list[str]:
+    """The table of a report without intervals: the paper's protocol, mean ± std over checkpoints."""
     phase = rows[0][0].eval_phase
     r0 = rows[0][1]
-    lines = [f"# {experiment}", "",
-             f"Generated by `{command}` on {time.strftime('%Y-%m-%d')}; every number below comes from the run "
-             f"directories it lists in `{experiment}.json`.", "",
-             f"Each row: {r0['seeds']} training seed(s) x the last 10 checkpoints, each evaluated on the {EPISODES} "
+    lines = [f"Each row: {r0['seeds']} training seed(s) x the last 10 checkpoints, each evaluated on the {EPISODES} "
              f"{phase} cases; mean ± std over those {r0['checkpoints']} evaluations "
              "(the paper's protocol pooled over seeds). Collision in %.", "",
              "| configuration | demos | samples | reward | nav time (s) | collision (%) | success | "
@@ -195,21 +281,66 @@ def write_report(experiment: str, rows: list[tuple[Spec, dict]], command: str, o
         lines.append(f"| {describe(spec)} | {spec.demos} | {r['samples']} | {fmt(r, 'reward')} | "
                      f"{fmt(r, 'nav_time', digits=2)} | {fmt(r, 'collision', 100, 2)} | {fmt(r, 'success')} | "
                      f"{per_seed} | {paper} |")
+    return lines
+
+
+def interval_table(experiment: str, rows: list[tuple[Spec, dict]]) -> list[str]:
+    """The table of a report whose rows have bootstrap intervals: mean [lo, hi] (95 %) of collision and
+    reward, the paired difference of collision, the protocol's mean ± std over checkpoints beside them."""
+    r0 = rows[0][1]
+    lines = [f"Each row: {r0['seeds']} training seeds x {r0['checkpoints'] // r0['seeds']} checkpoints x {r0['cases']} "
+             "cases (phase in the row). Figures: mean [95 % interval], a bootstrap over the seeds and the cases "
+             "(`snce_nav/eval/stats.py`); Δ is the paired difference of collision to the row named (seeds and "
+             "cases drawn together). The protocol's mean ± std over checkpoints is beside them. Collision in %.", "",
+             "| configuration | what changed | phase | episodes / samples | collision (%) | Δ collision (points) | "
+             "reward | collision ± std over checkpoints | paper collision |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for spec, r in rows:
+        changed = "-"
+        if spec.steps is not None:
+            step = DEPARTURES[spec.steps - 1]
+            changed = f"+ {step.name}: {step.why}"
+        elif spec.preset == "ours" and experiment == "bc-ablation":
+            changed = f"+ {DEPARTURES[-1].name}: {DEPARTURES[-1].why} (= ours)"
+        diff = r.get("collision_diff")
+        delta = "-" if diff is None else f"{_interval_text(diff, 100, 2)} vs {diff['vs']}"
+        paper = f"{PAPER['table'][spec.method][2]:.2f}" if experiment == "bc-table" else "-"
+        lines.append(f"| {describe(spec)} | {changed} | {spec.eval_phase} | {r.get('episodes', '-')} / {r['samples']} | "
+                     f"{_interval_text(r['collision_ci'], 100, 2)} | {delta} | {_interval_text(r['reward_ci'], 1, 3)} | "
+                     f"{fmt_std(r, 'collision', 100, 2)} | {paper} |")
+    return lines
+
+
+def _interval_text(d: dict, scale: float, digits: int) -> str:
+    return f"{d['mean'] * scale:.{digits}f} [{d['lo'] * scale:.{digits}f}, {d['hi'] * scale:.{digits}f}]"
+
+
+def write_report(experiment: str, rows: list[tuple[Spec, dict]], command: str, out_dir: Path,
+                 name: str | None = None) -> Path:
+    """``<name>.md`` (default: the experiment's name) and its plot in ``out_dir``."""
+    name = name or experiment
+    out_dir.mkdir(parents=True, exist_ok=True)
+    r0 = rows[0][1]
+    lines = [f"# {name}", "",
+             f"Generated by `{command}` on {time.strftime('%Y-%m-%d')}; every number below comes from the run "
+             f"directories it lists in `{name}.json`" + (" (their results: `runs/<run>.json`)."
+                                                           if "collision_ci" in r0 else "."), ""]
+    lines += interval_table(experiment, rows) if "collision_ci" in r0 else protocol_table(experiment, rows)
     lines += ["", "Training cost per run: " + "; ".join(
         f"{describe(s)} {r['train_minutes']:.1f} min ({r['seconds_per_epoch_per_10k_samples']:.3f} s per epoch "
         "per 10k samples)" for s, r in rows), ""]
-    lines += [f"![{experiment}]({plot(experiment, rows, out_dir).name})", ""]
-    md = out_dir / f"{experiment}.md"
+    lines += [f"![{name}]({plot(experiment, rows, out_dir, name).name})", ""]
+    md = out_dir / f"{name}.md"
     md.write_text("\n".join(lines))
     return md
 
 
-def plot(experiment: str, rows: list[tuple[Spec, dict]], out_dir: Path) -> Path:
-    """The experiment's collision rates (%, ± std): curves over the number of demonstrations for
-    bc-low-data, one bar per configuration otherwise."""
+def plot(experiment: str, rows: list[tuple[Spec, dict]], out_dir: Path, name: str | None = None) -> Path:
+    """The experiment's collision rates (%, ± std over checkpoints): curves over the number of
+    demonstrations for bc-low-data, one bar per configuration otherwise; ``<name>.png``."""
     from snce_nav.eval.plot import plot_bars, plot_curves
 
-    path = out_dir / f"{experiment}.png"
+    path = out_dir / f"{name or experiment}.png"
     ylabel = f"collision rate (%), {rows[0][0].eval_phase}"
     if experiment == "bc-low-data":
         curves = {}
@@ -221,6 +352,9 @@ def plot(experiment: str, rows: list[tuple[Spec, dict]], out_dir: Path) -> Path:
                            xticks=([1000, 2000, 5000, 10000], ["1k", "2k", "5k", "10k"]))
 
     def label(s: Spec) -> str:
+        if s.preset is not None:
+            step = s.preset if s.steps is None else f"+{s.steps} {DEPARTURES[s.steps - 1].name}"
+            return f"{METHOD_LABEL[s.method]}\n{step}" + (f"\n{s.eval_phase}" if experiment == "bc-ablation" else "")
         if experiment == "bc-horizon":
             return s.horizon
         if experiment == "bc-table":
@@ -233,7 +367,7 @@ def plot(experiment: str, rows: list[tuple[Spec, dict]], out_dir: Path) -> Path:
     return plot_bars([label(s) for s, _ in rows], [100 * r["collision"] for _, r in rows],
                      [100 * r["collision_std"] for _, r in rows], path, ylabel, experiment,
                      xlabel="Social-NCE horizon (steps)" if experiment == "bc-horizon" else "",
-                     rotation=30 if experiment == "bc-sweep" else 0)
+                     rotation=30 if experiment in ("bc-sweep", "bc-ablation") else 0)
 
 
 SHIP_NAMES = {"vanilla": "bc-vanilla", "random": "bc-random", "social": "bc-snce"}
@@ -257,7 +391,7 @@ def ship(rows: list[tuple[Spec, dict]], runs_dir: Path, epochs: int, seed: int, 
         raise ValueError(f"{data}: the bag's metadata records no sim_config; the cards' test metrics need it")
     for spec, pooled_row in rows:
         name = SHIP_NAMES[spec.method]
-        run_dir = runs_dir / spec.name(epochs, seed)
+        run_dir = runs_dir / spec.run_name(data, epochs, seed)
         run = json.loads((run_dir / "run.json").read_text())
         src = run_dir / run["checkpoints"][-1]
         dst = CHECKPOINT_DIR / f"{name}.pt"
@@ -376,7 +510,8 @@ def write_index(root: Path, shown_as: str | None = None) -> Path:
 
 
 # ---------------------------------------------------------------------------------------- command line
-EXPERIMENTS = ("bc-table", "bc-low-data", "bc-horizon", "bc-sweep", "bc-encoder", "bc-schedule")
+EXPERIMENTS = ("bc-table", "bc-low-data", "bc-horizon", "bc-sweep", "bc-encoder", "bc-schedule", "bc-ablation",
+               "covariate-shift")
 
 
 @dataclass
@@ -389,17 +524,22 @@ class ReproduceArgs:
     index: str = flag("docs/results", "the results directory whose README.md indexes every report in and below "
                                       "it; rewritten after an experiment whose --results lies in it")
     epochs: int = flag(200, "train-bc --epochs; the last 10 checkpoints, every epochs/40, are evaluated")
-    seeds: list[int] = flag(default_factory=lambda: [0, 1, 2], help="training seeds of every configuration")
+    seeds: list[int] = flag(default_factory=lambda: [0, 1, 2, 3, 4], help="training seeds of every configuration")
     weight: float = flag(BCArgs.weight, "Social-NCE lambda (and random's)")
     temperature: float = flag(BCArgs.temperature, "tau")
     methods: list[str] | None = flag(None, "only the configurations of these methods (default: all of the "
                                            "experiment's)", nargs="+", choices=["vanilla", "random", "social"])
-    demos: int | None = flag(None, "demonstrations for every configuration (default: the experiment's own, 5000)",
-                             type=int)
+    demos: int | None = flag(None, "demonstrations for every configuration (default: the experiment's own, 5000; "
+                                   "with the presets: theirs)", type=int)
     lr_schedule: str | None = flag(None, "train-bc --lr-schedule for every configuration (default: constant, as in "
                                          "the other studies)", choices=list(SCHEDULES))
     encoder: str | None = flag(None, "train-bc --encoder for every configuration (default: sarl, ours; absolute: "
                                      "the official code's inputs)", choices=list(ENCODERS))
+    preset: str | None = flag(None, "bc-table in a preset's configuration (snce_nav/learn/presets.py): official or ours",
+                              choices=list(PRESETS))
+    eval_episodes: int = flag(EPISODES, "cases per evaluated checkpoint (the protocol's 500; fewer for quick checks)")
+    report_only: bool = flag(False, "recompute the report from the run results under <results>/runs/ only "
+                                    "(nothing is trained or evaluated)")
     jobs: int = flag(2, "train-bc processes at a time (one torch thread each)")
     ship: bool = flag(False, "bc-table: copy each method's final checkpoint of the first seed to "
                              "snce_nav/checkpoints with a model card")
@@ -409,16 +549,17 @@ def _inside(path: Path, root: Path) -> bool:
     return path.resolve().is_relative_to(root.resolve())
 
 
-def reproduce(ns: argparse.Namespace) -> int:
-    index = Path(ns.index)
-    if ns.experiment == "report":
-        print(f"wrote {write_index(index, ns.index)}")
-        return 0
-    specs = experiment_specs(ns.experiment, ns.weight, ns.temperature)
-    if ns.methods:
-        specs = [s for s in specs if s.method in ns.methods]
-        if not specs:
-            raise ValueError(f"--methods {' '.join(ns.methods)} leaves no configuration of {ns.experiment}")
+def _check_options(ns: argparse.Namespace, specs: list[Spec]) -> list[Spec]:
+    """The options that change every spec of a legacy experiment, refused where they cannot apply."""
+    changes = {"lr_schedule": ns.lr_schedule, "encoder": ns.encoder}
+    if ns.preset is not None or ns.experiment == "bc-ablation":
+        given = [k for k, v in changes.items() if v is not None]
+        given += [k for k in ("weight", "temperature") if getattr(ns, k) != getattr(BCArgs, k)]
+        if given:
+            flag_name = "--" + given[0].replace("_", "-")
+            raise ValueError(f"{flag_name} does not go with the presets (they set it; snce_nav/learn/presets.py)")
+        # fewer demonstrations than the presets' (a quick check): every run's name and hash say so
+        return specs if ns.demos is None else [replace(s, preset_demos=ns.demos) for s in specs]
     if ns.demos is not None:
         if ns.experiment == "bc-low-data":
             raise ValueError("--demos does not go with bc-low-data (it varies the number of demonstrations)")
@@ -433,43 +574,125 @@ def reproduce(ns: argparse.Namespace) -> int:
         if ns.ship and ns.encoder != "sarl":
             raise ValueError("--ship ships the SARL-style encoder's policies; it does not go with --encoder absolute")
         specs = [replace(s, encoder=ns.encoder) for s in specs]
-    data = Path(ns.data)
+    return specs
+
+
+def _collect_if_missing(data: Path) -> None:
     if not (data / "snce_nav_meta.json").is_file():
         print(f"no demonstration bag at {data}: collecting it (10,000 SARL episodes, noise 0.2)", flush=True)
         from snce_nav.jobs.collect import collect
         from snce_nav.sim.config import SimConfig
         print(json.dumps(collect(policy_name="sarl", config=SimConfig(), episodes=10_000, out_dir=data,
                                  phase="train", noise=0.2), indent=2), flush=True)
-    seeds = ns.seeds
-    runs_dir = Path(ns.runs)
-    jobs = []
-    for spec in specs:
-        for s in seeds:
-            name = spec.name(ns.epochs, s)
-            jobs.append((name, train_command(spec, data, ns.epochs, s, runs_dir / name), runs_dir / name))
-    run_all(jobs, ns.jobs)
-    rows = []
-    for spec in specs:
-        runs = [json.loads((runs_dir / spec.name(ns.epochs, s) / "run.json").read_text()) for s in seeds]
-        rows.append((spec, pooled(runs)))
+
+
+def check_run(out: Path, args: BCArgs) -> None:
+    """A finished run directory must hold ``args``' configuration (its config.json), else it is refused."""
+    path = out / CONFIG_FILE
+    if not path.is_file():
+        raise RunDirError(f"{out}: a finished run without {CONFIG_FILE}; its configuration is unknown, so it is "
+                          "neither reused nor overwritten (move it away)")
+    if json.loads(path.read_text()) != args.config():
+        raise RunDirError(f"{out}: holds a run of another configuration than its name says; it is neither reused "
+                          "nor overwritten (move it away)")
+
+
+def save_run_result(run: dict, path: Path) -> None:
+    """Copy a run's run.json to the results (``<results>/runs/``), refusing to replace another configuration's."""
+    if path.is_file():
+        old = json.loads(path.read_text())
+        if {k: v for k, v in old["args"].items() if k != "out"} != {k: v for k, v in run["args"].items() if k != "out"}:
+            raise RunDirError(f"{path}: holds the result of another configuration; it is not overwritten")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(run) + "\n")
+
+
+def with_intervals(rows: list[tuple[Spec, dict]], runs: dict[Spec, list[dict]], experiment: str) -> None:
+    """Add 95 % bootstrap intervals (collision, reward) to every row whose runs were evaluated case by case,
+    and the paired difference to vanilla (bc-table) or to the row before of the same method (bc-ablation)."""
+    from snce_nav.eval.stats import bootstrap_interval, case_values, paired_difference
+
+    if not all(r.get("evaluation", {}).get("cases") for rs in runs.values() for r in rs):
+        return  # runs of an older train-bc: the protocol's ± only
+    before: dict[tuple[str, str], Spec] = {}
+    for spec, row in rows:
+        for key in ("collision", "reward"):
+            row[f"{key}_ci"] = bootstrap_interval(case_values(runs[spec], key)).to_dict()
+        if experiment == "bc-ablation":
+            other = before.get((spec.method, spec.eval_phase))
+            before[(spec.method, spec.eval_phase)] = spec
+        else:
+            other = next((s for s, _ in rows if s.method == "vanilla" and s.eval_phase == spec.eval_phase), None)
+        if other is not None and other != spec:
+            diff = paired_difference(case_values(runs[spec], "collision"), case_values(runs[other], "collision"))
+            row["collision_diff"] = {**diff.to_dict(), "vs": describe(other)}
+
+
+def reproduce(ns: argparse.Namespace) -> int:
+    index = Path(ns.index)
+    if ns.experiment == "report":
+        print(f"wrote {write_index(index, ns.index)}")
+        return 0
+    if ns.experiment == "covariate-shift":
+        from snce_nav.learn.covariate_shift import covariate_shift
+
+        print(f"wrote {covariate_shift(Path(ns.results), report_only=ns.report_only)}")
+        if _inside(Path(ns.results), index):
+            print(f"wrote {write_index(index, ns.index)}", flush=True)
+        return 0
+    if ns.ship and (ns.experiment != "bc-table" or ns.preset is not None):
+        raise ValueError("--ship goes with bc-table without --preset (it ships bc-vanilla, bc-random and bc-snce)")
+    specs = experiment_specs(ns.experiment, ns.weight, ns.temperature, ns.preset)
+    if ns.methods:
+        specs = [s for s in specs if s.method in ns.methods]
+        if not specs:
+            raise ValueError(f"--methods {' '.join(ns.methods)} leaves no configuration of {ns.experiment}")
+    specs = _check_options(ns, specs)
+    data, seeds, runs_dir, results = Path(ns.data), ns.seeds, Path(ns.runs), Path(ns.results)
+    report = ns.experiment + (f"-{ns.preset}" if ns.preset is not None else "")
+    names = {(spec, s): spec.run_name(data, ns.epochs, s, ns.eval_episodes) for spec in specs for s in seeds}
+    if ns.report_only:  # every number from the committed run results, nothing trained or evaluated
+        missing = [n for n in names.values() if not (results / "runs" / f"{n}.json").is_file()]
+        if missing:
+            raise FileNotFoundError(f"{results / 'runs' / (missing[0] + '.json')}: no result of this run "
+                                    f"({len(missing)} of {len(names)} missing); run the experiment without --report-only")
+        runs = {spec: [json.loads((results / "runs" / f"{names[spec, s]}.json").read_text()) for s in seeds]
+                for spec in specs}
+    else:
+        _collect_if_missing(data)
+        jobs = [(n, train_command(spec, data, ns.epochs, s, runs_dir / n, ns.eval_episodes), runs_dir / n)
+                for (spec, s), n in names.items()]
+        for (spec, s), n in names.items():  # a reused run must be this configuration
+            if (runs_dir / n / "run.json").is_file():
+                check_run(runs_dir / n, spec.bc_args(data, ns.epochs, s, runs_dir / n, ns.eval_episodes))
+        run_all(jobs, ns.jobs)
+        runs = {}
+        for spec in specs:
+            runs[spec] = [json.loads((runs_dir / names[spec, s] / "run.json").read_text()) for s in seeds]
+            for s, run in zip(seeds, runs[spec]):
+                save_run_result(run, results / "runs" / f"{names[spec, s]}.json")
+    rows = [(spec, pooled(runs[spec])) for spec in specs]
+    with_intervals(rows, runs, ns.experiment)
+    legacy = ns.preset is None and ns.experiment != "bc-ablation"
     command = (f"snce-nav reproduce {ns.experiment} --epochs {ns.epochs} --seeds {' '.join(map(str, seeds))}"
-               + ("" if ns.experiment == "bc-sweep" else f" --weight {ns.weight:g} --temperature {ns.temperature:g}")
+               + (f" --preset {ns.preset}" if ns.preset is not None else "")
+               + ("" if ns.experiment == "bc-sweep" or not legacy
+                  else f" --weight {ns.weight:g} --temperature {ns.temperature:g}")
                + (f" --methods {' '.join(ns.methods)}" if ns.methods else "")
                + (f" --demos {ns.demos}" if ns.demos is not None else "")
                + (f" --lr-schedule {ns.lr_schedule}" if ns.lr_schedule is not None else "")
                + (f" --encoder {ns.encoder}" if ns.encoder is not None else "")
+               + (f" --eval-episodes {ns.eval_episodes}" if ns.eval_episodes != EPISODES else "")
                + (f" --results {ns.results}" if ns.results != "docs/results" else ""))
-    md = write_report(ns.experiment, rows, command, Path(ns.results))
-    (Path(ns.results) / f"{ns.experiment}.json").write_text(json.dumps(
+    md = write_report(ns.experiment, rows, command, results, name=report)
+    (results / f"{report}.json").write_text(json.dumps(
         {"command": command, "data": str(data),
-         "rows": [{"spec": spec.__dict__, "runs": [spec.name(ns.epochs, s) for s in seeds], **r} for spec, r in rows]},
+         "rows": [{"spec": spec.__dict__, "runs": [names[spec, s] for s in seeds], **r} for spec, r in rows]},
         indent=2) + "\n")
     print(md.read_text())
-    if _inside(Path(ns.results), index):
+    if _inside(results, index):
         print(f"wrote {write_index(index, ns.index)}", flush=True)
     if ns.ship:
-        if ns.experiment != "bc-table":
-            raise ValueError("--ship goes with bc-table (it ships bc-vanilla, bc-random and bc-snce)")
         ship(rows, runs_dir, ns.epochs, seeds[0], command, data)
     return 0
 

@@ -1,0 +1,126 @@
+"""``snce-nav reproduce covariate-shift``: how close each policy lets the robot come to the humans.
+
+The Social-NCE paper's appendix explains the imitation policies' collisions by covariate shift: a
+cloned policy drifts into states the expert rarely visits (the robot close to a human), where its
+demonstrations teach it little. This measures the states themselves: on the 500 test cases, for the
+expert (``sarl``) and the shipped ``bc-vanilla`` and ``bc-snce``, the distance from the robot's centre
+to the nearest human's centre at every state of every episode (the start, and the state after each
+step, so that a collision's contact state counts), as a histogram, with the share of states closer
+than 0.6 m (two body radii: in contact), 0.8 m (inside the 0.2 m discomfort zone) and 1.0 m. Writes
+``covariate-shift.json`` (every count) and ``.png`` (the whole histogram, and its close range).
+"""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from snce_nav.sim.episode import EpisodeRecord, Outcome
+
+POLICIES = ("sarl", "bc-vanilla", "bc-snce")
+CASES = 500
+BIN_WIDTH = 0.05  # m
+MAX_DISTANCE = 5.0  # m: the last bin holds everything farther
+THRESHOLDS = (0.6, 0.8, 1.0)  # m: contact (two radii of 0.3 m), the discomfort zone's edge (+ 0.2 m), 1 m
+CLOSE = (0.3, 1.2)  # m: the range of the plot's second panel
+
+
+def nearest_human_distances(records: Sequence[EpisodeRecord]) -> np.ndarray:
+    """Centre distance (m) from the robot to its nearest human at every state: the start and after each step."""
+    parts = []
+    for rec in records:
+        if rec.human_paths.shape[1] == 0:
+            continue
+        T = rec.steps
+        d = np.linalg.norm(rec.human_paths[:T + 1] - rec.robot_path[:T + 1, None, :], axis=-1)  # (T + 1, N)
+        parts.append(d.min(axis=1))
+    return np.concatenate(parts) if parts else np.zeros(0)
+
+
+def histogram(distances: np.ndarray) -> dict:
+    """Counts per BIN_WIDTH bin from 0 to MAX_DISTANCE (the last bin also counts what lies beyond)."""
+    edges = np.arange(0.0, MAX_DISTANCE + BIN_WIDTH / 2, BIN_WIDTH)
+    counts, _ = np.histogram(np.minimum(distances, MAX_DISTANCE - 1e-9), bins=edges)
+    return {"edges": [round(float(e), 6) for e in edges], "counts": [int(c) for c in counts]}
+
+
+def summary(records: Sequence[EpisodeRecord]) -> dict:
+    d = nearest_human_distances(records)
+    out = {"episodes": len(records), "states": int(d.size),
+           "collision_rate": sum(r.outcome is Outcome.COLLISION for r in records) / len(records),
+           "median_m": float(np.median(d)), "histogram": histogram(d)}
+    for t in THRESHOLDS:
+        out[f"share_below_{t:g}_m"] = float((d < t).mean())
+    return out
+
+
+def covariate_shift(results: Path, policies: Sequence[str] = POLICIES, cases: int = CASES,
+                    report_only: bool = False) -> Path:
+    """Run ``policies`` on the first ``cases`` test cases (default simulator settings: those the
+    demonstration bag of the bc policies was collected with) and write the JSON and the plot; with
+    ``report_only``, only redraw the plot from the JSON already there."""
+    path = results / "covariate-shift.json"
+    if report_only:
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: no covariate-shift result to draw; run it without --report-only")
+        plot_histograms(json.loads(path.read_text())["policies"], results / "covariate-shift.png")
+        return path
+    from snce_nav.eval.runner import run_episodes
+    from snce_nav.policies.registry import make_policy
+    from snce_nav.sim.config import SimConfig, phase_seeds
+
+    config = SimConfig()
+    seeds = phase_seeds("test", cases)
+    per = {name: summary(run_episodes(make_policy(name), config, seeds, phase="test")) for name in policies}
+    command = "snce-nav reproduce covariate-shift" + (f" --results {results}" if results != Path("docs/results")
+                                                        else "")
+    out = {"command": command, "date": time.strftime("%Y-%m-%d"), "cases": cases, "phase": "test",
+           "distance": "robot centre to the nearest human centre (m), every pre-action state",
+           "policies": per}
+    results.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(out, indent=1) + "\n")
+    plot_histograms(per, results / "covariate-shift.png")
+    return path
+
+
+def plot_histograms(per: dict, png: Path) -> Path:
+    """The policies' distance histograms as shares of their states, one step curve each: the whole range,
+    and the close range (``CLOSE``) where the policies differ."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10.0, 3.8))
+    for name, s in per.items():
+        edges = np.asarray(s["histogram"]["edges"])
+        share = np.asarray(s["histogram"]["counts"], dtype=float) / max(s["states"], 1)
+        label = (f"{name}: {100 * s['share_below_0.6_m']:.3f} % < 0.6 m, {100 * s['share_below_0.8_m']:.2f} % "
+                 f"< 0.8 m; collision {100 * s['collision_rate']:.1f} %")
+        for ax in axes:
+            ax.stairs(100 * share, edges, label=label)
+    for ax in axes:
+        for t in THRESHOLDS:
+            ax.axvline(t, color="grey", linewidth=0.8, linestyle=":")
+        ax.set_xlabel("distance from the robot to the nearest human (m)")
+        ax.set_ylabel("share of states (%)")
+    close = (edges >= CLOSE[0]) & (edges <= CLOSE[1])
+    top = max(100 * c / max(s["states"], 1) for s in per.values()
+              for c, keep in zip(s["histogram"]["counts"], close[:-1]) if keep)
+    axes[1].set_xlim(*CLOSE)
+    axes[1].set_yscale("log")
+    axes[1].set_ylim(1e-3, 1.5 * top)
+    axes[1].set_title("close range (log scale)")
+    axes[0].set_title(f"covariate shift: {next(iter(per.values()))['episodes']} test cases, every state")
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(png, dpi=100)
+    plt.close(fig)
+    return png
+
+
+__all__ = ["POLICIES", "covariate_shift", "histogram", "nearest_human_distances", "summary"]

@@ -1,0 +1,113 @@
+"""snce-nav reproduce for the presets: bc-table --preset official, bc-ablation, run names that encode the
+whole configuration, the per-run results, and --report-only recomputing every table from them."""
+import json
+
+import pytest
+
+from snce_nav.cli.main import main
+from snce_nav.jobs.collect import collect
+from snce_nav.learn.presets import DEPARTURES
+from snce_nav.learn.reproduce import Spec, ablation_specs, experiment_specs, train_command
+from snce_nav.sim.config import SimConfig
+
+
+@pytest.fixture(scope="module")
+def demo_bag(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demos") / "orca_demos"
+    collect(policy_name="orca", config=SimConfig(), episodes=30, out_dir=out, noise=0.2, progress=False)
+    return out
+
+
+def test_run_names_encode_the_whole_configuration(tmp_path):
+    a, b = Spec("social", preset="official"), Spec("social", preset="official", steps=3)
+    name = a.run_name(tmp_path, 200, 0)
+    assert name.startswith("social_official_e200_test_s0_") and len(name.rsplit("_", 1)[1]) == 10
+    assert name == a.run_name(tmp_path, 200, 0)  # deterministic
+    others = {b.run_name(tmp_path, 200, 0), a.run_name(tmp_path, 200, 1), a.run_name(tmp_path / "x", 200, 0),
+              a.run_name(tmp_path, 200, 0, eval_episodes=20), Spec("social", preset="ours").run_name(tmp_path, 200, 0)}
+    assert name not in others and len(others) == 5
+    # legacy specs keep their readable stem and get the hash too
+    assert Spec("vanilla").run_name(tmp_path, 40, 1).startswith("vanilla_d5000_e40_test_s1_")
+    # the command passes the preset and only what differs from it
+    cmd = train_command(b, tmp_path, 200, 0, tmp_path / "out")
+    assert cmd[cmd.index("--preset") + 1] == "official" and "--noise-distribution" not in cmd
+    assert cmd[cmd.index("--eval-last") + 1] == "10"  # the first departure, applied
+    assert cmd[cmd.index("--out") + 1] == str(tmp_path / "out") and "--no-progress" in cmd
+    assert "--eval-phase" not in cmd  # test: train-bc's default
+    val = train_command(Spec("social", preset="official", eval_phase="val"), tmp_path, 200, 0, tmp_path)
+    assert val[val.index("--eval-phase") + 1] == "val"
+
+
+def test_the_ablation_rows_run_on_validation_and_the_ends_once_on_test():
+    specs = ablation_specs(("vanilla", "social"))
+    val = [s for s in specs if s.eval_phase == "val"]
+    test = [s for s in specs if s.eval_phase == "test"]
+    assert {(s.method, s.preset, s.steps) for s in test} == {(m, p, None) for m in ("vanilla", "social")
+                                                             for p in ("official", "ours")}
+    social = [s for s in val if s.method == "social"]
+    vanilla = [s for s in val if s.method == "vanilla"]
+    # Social-NCE: every departure but the random baseline's changes its configuration
+    assert len(social) == len(DEPARTURES) and social[0].preset == "official" and social[-1].preset == "ours"
+    assert len(vanilla) < len(social)  # the loss's departures change nothing for vanilla
+    assert [s.method for s in experiment_specs("bc-table", 0.1, 0.1, "official")] == ["vanilla", "random", "social"]
+    with pytest.raises(ValueError, match="--preset goes with bc-table"):
+        experiment_specs("bc-horizon", 0.1, 0.1, "official")
+
+
+def test_reproduce_bc_table_official_then_report_only(demo_bag, tmp_path, capsys):
+    results, runs = tmp_path / "results", tmp_path / "runs"
+    args = ["reproduce", "bc-table", "--preset", "official", "--data", str(demo_bag), "--demos", "30",
+            "--epochs", "2", "--seeds", "0", "--eval-episodes", "10", "--runs", str(runs), "--results", str(results),
+            "--index", str(results), "--jobs", "2", "--methods", "vanilla", "social"]
+    assert main(args) == 0
+    report = json.loads((results / "bc-table-official.json").read_text())
+    assert [r["spec"]["method"] for r in report["rows"]] == ["vanilla", "social"]
+    social = report["rows"][1]
+    ci = social["collision_ci"]
+    assert ci["lo"] <= social["collision"] <= ci["hi"] and social["collision_diff"]["vs"] == "Vanilla (official)"
+    for name in social["runs"]:
+        saved = json.loads((results / "runs" / f"{name}.json").read_text())
+        assert saved["args"]["encoder"] == "world" and len(saved["evaluation"]["cases"]["outcome"][0]) == 10
+        assert json.loads((runs / name / "config.json").read_text())["noise_distribution"] == "uniform"
+    md = (results / "bc-table-official.md").read_text()
+    assert "Social-NCE (official)" in md and "[" in md and "3.40" in md  # mean [lo, hi], the paper's figure
+    index = (results / "README.md").read_text()
+    assert "bc-table-official" in index
+    # every number again from the saved results alone: the runs may be gone
+    for d in runs.iterdir():
+        for f in d.iterdir():
+            f.unlink()
+        d.rmdir()
+    capsys.readouterr()
+    assert main([*args, "--report-only"]) == 0
+    assert json.loads((results / "bc-table-official.json").read_text())["rows"] == report["rows"]
+    assert (results / "bc-table-official.md").read_text() == md
+    (results / "runs" / f"{social['runs'][0]}.json").unlink()
+    capsys.readouterr()
+    assert main([*args, "--report-only"]) == 2
+    err = capsys.readouterr().err
+    assert social["runs"][0] in err and "no result of this run" in err
+
+
+def test_reproduce_ablation_trains_its_rows_on_validation(demo_bag, tmp_path):
+    results = tmp_path / "results"
+    assert main(["reproduce", "bc-ablation", "--data", str(demo_bag), "--demos", "30", "--epochs", "1",
+                 "--seeds", "0", "--eval-episodes", "3", "--runs", str(tmp_path / "runs"), "--results", str(results),
+                 "--index", str(results), "--methods", "vanilla"]) == 0
+    report = json.loads((results / "bc-ablation.json").read_text())
+    phases = [r["spec"]["eval_phase"] for r in report["rows"]]
+    assert phases.count("test") == 2 and set(phases[:-2]) == {"val"}
+    rows = report["rows"]
+    assert rows[1]["collision_diff"]["vs"] == "Vanilla (official)"  # each row against the one before
+    md = (results / "bc-ablation.md").read_text()
+    assert "+ protocol:" in md and "+ data:" in md and "(= ours)" in md
+
+
+def test_reproduce_refuses_legacy_overrides_with_a_preset(tmp_path, capsys):
+    missing = tmp_path / "no_bag"
+    assert main(["reproduce", "bc-table", "--preset", "official", "--encoder", "sarl", "--data", str(missing)]) == 2
+    assert "--encoder does not go with the presets" in capsys.readouterr().err
+    assert main(["reproduce", "bc-table", "--preset", "ours", "--ship", "--data", str(missing),
+                 "--report-only", "--results", str(tmp_path)]) == 2
+    assert "--ship goes with bc-table without --preset" in capsys.readouterr().err
+    assert not missing.exists()

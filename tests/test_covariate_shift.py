@@ -1,0 +1,41 @@
+"""snce-nav reproduce covariate-shift: distances to the nearest human, their histogram, the files."""
+import json
+
+import numpy as np
+import pytest
+
+from snce_nav.cli.main import main
+from snce_nav.learn.covariate_shift import covariate_shift, histogram, nearest_human_distances
+from snce_nav.sim.episode import EpisodeRecord, Outcome
+
+
+def _record(robot, humans):
+    robot, humans = np.asarray(robot, float), np.asarray(humans, float)
+    return EpisodeRecord(seed=0, outcome=Outcome.SUCCESS, time=0.5, ret=1.0, robot_path=robot, human_paths=humans,
+                         human_goals=np.zeros((humans.shape[1], 2)), robot_goal=np.zeros(2), robot_radius=0.3,
+                         human_radius=np.full(humans.shape[1], 0.3), dt=0.25, v_pref=1.0)
+
+
+def test_the_nearest_human_distance_counts_every_state_and_the_closest_human():
+    # two steps (three states), two humans: the nearer one counts at each state
+    rec = _record([[0, 0], [1, 0], [2, 0]], [[[3, 0], [0, 4]], [[3, 0], [1, 0.5]], [[2, 1.5], [9, 9]]])
+    assert nearest_human_distances([rec]).tolist() == [3.0, 0.5, 1.5]
+    h = histogram(np.array([0.02, 0.07, 0.07, 7.0]))
+    assert h["counts"][0] == 1 and h["counts"][1] == 2 and h["counts"][-1] == 1  # beyond the range: last bin
+    assert sum(h["counts"]) == 4 and len(h["edges"]) == len(h["counts"]) + 1
+
+
+def test_covariate_shift_runs_the_policies_and_redraws_from_its_json(tmp_path, capsys):
+    path = covariate_shift(tmp_path, policies=("orca", "bc-vanilla"), cases=5)
+    data = json.loads(path.read_text())
+    assert set(data["policies"]) == {"orca", "bc-vanilla"} and data["cases"] == 5
+    orca = data["policies"]["orca"]
+    assert orca["episodes"] == 5 and sum(orca["histogram"]["counts"]) == orca["states"] > 5
+    assert 0.0 <= orca["share_below_0.6_m"] <= orca["share_below_0.8_m"] <= orca["share_below_1_m"] <= 1.0
+    png = tmp_path / "covariate-shift.png"
+    png.unlink()
+    assert main(["reproduce", "covariate-shift", "--report-only", "--results", str(tmp_path / "none"),
+                 "--index", str(tmp_path / "none")]) == 2
+    assert "no covariate-shift result" in capsys.readouterr().err
+    covariate_shift(tmp_path, report_only=True)
+    assert png.stat().st_size > 1000 and json.loads(path.read_text()) == data
