@@ -162,15 +162,20 @@ def test_bridge_with_tls_and_password(tmp_path, pki):
         bridge.stop()
 
 
-def test_bridge_refuses_to_listen_beyond_loopback(tmp_path):
+@pytest.mark.parametrize("params,line", [
+    (["listen:=tcp/0.0.0.0:7447"], "Zenoh listen endpoint tcp/0.0.0.0:7447 is beyond loopback; pass allow_remote "
+                                   "(and use TLS or user/password) to open the link off this host"),
+    (["dialect:=dds"], "parameter 'dialect': 'dds' must be one of rmw_zenoh, ros2dds"),
+])
+def test_bridge_mistakes_are_one_line_and_exit_2(params, line):
     from snce_nav.ros.processes import graph_environment, random_domain_id
 
-    cmd = [sys.executable, "-m", "snce_nav.ros.zenoh_bridge", "--ros-args", "-p", "listen:=tcp/0.0.0.0:7447"]
+    cmd = [sys.executable, "-m", "snce_nav.ros.zenoh_bridge", "--ros-args"]
+    for param in params:
+        cmd += ["-p", param]
     done = subprocess.run(cmd, env=graph_environment(random_domain_id()), capture_output=True, text=True, timeout=60)
     assert done.returncode == 2
-    fatal = [line for line in done.stderr.splitlines() if "[FATAL]" in line]
-    assert fatal == ["[FATAL] [zenoh_bridge]: Zenoh listen endpoint tcp/0.0.0.0:7447 is beyond loopback; pass "
-                     "allow_remote (and use TLS or user/password) to open the link off this host"], done.stderr
+    assert [s for s in done.stderr.splitlines() if "[FATAL]" in s] == [f"[FATAL] [zenoh_bridge]: {line}"], done.stderr
 
 
 # --- configuration -----------------------------------------------------------------------------------------
