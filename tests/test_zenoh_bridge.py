@@ -304,3 +304,25 @@ def test_liveliness_tokens_list_the_bridged_graph(graph):
     assert endpoints == root | {(kind, "/lane1" + name, ros_type) for kind, name, ros_type in root}
     assert sum(p["kind"] is zd.EntityKind.NODE for p in bridge) == 1
     assert all(p["type_hash"] == zd.type_hash(p["ros_type"]) for p in bridge if "type_hash" in p)
+
+
+def test_bridge_as_a_client_of_another_router(tmp_path):
+    """zenoh_mode client: the bridge listens nowhere (its listen default does not apply) and connects to a router
+    (here a plain session.py router); the far client reaches the bridge through that router."""
+    from snce_nav.ros.processes import graph_environment
+
+    port = free_loopback_port()
+    router = open_session(session_config(mode="router", listen=[f"tcp/127.0.0.1:{port}"]), 5.0)
+    bridge = NodeProcess("bridge", bridge_command(zenoh_mode="client", connect=f"tcp/127.0.0.1:{port}"),
+                         graph_environment(random_domain_id()), tmp_path / "bridge.log")
+    try:
+        session = connect(port)  # to the router; returns once the bridge's stats answer through it
+        try:
+            keys = [str(r.ok.key_expr) for r in session.liveliness().get("@ros2_lv/0/**", timeout=5.0)]
+        finally:
+            session.close()
+        assert any(zd.parse_token(k)["node_name"] == "zenoh_bridge" for k in keys), keys
+        assert "zenoh client" in bridge.log_text() and "listen none" in bridge.log_text()
+    finally:
+        bridge.stop()
+        router.close()

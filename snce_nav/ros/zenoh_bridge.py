@@ -46,7 +46,7 @@ from snce_nav.ros.errors import MalformedMessageError, ParameterError
 from snce_nav.ros.params import check_unknown, declare_parameters
 from snce_nav.zenoh import dialect as zd
 from snce_nav.zenoh.errors import MalformedPayloadError
-from snce_nav.zenoh.session import TlsFiles, open_session, session_config
+from snce_nav.zenoh.session import TlsFiles, configured_endpoints, open_session, session_config
 
 NODE_NAME = "zenoh_bridge"
 ZENOH_BRIDGE_DEFAULTS: dict[str, object] = {
@@ -135,7 +135,10 @@ class ZenohBridge(Node):
         self.cmd_type, self.check_cmd = (TwistStamped, cdr.decode_twist_stamped) if p["enable_stamped_cmd_vel"] \
             else (Twist, cdr.decode_twist)
         self.cmd_ros_type = "geometry_msgs/msg/TwistStamped" if p["enable_stamped_cmd_vel"] else zd.TOPIC_TYPES[names.CMD_VEL]
-        self.session = open_session(self._config(p), p["open_timeout"])
+        config = self._config(p)
+        listen, connect = (", ".join(configured_endpoints(config, f"{key}/endpoints")) or "none"
+                           for key in ("listen", "connect"))
+        self.session = open_session(config, p["open_timeout"])
         self.zid = str(self.session.zid())
         self.tokens: list = []
         self.entity_id = 0
@@ -152,8 +155,8 @@ class ZenohBridge(Node):
         self.reported_drops = 0
         self.create_timer(p["stats_period"], self._log_drops, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(
-            f"{self.dialect.value} bridge, zenoh {p['zenoh_mode']} {self.zid} (listen {p['listen'] or 'none'}, "
-            f"connect {p['connect'] or 'none'}), {len(self.hot_subscriptions)} topics to Zenoh, "
+            f"{self.dialect.value} bridge, zenoh {p['zenoh_mode']} {self.zid} (listen {listen}, connect {connect}), "
+            f"{len(self.hot_subscriptions)} topics to Zenoh, "
             f"{len(self.zenoh_subscribers)} from Zenoh, {len(self.queryables)} services")
 
     # ------------------------------------------------------------------------ set-up
