@@ -76,7 +76,7 @@ def main(argv=None) -> int:
 
     domain, port = random_domain_id(), free_loopback_port()
     env = graph_environment(domain)
-    os.environ.update({"ROS_DOMAIN_ID": str(domain), "ROS_AUTOMATIC_DISCOVERY_RANGE": env["ROS_AUTOMATIC_DISCOVERY_RANGE"]})
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = env["ROS_AUTOMATIC_DISCOVERY_RANGE"]  # this process's rclpy too
     workdir = Path(tempfile.mkdtemp(prefix="zenoh_bridge_latency_"))
     bridge = NodeProcess("zenoh_bridge", [sys.executable, "-m", "snce_nav.ros.zenoh_bridge", "--ros-args", "-p",
                                           f"listen:=tcp/127.0.0.1:{port}"], env, workdir / "bridge.log")

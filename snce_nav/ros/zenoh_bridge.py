@@ -132,9 +132,10 @@ class ZenohBridge(Node):
         self.dialect = zd.Dialect(p["dialect"])
         self.domain_id = int(p["domain_id"])
         self.counters = Counters()
-        self.cmd_type, self.check_cmd = (TwistStamped, cdr.decode_twist_stamped) if p["enable_stamped_cmd_vel"] \
-            else (Twist, cdr.decode_twist)
-        self.cmd_ros_type = "geometry_msgs/msg/TwistStamped" if p["enable_stamped_cmd_vel"] else zd.TOPIC_TYPES[names.CMD_VEL]
+        stamped = p["enable_stamped_cmd_vel"]
+        self.cmd_type = TwistStamped if stamped else Twist
+        self.check_cmd = cdr.decode_twist_stamped if stamped else cdr.decode_twist  # what a cmd_vel payload must be
+        self.cmd_ros_type = "geometry_msgs/msg/TwistStamped" if stamped else zd.TOPIC_TYPES[names.CMD_VEL]
         config = self._config(p)
         listen, connect = (", ".join(configured_endpoints(config, f"{key}/endpoints")) or "none"
                            for key in ("listen", "connect"))
@@ -150,14 +151,15 @@ class ZenohBridge(Node):
                                   namespace=self.get_namespace()))
         for ns in _split(p["namespaces"]) or [self.get_namespace()]:
             self._bridge_namespace(ns)
-        self.stats_queryable = self.session.declare_queryable(zd.bridge_stats_key(self.domain_id), self._on_stats,
-                                                            complete=True)
         self.reported_drops = 0
         self.create_timer(p["stats_period"], self._log_drops, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(
             f"{self.dialect.value} bridge, zenoh {p['zenoh_mode']} {self.zid} (listen {listen}, connect {connect}), "
             f"{len(self.hot_subscriptions)} topics to Zenoh, "
             f"{len(self.zenoh_subscribers)} from Zenoh, {len(self.queryables)} services")
+        # last: a client that gets an answer here knows the bridge is set up
+        self.stats_queryable = self.session.declare_queryable(zd.bridge_stats_key(self.domain_id), self._on_stats,
+                                                            complete=True)
 
     # ------------------------------------------------------------------------ set-up
     def _config(self, p: dict) -> zenoh.Config:

@@ -161,8 +161,9 @@ def type_hash(ros_type: str) -> str:
     if found is None:
         found = SHIPPED_TYPE_HASHES.get(ros_type)
     if found is None:
+        prefixes = ", ".join(map(str, interface_prefixes()))
         raise TypeHashError(f"no RIHS01 type hash for {ros_type}: no share/{ros_type.split('/')[0]}/ type "
-                            f"description under {', '.join(map(str, interface_prefixes()))}, and not in the shipped table")
+                            f"description under {prefixes}, and not in the shipped table")
     return found
 
 
@@ -178,10 +179,10 @@ def type_hash_table(types: tuple[str, ...] = HASHED_TYPES) -> dict[str, str]:
 def write_type_hash_table(path: Path) -> None:
     """Regenerate the shipped table module from the installed interfaces."""
     body = "".join(f"    {t!r}: {h!r},\n" for t, h in type_hash_table().items())
-    path.write_text('"""RIHS01 type hashes of the bridged interfaces, generated from rosidl\'s type descriptions by\n'
-                    '``python -m snce_nav.zenoh.dialect``; the fallback of ``dialect.type_hash`` on machines without ROS\n'
-                    'interfaces. Do not edit: the tests compare it with the installed interfaces."""\n'
-                    f"SHIPPED_TYPE_HASHES: dict[str, str] = {{\n{body}}}\n", encoding="utf-8")
+    doc = ('"""RIHS01 type hashes of the bridged interfaces, generated from rosidl\'s type descriptions by\n'
+           '``python -m snce_nav.zenoh.dialect``; the fallback of ``dialect.type_hash`` on machines without ROS\n'
+           'interfaces. Do not edit: the tests compare it with the installed interfaces."""\n')
+    path.write_text(doc + f"SHIPPED_TYPE_HASHES: dict[str, str] = {{\n{body}}}\n", encoding="utf-8")
 
 
 # --- attachment --------------------------------------------------------------------------------------------
