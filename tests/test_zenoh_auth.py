@@ -215,6 +215,9 @@ def test_json5_file_is_the_base_and_arguments_override(tmp_path):
     assert json.loads(config.get_json("listen/endpoints")) == ["tcp/127.0.0.1:7666"]
     assert json.loads(config.get_json("connect/endpoints")) == ["tcp/127.0.0.1:1"]
     assert json.loads(config.get_json("mode")) == "router"
+    path.write_text(path.read_text().replace('"peer"', '"client"').replace('["tcp/127.0.0.1:7555"]', "[]"))
+    assert json.loads(session_config(mode=None, config_file=path).get_json("mode")) == "client"  # the file's
+    assert json.loads(session_config(mode=None).get_json("mode")) == "peer"
     remote = tmp_path / "remote.json5"
     remote.write_text('{ listen: { endpoints: ["tcp/0.0.0.0:7447"] } }')
     with pytest.raises(SessionError, match="beyond loopback"):

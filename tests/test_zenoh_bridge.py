@@ -326,3 +326,19 @@ def test_bridge_as_a_client_of_another_router(tmp_path):
     finally:
         bridge.stop()
         router.close()
+
+
+def test_mode_and_listen_from_a_json5_file(tmp_path):
+    """With ``zenoh_config`` and no zenoh_mode/listen parameters, the file's mode and endpoints apply."""
+    from snce_nav.ros.processes import graph_environment
+
+    port = free_loopback_port()
+    config = tmp_path / "bridge.json5"
+    config.write_text(f'{{ mode: "router", listen: {{ endpoints: ["tcp/127.0.0.1:{port}"] }} }}  // JSON5\n')
+    bridge = NodeProcess("bridge", bridge_command(zenoh_config=config), graph_environment(random_domain_id()),
+                         tmp_path / "bridge.log")
+    try:
+        connect(port).close()
+        assert "zenoh router" in bridge.log_text() and f"listen tcp/127.0.0.1:{port}," in bridge.log_text()
+    finally:
+        bridge.stop()

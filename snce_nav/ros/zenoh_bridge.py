@@ -43,7 +43,7 @@ from visualization_msgs.msg import MarkerArray
 
 from snce_nav.ros import cdr, names, qos
 from snce_nav.ros.errors import MalformedMessageError, ParameterError
-from snce_nav.ros.params import check_unknown, declare_parameters
+from snce_nav.ros.params import check_unknown, declare_parameters, node_overrides
 from snce_nav.zenoh import dialect as zd
 from snce_nav.zenoh.errors import MalformedPayloadError
 from snce_nav.zenoh.session import TlsFiles, configured_endpoints, open_session, session_config
@@ -137,6 +137,7 @@ class ZenohBridge(Node):
         self.check_cmd = cdr.decode_twist_stamped if stamped else cdr.decode_twist  # what a cmd_vel payload must be
         self.cmd_ros_type = "geometry_msgs/msg/TwistStamped" if stamped else zd.TOPIC_TYPES[names.CMD_VEL]
         config = self._config(p)
+        mode = json.loads(config.get_json("mode"))
         listen, connect = (", ".join(configured_endpoints(config, f"{key}/endpoints")) or "none"
                            for key in ("listen", "connect"))
         self.session = open_session(config, p["open_timeout"])
@@ -154,7 +155,7 @@ class ZenohBridge(Node):
         self.reported_drops = 0
         self.create_timer(p["stats_period"], self._log_drops, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(
-            f"{self.dialect.value} bridge, zenoh {p['zenoh_mode']} {self.zid} (listen {listen}, connect {connect}), "
+            f"{self.dialect.value} bridge, zenoh {mode} {self.zid} (listen {listen}, connect {connect}), "
             f"{len(self.hot_subscriptions)} topics to Zenoh, "
             f"{len(self.zenoh_subscribers)} from Zenoh, {len(self.queryables)} services")
         # last: a client that gets an answer here knows the bridge is set up
@@ -166,8 +167,12 @@ class ZenohBridge(Node):
         tls_files = (p["tls_root_ca"], p["tls_cert"], p["tls_key"])
         if any(tls_files) and not all(tls_files):
             raise ParameterError("parameters 'tls_root_ca', 'tls_cert', 'tls_key': set all three or none")
+        # with a JSON5 file, the mode and listen endpoints are the file's unless the parameters were set
+        given = set(node_overrides(self).values) if p["zenoh_config"] else set(ZENOH_BRIDGE_DEFAULTS)
+        mode = p["zenoh_mode"] if "zenoh_mode" in given else None
+        listen = _split(p["listen"]) if "listen" in given and p["zenoh_mode"] != "client" else None
         return session_config(
-            mode=p["zenoh_mode"], listen=_split(p["listen"]) if p["zenoh_mode"] != "client" else None,
+            mode=mode, listen=listen,
             connect=_split(p["connect"]), config_file=Path(p["zenoh_config"]) if p["zenoh_config"] else None,
             user=p["user"] or None, password=p["password"] or None,
             credentials_file=Path(p["credentials_file"]) if p["credentials_file"] else None,

@@ -87,19 +87,17 @@ def _listen_endpoints(config: zenoh.Config, mode: str) -> list[str]:
     return list(value or [])
 
 
-def session_config(*, mode: str = "peer", listen: Sequence[str] | None = None, connect: Sequence[str] = (),
+def session_config(*, mode: str | None = "peer", listen: Sequence[str] | None = None, connect: Sequence[str] = (),
                    config_file: Path | None = None, user: str | None = None, password: str | None = None,
                    credentials_file: Path | None = None, tls: TlsFiles | None = None,
                    allow_remote: bool = False) -> zenoh.Config:
     """A Zenoh config: ``config_file`` (JSON5) as the base, the arguments on top.
 
-    listen: endpoints to listen on (router and peer; default ``tcp/127.0.0.1:7447`` unless the file sets some;
-    a client never listens). connect: endpoints to connect to. user/password: credentials this session presents
+    mode: ``router``, ``peer`` or ``client``; None: the file's (peer without one). listen: endpoints to listen on
+    (router and peer; None: the file's, else ``tcp/127.0.0.1:7447``; a client never listens). connect: endpoints to connect to. user/password: credentials this session presents
     (zenoh's usrpwd authentication); credentials_file: the ``user:password`` lines a listening session accepts.
     tls: mutual TLS for ``tls/...`` endpoints. A listen endpoint beyond loopback raises ``SessionError`` unless
     ``allow_remote``."""
-    if mode not in MODES:
-        raise SessionError(f"Zenoh mode {mode!r}: expected one of {', '.join(MODES)}")
     if config_file is not None:
         path = Path(config_file)
         if not path.is_file():
@@ -110,6 +108,10 @@ def session_config(*, mode: str = "peer", listen: Sequence[str] | None = None, c
             raise SessionError(f"{path}: not a valid Zenoh JSON5 config ({_zenoh_reason(exc)})") from exc
     else:
         config = zenoh.Config()
+    if mode is None:
+        mode = json.loads(config.get_json("mode")) or "peer"
+    if mode not in MODES:
+        raise SessionError(f"Zenoh mode {mode!r}: expected one of {', '.join(MODES)}")
     _insert(config, "mode", mode)
     for endpoint in (*(listen or ()), *connect):
         endpoint_host(endpoint)  # a malformed endpoint is named here, before zenoh's longer message
