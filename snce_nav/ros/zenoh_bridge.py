@@ -13,7 +13,8 @@ connected to the bridge lists, echoes and publishes the topics; ``ros2dds`` uses
 
 The session (``snce_nav.zenoh.session``): ``zenoh_mode`` router by default, so the robot side needs no Zenoh
 daemon; ``listen`` defaults to tcp/127.0.0.1:7447 and a listen endpoint beyond loopback is refused unless
-``allow_remote``; ``connect``; ``zenoh_config`` (a JSON5 base the parameters override); ``user``/``password``
+``allow_remote``; ``connect``; ``zenoh_config`` (a JSON5 base: what is set explicitly overrides it, and without
+``zenoh_mode``/``listen`` parameters the file's mode and endpoints apply); ``user``/``password``
 (what this session presents), ``credentials_file`` (the user:password lines it accepts) and ``tls_root_ca``,
 ``tls_cert``, ``tls_key`` (mutual TLS).
 
