@@ -67,7 +67,7 @@ def test_reproduce_bc_table_official_then_report_only(demo_bag, tmp_path, capsys
     assert ci["lo"] <= social["collision"] <= ci["hi"] and social["collision_diff"]["vs"] == "Vanilla (official)"
     for name in social["runs"]:
         saved = json.loads((results / "runs" / f"{name}.json").read_text())
-        assert saved["args"]["encoder"] == "world" and len(saved["evaluation"]["cases"]["outcome"][0]) == 10
+        assert saved["args"]["encoder"] == "world" and len(saved["cases"]["outcome"][0]) == 10
         assert json.loads((runs / name / "config.json").read_text())["noise_distribution"] == "uniform"
     md = (results / "bc-table-official.md").read_text()
     assert "Social-NCE (official)" in md and "[" in md and "3.40" in md  # mean [lo, hi], the paper's figure

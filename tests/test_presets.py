@@ -160,7 +160,8 @@ def test_train_bc_with_the_official_preset_trains_and_refuses_another_configurat
                                       "eval_episodes": 10, "data": demo_bag, "out": out, "progress": False})
         assert json.loads((out / "config.json").read_text()) == expect.config()
         assert run["args"]["noise_distribution"] == "uniform" and run["evaluation"]["phase"] == "test"
-        assert len(run["evaluation"]["cases"]["outcome"]) == 2 and len(run["evaluation"]["cases"]["outcome"][0]) == 10
+        assert len(run["cases"]["outcome"]) == 2 and len(run["cases"]["outcome"][0]) == 10
+        assert run["cases"]["outcome"][1].count("C") / 10 == run["evaluation"]["checkpoints"][1]["collision"]
         net = load_imitation_network(out / run["checkpoints"][-1])
         assert (net.encoder_kind, net.head_kind, net.clip_speed) == ("world", "linear", False)
         samples = official_split(len(demonstrations_from_episodes(

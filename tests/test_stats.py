@@ -64,8 +64,7 @@ def test_bad_shapes_are_refused_naming_the_problem():
 
 def test_case_values_read_run_json_evaluations():
     def run(outcomes, seeds=(1, 2, 3)):
-        return {"evaluation": {"cases": {"seeds": list(seeds), "outcome": outcomes,
-                                         "reward": [[0.5, 0.25, -0.25]] * len(outcomes)}}}
+        return {"cases": {"seeds": list(seeds), "outcome": outcomes, "reward": [[0.5, 0.25, -0.25]] * len(outcomes)}}
     runs = [run(["SCT", "SSC"]), run(["CCS", "SST"])]
     col = case_values(runs, "collision")
     assert col.shape == (2, 2, 3) and col[0, 0].tolist() == [0, 1, 0] and col[1, 0].tolist() == [1, 1, 0]
@@ -73,5 +72,5 @@ def test_case_values_read_run_json_evaluations():
     with pytest.raises(StatsError, match="different cases"):
         case_values([run(["SCT"]), run(["SCT"], seeds=(4, 5, 6))], "collision")
     with pytest.raises(StatsError, match="no per-case results"):
-        case_values([{"evaluation": {}}], "collision")
+        case_values([{"evaluation": {"collision_mean": 0.0}}], "collision")
     assert Interval(0.034, 0.02, 0.05).format(100) == "3.40 [2.00, 5.00]"

@@ -113,11 +113,11 @@ def paired_difference(a, b, replicates: int = REPLICATES, level: float = LEVEL, 
 
 
 def case_values(runs: Sequence[dict], metric: str) -> np.ndarray:
-    """(S, K, C) values of ``metric`` ("collision", "success", "timeout" or "reward") from the
-    ``evaluation`` of train-bc run.json files (one per seed; ``eval_runs.evaluate_with_cases``)."""
+    """(S, K, C) values of ``metric`` ("collision", "success", "timeout" or "reward") from the ``cases``
+    of train-bc run.json files (one per seed; ``eval_runs.evaluate_with_cases``)."""
     out = []
     for run in runs:
-        cases = run.get("evaluation", {}).get("cases")
+        cases = run.get("cases")
         if cases is None:
             raise StatsError(f"{run.get('args', {}).get('out', 'a run')}: its evaluation has no per-case results "
                              "(a run.json of an older train-bc)")
@@ -131,7 +131,7 @@ def case_values(runs: Sequence[dict], metric: str) -> np.ndarray:
     shapes = {np.shape(v) for v in out}
     if len(shapes) != 1:
         raise StatsError(f"the runs were evaluated on different numbers of checkpoints or cases: {sorted(shapes)}")
-    seeds = [tuple(r["evaluation"]["cases"]["seeds"]) for r in runs]
+    seeds = [tuple(r["cases"]["seeds"]) for r in runs]
     if len(set(seeds)) != 1:
         raise StatsError("the runs were evaluated on different cases")
     return np.asarray(out, dtype=np.float64)

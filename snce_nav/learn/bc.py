@@ -111,7 +111,8 @@ class BCResult:
     losses: list[dict]
     samples: int
     episodes: int = 0
-    evaluation: dict = field(default_factory=dict)
+    evaluation: dict = field(default_factory=dict)  # the protocol's (``protocol.evaluate_checkpoints``)
+    cases: dict = field(default_factory=dict)  # every case of every evaluated checkpoint (``evaluate_with_cases``)
 
     def seconds_per_10k_samples(self) -> float:
         """Mean epoch time scaled to 10,000 samples (the speed figure of docs/snce.md)."""
@@ -322,6 +323,7 @@ def train(args: BCArgs) -> BCResult:
     if args.eval_last > 0:
         result.evaluation = evaluate_with_cases(result.checkpoints[-args.eval_last:], sim_config,
                                                 args.eval_episodes, args.eval_phase)
+        result.cases = result.evaluation.pop("cases")
     write_run(args, result, sim_config)
     return result
 
@@ -343,7 +345,7 @@ def write_run(args: BCArgs, result: BCResult, sim_config: SimConfig | None) -> N
                "samples": result.samples, "episodes": result.episodes, "epochs": len(result.epoch_seconds),
                "seconds_per_epoch": statistics.fmean(result.epoch_seconds),
                "seconds_per_epoch_per_10k_samples": result.seconds_per_10k_samples(),
-               "losses": result.losses, "evaluation": result.evaluation,
+               "losses": result.losses, "evaluation": result.evaluation, "cases": result.cases,
                "checkpoints": [p.name for p in result.checkpoints]}
     (args.out / "run.json").write_text(json.dumps(summary, indent=2) + "\n")
 

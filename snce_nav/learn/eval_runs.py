@@ -41,10 +41,11 @@ OUTCOME_CODES = {Outcome.SUCCESS: "S", Outcome.COLLISION: "C", Outcome.TIMEOUT: 
 
 
 def evaluate_with_cases(paths: list[Path], config: SimConfig, episodes: int = EPISODES, phase: str = PHASE) -> dict:
-    """``protocol.evaluate_checkpoints``'s result (the same numbers) with every case of every checkpoint:
-    ``cases`` {"seeds": [...], "outcome": ["SSC...", ...] (one letter per case: S success, C collision,
-    T timeout), "reward": [[return per case], ...]}, one entry per checkpoint, so that the intervals of
-    ``snce_nav.eval.stats`` can resample the cases (paired across methods by their seed)."""
+    """``protocol.evaluate_checkpoints``'s result (the same numbers) with every case of every checkpoint
+    under the key ``cases``: {"seeds": [...], "outcome": ["SSC...", ...] (one letter per case: S success,
+    C collision, T timeout), "reward": [[return per case], ...]}, one entry per checkpoint, so that the
+    intervals of ``snce_nav.eval.stats`` can resample the cases (paired across methods by their seed).
+    train-bc writes it to run.json beside the protocol's ``evaluation``."""
     from snce_nav.eval.metrics import summarize
     from snce_nav.eval.runner import run_episodes
     from snce_nav.policies.bc_policy import ImitationPolicy, load_imitation_network

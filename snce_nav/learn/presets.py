@@ -46,11 +46,12 @@ OFFICIAL: dict[str, Setting] = {
     "lr": Setting(1e-3, "imitate.py:24,200 (Adam, lr 1e-3)"),
     "batch_size": Setting(128, "imitate.py:23"),
     "lr_schedule": Setting("plateau", "imitate.py:201-202,213 (ReduceLROnPlateau on the training loss, factor "
-                                      "0.5, threshold 0.01, cooldown = patience, min_lr 1e-5), script/run_*.sh:12 "
-                                      "(patience = NUM_EPOCH/10)"),
+                                      "0.5, threshold 0.01, cooldown = patience, min_lr 1e-5), script/run_snce.sh:12 "
+                                      "and run_local.sh:12, run_vanilla.sh:11 (patience = NUM_EPOCH/10)"),
     "checkpoint_every": Setting(5, "imitate.py:35,215-218 (save_every 5)"),
     "eval_last": Setting(11, "README.md:58 (\"Averaged results from the 150th to 200th epochs\": the checkpoints "
-                             "of epochs 150, 155, ..., 200), script/run_*.sh:25-28 (each on the 500 test cases)"),
+                             "of epochs 150, 155, ..., 200), script/run_snce.sh:25-29, run_vanilla.sh:24-27 (each "
+                             "checkpoint on the 500 test cases, test.py:123)"),
     "fused": Setting(False, "ours: the hand-written backward knows only the SARL encoder with the mlp head, the "
                             "key kernel only the joint event encoder, so the official configuration trains with "
                             "autograd"),
@@ -77,7 +78,7 @@ OFFICIAL_BY_METHOD: dict[str, dict[str, Setting]] = {
         "horizon": Setting("4", "script/run_local.sh:20 (--contrast_sampling='local'), imitate.py:27 (horizon 4), "
                                 "snce/contrastive.py:39-40 (the 4th step only)"),
         "random_noise": Setting(True, "snce/sampling.py:73-82 (10 negatives at radius U[0.6, 2.6] around the "
-                                      "positive's seed, uniform angle, plus the noise)"),
+                                      "positive's seed, uniform angle, plus the noise; imitate.py:29 range 2.0)"),
     },
     "social": {"horizon": Setting("1-4", "script/run_snce.sh:20 (--contrast_sampling='event'), "
                                          "snce/sampling.py:86-112 (4 horizons, 8 negatives per human each)")},

@@ -151,7 +151,7 @@ def experiment_specs(experiment: str, weight: float, temperature: float, preset:
     if experiment == "bc-table":
         return [Spec("vanilla"), Spec("random", weight=weight, temperature=temperature), soc()]
     if experiment == "bc-low-data":
-        # the paper's 2k / 5k / 10k, and 1k: about the reference's 45.6k training samples per epoch
+        # the paper's 2k / 5k / 10k, and 1k
         return [s for d in (1000, 2000, 5000, 10000) for s in (Spec("vanilla", demos=d), soc(demos=d))]
     if experiment == "bc-horizon":
         return [soc(horizon=h) for h in ("1", "2", "3", "4", "1-4")]
@@ -612,7 +612,7 @@ def with_intervals(rows: list[tuple[Spec, dict]], runs: dict[Spec, list[dict]], 
     and the paired difference to vanilla (bc-table) or to the row before of the same method (bc-ablation)."""
     from snce_nav.eval.stats import bootstrap_interval, case_values, paired_difference
 
-    if not all(r.get("evaluation", {}).get("cases") for rs in runs.values() for r in rs):
+    if not all(r.get("cases") for rs in runs.values() for r in rs):
         return  # runs of an older train-bc: the protocol's ± only
     before: dict[tuple[str, str], Spec] = {}
     for spec, row in rows:
