@@ -166,6 +166,7 @@ def test_bridge_with_tls_and_password(tmp_path, pki):
     (["listen:=tcp/0.0.0.0:7447"], "Zenoh listen endpoint tcp/0.0.0.0:7447 is beyond loopback; pass allow_remote "
                                    "(and use TLS or user/password) to open the link off this host"),
     (["dialect:=dds"], "parameter 'dialect': 'dds' must be one of rmw_zenoh, ros2dds"),
+    (["service_timeout:=0.0"], "parameter 'service_timeout': 0.0 must be > 0"),
 ])
 def test_bridge_mistakes_are_one_line_and_exit_2(params, line):
     from snce_nav.ros.processes import graph_environment, random_domain_id

@@ -58,7 +58,7 @@ ZENOH_BRIDGE_DEFAULTS: dict[str, object] = {
     "allow_remote": False,  # allow listen endpoints beyond loopback
     "namespaces": "",  # comma-separated namespaces to bridge ("" = this node's namespace)
     "domain_id": 0,  # domain of the rmw_zenoh keys and tokens (not the DDS domain)
-    "zenoh_config": "",  # JSON5 Zenoh config file, the base the parameters override
+    "zenoh_config": "",  # JSON5 Zenoh config file: the base (zenoh_mode and listen from it unless set)
     "user": "",  # usrpwd credentials this session presents
     "password": "",
     "credentials_file": "",  # user:password lines this session accepts
@@ -71,6 +71,7 @@ ZENOH_BRIDGE_DEFAULTS: dict[str, object] = {
     "service_timeout": 5.0,  # s a reset query waits for the DDS service
     "stats_period": 5.0,  # s between log lines about dropped payloads (only when the count grew)
 }
+MAX_DOMAIN_ID = 232  # rmw's largest ROS domain id
 CHOICES = {"dialect": tuple(d.value for d in zd.Dialect), "zenoh_mode": ("router", "peer", "client"),
            "cmd_vel_source": ("zenoh", "dds")}
 DDS_TO_ZENOH = {names.CROWD_STATE: CrowdState, names.EPISODE_STATUS: EpisodeStatus, names.ODOM: Odometry,
@@ -129,6 +130,11 @@ class ZenohBridge(Node):
         for name, choices in CHOICES.items():
             if p[name] not in choices:
                 raise ParameterError(f"parameter '{name}': {p[name]!r} must be one of {', '.join(choices)}")
+        for name in ("open_timeout", "service_timeout", "stats_period"):
+            if p[name] <= 0:
+                raise ParameterError(f"parameter '{name}': {p[name]!r} must be > 0")
+        if not 0 <= p["domain_id"] <= MAX_DOMAIN_ID:
+            raise ParameterError(f"parameter 'domain_id': {p['domain_id']!r} must be in 0..{MAX_DOMAIN_ID}")
         self.p = p
         self.dialect = zd.Dialect(p["dialect"])
         self.domain_id = int(p["domain_id"])
