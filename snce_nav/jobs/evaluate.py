@@ -1,9 +1,9 @@
 """The ``snce-nav evaluate`` job: closed-loop evaluation of a policy on CrowdNav's cases.
 
-One pipeline for every backend: run the episodes (in process, or through the ROS graph's sim_node and
-policy_node), optionally record them to a bag, summarize them with the same metrics, print the table, and
+One pipeline for every backend: run the episodes (in process, through the ROS graph's sim_node and
+policy_node, or over Zenoh against ``snce-nav serve``), optionally record them to a bag, summarize them with the same metrics, print the table, and
 write the JSON contract and a plot when asked. Imports are made inside ``evaluate`` so that each backend
-loads only its own stack (no rclpy in process, no torch for ORCA).
+loads only its own stack (no rclpy in process or over Zenoh, no torch for ORCA).
 """
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from typing import Callable
 
 from snce_nav.sim.config import SimConfig, phase_seeds
 
-BACKENDS = ("inproc", "ros")  # where the episodes run
+BACKENDS = ("inproc", "ros", "zenoh")  # where the episodes run
 
 
 def evaluate(
@@ -27,6 +27,9 @@ def evaluate(
     batch_size: int = 500,
     progress: bool = True,
     ros_attach: bool = False,
+    connect: str | None = None,
+    remote_policy: bool = False,
+    lanes: int = 1,
     record: Path | None = None,
     json_path: Path | None = None,
     plot_path: Path | None = None,
@@ -36,7 +39,11 @@ def evaluate(
 
     Returns the summary as written to ``json_path``: the metrics of ``snce_nav.eval.metrics.summarize``
     (per_episode included) with policy, phase, first/last seed, backend and sim_config (and, for the ros
-    backend, its throughput and latency figures).
+    backend, its throughput and latency figures; for zenoh, its throughput, dropped payloads and the seeds
+    run again or aborted).
+
+    zenoh: ``connect`` is the serve's endpoint (None: start one on loopback), ``remote_policy`` runs the
+    policy here (placement b), ``lanes`` episodes run at once.
     """
     from snce_nav.eval.metrics import summarize
     from snce_nav.eval.report import format_table, write_json
@@ -46,8 +53,20 @@ def evaluate(
     seeds = phase_seeds(phase, episodes, seed_offset)
     if not seeds:
         raise ValueError(f"--episodes must be >= 1, got {episodes}")
-    ros_figures = None
-    if backend == "ros":  # sim_node and policy_node as processes, episodes through the reset service
+    ros_figures = zenoh_figures = None
+    if backend == "zenoh":
+        from snce_nav.zenoh.remote import evaluate_zenoh
+
+        if record is not None:
+            raise ValueError("--record is not available with --backend zenoh (record on the serve's side)")
+        records, zenoh_stats = evaluate_zenoh(policy, config, seeds, phase=phase, checkpoint=checkpoint,
+                                              connect=connect, remote_policy=remote_policy, lanes=lanes,
+                                              progress=progress)
+        zenoh_figures = zenoh_stats.to_dict()
+        echo(f"zenoh: {zenoh_figures['env_steps_per_s']:.0f} env-steps/s over {zenoh_figures['lanes']} lane(s), "
+             f"placement {zenoh_figures['placement']}; {zenoh_figures['dropped']['total']} malformed payloads "
+             f"dropped, seeds run again: {zenoh_figures['affected_seeds']}")
+    elif backend == "ros":  # sim_node and policy_node as processes, episodes through the reset service
         from snce_nav.ros.evaluate import evaluate_ros
 
         records, ros_stats = evaluate_ros(policy, config, seeds, phase=phase, checkpoint=checkpoint,
@@ -73,6 +92,8 @@ def evaluate(
             "sim_config": config.to_dict()}
     if ros_figures is not None:
         meta["ros"] = ros_figures
+    if zenoh_figures is not None:
+        meta["zenoh"] = zenoh_figures
     title = f"{policy} on {len(records)} {phase} cases (seeds {seeds[0]}-{seeds[-1]})"
     echo(format_table(summary, title=title))
     result = {**meta, **summary}

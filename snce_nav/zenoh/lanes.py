@@ -1,0 +1,306 @@
+"""K lockstep lanes on one batched simulator, served over Zenoh in ROS 2's dialect (no rclpy, no DDS).
+
+One round trip per step caps a single lane; K independent lanes keep the link busy. Lane k is episode k of
+one ``CrowdSim`` (B = K) and speaks exactly what sim_node speaks behind the bridge, in the namespace
+``/lane<k>`` (``snce_nav.zenoh.client.lane_namespace``): ``crowd/state`` and ``episode/status`` out (with
+rmw_zenoh's attachment), ``cmd_vel`` in, ``crowd/reset`` as a queryable, and liveliness tokens for a node
+``sim_node`` and each endpoint, so a stock rmw_zenoh peer lists the lanes like any ROS graph.
+
+Each lane is driven by its own ``snce_nav.ros.lockstep.LockstepProtocol`` (start-up, reset handshake,
+re-publish, abort): this module is only its transport. Zenoh's callbacks run on Zenoh's threads and just
+queue what arrived; one thread (``LaneServer.run``) decodes, drives the protocols and steps the simulator,
+so nothing here needs a lock. A lane steps only its own episode: the others are held (marked done) for
+that call, which leaves their state untouched.
+
+With a ``policy`` (placement a), the policy runs here: every state a lane publishes is answered by the
+policy, batched over the lanes waiting at that moment, and the far side only resets and observes. Without
+one (placement b), replies come on each lane's ``cmd_vel`` key from whoever runs the policy.
+
+Bad input never stops a lane: a payload that does not decode, a non-finite command, a reset request that
+does not parse are dropped and counted (``figures()``, also served as JSON on ``client.stats_key``).
+"""
+from __future__ import annotations
+
+import json
+import math
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+import zenoh
+
+from snce_nav.data.conventions import twists_to_actions
+from snce_nav.policies.base import Policy
+from snce_nav.ros.cdr import decode_twist, encode_crowd_state
+from snce_nav.ros.convert import state_from_sim
+from snce_nav.ros.episodes import StatusData
+from snce_nav.ros.errors import MalformedMessageError
+from snce_nav.ros.lockstep import LockstepProtocol
+from snce_nav.ros.policy_guard import clamp_speed
+from snce_nav.sim.config import SEED_OFFSETS, Phase, SimConfig
+from snce_nav.sim.crowd_sim import CrowdSim
+from snce_nav.sim.episode import Outcome
+from snce_nav.sim.errors import SimError
+from snce_nav.sim.rules import discounted_return
+from snce_nav.zenoh import dialect as dl
+from snce_nav.zenoh.client import (RESET_TYPE, STATE_TYPE, STATUS_TYPE, TWIST_TYPE, Dropped, LaneKeys, Publisher,
+                                   ResetResponse, decode_reset_request, encode_episode_status, encode_reset_response,
+                                   lane_namespace, stats_key)
+from snce_nav.ros import names
+
+NODE_NAME = "sim_node"
+
+
+@dataclass
+class _LaneState:
+    """What the transport keeps per lane besides its protocol."""
+
+    index: int
+    keys: LaneKeys
+    pub_state: Publisher
+    pub_status: Publisher
+    protocol: LockstepProtocol | None = None
+    episode_id: int = -1
+    phase: str = "test"
+    clock_ns: int = 0  # sim time of the current state
+    rewards: list = field(default_factory=list)
+    min_separation: float = math.inf
+    next_case: dict = field(default_factory=lambda: {ph.value: 0 for ph in Phase})
+    unanswered: int = 0  # placement a: published copies the local policy still owes a reply
+    peer_changes: int = 0  # changes of the state publisher's matching status (the protocol's peers())
+    clamped: int = 0
+
+
+class LaneServer:
+    """K lanes of lockstep episodes on one Zenoh session (see the module docstring).
+
+    ``run(stop)`` serves until ``stop`` is set; ``close()`` undeclares everything (the session stays open).
+    """
+
+    def __init__(self, session: zenoh.Session, config: SimConfig, lanes: int, *, policy: Policy | None = None,
+                 dialect: dl.Dialect | str = dl.Dialect.RMW_ZENOH, domain_id: int = 0, phase: str = "test",
+                 reply_timeout: float = 0.5, abort_after: float = 10.0,
+                 log: Callable[[str], None] = print) -> None:
+        if lanes < 1:
+            raise ValueError(f"--lanes must be >= 1, got {lanes}")
+        self.session, self.config, self.policy, self.log = session, config, policy, log
+        self.domain_id, self.phase = int(domain_id), Phase(phase).value
+        self.events: queue.SimpleQueue = queue.SimpleQueue()
+        self.dropped = Dropped()
+        self.sim = CrowdSim(config)
+        self.sim.reset([SEED_OFFSETS[Phase(self.phase)]] * lanes)  # loads the ORCA kernels before any timing
+        self.sim.step(np.zeros((lanes, 2)))
+        self.sim.done[:] = True  # no lane runs until it is reset
+        self.dt_ns = round(config.dt * 1e9)
+        self.actions = np.zeros((lanes, 2))
+        if policy is not None:
+            policy.reset(config, lanes)
+        zid = str(session.zid())
+        self._declared: list[Any] = []
+        self.lanes: list[_LaneState] = []
+        for k in range(lanes):
+            ns = lane_namespace(k, lanes)
+            keys = LaneKeys.make(dialect, ns, self.domain_id)
+            lane = _LaneState(k, keys, Publisher(session, keys.state), Publisher(session, keys.status), phase=self.phase)
+            lane.protocol = LockstepProtocol(
+                clock=time.monotonic, start=lambda ph, seed, ln=lane: self._start(ln, ph, seed),
+                publish=lambda ln=lane: self._publish_state(ln), advance=lambda a, ln=lane: self._advance(ln, a),
+                end=lambda outcome, ln=lane: self._end(ln, outcome),
+                ready=(lambda: True) if policy is not None else lane.pub_state.matching,
+                peers=lambda ln=lane: ln.peer_changes, warn=lambda text, ln=lane: self._warn(ln, text),
+                reply_timeout=reply_timeout, abort_after=abort_after)
+            self._declared.append(lane.pub_state.publisher.declare_matching_listener(
+                lambda status, ln=lane: setattr(ln, "peer_changes", ln.peer_changes + 1)))
+            if policy is None:
+                self._declared.append(session.declare_subscriber(
+                    keys.cmd_vel, lambda sample, k=k: self.events.put(("cmd", k, sample.payload.to_bytes()))))
+            self._declared.append(session.declare_queryable(
+                keys.reset, lambda query, k=k: self.events.put(("reset", k, query))))
+            self._declared += self._tokens(zid, k, ns)
+            self.lanes.append(lane)
+        self._declared.append(session.declare_queryable(stats_key(self.domain_id), self._on_stats))
+        self._warned: dict[int, float] = {}
+
+    def _tokens(self, zid: str, k: int, ns: str) -> list:
+        """Liveliness tokens: the lane's node and its endpoints, as rmw_zenoh declares them."""
+        node = {"domain_id": self.domain_id, "zid": zid, "node_id": k, "node_name": NODE_NAME,
+                "namespace": ns or "/"}
+        endpoints = [(dl.publisher_token, names.CROWD_STATE, STATE_TYPE),
+                     (dl.publisher_token, names.EPISODE_STATUS, STATUS_TYPE),
+                     (dl.service_token, names.RESET_SERVICE, RESET_TYPE)]
+        if self.policy is None:
+            endpoints.append((dl.subscription_token, names.CMD_VEL, TWIST_TYPE))
+        keys = [dl.node_token(**node)] + [make(**node, entity_id=1000 * (k + 1) + i, name=name, ros_type=ros_type)
+                                          for i, (make, name, ros_type) in enumerate(endpoints)]
+        return [self.session.liveliness().declare_token(key) for key in keys]
+
+    # ------------------------------------------------------------------------------ the loop
+    def run(self, stop: threading.Event, turn: float = 0.02) -> None:
+        """Serve until ``stop`` is set: queued events, the local policy, the protocols' timers."""
+        next_poll = 0.0
+        while not stop.is_set():
+            try:
+                event = self.events.get(timeout=turn if self._idle() else 0.0)
+            except queue.Empty:
+                event = None
+            while event is not None:
+                self._handle(event)
+                try:
+                    event = self.events.get_nowait()
+                except queue.Empty:
+                    event = None
+            if self.policy is not None:
+                self._answer_locally()
+            now = time.monotonic()
+            if now >= next_poll:
+                next_poll = now + turn
+                for lane in self.lanes:
+                    lane.protocol.poll()
+
+    def _idle(self) -> bool:
+        return self.policy is None or not any(lane.unanswered for lane in self.lanes)
+
+    def _handle(self, event: tuple) -> None:
+        kind, k, payload = event
+        lane = self.lanes[k]
+        if kind == "cmd":
+            self._on_cmd(lane, payload)
+        else:
+            self._on_reset(lane, payload)
+
+    def _on_cmd(self, lane: _LaneState, payload: bytes) -> None:
+        try:
+            twist = decode_twist(payload)
+        except MalformedMessageError as err:
+            self.dropped.add(lane.keys.cmd_vel, err)
+            return
+        action = twists_to_actions(twist[[0, 1, 5]][None], self.config.kinematics, self.config.dt)[0]
+        if not (np.isfinite(twist).all() and np.isfinite(action).all()):
+            self.dropped.add(lane.keys.cmd_vel, MalformedMessageError(f"non-finite command {twist.tolist()}"))
+            return
+        lane.protocol.on_reply(self._clamp(lane, action))
+
+    def _clamp(self, lane: _LaneState, action: np.ndarray) -> np.ndarray:
+        action, clamped = clamp_speed(action, float(self.sim.robot_v_pref[lane.index]), self.config.kinematics)
+        lane.clamped += int(clamped)
+        return action
+
+    def _answer_locally(self) -> None:
+        """Placement a: the policy answers every published copy, batched over the lanes that wait for one."""
+        while True:
+            waiting = [lane.index for lane in self.lanes if lane.unanswered]
+            if not waiting:
+                return
+            idx = np.array(waiting)
+            actions = np.asarray(self.policy.act(self.sim.observe().select(idx)), dtype=np.float64)
+            for k, action in zip(waiting, actions):
+                lane = self.lanes[k]
+                lane.unanswered -= 1
+                if not np.isfinite(action).all():
+                    raise SimError(f"policy '{getattr(self.policy, 'name', '?')}' returned {action.tolist()} "
+                                   f"on lane {k} (seed {int(self.sim.seeds[k])})")
+                lane.protocol.on_reply(self._clamp(lane, action))
+
+    def _on_reset(self, lane: _LaneState, query: zenoh.Query) -> None:
+        """The reset service: the reply says which episode and seed will run; the protocol starts it."""
+        try:
+            phase, seed = decode_reset_request(query.payload.to_bytes() if query.payload is not None else b"")
+            phase = Phase(phase or lane.phase).value
+        except (MalformedMessageError, ValueError) as err:
+            self.dropped.add(lane.keys.reset, err)
+            query.reply_err(f"{lane.keys.reset}: {err}")
+            return
+        if seed < 0:
+            seed = SEED_OFFSETS[Phase(phase)] + lane.next_case[phase]
+            lane.next_case[phase] += 1
+        response = ResetResponse(True, "", lane.episode_id + 1, seed)
+        attachment = None
+        if query.attachment is not None:  # rmw_zenoh's clients match replies by their sequence number and gid
+            try:
+                asked = dl.Attachment.decode(query.attachment.to_bytes())
+                attachment = dl.Attachment(asked.sequence_number, time.time_ns(), asked.source_gid).encode()
+            except dl.MalformedPayloadError as err:
+                self.dropped.add(lane.keys.reset, err)
+        query.reply(lane.keys.reset, encode_reset_response(response), attachment=attachment)
+        lane.protocol.request_reset(phase, seed)
+
+    # ------------------------------------------------------------------------------ protocol callbacks
+    def _start(self, lane: _LaneState, phase: str, seed: int) -> None:
+        k = lane.index
+        self.sim.reset_episodes([k], [seed])
+        if lane.episode_id >= 0:
+            lane.clock_ns += self.dt_ns
+        lane.episode_id += 1
+        lane.phase = phase
+        lane.rewards, lane.min_separation = [], math.inf
+        self._publish_status(lane, Outcome.RUNNING)
+
+    def _publish_state(self, lane: _LaneState) -> None:
+        state = state_from_sim(self.sim, lane.index, episode_id=lane.episode_id, stamp_ns=lane.clock_ns)
+        lane.pub_state.put(encode_crowd_state(state))
+        if self.policy is not None:
+            lane.unanswered += 1
+
+    def _advance(self, lane: _LaneState, action: np.ndarray) -> Outcome | None:
+        """Step lane k alone: the other running lanes are held (marked done) for this call."""
+        k = lane.index
+        sim = self.sim
+        held = ~sim.done
+        held[k] = False
+        self.actions[k] = action
+        sim.done[held] = True
+        try:
+            _, info = sim.step(self.actions)
+        except SimError as err:
+            self.log(f"lane {k} episode {lane.episode_id} (seed {int(sim.seeds[k])}): {err}")
+            sim.done[k] = True
+            return None
+        finally:
+            sim.done[held] = False
+        lane.rewards.append(float(info.reward[k]))
+        lane.min_separation = min(lane.min_separation, float(info.d_min[k]))
+        lane.clock_ns += self.dt_ns
+        return Outcome(int(info.outcome[k]))
+
+    def _end(self, lane: _LaneState, outcome: Outcome) -> None:
+        if outcome is Outcome.ABORTED:
+            self.sim.done[lane.index] = True
+            self.log(f"lane {lane.index} episode {lane.episode_id} (seed {int(self.sim.seeds[lane.index])}) "
+                     f"aborted after {int(self.sim.steps[lane.index])} steps: no reply on {lane.keys.cmd_vel}")
+        self._publish_status(lane, outcome)
+
+    def _publish_status(self, lane: _LaneState, outcome: Outcome) -> None:
+        k = lane.index
+        status = StatusData(episode_id=lane.episode_id, seed=int(self.sim.seeds[k]), phase=lane.phase, outcome=outcome,
+                            time=float(self.sim.time[k]),
+                            discounted_return=discounted_return(np.array(lane.rewards), self.config.gamma,
+                                                                self.config.dt, float(self.sim.robot_v_pref[k])),
+                            min_separation=lane.min_separation, steps=int(self.sim.steps[k]))
+        lane.pub_status.put(encode_episode_status(status, lane.clock_ns))
+
+    def _warn(self, lane: _LaneState, text: str) -> None:
+        now = time.monotonic()
+        if now - self._warned.get(lane.index, -math.inf) >= 1.0:  # once a second per lane
+            self._warned[lane.index] = now
+            self.log(f"lane {lane.index} episode {lane.episode_id} (seed {int(self.sim.seeds[lane.index])}): {text}")
+
+    # ------------------------------------------------------------------------------ figures
+    def figures(self) -> dict:
+        lanes = [{**lane.protocol.figures(), "episodes": lane.episode_id + 1, "clamped": lane.clamped}
+                 for lane in self.lanes]
+        return {"lanes": len(self.lanes), "placement": "a" if self.policy is not None else "b",
+                "steps": sum(f["steps"] for f in lanes), "dropped": self.dropped.to_dict(), "per_lane": lanes}
+
+    def _on_stats(self, query: zenoh.Query) -> None:
+        query.reply(stats_key(self.domain_id), json.dumps(self.figures()).encode())
+
+    def close(self) -> None:
+        for item in reversed(self._declared):
+            item.undeclare()
+        for lane in self.lanes:
+            lane.pub_state.undeclare()
+            lane.pub_status.undeclare()
+        self._declared.clear()

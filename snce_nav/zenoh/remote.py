@@ -1,0 +1,396 @@
+"""``snce-nav evaluate --backend zenoh``: closed-loop episodes against a simulator on another machine.
+
+The far side is ``snce-nav serve`` (a lanes server, or sim_node behind the bridge) reached over one Zenoh
+session; without an endpoint the evaluator starts its own serve on a free loopback port, as the ros
+backend starts its own graph. No rclpy here, and none needed: the client decodes with the CDR codecs.
+
+Two placements of the policy:
+
+- (a) next to the simulator (``serve --policy``): the client drives resets through each lane's reset
+  service and observes ``crowd/state`` and ``episode/status``;
+- (b) ``remote_policy``: the client runs the policy (batched over the lanes whose state waits for an
+  answer) and publishes ``cmd_vel``; every state received is answered once, as policy_node does.
+
+Either way each episode is rebuilt from the streams by ``snce_nav.ros.episodes.EpisodeAssembler``, so the
+records (and ``summarize``'s JSON) equal the in-process ones for the same seeds.
+
+Robustness. A payload that does not decode is dropped and counted (``ZenohRunStats.dropped``). A lane
+that hears nothing for ``stall_timeout`` seconds, or whose far side's ``crowd/state`` publisher leaves
+(its liveliness token goes), gives its episode up: the seed is run again once the far side answers a
+reset (a restarted serve, a reconnected session: Zenoh's client reconnects by itself) and is reported in
+``affected_seeds``. When nothing at all is heard for ``give_up_after`` seconds the run stops with one line
+naming the endpoint and every seed not evaluated (``ZenohEvaluationError``).
+"""
+from __future__ import annotations
+
+import json
+import queue
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+import zenoh
+
+from snce_nav.data.conventions import actions_to_twists
+from snce_nav.ros import names
+from snce_nav.ros.cdr import CrowdStateData, decode_crowd_state, encode_twist
+from snce_nav.ros.convert import human_next_velocities, observation_from_state
+from snce_nav.ros.episodes import EpisodeAssembler
+from snce_nav.ros.errors import EpisodeAssemblyError, MalformedMessageError
+from snce_nav.sim.config import SimConfig
+from snce_nav.sim.crowd_sim import CrowdObservation
+from snce_nav.sim.episode import EpisodeRecord, Outcome
+from snce_nav.zenoh import dialect as dl
+from snce_nav.zenoh.client import (Dropped, LaneKeys, Publisher, decode_episode_status, decode_reset_response,
+                                   encode_reset_request, lane_namespace, ready_key)
+from snce_nav.zenoh.errors import SessionError, ZenohLayerError
+from snce_nav.zenoh.session import open_session, session_config
+
+
+class ZenohEvaluationError(ZenohLayerError):
+    """The far side stopped answering; ``records`` holds the episodes finished, ``unevaluated`` the seeds not."""
+
+    def __init__(self, message: str, records: list[EpisodeRecord], unevaluated: list[int]) -> None:
+        super().__init__(message)
+        self.records, self.unevaluated = records, unevaluated
+
+
+@dataclass
+class ZenohRunStats:
+    """What the zenoh backend measured besides the episodes."""
+
+    endpoint: str
+    lanes: int
+    placement: str  # "a" (policy next to the simulator) or "b" (remote policy)
+    started_serve: bool
+    env_steps: int = 0
+    wall_s: float = 0.0
+    startup_s: float = 0.0
+    dropped: Dropped = field(default_factory=Dropped)
+    stale_messages: int = 0  # messages of an episode the client was not running (a restart's leftovers)
+    affected_seeds: list = field(default_factory=list)  # episodes given up and run again
+    aborted_seeds: list = field(default_factory=list)  # episodes the simulator ended ABORTED
+    far_side: dict = field(default_factory=dict)  # the serve's own figures (stats queryable), at the end
+
+    @property
+    def env_steps_per_s(self) -> float:
+        return self.env_steps / self.wall_s if self.wall_s > 0 else 0.0
+
+    def to_dict(self) -> dict:
+        return {"endpoint": self.endpoint, "lanes": self.lanes, "placement": self.placement,
+                "started_serve": self.started_serve, "env_steps": self.env_steps, "wall_s": round(self.wall_s, 3),
+                "env_steps_per_s": round(self.env_steps_per_s, 1), "startup_s": round(self.startup_s, 3),
+                "dropped": self.dropped.to_dict(), "stale_messages": self.stale_messages,
+                "affected_seeds": self.affected_seeds, "aborted_seeds": self.aborted_seeds,
+                "far_side": self.far_side}
+
+
+@dataclass
+class _Lane:
+    index: int
+    keys: LaneKeys
+    cmd: Publisher | None
+    seed: int | None = None  # the seed this lane runs (None: idle)
+    episode_id: int | None = None  # its episode id on the far side, once the reset was answered
+    assembler: EpisodeAssembler | None = None
+    last_heard: float = 0.0
+    retry_at: float = 0.0  # an idle lane whose reset failed tries again from then on
+    pending: deque = field(default_factory=deque)  # placement b: states still to answer, oldest first
+
+
+def _stack(observations: list[CrowdObservation]) -> CrowdObservation:
+    """B = 1 observations as one batch."""
+    fields = observations[0].__dict__
+    return CrowdObservation(**{f: None if fields[f] is None else np.concatenate([o.__dict__[f] for o in observations])
+                               for f in fields})
+
+
+class _Client:
+    """The evaluation loop over one session (see the module docstring)."""
+
+    def __init__(self, session: zenoh.Session, config: SimConfig, lanes: int, policy, *, endpoint: str,
+                 phase: str, dialect: dl.Dialect | str, domain_id: int, stall_timeout: float, give_up_after: float,
+                 query_timeout: float, stats: ZenohRunStats) -> None:
+        self.session, self.config, self.policy, self.endpoint, self.phase = session, config, policy, endpoint, phase
+        self.stall_timeout, self.give_up_after, self.query_timeout = stall_timeout, give_up_after, query_timeout
+        self.stats = stats
+        self.events: queue.SimpleQueue = queue.SimpleQueue()
+        self.lanes: list[_Lane] = []
+        self._declared = []
+        self.by_state_name: dict[str, int] = {}
+        for k in range(lanes):
+            keys = LaneKeys.make(dialect, lane_namespace(k, lanes), domain_id)
+            lane = _Lane(k, keys, Publisher(session, keys.cmd_vel) if policy is not None else None)
+            self._declared.append(session.declare_subscriber(
+                keys.state, lambda s, k=k: self.events.put(("state", k, s.payload.to_bytes()))))
+            self._declared.append(session.declare_subscriber(
+                keys.status, lambda s, k=k: self.events.put(("status", k, s.payload.to_bytes()))))
+            self.by_state_name[dl.fully_qualified_name(names.CROWD_STATE, keys.namespace)] = k
+            self.lanes.append(lane)
+        self._declared.append(session.liveliness().declare_subscriber(
+            f"{dl.ADMIN_SPACE}/{int(domain_id)}/**", lambda s: self.events.put(("token", -1, s))))
+        if policy is not None:
+            policy.reset(config, lanes)
+
+    def close(self) -> None:
+        for item in reversed(self._declared):
+            item.undeclare()
+        for lane in self.lanes:
+            if lane.cmd is not None:
+                lane.cmd.undeclare()
+
+    # ------------------------------------------------------------------------------ the loop
+    def run(self, seeds: Sequence[int], on_episode: Callable[[int, EpisodeRecord], None] | None,
+            bar) -> list[EpisodeRecord]:
+        todo = deque(int(s) for s in seeds)
+        done: dict[int, EpisodeRecord] = {}
+        self.heard = time.monotonic()
+        for lane in self.lanes:
+            lane.last_heard = self.heard
+        while len(done) < len(seeds):
+            now = time.monotonic()
+            for lane in self.lanes:
+                if lane.seed is None and todo and now >= lane.retry_at:
+                    self._reset(lane, todo.popleft(), todo)
+            try:
+                event = self.events.get(timeout=0.01)
+            except queue.Empty:
+                event = None
+            while event is not None:
+                for rec in self._handle(event):
+                    done[rec.seed] = rec
+                    if rec.outcome is Outcome.ABORTED:
+                        self.stats.aborted_seeds.append(rec.seed)
+                    if on_episode is not None:
+                        on_episode(len(done) - 1, rec)
+                    if bar is not None:
+                        bar.update(1)
+                try:
+                    event = self.events.get_nowait()
+                except queue.Empty:
+                    event = None
+            if self.policy is not None:
+                self._answer()
+            self._check_stalls(todo, done, seeds)
+        return [done[int(s)] for s in seeds]
+
+    def _reset(self, lane: _Lane, seed: int, todo: deque) -> None:
+        """Ask lane's far side for an episode of ``seed``; on no answer the seed goes back to the queue."""
+        lane.pending.clear()
+        replies = list(self.session.get(lane.keys.reset, payload=encode_reset_request(self.phase, seed),
+                                        timeout=self.query_timeout))
+        for reply in replies:
+            if reply.ok is None:
+                continue
+            try:
+                response = decode_reset_response(reply.ok.payload.to_bytes())
+            except MalformedMessageError as err:
+                self.stats.dropped.add(lane.keys.reset, err)
+                continue
+            if not response.success:
+                raise ZenohLayerError(f"{lane.keys.reset}: the simulator refused a reset to seed {seed}: "
+                                      f"{response.message}")
+            lane.seed, lane.episode_id = seed, int(response.episode_id)
+            lane.assembler = EpisodeAssembler(self.config)
+            lane.last_heard = self.heard = time.monotonic()
+            return
+        todo.appendleft(seed)  # nobody answered (a restart under way): try again shortly
+        lane.retry_at = time.monotonic() + 0.2
+
+    def _handle(self, event: tuple) -> list[EpisodeRecord]:
+        kind, k, payload = event
+        if kind == "token":
+            self._on_token(payload)
+            return []
+        lane = self.lanes[k]
+        now = time.monotonic()
+        key = lane.keys.state if kind == "state" else lane.keys.status
+        try:
+            message = decode_crowd_state(payload) if kind == "state" else decode_episode_status(payload)
+        except MalformedMessageError as err:
+            self.stats.dropped.add(key, err)
+            return []
+        self.heard = now
+        if kind == "state" and lane.cmd is not None:
+            lane.pending.append(message)  # every copy is answered, whichever episode it belongs to
+        if lane.seed is None or int(message.episode_id) != lane.episode_id or int(message.seed) != lane.seed:
+            self.stats.stale_messages += 1
+            return []
+        lane.last_heard = now
+        try:
+            records = lane.assembler.add_state(message) if kind == "state" else lane.assembler.add_status(message)
+        except EpisodeAssemblyError as err:
+            self.stats.dropped.add(key, err)
+            return []
+        if records:
+            lane.seed = lane.episode_id = None
+        return records
+
+    def _on_token(self, sample: zenoh.Sample) -> None:
+        """The far side's crowd/state publisher of a lane went away: that lane's episode is lost."""
+        if sample.kind != zenoh.SampleKind.DELETE:
+            return
+        token = dl.parse_token(str(sample.key_expr))
+        if token is None or token.get("kind") != dl.EntityKind.PUBLISHER:
+            return
+        k = self.by_state_name.get(token.get("name", ""))
+        if k is not None and self.lanes[k].seed is not None:
+            self.lanes[k].last_heard = -float("inf")  # given up on the next check
+
+    def _answer(self) -> None:
+        """Placement b: the policy answers the oldest unanswered state of every lane, batched."""
+        while True:
+            batch = [(lane, lane.pending.popleft()) for lane in self.lanes if lane.pending]
+            if not batch:
+                return
+            actions = np.asarray(self.policy.act(_stack([self._observation(s) for _, s in batch])), dtype=np.float64)
+            twists = actions_to_twists(actions, self.config.kinematics, self.config.dt)
+            for (lane, _), (lx, ly, az) in zip(batch, twists):
+                lane.cmd.put(encode_twist(lx, ly, az))
+
+    def _observation(self, state: CrowdStateData) -> CrowdObservation:
+        obs = observation_from_state(state, self.config.dt)
+        if getattr(self.policy, "privileged", False):
+            obs.human_next_vel = human_next_velocities(self.config, state)
+        return obs
+
+    def _check_stalls(self, todo: deque, done: dict, seeds: Sequence[int]) -> None:
+        now = time.monotonic()
+        for lane in self.lanes:
+            if lane.seed is not None and now - lane.last_heard > self.stall_timeout:
+                seed = lane.seed
+                self.stats.affected_seeds.append(seed)
+                print(f"note: lane {lane.index} lost seed {seed} (nothing heard for {self.stall_timeout:g}s, or its "
+                      "simulator went away); it runs again when the far side answers", flush=True)
+                lane.seed = lane.episode_id = None
+                lane.pending.clear()
+                todo.appendleft(seed)
+        if now - self.heard > self.give_up_after:
+            unevaluated = [int(s) for s in seeds if int(s) not in done]
+            raise ZenohEvaluationError(
+                f"no answer from {self.endpoint} for {self.give_up_after:g}s; {len(unevaluated)} seeds not "
+                f"evaluated: {unevaluated}", [done[int(s)] for s in seeds if int(s) in done], unevaluated)
+
+    def far_side_figures(self, domain_id: int) -> dict:
+        """The serve's own figures, from its stats queryable (empty when it does not answer)."""
+        for reply in self.session.get(ready_key(domain_id), timeout=self.query_timeout):
+            if reply.ok is not None:
+                try:
+                    return json.loads(reply.ok.payload.to_bytes())
+                except ValueError:
+                    return {}
+        return {}
+
+
+def wait_until_serving(session: zenoh.Session, domain_id: int, timeout: float, endpoint: str,
+                       alive: Callable[[], str | None] = lambda: None) -> None:
+    """Until the far side's stats queryable answers (declared last, once every lane is served)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if any(r.ok is not None for r in session.get(ready_key(domain_id), timeout=1.0)):
+            return
+        problem = alive()
+        if problem:
+            raise SessionError(problem)
+        time.sleep(0.05)
+    raise SessionError(f"{endpoint}: no snce-nav serve (lanes or bridge) answered within {timeout:g}s")
+
+
+def open_client(endpoint: str, timeout: float, config_file: Path | None = None,
+                alive: Callable[[], str | None] = lambda: None) -> zenoh.Session:
+    """A client session to ``endpoint``, retried until ``timeout`` (a serve may still be starting)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            return open_session(session_config(mode="client", connect=[endpoint], config_file=config_file),
+                                timeout_s=min(2.0, timeout))
+        except SessionError:
+            problem = alive()
+            if problem:
+                raise SessionError(problem) from None
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.1)
+
+
+def evaluate_zenoh(
+    policy: str,
+    config: SimConfig,
+    seeds: Sequence[int],
+    *,
+    phase: str = "test",
+    checkpoint: Path | str | None = None,
+    connect: str | None = None,
+    remote_policy: bool = False,
+    lanes: int = 1,
+    sim: str | None = None,
+    dialect: dl.Dialect | str = dl.Dialect.RMW_ZENOH,
+    domain_id: int = 0,
+    zenoh_config: Path | None = None,
+    startup_timeout: float = 60.0,
+    stall_timeout: float = 10.0,
+    give_up_after: float = 30.0,
+    query_timeout: float = 5.0,
+    progress: bool = False,
+    log_dir: Path | None = None,
+    on_episode: Callable[[int, EpisodeRecord], None] | None = None,
+) -> tuple[list[EpisodeRecord], ZenohRunStats]:
+    """Run one episode per seed through Zenoh; records in seed order and the run's figures.
+
+    ``connect``: the serve's endpoint (``tcp/HOST:PORT``); None starts ``snce-nav serve`` here on a free
+    loopback port (``sim``: its --sim, default by lane count) and stops it at the end. ``remote_policy``:
+    placement b (this process runs ``policy``); else the serve started here runs it (placement a) — an
+    attached serve must have been started with ``--policy`` for placement a, without it for b.
+    """
+    from snce_nav.zenoh.serve import ServeProcess
+
+    seeds = [int(s) for s in seeds]
+    if lanes < 1:
+        raise ValueError(f"--lanes must be >= 1, got {lanes}")
+    t_start = time.monotonic()
+    server: ServeProcess | None = None
+    session = client = None
+    try:
+        if connect is None:
+            server = ServeProcess.start(config, lanes=lanes, sim=sim, phase=phase, dialect=dialect, domain_id=domain_id,
+                                        policy=None if remote_policy else policy, checkpoint=checkpoint,
+                                        log_dir=log_dir)
+            connect = server.endpoint
+        alive = server.problem if server is not None else (lambda: None)
+        session = open_client(connect, startup_timeout, zenoh_config, alive)
+        wait_until_serving(session, domain_id, startup_timeout, connect, alive)
+        stats = ZenohRunStats(endpoint=connect, lanes=lanes, placement="b" if remote_policy else "a",
+                              started_serve=server is not None)
+        local = None
+        if remote_policy:
+            from snce_nav.policies.registry import make_policy
+
+            local = make_policy(policy, checkpoint)
+        client = _Client(session, config, lanes, local, endpoint=connect, phase=phase, dialect=dialect,
+                         domain_id=domain_id, stall_timeout=stall_timeout, give_up_after=give_up_after,
+                         query_timeout=query_timeout, stats=stats)
+        stats.startup_s = time.monotonic() - t_start
+        bar = None
+        if progress:
+            from tqdm import tqdm
+            bar = tqdm(total=len(seeds), unit="ep", desc=f"{policy} {phase} (zenoh)")
+        t0 = time.monotonic()
+        try:
+            records = client.run(seeds, on_episode, bar)
+        finally:
+            if bar is not None:
+                bar.close()
+        stats.wall_s = time.monotonic() - t0
+        stats.env_steps = sum(r.steps for r in records)
+        stats.far_side = client.far_side_figures(domain_id)
+        return records, stats
+    finally:
+        if client is not None:
+            client.close()
+        if session is not None:
+            session.close()
+        if server is not None:
+            server.stop()
