@@ -33,6 +33,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
+import numba
 import numpy as np
 import torch
 
@@ -138,7 +139,7 @@ class Run:
                 sampling=Sampling.SOCIAL if args.snce == "social" else Sampling.RANDOM,
                 horizons=tuple(range(1, args.horizons + 1)), temperature=args.temperature))
         params = list(self.online.parameters()) + (list(self.snce.parameters()) if self.snce is not None else [])
-        self.optimizer = torch.optim.Adam(params, lr=args.lr, eps=args.adam_eps)
+        self.optimizer = torch.optim.Adam(params, lr=args.lr, eps=args.adam_eps, fused=True)  # one kernel
         self.replay = PrioritizedReplay(args.capacity, config.human_num, args.horizons, args.priority_omega)
         self.generator = torch.Generator().manual_seed(args.seed)
         self.rng = np.random.default_rng(args.seed)
@@ -160,7 +161,8 @@ class Run:
                  "generator": self.generator.get_state(), "rng": self.rng.bit_generator.state,
                  "counters": {"finished": self.finished, "updates": self.updates, "env_steps": self.env_steps,
                               "log_bytes": self.log_bytes},
-                 "validations": self.validations, "args": json.loads(json.dumps(_args_dict(self.args)))}
+                 "validations": self.validations, "args": _args_dict(self.args),
+                 "sim_config": self.config.to_dict()}
         tmp = self.state_path.with_suffix(".tmp")
         torch.save(state, tmp)
         os.replace(tmp, self.state_path)
@@ -176,6 +178,9 @@ class Run:
         mine = _args_dict(self.args)
         differ = sorted(k for k in mine if k not in ("episodes", "resume", "progress", "threads", "out")
                         and saved.get(k) != mine[k])
+        if not differ and state.get("sim_config") != self.config.to_dict():
+            differ = ["sim_config"]
+            saved, mine = {"sim_config": state.get("sim_config")}, {"sim_config": self.config.to_dict()}
         if differ:
             raise TrainingError(f"{path}: a run with other settings ({differ[0]}: {saved.get(differ[0])!r} there, "
                                 f"{mine[differ[0]]!r} here); use another --out or the same settings")
@@ -225,6 +230,9 @@ def train(args: RainbowArgs, base_config: SimConfig | None = None) -> dict[str, 
     args = args.resolved()
     config = train_config(base_config)
     torch.set_num_threads(args.threads)
+    # the Social-NCE kernel's threads (numba) as many as torch's: two pools spinning against each other on
+    # shared cores cost 10x; the kernel's result does not depend on its thread count
+    numba.set_num_threads(min(args.threads, numba.config.NUMBA_NUM_THREADS))
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "candidates").mkdir(exist_ok=True)
     run = Run(args, config)
@@ -242,7 +250,7 @@ def train(args: RainbowArgs, base_config: SimConfig | None = None) -> dict[str, 
     first_seed = phase_seeds(Phase.TRAIN, 1)[0]
     N, T_max, H = config.human_num, config.max_steps, args.horizons
     P = min(args.parallel_envs, args.episodes - run.finished)
-    log = open(log_path, "a")
+    log = open(log_path, "a", buffering=1)  # line-buffered: the log is readable while the run goes
     t0 = time.perf_counter()
     steps0, updates0, last_report = run.env_steps, run.updates, t0
     wall = {"collect_s": 0.0, "update_s": 0.0, "validate_s": 0.0, "checkpoint_s": 0.0}
@@ -410,7 +418,9 @@ def _finish(run: Run, config: SimConfig, elapsed: float, wall: dict[str, float])
 
 # ---------------------------------------------------------------------------------------- command line
 def _run(ns: argparse.Namespace) -> int:
-    card = train(RainbowArgs(**flag_values(RainbowArgs, ns)))
+    from snce_nav.cli.main import sim_config_from_args
+
+    card = train(RainbowArgs(**flag_values(RainbowArgs, ns)), sim_config_from_args(ns))
     print(json.dumps({"out": card["config"]["out"], "chosen": card["chosen"]["checkpoint"],
                       "speed": card["speed"],
                       **{k: {m: v[m] for m in SUMMARY_KEYS} for k, v in card["metrics"].items()}}, indent=2))
@@ -422,6 +432,9 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     parser = subparsers.add_parser("train-rainbow", help="train Rainbow DQN (optionally with Social-NCE) online",
                                    description=__doc__.split("\n\n")[0])
     add_flags(parser, RainbowArgs)
+    from snce_nav.cli.main import add_sim_arguments
+
+    add_sim_arguments(parser)
     parser.set_defaults(func=_run)
     return parser
 
