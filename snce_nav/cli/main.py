@@ -24,7 +24,7 @@ USER_ERRORS = (SnceNavError, ValueError, OSError)
 # They import torch, so they are imported only when asked for (or for the full --help).
 PLUGIN_COMMANDS = {"train-sarl": "snce_nav.learn.sarl_rl", "train-bc": "snce_nav.learn.bc",
                    "reproduce": "snce_nav.learn.reproduce", "eval-checkpoints": "snce_nav.learn.eval_runs",
-                   "train-rainbow": "snce_nav.rl.train"}
+                   "train-rainbow": "snce_nav.rl.train", "serve": "snce_nav.zenoh.serve"}
 
 
 SIM_FLAGS = ("human_num", "scenario", "robot_visible", "kinematics", "randomize_attributes")
@@ -100,7 +100,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     evaluate(policy=args.policy, config=sim_config_from_args(args), episodes=args.episodes, phase=args.phase,
              seed_offset=args.seed_offset, checkpoint=args.checkpoint, backend=args.backend,
              batch_size=args.batch_size, progress=not args.no_progress, ros_attach=args.ros_attach,
-             record=args.record, json_path=args.json, plot_path=args.plot)
+             connect=args.connect, remote_policy=args.remote_policy, lanes=args.lanes, record=args.record,
+             json_path=args.json, plot_path=args.plot)
     return 0
 
 
@@ -152,6 +153,11 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--ros-attach", action="store_true",
                    help="ros backend: use the sim_node/policy_node already running in this ROS environment")
+    p.add_argument("--connect", default=None, metavar="ENDPOINT",
+                   help="zenoh backend: the `snce-nav serve` to use, e.g. tcp/HOST:7447 (default: start one here)")
+    p.add_argument("--remote-policy", action="store_true",
+                   help="zenoh backend: run the policy here and send cmd_vel (default: next to the simulator)")
+    p.add_argument("--lanes", type=int, default=1, help="zenoh backend: episodes run at once (serve's lanes)")
     p.add_argument("--record", type=Path, default=None,
                    help="also record the episodes to this rosbag2 directory (ros: recorder_node; inproc: the writer)")
     p.set_defaults(func=cmd_evaluate)
