@@ -149,6 +149,25 @@ def test_the_world_network_is_the_official_one_and_deploys_unclipped():
     assert np.allclose(np.hypot(*clipped.act(obs).T), config.robot_v_pref)
 
 
+def test_the_world_encoder_reads_humans_with_their_offsets_to_the_others_in_order():
+    torch.manual_seed(0)
+    enc = WorldStateEncoder()
+    state = torch.randn(2, 5, 10)
+    state[:, :, :6] = state[:, :1, :6]  # the robot's state on every row
+    human = state[..., 6:10]
+    # the official MultiAgentTransform: row i = [s_i, s_j - s_i for j != i, in j order]
+    rows = torch.stack([torch.cat([human[:, i]] + [human[:, j] - human[:, i] for j in range(5) if j != i], dim=-1)
+                        for i in range(5)], dim=1)
+    emb_human = enc.human_head(enc.human_encoder(rows))
+    pair = enc.joint_embedding(torch.cat([enc.robot_encoder(state[:, 0, :4])[:, None].expand(2, 5, -1), emb_human], -1))
+    crowd = (torch.softmax(enc.attention(pair), dim=1) * enc.pairwise(pair)).sum(1)
+    task = enc.task_encoder(torch.cat([state[:, 0, 4:6] - state[:, 0, :2], state[:, 0, 2:4]], dim=-1))
+    expect = enc.joint_encoder(torch.cat([task, crowd], dim=-1))
+    assert torch.allclose(enc(state, torch.ones(2, 5, dtype=torch.bool)), expect, atol=1e-6)
+    with pytest.raises(ValueError, match="built for 5 humans"):
+        enc(torch.randn(1, 3, 10), torch.ones(1, 3, dtype=torch.bool))
+
+
 def test_train_bc_with_the_official_preset_trains_and_refuses_another_configuration(demo_bag, tmp_path, capsys):
     common = ["--data", str(demo_bag), "--demos", "30", "--epochs", "2", "--checkpoint-every", "1",
               "--eval-episodes", "10", "--no-progress"]
