@@ -199,3 +199,6 @@ def test_train_bc_with_the_official_preset_trains_and_refuses_another_configurat
     (legacy / "epoch_0001.pt").write_bytes(b"")
     with pytest.raises(RunDirError, match="without config.json"):
         claim_run_dir(BCArgs(out=legacy))
+    (legacy / "config.json").write_text('{"seed": 0, "met')  # truncated
+    with pytest.raises(RunDirError, match="config.json: not a readable run configuration"):
+        claim_run_dir(BCArgs(out=legacy))

@@ -173,7 +173,7 @@ def claim_run_dir(args: BCArgs) -> None:
     out, config = args.out, args.config()
     path = out / CONFIG_FILE
     if path.is_file():
-        old = json.loads(path.read_text())
+        old = read_config(path)
         if old != config:
             key = next(k for k in sorted(set(old) | set(config)) if old.get(k, "(none)") != config.get(k, "(none)"))
             raise RunDirError(f"{out}: holds a run of another configuration ({key} = {old.get(key, '(none)')!r} "
@@ -183,6 +183,18 @@ def claim_run_dir(args: BCArgs) -> None:
                           "overwritten: choose another --out")
     out.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(config, indent=2, sort_keys=True) + "\n")
+
+
+def read_config(path: Path) -> dict:
+    """A run directory's config.json; a damaged one is refused naming it (its run is not overwritten)."""
+    try:
+        config = json.loads(path.read_text())
+    except ValueError as exc:
+        raise RunDirError(f"{path}: not a readable run configuration ({exc}); the run it belongs to is not "
+                          "overwritten: choose another --out") from None
+    if not isinstance(config, dict):
+        raise RunDirError(f"{path}: not a run configuration (a JSON object); choose another --out")
+    return config
 
 
 def check_args(args: BCArgs) -> None:
@@ -376,4 +388,5 @@ def _run(ns: argparse.Namespace) -> int:
     return 0
 
 
-__all__ = ["BCArgs", "bag_sim_config", "build", "register", "run_epoch", "train"]
+__all__ = ["CONFIG_FILE", "BCArgs", "RunDirError", "bag_sim_config", "build", "claim_run_dir", "read_config",
+           "register", "run_epoch", "train"]

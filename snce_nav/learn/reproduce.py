@@ -48,7 +48,7 @@ from pathlib import Path
 
 from snce_nav.eval.protocol import EPISODES, METRICS, PHASE, pool
 from snce_nav.flags import add_flags, flag
-from snce_nav.learn.bc import CONFIG_FILE, SCHEDULES, BCArgs, RunDirError
+from snce_nav.learn.bc import CONFIG_FILE, SCHEDULES, BCArgs, RunDirError, read_config
 from snce_nav.learn.presets import DEPARTURES, PRESETS, ablation_values, preset_values
 from snce_nav.policies.bc_policy import ENCODERS
 
@@ -592,15 +592,23 @@ def check_run(out: Path, args: BCArgs) -> None:
     if not path.is_file():
         raise RunDirError(f"{out}: a finished run without {CONFIG_FILE}; its configuration is unknown, so it is "
                           "neither reused nor overwritten (move it away)")
-    if json.loads(path.read_text()) != args.config():
+    if read_config(path) != args.config():
         raise RunDirError(f"{out}: holds a run of another configuration than its name says; it is neither reused "
                           "nor overwritten (move it away)")
+
+
+def read_result(path: Path) -> dict:
+    """A run's result JSON (run.json or its copy under ``<results>/runs/``), naming the file if it is damaged."""
+    try:
+        return json.loads(path.read_text())
+    except ValueError as exc:
+        raise RunDirError(f"{path}: not a readable run result ({exc})") from None
 
 
 def save_run_result(run: dict, path: Path) -> None:
     """Copy a run's run.json to the results (``<results>/runs/``), refusing to replace another configuration's."""
     if path.is_file():
-        old = json.loads(path.read_text())
+        old = read_result(path)
         if {k: v for k, v in old["args"].items() if k != "out"} != {k: v for k, v in run["args"].items() if k != "out"}:
             raise RunDirError(f"{path}: holds the result of another configuration; it is not overwritten")
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -656,8 +664,7 @@ def reproduce(ns: argparse.Namespace) -> int:
         if missing:
             raise FileNotFoundError(f"{results / 'runs' / (missing[0] + '.json')}: no result of this run "
                                     f"({len(missing)} of {len(names)} missing); run the experiment without --report-only")
-        runs = {spec: [json.loads((results / "runs" / f"{names[spec, s]}.json").read_text()) for s in seeds]
-                for spec in specs}
+        runs = {spec: [read_result(results / "runs" / f"{names[spec, s]}.json") for s in seeds] for spec in specs}
     else:
         _collect_if_missing(data)
         jobs = [(n, train_command(spec, data, ns.epochs, s, runs_dir / n, ns.eval_episodes), runs_dir / n)
@@ -668,7 +675,7 @@ def reproduce(ns: argparse.Namespace) -> int:
         run_all(jobs, ns.jobs)
         runs = {}
         for spec in specs:
-            runs[spec] = [json.loads((runs_dir / names[spec, s] / "run.json").read_text()) for s in seeds]
+            runs[spec] = [read_result(runs_dir / names[spec, s] / "run.json") for s in seeds]
             for s, run in zip(seeds, runs[spec]):
                 save_run_result(run, results / "runs" / f"{names[spec, s]}.json")
     rows = [(spec, pooled(runs[spec])) for spec in specs]
