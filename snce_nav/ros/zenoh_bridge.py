@@ -151,7 +151,8 @@ class ZenohBridge(Node):
         self.zid = str(self.session.zid())
         self.tokens: list = []
         self.entity_id = 0
-        self.hot_subscriptions: list = []
+        self.hot_subscriptions: list = []  # served by FastSpinner: every DDS -> Zenoh subscription
+        self.hot_services: list = []  # none: the parameter services are served in FastSpinner's slow turns
         self.zenoh_subscribers: list = []
         self.queryables: list[tuple] = []
         self.closing = threading.Event()
