@@ -24,7 +24,8 @@ USER_ERRORS = (SnceNavError, ValueError, OSError)
 # They import torch, so they are imported only when asked for (or for the full --help).
 PLUGIN_COMMANDS = {"train-sarl": "snce_nav.learn.sarl_rl", "train-bc": "snce_nav.learn.bc",
                    "reproduce": "snce_nav.learn.reproduce", "eval-checkpoints": "snce_nav.learn.eval_runs",
-                   "train-rainbow": "snce_nav.rl.train", "serve": "snce_nav.zenoh.serve"}
+                   "train-rainbow": "snce_nav.rl.train", "serve": "snce_nav.zenoh.serve",
+                   "export-minari": "snce_nav.rl.minari_export"}
 
 
 SIM_FLAGS = ("human_num", "scenario", "robot_visible", "kinematics", "randomize_attributes")
