@@ -13,7 +13,8 @@ One message at a time (the next goes out once the last arrived), as in lockstep:
 - zenoh_to_dds: a Twist put on Zenoh until it arrives at the DDS subscription (through the bridge);
 - zenoh_round_trip: Zenoh alone, put -> another client session that answers -> back, via the bridge's router.
 
-Prints one JSON object with p50/p99 in ms.
+Prints one JSON object with p50/p99 in ms. ``--express`` runs the bridge with ``express:=true`` (each put
+written at once from its spinning thread instead of by Zenoh's transmit thread).
 """
 from __future__ import annotations
 
@@ -72,14 +73,17 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--samples", type=int, default=2000)
     p.add_argument("--warmup", type=int, default=200)
+    p.add_argument("--express", action="store_true", help="the bridge writes each put at once (express:=true)")
     args = p.parse_args(argv)
 
     domain, port = random_domain_id(), free_loopback_port()
     env = graph_environment(domain)
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = env["ROS_AUTOMATIC_DISCOVERY_RANGE"]  # this process's rclpy too
     workdir = Path(tempfile.mkdtemp(prefix="zenoh_bridge_latency_"))
-    bridge = NodeProcess("zenoh_bridge", [sys.executable, "-m", "snce_nav.ros.zenoh_bridge", "--ros-args", "-p",
-                                          f"listen:=tcp/127.0.0.1:{port}"], env, workdir / "bridge.log")
+    bridge = NodeProcess("zenoh_bridge", [sys.executable, "-m", "snce_nav.ros.zenoh_bridge", "--ros-args",
+                                          "-p", f"listen:=tcp/127.0.0.1:{port}",
+                                          "-p", f"express:={'true' if args.express else 'false'}"],
+                         env, workdir / "bridge.log")
     context = Context()
     rclpy.init(context=context, domain_id=domain)
     stop = threading.Event()
@@ -158,6 +162,7 @@ def main(argv=None) -> int:
         for sub in sessions_subs:
             sub.undeclare()
         report = {"date": time.strftime("%Y-%m-%d"), "cpus": os.cpu_count(), "message_bytes": len(data),
+                  "bridge_express": args.express,
                   **{k: percentiles(v) for k, v in figures.items()}}
         print(json.dumps(report, indent=1))
         return 0

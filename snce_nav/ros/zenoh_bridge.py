@@ -67,6 +67,8 @@ ZENOH_BRIDGE_DEFAULTS: dict[str, object] = {
     "tls_key": "",
     "cmd_vel_source": "zenoh",  # zenoh: remote commands drive the DDS side | dds: DDS commands go out on Zenoh
     "enable_stamped_cmd_vel": False,  # cmd_vel is geometry_msgs/TwistStamped
+    "express": False,  # true: each Zenoh put is written from the spinning thread at once; false: Zenoh's
+    # transmit thread writes it (batching); measured lower CPU and no worse latency on loopback
     "open_timeout": 10.0,  # s to open the Zenoh session (and reach a connect endpoint)
     "service_timeout": 5.0,  # s a reset query waits for the DDS service
     "stats_period": 5.0,  # s between log lines about dropped payloads (only when the count grew)
@@ -105,8 +107,9 @@ class Counters:
 class ZenohOut:
     """One DDS -> Zenoh topic: its Zenoh publisher, the attachment's sequence and gid."""
 
-    def __init__(self, session: zenoh.Session, key: str, gid: bytes, fq_name: str, counters: Counters) -> None:
-        self.publisher = session.declare_publisher(key, express=True,
+    def __init__(self, session: zenoh.Session, key: str, gid: bytes, fq_name: str, counters: Counters,
+                 express: bool) -> None:
+        self.publisher = session.declare_publisher(key, express=express,
                                                    congestion_control=zenoh.CongestionControl.BLOCK)
         self.gid = gid
         self.fq_name = fq_name
@@ -212,7 +215,7 @@ class ZenohBridge(Node):
             ros_type = self.cmd_ros_type if name == names.CMD_VEL else zd.TOPIC_TYPES[name]
             depth = qos.STATUS_DEPTH if name == names.EPISODE_STATUS else qos.COMMAND_DEPTH
             gid = self._endpoint("MP", fq, ros_type, zd.qos_token(depth=depth))
-            out = ZenohOut(self.session, self._key(fq, ros_type), gid, fq, self.counters)
+            out = ZenohOut(self.session, self._key(fq, ros_type), gid, fq, self.counters, self.p["express"])
             self.hot_subscriptions.append(self.create_subscription(msg_type, fq, out, qos.reliable(depth), raw=True))
         if self.p["cmd_vel_source"] == "zenoh":
             fq = zd.fully_qualified_name(names.CMD_VEL, ns)
