@@ -541,6 +541,10 @@ class ReproduceArgs:
     report_only: bool = flag(False, "recompute the report from the run results under <results>/runs/ only "
                                     "(nothing is trained or evaluated)")
     jobs: int = flag(2, "train-bc processes at a time (one torch thread each)")
+    rl_episodes: int = flag(5000, "rl-online: training episodes of every run (snce_nav/rl/study.py)")
+    rl_variants: list[str] | None = flag(None, "rl-online: only these train-rainbow --snce variants (default: all)",
+                                         nargs="+", choices=["none", "random", "social"])
+    rl_sim_config: str | None = flag(None, "rl-online: train-rainbow --sim-config of every run (quick checks)")
     ship: bool = flag(False, "bc-table: copy each method's final checkpoint of the first seed to "
                              "snce_nav/checkpoints with a model card")
 
@@ -641,6 +645,10 @@ def reproduce(ns: argparse.Namespace) -> int:
     if ns.experiment == "report":
         print(f"wrote {write_index(index, ns.index)}")
         return 0
+    if ns.experiment == "rl-online":
+        from snce_nav.rl.study import reproduce_rl_online
+
+        return reproduce_rl_online(ns)
     if ns.experiment == "covariate-shift":
         from snce_nav.learn.covariate_shift import covariate_shift
 
@@ -707,7 +715,7 @@ def reproduce(ns: argparse.Namespace) -> int:
 def register(subparsers) -> None:
     p = subparsers.add_parser("reproduce", help="regenerate the paper's imitation experiments (docs/results)",
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("experiment", choices=[*EXPERIMENTS, "report"],
+    p.add_argument("experiment", choices=[*EXPERIMENTS, "rl-online", "report"],
                    help="an experiment, or report: only rewrite the index (--index) from its report JSON")
     add_flags(p, ReproduceArgs)
     p.set_defaults(func=reproduce)

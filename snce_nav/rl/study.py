@@ -1,0 +1,215 @@
+"""``snce-nav reproduce rl-online``: the paper's online RL curves, vanilla / random / Social-NCE Rainbow.
+
+Every (variant, seed) is one ``snce-nav train-rainbow`` run in ``<runs>/rl-online/<variant>_s<seed>_e<E>``,
+``--jobs`` at a time (``reproduce``'s runner: one torch thread each). A run with a ``run.json`` is done and
+reused; an unfinished one resumes from its own ``state.pt``, so an interrupted study resumes. Then:
+
+- the curve of each run: its per-episode dense return (log.jsonl), averaged over windows of
+  ``WINDOW`` episodes; per variant the mean over seeds with a 95 % Student-t interval, drawn shaded
+  (``<results>/rl-online.png``) and tabulated every 500 episodes (``rl-online.md``, numbers in ``.json``);
+- the paper's claims, each tested and stated as holding or not: Social-NCE's mean curve reaches 0.6 before
+  2,000 episodes, vanilla's not before 4,000, and random negatives bring no significant gain over vanilla
+  (Welch interval of the difference of the final 500 episodes' means over seeds includes 0 or is below);
+- success / collision / time / reward of each run's chosen agent on the test cases (its model card).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+VARIANTS = ("none", "random", "social")
+LABEL = {"none": "Vanilla", "random": "Random", "social": "Social-NCE"}
+WINDOW = 100  # episodes per point of a curve
+THRESHOLD = 0.6  # the paper's reward level
+PAPER = {"social_before": 2000, "vanilla_after": 4000}  # episodes to reach 0.6 (paper, online RL figure)
+FINAL = 500  # episodes whose mean is each run's final score
+
+
+# ---------------------------------------------------------------------------------------- statistics
+def student_t_quantile(p: float, df: int) -> float:
+    """The p-quantile (p > 0.5) of Student's t with ``df`` degrees of freedom, by bisection on its CDF
+    (Simpson's rule on the density; exact to ~1e-9 for the levels used here)."""
+    log_c = math.lgamma((df + 1) / 2) - math.lgamma(df / 2) - 0.5 * math.log(df * math.pi)
+
+    def cdf(x: float) -> float:
+        n = 2000
+        xs = np.linspace(0.0, x, n + 1)
+        f = np.exp(log_c - (df + 1) / 2 * np.log1p(xs * xs / df))
+        return 0.5 + (x / n / 3) * (f[0] + f[-1] + 4 * f[1:-1:2].sum() + 2 * f[2:-1:2].sum())
+
+    lo, hi = 0.0, 1000.0
+    for _ in range(100):
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if cdf(mid) < p else (lo, mid)
+    return (lo + hi) / 2
+
+
+def mean_interval(values: np.ndarray, level: float = 0.95) -> tuple[np.ndarray, np.ndarray]:
+    """Mean over the first axis (seeds) and the half-width of its Student-t interval (0 for one seed)."""
+    values = np.asarray(values, dtype=float)
+    n = values.shape[0]
+    mean = values.mean(0)
+    if n < 2:
+        return mean, np.zeros_like(mean)
+    half = student_t_quantile(0.5 + level / 2, n - 1) * values.std(0, ddof=1) / math.sqrt(n)
+    return mean, half
+
+
+def welch_interval(a: np.ndarray, b: np.ndarray, level: float = 0.95) -> tuple[float, float, float]:
+    """Difference of means a - b and its Welch interval (Welch-Satterthwaite degrees of freedom)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    va, vb = a.var(ddof=1) / len(a), b.var(ddof=1) / len(b)
+    diff = float(a.mean() - b.mean())
+    if va + vb == 0:
+        return diff, diff, diff
+    df = (va + vb) ** 2 / (va ** 2 / (len(a) - 1) + vb ** 2 / (len(b) - 1))
+    half = student_t_quantile(0.5 + level / 2, max(1, int(round(df)))) * math.sqrt(va + vb)
+    return diff, diff - half, diff + half
+
+
+# ---------------------------------------------------------------------------------------- curves
+def run_curve(log: Path, episodes: int, key: str = "dense_return") -> np.ndarray:
+    """Window means of a run's per-episode returns: (episodes // WINDOW,) (the last partial window dropped)."""
+    values = [json.loads(line)[key] for line in log.read_text().splitlines() if '"outcome"' in line]
+    if len(values) < episodes:
+        raise ValueError(f"{log}: {len(values)} episodes logged, expected {episodes}")
+    arr = np.asarray(values[:episodes])
+    w = min(WINDOW, episodes)
+    return arr[: len(arr) // w * w].reshape(-1, w).mean(1)
+
+
+def first_reaching(curve: np.ndarray, threshold: float, window: int) -> int | None:
+    """Episodes until the curve's first window whose mean is >= threshold (its last episode), else None."""
+    hit = np.flatnonzero(curve >= threshold)
+    return int((hit[0] + 1) * window) if len(hit) else None
+
+
+def analyse(runs: dict[str, list[Path]], episodes: int) -> dict[str, Any]:
+    """Curves, intervals, final scores, the claims and the chosen agents' test metrics of the study's runs."""
+    w = min(WINDOW, episodes)
+    out: dict[str, Any] = {"window": w, "episodes": episodes, "variants": {}}
+    finals = {}
+    for variant, dirs in runs.items():
+        curves = np.stack([run_curve(d / "log.jsonl", episodes) for d in dirs])
+        mean, half = mean_interval(curves)
+        last = min(FINAL, episodes)
+        finals[variant] = np.array([run_curve(d / "log.jsonl", episodes)[-max(1, last // w):].mean() for d in dirs])
+        cards = [json.loads((d / "run.json").read_text()) for d in dirs]
+        tests = [next(iter(c["metrics"].values())) for c in cards if c["metrics"]]
+        out["variants"][variant] = {
+            "runs": [str(d) for d in dirs], "mean": mean.tolist(), "ci95": half.tolist(),
+            "reaches_threshold_at": first_reaching(mean, THRESHOLD, w),
+            "final_mean": float(finals[variant].mean()),
+            "test": {k: float(np.mean([t[k] for t in tests if t[k] is not None])) if tests else None
+                     for k in ("success_rate", "collision_rate", "nav_time", "reward_mean", "dense_reward_mean")},
+        }
+    v = out["variants"]
+    claims = []
+    if "social" in v:
+        at = v["social"]["reaches_threshold_at"]
+        claims.append({"claim": f"Social-NCE reaches {THRESHOLD} in < {PAPER['social_before']} episodes",
+                       "holds": at is not None and at < PAPER["social_before"], "measured": at})
+    if "none" in v:
+        at = v["none"]["reaches_threshold_at"]
+        claims.append({"claim": f"vanilla needs > {PAPER['vanilla_after']} episodes to reach {THRESHOLD}",
+                       "holds": at is None or at > PAPER["vanilla_after"], "measured": at})
+    if "none" in v and "random" in v and len(finals["none"]) > 1 and len(finals["random"]) > 1:
+        diff, lo, hi = welch_interval(finals["random"], finals["none"])
+        claims.append({"claim": "random negatives: no significant gain over vanilla (final episodes)",
+                       "holds": lo <= 0.0, "measured": {"difference": diff, "ci95": [lo, hi]}})
+    out["claims"] = claims
+    return out
+
+
+# ---------------------------------------------------------------------------------------- report
+def write_report(result: dict[str, Any], command: str, results: Path) -> Path:
+    """rl-online.md (table, claims, commands), .json (every number) and .png (curves with shaded intervals)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    results.mkdir(parents=True, exist_ok=True)
+    w = result["window"]
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for variant, r in result["variants"].items():
+        x = (np.arange(len(r["mean"])) + 1) * w
+        mean, half = np.array(r["mean"]), np.array(r["ci95"])
+        ax.plot(x, mean, label=f"{LABEL[variant]} ({len(r['runs'])} seeds)")
+        ax.fill_between(x, mean - half, mean + half, alpha=0.25)
+    ax.axhline(THRESHOLD, color="grey", lw=0.8, ls="--")
+    ax.set_xlabel("training episodes")
+    ax.set_ylabel(f"dense return (mean of {w} episodes)")
+    ax.set_title("Rainbow online: mean and 95 % interval over seeds")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(results / "rl-online.png", dpi=120)
+    plt.close(fig)
+    step = max(1, 500 // w)
+    points = list(range(step - 1, len(next(iter(result["variants"].values()))["mean"]), step))
+    lines = ["# Online RL: Rainbow, vanilla / random / Social-NCE", "", f"Made by `{command}`.", "",
+             "Dense return per training episode (mean over windows of "
+             f"{w} episodes), mean ± 95 % Student-t half-width over seeds:", "",
+             "| episodes | " + " | ".join(LABEL[v] for v in result["variants"]) + " |",
+             "|---|" + "---|" * len(result["variants"])]
+    for i in points:
+        lines.append(f"| {(i + 1) * w} | " + " | ".join(f"{r['mean'][i]:.3f} ± {r['ci95'][i]:.3f}"
+                                                       for r in result["variants"].values()) + " |")
+    lines += ["", "Claims of the paper, tested:", ""]
+    for c in result["claims"]:
+        lines.append(f"- {c['claim']}: **{'holds' if c['holds'] else 'does not hold'}** (measured: {c['measured']})")
+    lines += ["", "Chosen agents (best validation dense return) on the test cases, mean over seeds:", "",
+              "| variant | success | collision | nav time (s) | reward | dense reward |", "|---|---|---|---|---|---|"]
+    for variant, r in result["variants"].items():
+        t = r["test"]
+        cells = ["-" if t[k] is None else f"{t[k]:.3f}" for k in
+                 ("success_rate", "collision_rate", "nav_time", "reward_mean", "dense_reward_mean")]
+        lines.append(f"| {LABEL[variant]} | " + " | ".join(cells) + " |")
+    md = results / "rl-online.md"
+    md.write_text("\n".join(lines) + "\n")
+    (results / "rl-online.json").write_text(json.dumps({"command": command, **result}, indent=2) + "\n")
+    return md
+
+
+# ---------------------------------------------------------------------------------------- command
+def train_command(variant: str, seed: int, episodes: int, out: Path, eval_episodes: int,
+                  sim_config: Path | None) -> list[str]:
+    cmd = [sys.executable, "-m", "snce_nav.cli.main", "train-rainbow", "--snce", variant, "--seed", str(seed),
+           "--episodes", str(episodes), "--out", str(out), "--no-progress",
+           "--val-episodes", str(min(100, eval_episodes)), "--test-episodes", str(eval_episodes),
+           "--val-every", str(min(500, episodes)), "--checkpoint-every", str(min(250, episodes))]
+    return cmd + (["--sim-config", str(sim_config)] if sim_config is not None else [])
+
+
+def reproduce_rl_online(ns: argparse.Namespace) -> int:
+    """The rl-online experiment with ``reproduce``'s options (seeds, jobs, runs, results, eval_episodes)."""
+    from snce_nav.learn.reproduce import _inside, run_all, write_index
+
+    episodes, seeds = int(ns.rl_episodes), list(ns.seeds)
+    variants = list(ns.rl_variants or VARIANTS)
+    sim_config = Path(ns.rl_sim_config) if ns.rl_sim_config else None
+    root = Path(ns.runs) / "rl-online"
+    dirs = {v: [root / f"{v}_s{s}_e{episodes}" for s in seeds] for v in variants}
+    if not ns.report_only:
+        jobs = [(d.name, train_command(v, s, episodes, d, ns.eval_episodes, sim_config), d)
+                for v in variants for s, d in zip(seeds, dirs[v])]
+        run_all(jobs, ns.jobs)
+    command = (f"snce-nav reproduce rl-online --rl-episodes {episodes} --seeds {' '.join(map(str, seeds))}"
+               + (f" --rl-variants {' '.join(variants)}" if ns.rl_variants else "")
+               + (f" --rl-sim-config {sim_config}" if sim_config else "")
+               + (f" --eval-episodes {ns.eval_episodes}" if ns.eval_episodes != 500 else "")
+               + (f" --results {ns.results}" if ns.results != "docs/results" else ""))
+    md = write_report(analyse(dirs, episodes), command, Path(ns.results))
+    print(md.read_text())
+    if _inside(Path(ns.results), Path(ns.index)):
+        print(f"wrote {write_index(Path(ns.index), ns.index)}", flush=True)
+    return 0
+
+
+__all__ = ["analyse", "mean_interval", "reproduce_rl_online", "student_t_quantile", "welch_interval"]

@@ -1,0 +1,49 @@
+"""`snce-nav reproduce rl-online` on a tiny configuration (2 seeds x 12 episodes x 3 variants, short
+episodes): runs in parallel, writes the curve PNG, table, claims and JSON, and a second call reuses the
+finished runs. The interval arithmetic against textbook values."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from snce_nav.rl.study import mean_interval, student_t_quantile, welch_interval
+
+
+def test_student_t_quantiles_and_intervals():
+    # Student's t table, two-sided 95 %
+    for df, t in ((1, 12.7062), (2, 4.3027), (7, 2.3646), (30, 2.0423)):
+        assert student_t_quantile(0.975, df) == pytest.approx(t, abs=2e-4)
+    values = np.array([[1.0, 0.0], [2.0, 0.0], [3.0, 0.0]])
+    mean, half = mean_interval(values)
+    np.testing.assert_allclose(mean, [2.0, 0.0])
+    assert half[0] == pytest.approx(4.3027 * 1.0 / np.sqrt(3), abs=1e-3) and half[1] == 0.0
+    diff, lo, hi = welch_interval(np.array([1.0, 2.0, 3.0]), np.array([1.0, 2.0, 3.0]))
+    assert diff == 0.0 and lo < 0 < hi
+
+
+def test_rl_online_on_a_tiny_configuration(tmp_path):
+    sim = tmp_path / "sim.yaml"
+    sim.write_text("time_limit: 6.0\nhuman_num: 3\n")
+    results = tmp_path / "results"
+    cmd = [sys.executable, "-m", "snce_nav.cli.main", "reproduce", "rl-online", "--rl-episodes", "12", "--seeds",
+           "0", "1", "--eval-episodes", "2", "--rl-sim-config", str(sim), "--runs", str(tmp_path / "runs"),
+           "--results", str(results), "--index", str(results), "--jobs", "2"]
+    first = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert first.returncode == 0, first.stdout[-2000:] + first.stderr[-2000:]
+    assert "0 of 6 runs already done; 6 to train" in first.stdout
+    report = json.loads((results / "rl-online.json").read_text())
+    assert set(report["variants"]) == {"none", "random", "social"}
+    for variant in report["variants"].values():
+        assert len(variant["runs"]) == 2 and len(variant["mean"]) == len(variant["ci95"]) == 1
+        assert variant["test"]["success_rate"] is not None
+    assert [c["claim"].split()[0] for c in report["claims"]] == ["Social-NCE", "vanilla", "random"]
+    assert all(isinstance(c["holds"], bool) for c in report["claims"])
+    md = (results / "rl-online.md").read_text()
+    assert "| episodes | Vanilla | Random | Social-NCE |" in md and "Claims of the paper, tested" in md
+    assert (results / "rl-online.png").stat().st_size > 10_000
+    second = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert second.returncode == 0 and "6 of 6 runs already done; 0 to train" in second.stdout
