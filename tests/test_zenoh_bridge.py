@@ -284,9 +284,19 @@ def test_garbage_from_zenoh_is_dropped_counted_and_the_bridge_keeps_bridging(gra
     assert "malformed payloads from Zenoh" in graph.graph.processes["bridge_rmw"].log_text()
 
 
-def test_liveliness_tokens_list_the_bridged_graph(graph):
-    """What an rmw_zenoh graph cache sees: the node and each endpoint, parsed back with the topic types."""
+def test_liveliness_tokens_list_the_bridged_graph(graph, sdk_messages):
+    """What an rmw_zenoh graph cache sees: the node and each endpoint, parsed back with the topic types; and
+    zenoh-ros2-sdk's equivalents of ``ros2 topic list -t`` and ``ros2 service list -t``."""
+    from zenoh_ros2_sdk.discovery import get_service_names_and_types, get_topic_names_and_types
+
+    where = dict(domain_id=0, router_ip="127.0.0.1", router_port=graph.port_rmw, timeout=2.0)
     session = connect(graph.port_rmw)
+    topics = dict(get_topic_names_and_types(**where))
+    services = dict(get_service_names_and_types(**where))
+    for ns in ("", "/lane1"):
+        for name, ros_type in zd.TOPIC_TYPES.items():
+            assert ros_type in topics.get(f"{ns}/{name}", []), (name, topics)
+        assert services.get(f"{ns}/crowd/reset") == ["snce_nav_msgs/srv/ResetEpisode"], services
     try:
         keys = [str(r.ok.key_expr) for r in session.liveliness().get("@ros2_lv/0/**", timeout=5.0)]
     finally:
