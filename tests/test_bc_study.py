@@ -107,7 +107,8 @@ def test_reproduce_refuses_legacy_overrides_with_a_preset(tmp_path, capsys):
     missing = tmp_path / "no_bag"
     assert main(["reproduce", "bc-table", "--preset", "official", "--encoder", "sarl", "--data", str(missing)]) == 2
     assert "--encoder does not go with the presets" in capsys.readouterr().err
-    assert main(["reproduce", "bc-table", "--preset", "ours", "--ship", "--data", str(missing),
-                 "--report-only", "--results", str(tmp_path)]) == 2
-    assert "--ship goes with bc-table without --preset" in capsys.readouterr().err
+    for preset in ("official", "ours"):  # official: not shippable; report-only: no checkpoints to ship
+        assert main(["reproduce", "bc-table", "--preset", preset, "--ship", "--data", str(missing),
+                     "--report-only", "--results", str(tmp_path)]) == 2
+        assert "--ship goes with bc-table, without --preset or with --preset ours" in capsys.readouterr().err
     assert not missing.exists()

@@ -16,7 +16,8 @@ Each experiment: collect the SARL demonstration bag if it is missing (``snce-nav
 a run whose ``run.json`` exists is reused, so an interrupted experiment resumes and experiments share
 runs; a run directory's name is its key fields and a hash of its whole configuration, and a directory
 holding another configuration is refused, never overwritten), copy each run's ``run.json`` (with every
-case of every evaluated checkpoint) to ``<results>/runs/<run name>.json``, then write ``docs/results/<experiment>.md`` (table and commands), ``.json`` (every number) and
+case of every evaluated checkpoint) to ``<results>/runs/<run name>.json``, then write
+``docs/results/<experiment>.md`` (table and commands), ``.json`` (every number) and
 ``.png``, and rewrite the results index ``docs/results/README.md`` (when ``--results`` lies in ``--index``).
 
     snce-nav reproduce report        # only rewrite docs/results/README.md from the committed report JSON
@@ -305,8 +306,9 @@ def interval_table(experiment: str, rows: list[tuple[Spec, dict]]) -> list[str]:
         diff = r.get("collision_diff")
         delta = "-" if diff is None else f"{_interval_text(diff, 100, 2)} vs {diff['vs']}"
         paper = f"{PAPER['table'][spec.method][2]:.2f}" if experiment == "bc-table" else "-"
-        lines.append(f"| {describe(spec)} | {changed} | {spec.eval_phase} | {r.get('episodes', '-')} / {r['samples']} | "
-                     f"{_interval_text(r['collision_ci'], 100, 2)} | {delta} | {_interval_text(r['reward_ci'], 1, 3)} | "
+        lines.append(f"| {describe(spec)} | {changed} | {spec.eval_phase} | {r.get('episodes', '-')} / "
+                     f"{r['samples']} | {_interval_text(r['collision_ci'], 100, 2)} | {delta} | "
+                     f"{_interval_text(r['reward_ci'], 1, 3)} | "
                      f"{fmt_std(r, 'collision', 100, 2)} | {paper} |")
     return lines
 
@@ -373,10 +375,12 @@ def plot(experiment: str, rows: list[tuple[Spec, dict]], out_dir: Path, name: st
 SHIP_NAMES = {"vanilla": "bc-vanilla", "random": "bc-random", "social": "bc-snce"}
 
 
-def ship(rows: list[tuple[Spec, dict]], runs_dir: Path, epochs: int, seed: int, command: str, data: Path) -> None:
-    """Copy each method's final checkpoint of training seed ``seed`` into snce_nav/checkpoints with a model
-    card. The rule is fixed in advance (last epoch, first seed): nothing is selected on the test cases.
-    The card's test metrics are measured on the simulator settings of the demonstration bag."""
+def ship(rows: list[tuple[Spec, dict]], run_dirs: dict[Spec, Path], epochs: int, seed: int, command: str,
+         data: Path) -> None:
+    """Copy each method's final checkpoint of training seed ``seed`` (its run directory in ``run_dirs``)
+    into snce_nav/checkpoints with a model card. The rule is fixed in advance (last epoch, first seed):
+    nothing is selected on the test cases. The card's test metrics are measured on the simulator
+    settings of the demonstration bag."""
     import shutil
 
     from snce_nav.eval.metrics import summarize
@@ -391,8 +395,8 @@ def ship(rows: list[tuple[Spec, dict]], runs_dir: Path, epochs: int, seed: int, 
         raise ValueError(f"{data}: the bag's metadata records no sim_config; the cards' test metrics need it")
     for spec, pooled_row in rows:
         name = SHIP_NAMES[spec.method]
-        run_dir = runs_dir / spec.run_name(data, epochs, seed)
-        run = json.loads((run_dir / "run.json").read_text())
+        run_dir = run_dirs[spec]
+        run = read_result(run_dir / "run.json")
         src = run_dir / run["checkpoints"][-1]
         dst = CHECKPOINT_DIR / f"{name}.pt"
         shutil.copyfile(src, dst)
@@ -535,7 +539,8 @@ class ReproduceArgs:
                                          "the other studies)", choices=list(SCHEDULES))
     encoder: str | None = flag(None, "train-bc --encoder for every configuration (default: sarl, ours; absolute: "
                                      "the official code's inputs)", choices=list(ENCODERS))
-    preset: str | None = flag(None, "bc-table in a preset's configuration (snce_nav/learn/presets.py): official or ours",
+    preset: str | None = flag(None, "bc-table in a preset's configuration (snce_nav/learn/presets.py): official "
+                                    "or ours",
                               choices=list(PRESETS))
     eval_episodes: int = flag(EPISODES, "cases per evaluated checkpoint (the protocol's 500; fewer for quick checks)")
     report_only: bool = flag(False, "recompute the report from the run results under <results>/runs/ only "
@@ -545,8 +550,8 @@ class ReproduceArgs:
     rl_variants: list[str] | None = flag(None, "rl-online: only these train-rainbow --snce variants (default: all)",
                                          nargs="+", choices=["none", "random", "social"])
     rl_sim_config: str | None = flag(None, "rl-online: train-rainbow --sim-config of every run (quick checks)")
-    ship: bool = flag(False, "bc-table: copy each method's final checkpoint of the first seed to "
-                             "snce_nav/checkpoints with a model card")
+    ship: bool = flag(False, "bc-table (also with --preset ours): copy each method's final checkpoint of the first "
+                             "seed to snce_nav/checkpoints with a model card")
 
 
 def _inside(path: Path, root: Path) -> bool:
@@ -656,8 +661,9 @@ def reproduce(ns: argparse.Namespace) -> int:
         if _inside(Path(ns.results), index):
             print(f"wrote {write_index(index, ns.index)}", flush=True)
         return 0
-    if ns.ship and (ns.experiment != "bc-table" or ns.preset is not None):
-        raise ValueError("--ship goes with bc-table without --preset (it ships bc-vanilla, bc-random and bc-snce)")
+    if ns.ship and (ns.experiment != "bc-table" or ns.preset == "official" or ns.report_only):
+        raise ValueError("--ship goes with bc-table, without --preset or with --preset ours, and not with "
+                         "--report-only (it ships bc-vanilla, bc-random and bc-snce from the runs' checkpoints)")
     specs = experiment_specs(ns.experiment, ns.weight, ns.temperature, ns.preset)
     if ns.methods:
         specs = [s for s in specs if s.method in ns.methods]
@@ -671,7 +677,8 @@ def reproduce(ns: argparse.Namespace) -> int:
         missing = [n for n in names.values() if not (results / "runs" / f"{n}.json").is_file()]
         if missing:
             raise FileNotFoundError(f"{results / 'runs' / (missing[0] + '.json')}: no result of this run "
-                                    f"({len(missing)} of {len(names)} missing); run the experiment without --report-only")
+                                    f"({len(missing)} of {len(names)} missing); run the experiment without "
+                                    "--report-only")
         runs = {spec: [read_result(results / "runs" / f"{names[spec, s]}.json") for s in seeds] for spec in specs}
     else:
         _collect_if_missing(data)
@@ -708,7 +715,7 @@ def reproduce(ns: argparse.Namespace) -> int:
     if _inside(results, index):
         print(f"wrote {write_index(index, ns.index)}", flush=True)
     if ns.ship:
-        ship(rows, runs_dir, ns.epochs, seeds[0], command, data)
+        ship(rows, {spec: runs_dir / names[spec, seeds[0]] for spec in specs}, ns.epochs, seeds[0], command, data)
     return 0
 
 
