@@ -319,19 +319,28 @@ def test_liveliness_tokens_list_the_bridged_graph(graph, sdk_messages):
 def test_bridge_as_a_client_of_another_router(tmp_path):
     """zenoh_mode client: the bridge listens nowhere (its listen default does not apply) and connects to a router
     (here a plain session.py router); the far client reaches the bridge through that router."""
+    from rclpy.serialization import serialize_message
+    from snce_nav_msgs.srv import ResetEpisode
+
     from snce_nav.ros.processes import graph_environment
 
     port = free_loopback_port()
     router = open_session(session_config(mode="router", listen=[f"tcp/127.0.0.1:{port}"]), 5.0)
-    bridge = NodeProcess("bridge", bridge_command(zenoh_mode="client", connect=f"tcp/127.0.0.1:{port}"),
+    bridge = NodeProcess("bridge", bridge_command(zenoh_mode="client", connect=f"tcp/127.0.0.1:{port}",
+                                                  service_timeout=0.5),
                          graph_environment(random_domain_id()), tmp_path / "bridge.log")
     try:
         session = connect(port)  # to the router; returns once the bridge's stats answer through it
         try:
             keys = [str(r.ok.key_expr) for r in session.liveliness().get("@ros2_lv/0/**", timeout=5.0)]
+            # no simulator behind this bridge: a reset gets an error reply, not silence
+            (reply,) = list(session.get(zd.service_key("rmw_zenoh", "crowd/reset", "snce_nav_msgs/srv/ResetEpisode"),
+                                        payload=serialize_message(ResetEpisode.Request(seed=-1)), timeout=10.0))
         finally:
             session.close()
         assert any(zd.parse_token(k)["node_name"] == "zenoh_bridge" for k in keys), keys
+        assert reply.err is not None
+        assert reply.err.payload.to_bytes() == b"/crowd/reset: the DDS service is not available (waited 0.5 s)"
         assert "zenoh client" in bridge.log_text() and "listen none" in bridge.log_text()
     finally:
         bridge.stop()
