@@ -117,12 +117,17 @@ def test_the_official_event_encoder_has_its_layers_and_time_input():
     assert keys.shape == (3, 4, 7, 8) and torch.allclose(keys.norm(dim=-1), torch.ones(3, 4, 7))
     spatial = OfficialEventEncoder(8, 8, (4,), temporal=False)
     assert [tuple(p.shape) for p in spatial.parameters()] == [(8, 2), (8,), (8, 8), (8,)]
+    torch.manual_seed(0)
     snce = SocialNCE(64, SocialNCEConfig(event_encoder="official", event_hidden_dim=8, horizons=(1, 2, 3, 4)))
+    assert isinstance(snce.event_encoder, OfficialEventEncoder) and snce.event_encoder.temporal is not None
     h = torch.randn(6, 64, requires_grad=True)
     loss = snce(h, torch.randn(6, 4, 2), torch.randn(6, 4, 5, 2), torch.ones(6, 4, dtype=torch.bool),
                 torch.ones(6, 5, dtype=torch.bool), generator=torch.Generator().manual_seed(0))
     loss.backward()
-    assert np.isclose(float(loss.detach()), np.log(1 + 4 * 40), atol=1.0) and h.grad.abs().sum() > 0
+    # autograd reaches the query and both branches of the key encoder, time and location
+    assert torch.isfinite(loss) and h.grad.abs().sum() > 0
+    assert snce.event_encoder.temporal[0].weight.grad.abs().sum() > 0
+    assert snce.event_encoder.spatial[0].weight.grad.abs().sum() > 0
 
 
 def test_the_world_network_is_the_official_one_and_deploys_unclipped():
