@@ -13,6 +13,9 @@ from pathlib import Path
 
 import torch
 
+from snce_nav.policies.rainbow_policy import load_rainbow_network
+from snce_nav.rl.train import ship
+
 TINY = ["--episodes", "40", "--parallel-envs", "4", "--checkpoint-every", "8", "--val-every", "20",
         "--val-episodes", "4", "--test-episodes", "4", "--learn-start", "64", "--batch-size", "16",
         "--capacity", "5000", "--snce", "social", "--human-num", "3", "--sim-config", "SIM", "--no-progress"]
@@ -69,6 +72,14 @@ def test_a_killed_run_resumes_from_its_checkpoint_and_a_nan_loss_stops_it(tmp_pa
     assert card["chosen"]["checkpoint"] in {v["checkpoint"] for v in card["validation"]}
     assert set(card["metrics"]["test_4"]) >= {"success_rate", "reward_mean", "dense_reward_mean"}
     assert (out / "model.pt").exists()
+
+    # a finished run asked again: nothing retrained or re-evaluated; shipping copies its weights and card
+    before = (out / "run.json").read_text()
+    again = subprocess.run(_cli(*tiny, "--out", str(out)), env=ENV, capture_output=True, text=True, timeout=60)
+    assert again.returncode == 0 and (out / "run.json").read_text() == before
+    shipped = ship(card, "rainbow", tmp_path / "checkpoints")
+    assert json.loads(shipped.read_text())["checkpoint"] == "rainbow.pt"
+    load_rainbow_network(tmp_path / "checkpoints" / "rainbow.pt")
 
     # a NaN in the weights: the first update after resuming stops the run, one line naming the update
     state = torch.load(out / "state.pt", weights_only=True)

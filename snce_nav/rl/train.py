@@ -27,6 +27,7 @@ import dataclasses
 import json
 import os
 import platform
+import shutil
 import sys
 import time
 from dataclasses import dataclass
@@ -40,7 +41,7 @@ import torch
 from snce_nav.eval.metrics import summarize
 from snce_nav.eval.runner import run_episodes
 from snce_nav.flags import add_flags, flag, flag_name, flag_values
-from snce_nav.policies.rainbow_policy import RainbowPolicy
+from snce_nav.policies.rainbow_policy import CHECKPOINT_DIR, SHIPPED, RainbowPolicy
 from snce_nav.policies.sarl import observation_state
 from snce_nav.rl.rainbow import RainbowConfig, RainbowNetwork, TrainingError, update, world_actions
 from snce_nav.rl.replay import PrioritizedReplay, episode_transitions
@@ -83,6 +84,8 @@ class RainbowArgs:
     test_episodes: int = flag(500, "test cases on which the chosen model is evaluated once (0: skip)")
     threads: int = flag(1, "torch threads")
     resume: bool = flag(True, "continue from the run directory's state.pt when there is one")
+    ship_as: str | None = flag(None, "after the run: copy its chosen weights and model card to "
+                                     "snce_nav/checkpoints/<name>.pt/.json (rainbow, rainbow-snce)")
     progress: bool = flag(True, "print a progress line every 100 episodes")
 
     def resolved(self) -> "RainbowArgs":
@@ -99,7 +102,7 @@ class RainbowArgs:
         return dataclasses.replace(self, out=Path(out))
 
 
-OUTPUT_FIELDS = ("out", "resume", "progress", "threads")  # where and how visibly, not what is trained
+OUTPUT_FIELDS = ("out", "resume", "progress", "threads", "ship_as")  # where and how visibly, not what is trained
 
 
 def command_line(args: RainbowArgs) -> str:
@@ -176,8 +179,7 @@ class Run:
             raise TrainingError(f"{path}: cannot be read as a run state ({exc.__class__.__name__}: {exc})") from None
         saved = state.get("args", {}) if isinstance(state, dict) else {}
         mine = _args_dict(self.args)
-        differ = sorted(k for k in mine if k not in ("episodes", "resume", "progress", "threads", "out")
-                        and saved.get(k) != mine[k])
+        differ = sorted(k for k in mine if k not in ("episodes", *OUTPUT_FIELDS) and saved.get(k) != mine[k])
         if not differ and state.get("sim_config") != self.config.to_dict():
             differ = ["sim_config"]
             saved, mine = {"sim_config": state.get("sim_config")}, {"sim_config": self.config.to_dict()}
@@ -243,6 +245,9 @@ def train(args: RainbowArgs, base_config: SimConfig | None = None) -> dict[str, 
             with open(log_path, "r+b") as f:
                 f.truncate(run.log_bytes)
         _say(args, f"resumed {run.state_path} at episode {run.finished} ({run.updates} updates)")
+        card_path = args.out / "run.json"
+        if run.finished >= args.episodes and card_path.exists():  # done: its test figures stay as measured
+            return json.loads(card_path.read_text())
     elif log_path.exists():
         log_path.unlink()
     gamma = step_discount(config)
@@ -416,11 +421,30 @@ def _finish(run: Run, config: SimConfig, elapsed: float, wall: dict[str, float])
     return card
 
 
+def ship(card: dict[str, Any], name: str, dest: Path = CHECKPOINT_DIR) -> Path:
+    """Copy a finished run's chosen weights to ``dest/<name>.pt`` and its model card to ``<name>.json``."""
+    if name not in SHIPPED:
+        raise ValueError(f"--ship-as must be one of {', '.join(SHIPPED)}, got {name!r}")
+    out = Path(card["config"]["out"])
+    dest.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(out / "model.pt", dest / SHIPPED[name])
+    shipped = {"name": name, "checkpoint": SHIPPED[name], **{k: v for k, v in card.items() if k != "name"},
+               "produced_by": card["command"] + f" --ship-as {name}"}
+    path = (dest / SHIPPED[name]).with_suffix(".json")
+    path.write_text(json.dumps(shipped, indent=2) + "\n")
+    return path
+
+
 # ---------------------------------------------------------------------------------------- command line
 def _run(ns: argparse.Namespace) -> int:
     from snce_nav.cli.main import sim_config_from_args
 
-    card = train(RainbowArgs(**flag_values(RainbowArgs, ns)), sim_config_from_args(ns))
+    args = RainbowArgs(**flag_values(RainbowArgs, ns))
+    if args.ship_as is not None and args.ship_as not in SHIPPED:
+        raise ValueError(f"--ship-as must be one of {', '.join(SHIPPED)}, got {args.ship_as!r}")
+    card = train(args, sim_config_from_args(ns))
+    if args.ship_as is not None:
+        print(f"shipped {ship(card, args.ship_as)}")
     print(json.dumps({"out": card["config"]["out"], "chosen": card["chosen"]["checkpoint"],
                       "speed": card["speed"],
                       **{k: {m: v[m] for m in SUMMARY_KEYS} for k, v in card["metrics"].items()}}, indent=2))
