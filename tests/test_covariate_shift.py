@@ -2,7 +2,6 @@
 import json
 
 import numpy as np
-import pytest
 
 from snce_nav.cli.main import main
 from snce_nav.learn.covariate_shift import covariate_shift, histogram, nearest_human_distances

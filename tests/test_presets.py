@@ -108,6 +108,23 @@ def test_uniform_noise_is_the_official_box_and_the_default_is_unchanged():
     assert 0 < float((noisy - neg).abs().max()) <= 0.025 + 1e-6
 
 
+def test_info_nce_across_horizons_is_the_official_cross_entropy():
+    """The official loss (contrastive.py: a row per sample and horizon, [positive, every horizon's
+    negatives] / tau, cross-entropy towards the positive) is ours with across_horizons on valid keys."""
+    from snce_nav.snce import info_nce
+
+    g = torch.Generator().manual_seed(0)
+    unit = lambda *shape: torch.nn.functional.normalize(torch.randn(*shape, generator=g), dim=-1)  # noqa: E731
+    B, H, M, D, tau = 7, 4, 40, 8, 0.2
+    q, pos, neg = unit(B, D), unit(B, H, D), unit(B, H, M, D)
+    sim_pos = (q[:, None] * pos).sum(-1)  # (B, H)
+    sim_neg = (q[:, None, None] * neg).sum(-1).reshape(B, H * M)
+    logits = torch.cat([sim_pos.reshape(-1, 1), sim_neg.repeat_interleave(H, dim=0)], dim=1) / tau
+    official = torch.nn.functional.cross_entropy(logits, torch.zeros(B * H, dtype=torch.long))
+    ours = info_nce(q, pos, neg, torch.ones(B, H, dtype=torch.bool), torch.ones(B, H, M, dtype=torch.bool), tau, True)
+    assert torch.allclose(ours, official, atol=1e-6)
+
+
 def test_the_official_event_encoder_has_its_layers_and_time_input():
     enc = OfficialEventEncoder(8, 8, (1, 2, 3, 4))
     assert enc.time_input(torch.tensor([1.0, 2.0, 3.0, 4.0])).tolist() == [-1.5, -0.5, 0.5, 1.5]
