@@ -167,6 +167,8 @@ def test_bridge_with_tls_and_password(tmp_path, pki):
                                    "(and use TLS or user/password) to open the link off this host"),
     (["dialect:=dds"], "parameter 'dialect': 'dds' must be one of rmw_zenoh, ros2dds"),
     (["service_timeout:=0.0"], "parameter 'service_timeout': 0.0 must be > 0"),
+    (["namespaces:=/lane0,/lane 1"], "not a topic or service name the dialects resolve: 'crowd/state' in namespace "
+                                     "'/lane 1' (tokens of letters, digits and _, not starting with a digit)"),
 ])
 def test_bridge_mistakes_are_one_line_and_exit_2(params, line):
     from snce_nav.ros.processes import graph_environment, random_domain_id

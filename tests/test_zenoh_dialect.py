@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from snce_nav.zenoh import dialect as zd
-from snce_nav.zenoh.errors import MalformedPayloadError, TypeHashError
+from snce_nav.zenoh.errors import InvalidNameError, MalformedPayloadError, TypeHashError
 from snce_nav.zenoh.type_hashes import SHIPPED_TYPE_HASHES
 
 SHARE = Path(sys.prefix) / "share"
@@ -44,10 +44,12 @@ def test_keys_of_every_bridged_topic_and_service_in_both_dialects():
     assert CROWD_HASH.startswith("RIHS01_") and len(CROWD_HASH) == 7 + 64
 
 
-@pytest.mark.parametrize("bad", ["", "~/private", "a//b", "trailing/", "crowd/state/"])
-def test_names_the_bridge_does_not_resolve(bad):
-    with pytest.raises(ValueError):
-        zd.topic_key("rmw_zenoh", bad, "snce_nav_msgs/msg/CrowdState")
+@pytest.mark.parametrize("bad,namespace", [("", ""), ("~/private", ""), ("a//b", ""), ("trailing/", ""),
+                                           ("crowd/state/", ""), ("crowd/*", ""), ("crowd/$x", ""), ("1st", ""),
+                                           ("crowd/state", "/a//b"), ("crowd/state", "/lane 1"), ("x", "/**")])
+def test_names_the_dialects_do_not_resolve(bad, namespace):
+    with pytest.raises(InvalidNameError, match="not a topic or service name"):
+        zd.topic_key("rmw_zenoh", bad, "snce_nav_msgs/msg/CrowdState", namespace=namespace)
 
 
 def test_type_names():
@@ -56,9 +58,9 @@ def test_type_names():
     for bad in ("geometry_msgs::msg::Twist", "a::b::dds_::C_", "x"):
         with pytest.raises(MalformedPayloadError):
             zd.ros_type_name(bad)
-    with pytest.raises(ValueError):
+    with pytest.raises(InvalidNameError):
         zd.dds_type_name("geometry_msgs/Twist")
-    with pytest.raises(ValueError):
+    with pytest.raises(InvalidNameError):
         zd.service_key("rmw_zenoh", "crowd/reset", "snce_nav_msgs/msg/CrowdState")
 
 

@@ -146,12 +146,14 @@ class ZenohBridge(Node):
         self.cmd_type = TwistStamped if stamped else Twist
         self.check_cmd = cdr.decode_twist_stamped if stamped else cdr.decode_twist  # what a cmd_vel payload must be
         self.cmd_ros_type = "geometry_msgs/msg/TwistStamped" if stamped else zd.TOPIC_TYPES[names.CMD_VEL]
+        namespaces = _split(p["namespaces"]) or [self.get_namespace()]
+        for ns in namespaces:  # every name checked before anything is opened
+            for name in (*zd.TOPIC_TYPES, *zd.SERVICE_TYPES):
+                zd.fully_qualified_name(name, ns)
         config = self._config(p)
         mode = json.loads(config.get_json("mode"))
         listen, connect = (", ".join(configured_endpoints(config, f"{key}/endpoints")) or "none"
                            for key in ("listen", "connect"))
-        self.session = open_session(config, p["open_timeout"])
-        self.zid = str(self.session.zid())
         self.tokens: list = []
         self.entity_id = 0
         self.hot_subscriptions: list = []  # served by FastSpinner: every DDS -> Zenoh subscription
@@ -159,10 +161,17 @@ class ZenohBridge(Node):
         self.zenoh_subscribers: list = []
         self.queryables: list[tuple] = []
         self.closing = threading.Event()
-        self._token(zd.node_token(domain_id=self.domain_id, zid=self.zid, node_id=0, node_name=NODE_NAME,
-                                  namespace=self.get_namespace()))
-        for ns in _split(p["namespaces"]) or [self.get_namespace()]:
-            self._bridge_namespace(ns)
+        self.session = open_session(config, p["open_timeout"])
+        try:
+            self.zid = str(self.session.zid())
+            self._token(zd.node_token(domain_id=self.domain_id, zid=self.zid, node_id=0, node_name=NODE_NAME,
+                                      namespace=self.get_namespace()))
+            for ns in namespaces:
+                self._bridge_namespace(ns)
+        except BaseException:  # an open session would keep the process from exiting
+            self.closing.set()
+            self.session.close()
+            raise
         self.reported_drops = 0
         self.create_timer(p["stats_period"], self._log_drops, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(

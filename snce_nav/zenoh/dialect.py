@@ -23,6 +23,7 @@ import enum
 import hashlib
 import json
 import os
+import re
 import struct
 import sys
 from dataclasses import dataclass
@@ -30,10 +31,11 @@ from functools import lru_cache
 from pathlib import Path
 
 from snce_nav.ros import names
-from snce_nav.zenoh.errors import MalformedPayloadError, TypeHashError
+from snce_nav.zenoh.errors import InvalidNameError, MalformedPayloadError, TypeHashError
 from snce_nav.zenoh.type_hashes import SHIPPED_TYPE_HASHES
 
 ADMIN_SPACE = "@ros2_lv"
+_FQ_NAME = re.compile(r"^(/[A-Za-z_][A-Za-z0-9_]*)+$")  # a fully qualified ROS name
 GID_SIZE = 16  # rmw's RMW_GID_STORAGE_SIZE
 DEFAULT_QOS = "::,10:,:,:,,"  # rmw_zenoh's QoS token for reliable, volatile, keep_last 10 (every field default)
 
@@ -74,12 +76,15 @@ def fully_qualified_name(name: str, namespace: str = "") -> str:
     >>> fully_qualified_name("crowd/state", "/robot1")
     '/robot1/crowd/state'
     """
-    if not name or name.startswith("~") or "//" in name or name.endswith("/"):
-        raise ValueError(f"not a topic or service name this bridge resolves: {name!r}")
     if name.startswith("/"):
-        return name
-    ns = "/" + namespace.strip("/") if namespace.strip("/") else ""
-    return f"{ns}/{name}"
+        fq = name
+    else:
+        ns = "/" + namespace.strip("/") if namespace.strip("/") else ""
+        fq = f"{ns}/{name}"
+    if not _FQ_NAME.match(fq):  # also keeps Zenoh's wildcard and reserved characters out of the keys
+        raise InvalidNameError(f"not a topic or service name the dialects resolve: {name!r} in namespace "
+                               f"{namespace or '/'!r} (tokens of letters, digits and _, not starting with a digit)")
+    return fq
 
 
 def dds_type_name(ros_type: str) -> str:
@@ -99,7 +104,7 @@ def ros_type_name(dds_type: str) -> str:
 def _split_type(ros_type: str) -> tuple[str, str, str]:
     parts = ros_type.split("/")
     if len(parts) != 3 or parts[1] not in ("msg", "srv") or not all(parts):
-        raise ValueError(f"not a ROS interface type (pkg/msg/Name or pkg/srv/Name): {ros_type!r}")
+        raise InvalidNameError(f"not a ROS interface type (pkg/msg/Name or pkg/srv/Name): {ros_type!r}")
     return parts[0], parts[1], parts[2]
 
 
@@ -114,7 +119,7 @@ def topic_key(dialect: Dialect | str, name: str, ros_type: str, *, domain_id: in
 def service_key(dialect: Dialect | str, name: str, srv_type: str, *, domain_id: int = 0, namespace: str = "") -> str:
     """The key of the queryable that serves ``name`` (type ``pkg/srv/Name``): the same form as a topic's."""
     if _split_type(srv_type)[1] != "srv":
-        raise ValueError(f"not a service type: {srv_type!r}")
+        raise InvalidNameError(f"not a service type: {srv_type!r}")
     return topic_key(dialect, name, srv_type, domain_id=domain_id, namespace=namespace)
 
 
@@ -303,7 +308,7 @@ def parse_token(key: str) -> dict | None:
         info.update(name=demangle(parts[9]), dds_type=parts[10], ros_type=ros_type_name(parts[10]),
                     type_hash=parts[11], qos=parts[12])
         return info
-    except (ValueError, MalformedPayloadError):
+    except (ValueError, MalformedPayloadError):  # InvalidNameError is a ValueError too
         return None
 
 

@@ -18,3 +18,7 @@ class SessionError(ZenohLayerError):
 
 class TypeHashError(ZenohLayerError):
     """A ROS interface whose RIHS01 type hash is neither installed nor in the shipped table."""
+
+
+class InvalidNameError(ZenohLayerError, ValueError):
+    """A topic, service or interface type name that the dialects cannot map (e.g. ``a//b``, ``pkg/Type``)."""
