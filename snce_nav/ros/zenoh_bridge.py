@@ -168,7 +168,7 @@ class ZenohBridge(Node):
                                       namespace=self.get_namespace()))
             for ns in namespaces:
                 self._bridge_namespace(ns)
-        except BaseException:  # an open session would keep the process from exiting
+        except BaseException:  # closing ends the reset workers' channel loops, which would break the exit
             self.closing.set()
             self.session.close()
             raise
