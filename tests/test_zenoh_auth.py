@@ -49,6 +49,7 @@ def pki(tmp_path_factory) -> dict[str, TlsFiles]:
     files = {"router": make_cert(d, "router", "ca"), "client": make_cert(d, "client", "ca")}
     rogue = make_cert(d, "rogue", "rogue_ca")
     files["rogue"] = TlsFiles(root_ca=d / "ca.pem", cert=rogue.cert, key=rogue.key)  # trusts the router, unknown to it
+    files["distrustful"] = TlsFiles(root_ca=d / "rogue_ca.pem", cert=files["client"].cert, key=files["client"].key)
     return files
 
 
@@ -115,6 +116,8 @@ def test_mutual_tls(pki):
         bare.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(str(pki["client"].root_ca)))
         refused(router, bare)
         refused(router, session_config(mode="client", connect=[endpoint], tls=pki["rogue"]))  # unknown CA
+        # a valid client certificate, but the client does not trust the router's CA: the client refuses
+        refused(router, session_config(mode="client", connect=[endpoint], tls=pki["distrustful"]))
         refused(router, session_config(mode="client", connect=[f"tcp/127.0.0.1:{port}"]))  # plain TCP to TLS
     finally:
         router.close()
