@@ -174,18 +174,20 @@ class ServeProcess:
     process: NodeProcess
     endpoint: str
     workdir: tempfile.TemporaryDirectory
+    final_log: str | None = None  # its output, kept when ``stop`` removes the working directory
 
     @classmethod
     def start(cls, config: SimConfig, *, lanes: int = 1, sim: str | None = None, phase: str = "test",
               dialect: str = "rmw_zenoh", domain_id: int = 0, policy: str | None = None,
-              checkpoint: Path | str | None = None, log_dir: Path | None = None,
+              checkpoint: Path | str | None = None, log_dir: Path | None = None, listen: str | None = None,
               extra: tuple[str, ...] = ()) -> "ServeProcess":
+        """Start it on ``listen`` (default: a free loopback port); ``extra``: more serve arguments."""
         from snce_nav.zenoh.session import free_loopback_port
 
         work = tempfile.TemporaryDirectory(prefix="snce_nav_serve_")
         sim_file = Path(work.name) / "sim_config.json"
         sim_file.write_text(json.dumps(config.to_dict()), encoding="utf-8")
-        endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
+        endpoint = listen or f"tcp/127.0.0.1:{free_loopback_port()}"
         cmd = [sys.executable, "-m", "snce_nav.cli.main", "serve", "--listen", endpoint, "--lanes", str(lanes),
                "--sim", sim or default_sim(lanes), "--phase", phase, "--dialect", str(getattr(dialect, "value", dialect)),
                "--domain-id", str(domain_id), "--sim-config", str(sim_file), *extra]
@@ -206,10 +208,13 @@ class ServeProcess:
                f"{lines[-1] if lines else '(no output)'}"
 
     def stop(self, grace: float = 10.0) -> int:
+        """SIGTERM (a clean stop), SIGKILL after ``grace`` seconds; returns the exit code."""
         try:
             return self.process.stop(grace=grace, sig=signal.SIGTERM)
         finally:
+            if self.final_log is None:
+                self.final_log = self.process.log_text()
             self.workdir.cleanup()
 
     def log_text(self) -> str:
-        return self.process.log_text()
+        return self.process.log_text() if self.final_log is None else self.final_log
