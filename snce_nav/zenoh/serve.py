@@ -180,15 +180,16 @@ class ServeProcess:
     def start(cls, config: SimConfig, *, lanes: int = 1, sim: str | None = None, phase: str = "test",
               dialect: str = "rmw_zenoh", domain_id: int = 0, policy: str | None = None,
               checkpoint: Path | str | None = None, log_dir: Path | None = None, listen: str | None = None,
-              extra: tuple[str, ...] = ()) -> "ServeProcess":
-        """Start it on ``listen`` (default: a free loopback port); ``extra``: more serve arguments."""
+              extra: tuple[str, ...] = (), wrap: tuple[str, ...] = ()) -> "ServeProcess":
+        """Start it on ``listen`` (default: a free loopback port); ``extra``: more serve arguments; ``wrap``:
+        interpreter arguments before the module (the benchmark's ``-m cProfile -o FILE``)."""
         from snce_nav.zenoh.session import free_loopback_port
 
         work = tempfile.TemporaryDirectory(prefix="snce_nav_serve_")
         sim_file = Path(work.name) / "sim_config.json"
         sim_file.write_text(json.dumps(config.to_dict()), encoding="utf-8")
         endpoint = listen or f"tcp/127.0.0.1:{free_loopback_port()}"
-        cmd = [sys.executable, "-m", "snce_nav.cli.main", "serve", "--listen", endpoint, "--lanes", str(lanes),
+        cmd = [sys.executable, *wrap, "-m", "snce_nav.cli.main", "serve", "--listen", endpoint, "--lanes", str(lanes),
                "--sim", sim or default_sim(lanes), "--phase", phase, "--dialect", str(getattr(dialect, "value", dialect)),
                "--domain-id", str(domain_id), "--sim-config", str(sim_file), *extra]
         if policy is not None:
