@@ -141,7 +141,8 @@ def write_report(result: dict[str, Any], command: str, results: Path) -> Path:
     for variant, r in result["variants"].items():
         x = (np.arange(len(r["mean"])) + 1) * w
         mean, half = np.array(r["mean"]), np.array(r["ci95"])
-        ax.plot(x, mean, label=f"{LABEL[variant]} ({len(r['runs'])} seeds)")
+        n = len(r["runs"])
+        ax.plot(x, mean, label=f"{LABEL[variant]} ({n} seed{'s' if n != 1 else ''})")
         ax.fill_between(x, mean - half, mean + half, alpha=0.25)
     ax.axhline(THRESHOLD, color="grey", lw=0.8, ls="--")
     ax.set_xlabel("training episodes")
@@ -158,12 +159,17 @@ def write_report(result: dict[str, Any], command: str, results: Path) -> Path:
              f"{w} episodes), mean ± 95 % Student-t half-width over seeds:", "",
              "| episodes | " + " | ".join(LABEL[v] for v in result["variants"]) + " |",
              "|---|" + "---|" * len(result["variants"])]
+    def cell(r: dict, i: int) -> str:  # one seed has no interval
+        return f"{r['mean'][i]:.3f}" + (f" ± {r['ci95'][i]:.3f}" if len(r["runs"]) > 1 else "")
+
     for i in points:
-        lines.append(f"| {(i + 1) * w} | " + " | ".join(f"{r['mean'][i]:.3f} ± {r['ci95'][i]:.3f}"
-                                                       for r in result["variants"].values()) + " |")
-    lines += ["", "Claims of the paper, tested:", ""]
+        lines.append(f"| {(i + 1) * w} | " + " | ".join(cell(r, i) for r in result["variants"].values()) + " |")
+    seeds = min(len(r["runs"]) for r in result["variants"].values())
+    lines += ["", "Claims of the paper, tested" + (" (on one seed: an observation, not a test)" if seeds < 2 else "")
+              + ":", ""]
     for c in result["claims"]:
-        lines.append(f"- {c['claim']}: **{'holds' if c['holds'] else 'does not hold'}** (measured: {c['measured']})")
+        measured = "0.6 not reached in the run" if c["measured"] is None else c["measured"]
+        lines.append(f"- {c['claim']}: **{'holds' if c['holds'] else 'does not hold'}** (measured: {measured})")
     lines += ["", "Chosen agents (best validation dense return) on the test cases, mean over seeds:", "",
               "| variant | success | collision | nav time (s) | reward | dense reward |", "|---|---|---|---|---|---|"]
     for variant, r in result["variants"].items():
