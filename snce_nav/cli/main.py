@@ -25,7 +25,7 @@ USER_ERRORS = (SnceNavError, ValueError, OSError)
 PLUGIN_COMMANDS = {"train-sarl": "snce_nav.learn.sarl_rl", "train-bc": "snce_nav.learn.bc",
                    "reproduce": "snce_nav.learn.reproduce", "eval-checkpoints": "snce_nav.learn.eval_runs",
                    "train-rainbow": "snce_nav.rl.train", "serve": "snce_nav.zenoh.serve",
-                   "export-minari": "snce_nav.rl.minari_export"}
+                   "export-minari": "snce_nav.rl.minari_export", "train-rainbow-offline": "snce_nav.rl.offline"}
 
 
 SIM_FLAGS = ("human_num", "scenario", "robot_visible", "kinematics", "randomize_attributes")

@@ -30,13 +30,19 @@ class RainbowCheckpointError(SnceNavError):
 
 
 class RainbowPolicy:
-    """Greedy action of the expected return under the network's return distribution, per episode."""
+    """Greedy action of the expected return under the network's return distribution, per episode.
+
+    ``explore``: act as in training instead (noisy layers on, their noise drawn anew at every step from a
+    generator seeded with ``seed``): the free-exploration episodes of offline-RL datasets.
+    """
 
     privileged = False
 
-    def __init__(self, model: RainbowNetwork, name: str = "rainbow") -> None:
-        self.model = model.eval()
+    def __init__(self, model: RainbowNetwork, name: str = "rainbow", explore: bool = False, seed: int = 0) -> None:
+        self.model = model.train(explore)
         self.name = name
+        self.explore = explore
+        self.generator = torch.Generator().manual_seed(seed)
 
     def reset(self, config: SimConfig, batch_size: int) -> None:
         if config.kinematics is not Kinematics.HOLONOMIC:
@@ -49,6 +55,8 @@ class RainbowPolicy:
         if len(active):
             sub = obs.select(active)
             state, mask = observation_state(sub)
+            if self.explore:
+                self.model.reset_noise(self.generator)
             with torch.inference_mode():
                 best = self.model.q_values(torch.from_numpy(state), torch.from_numpy(mask)).argmax(1).numpy()
             out[active] = world_actions(best, sub.robot_pos, sub.robot_goal, sub.robot_v_pref)
@@ -70,3 +78,6 @@ def _factory(name: str):
 
 for _name in SHIPPED:
     register_policy(_name, _factory(_name))
+# exploration with a Rainbow checkpoint (default: the shipped vanilla one), for `snce-nav collect`
+register_policy("rainbow-explore", lambda checkpoint: RainbowPolicy(
+    load_rainbow_network(checkpoint or CHECKPOINT_DIR / SHIPPED["rainbow"]), name="rainbow-explore", explore=True))

@@ -31,7 +31,7 @@ _FACTORIES: dict[str, Callable[[Path | None], "Policy"]] = {
 _PLUGIN_MODULES = {
     "snce_nav.policies.sarl": ("sarl", "sarl-cv"),
     "snce_nav.policies.bc_policy": ("bc", "bc-vanilla", "bc-random", "bc-snce"),
-    "snce_nav.policies.rainbow_policy": ("rainbow", "rainbow-snce"),
+    "snce_nav.policies.rainbow_policy": ("rainbow", "rainbow-snce", "rainbow-explore"),
 }
 
 

@@ -339,7 +339,7 @@ def train(args: RainbowArgs, base_config: SimConfig | None = None) -> dict[str, 
                 tu = time.perf_counter()
                 if len(run.replay) >= max(args.learn_start, args.batch_size):
                     for _ in range(args.updates_per_step):
-                        _update(run, args)
+                        _update(run, args, run.finished / args.episodes)
                 wall["update_s"] += time.perf_counter() - tu
     finally:
         log.close()
@@ -347,8 +347,9 @@ def train(args: RainbowArgs, base_config: SimConfig | None = None) -> dict[str, 
     return _finish(run, config, elapsed, wall)
 
 
-def _update(run: Run, args: RainbowArgs) -> None:
-    beta = args.priority_beta + (1.0 - args.priority_beta) * min(1.0, run.finished / args.episodes)
+def _update(run: Run, args: RainbowArgs, progress: float) -> None:
+    """One update; ``progress`` in [0, 1] (the run's fraction done) anneals the importance exponent beta."""
+    beta = args.priority_beta + (1.0 - args.priority_beta) * min(1.0, progress)
     slots, batch, weights = run.replay.sample(args.batch_size, beta, run.rng)
     result = update(run.online, run.target, run.snce, args.weight, run.optimizer, batch, weights,
                     step=run.updates + 1, generator=run.generator)
@@ -358,14 +359,17 @@ def _update(run: Run, args: RainbowArgs) -> None:
         run.target.load_state_dict(run.online.state_dict())
 
 
-def _validate(run: Run, config: SimConfig, seeds: Sequence[int]) -> None:
+def _validate(run: Run, config: SimConfig, seeds: Sequence[int], unit: str = "episode") -> None:
+    """The greedy network on the validation cases, kept as a candidate named by the run's episodes (online)
+    or updates (offline, ``unit="update"``)."""
+    count = run.finished if unit == "episode" else run.updates
     summary = evaluate_network(run.online, config, seeds, phase="val")
-    path = run.args.out / "candidates" / f"episode_{run.finished:05d}.pt"
+    path = run.args.out / "candidates" / f"{unit}_{count:05d}.pt"
     torch.save(run.online.state_dict(), path)
-    entry = {"episode": run.finished, "updates": run.updates, "checkpoint": str(path.relative_to(run.args.out)),
+    entry = {unit: count, "updates": run.updates, "checkpoint": str(path.relative_to(run.args.out)),
              **{k: summary[k] for k in SUMMARY_KEYS}}
-    run.validations = [v for v in run.validations if v["episode"] != run.finished] + [entry]
-    _say(run.args, f"val @ {run.finished}: success {entry['success_rate']:.2f} collision "
+    run.validations = [v for v in run.validations if v.get(unit) != count] + [entry]
+    _say(run.args, f"val @ {unit} {count}: success {entry['success_rate']:.2f} collision "
                    f"{entry['collision_rate']:.2f} return {entry['reward_mean']:.3f} dense {entry['dense_reward_mean']:.3f}")
 
 

@@ -1,0 +1,191 @@
+"""`snce-nav train-rainbow-offline`: Rainbow (optionally with Social-NCE) from bags only, no simulator steps.
+
+The paper's offline experiment learns from a fixed dataset of logged episodes. Here a dataset is one or more
+bags in the demonstration format (``snce-nav collect``; e.g. ``--policy rainbow-explore --checkpoint
+CANDIDATE.pt`` for a checkpoint's free exploration). Every finished episode becomes its transitions:
+
+- actions: the executed velocity read back as one of the 81 goal-frame actions; a bag whose commands are
+  not those actions (another policy's, or noisy ones) is refused naming the episode and step;
+- rewards: recomputed with the simulator's step rules under the bag's settings and the dense reward
+  (``snce_nav.rl.minari_export.episode_arrays``, which also refuses a bag that does not replay);
+- n-step targets and the Social-NCE futures as online (``snce_nav.rl.replay.episode_transitions``).
+
+``--fraction`` keeps that share of the episodes (a random subset drawn with ``--seed``). Then ``--updates``
+updates on the prioritized replay of all of them, the greedy network on the validation cases every
+``--val-every`` updates (candidates), the best validation dense return chosen (the later on a tie) and
+evaluated once on the test cases; ``run.json`` is the model card. lambda defaults to 0.1 (the paper's
+offline value).
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+import numba
+import numpy as np
+import torch
+
+from snce_nav.data import read_bag, read_metadata
+from snce_nav.errors import SnceNavError
+from snce_nav.flags import add_flags, flag, flag_values
+from snce_nav.policies.sarl import goal_frame, holonomic_actions, rotate_joint_state, to_goal_frame
+from snce_nav.rl.minari_export import episode_arrays
+from snce_nav.rl.rainbow import RainbowConfig, RainbowNetwork
+from snce_nav.rl.replay import episode_transitions
+from snce_nav.rl.train import (SNCE_CHOICES, RainbowArgs, Run, _args_dict, _update, _validate, choose_candidate,
+                               evaluate_network, step_discount, train_config)
+from snce_nav.sim.config import Phase, SimConfig, phase_seeds
+from snce_nav.sim.episode import EpisodeRecord, Outcome
+
+ACTION_TOLERANCE = 1e-6  # m/s: how far a recorded command may lie from the action it is read as
+
+
+class OfflineDataError(SnceNavError):
+    """A bag that cannot be an offline-RL dataset (names the bag, episode and what is wrong)."""
+
+
+@dataclass
+class OfflineArgs:
+    data: list[str] = flag(default_factory=list, help="bags of the dataset", nargs="+")
+    snce: str = flag("none", "Social-NCE auxiliary task: none | random | social")
+    weight: float = flag(0.1, "lambda, weight of the Social-NCE loss (the paper's offline value)")
+    fraction: float = flag(1.0, "share of the episodes used, in (0, 1]")
+    seed: int = flag(0, "seed of torch and of the subset")
+    updates: int = flag(20000, "gradient updates")
+    val_every: int = flag(2000, "updates between validations (candidates)")
+    val_episodes: int = flag(100, "validation cases")
+    test_episodes: int = flag(500, "test cases for the chosen model (0: skip)")
+    batch_size: int = flag(128, "transitions per update")
+    out: str = flag("runs/rainbow-offline", "run directory")
+    threads: int = flag(1, "torch threads")
+    progress: bool = flag(True, "print the validations")
+
+
+def action_indices(rec: EpisodeRecord, where: str) -> np.ndarray:
+    """(T,) the index among the 81 goal-frame actions of each executed command; refused if not one of them."""
+    T = rec.steps
+    cos, sin = goal_frame(rec.robot_path[:T], np.broadcast_to(rec.robot_goal, (T, 2)))
+    local = to_goal_frame(np.asarray(rec.actions, float), cos, sin)  # (T, 2)
+    gap = np.linalg.norm(local[:, None, :] - holonomic_actions(rec.v_pref)[None], axis=-1)  # (T, 81)
+    index = gap.argmin(1)
+    off = gap[np.arange(T), index]
+    if off.max() > ACTION_TOLERANCE:
+        t = int(off.argmax())
+        raise OfflineDataError(f"{where}: episode seed={rec.seed} step {t}: command {rec.actions[t].tolist()} is "
+                               f"{off[t]:.3g} m/s from every one of the 81 actions (not a Rainbow policy's bag)")
+    return index
+
+
+def bag_transitions(bags: Sequence[Path], n: int, horizons: Sequence[int], fraction: float,
+                    rng: np.random.Generator) -> tuple[dict[str, np.ndarray], SimConfig, int]:
+    """All transitions of the chosen share of the bags' finished episodes, their simulator settings
+    (one for all bags) and the number of episodes used."""
+    config, records = None, []
+    for bag in bags:
+        meta = read_metadata(bag)
+        if "sim_config" not in meta:
+            raise OfflineDataError(f"{bag}: no sim_config in its metadata (not a snce-nav collect bag)")
+        bag_config = train_config(SimConfig.from_dict(meta["sim_config"]))
+        if config is not None and bag_config != config:
+            raise OfflineDataError(f"{bag}: other simulator settings than {bags[0]}")
+        config = bag_config
+        records += [(bag, r) for r in read_bag(bag) if r.outcome in (Outcome.SUCCESS, Outcome.COLLISION,
+                                                                     Outcome.TIMEOUT) and r.steps > 0]
+    if not records:
+        raise OfflineDataError(f"{bags[0]}: no finished episodes")
+    keep = max(1, int(round(fraction * len(records))))
+    chosen = [records[i] for i in sorted(rng.permutation(len(records))[:keep])]
+    gamma = step_discount(config)
+    parts = []
+    for bag, rec in chosen:
+        T, N = rec.steps, rec.human_paths.shape[1]
+        rewards = episode_arrays(rec, config)["rewards"]
+        states = rotate_joint_state(rec.robot_path, rec.robot_vel, np.broadcast_to(rec.robot_goal, (T + 1, 2)),
+                                    np.full(T + 1, rec.robot_radius), np.full(T + 1, rec.v_pref), rec.human_paths,
+                                    rec.human_vel, np.broadcast_to(rec.human_radius, (T + 1, N)))
+        parts.append(episode_transitions(states, np.ones((T + 1, N), bool), action_indices(rec, str(bag)), rewards,
+                                         rec.robot_path, rec.human_paths, rec.robot_goal,
+                                         rec.outcome in (Outcome.SUCCESS, Outcome.COLLISION), n, gamma, horizons))
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}, config, keep
+
+
+def train_offline(args: OfflineArgs) -> dict[str, Any]:
+    """Train from the bags and return the model card (written to <out>/run.json)."""
+    if args.snce not in SNCE_CHOICES:
+        raise ValueError(f"--snce must be one of {', '.join(SNCE_CHOICES)}, got {args.snce!r}")
+    if not args.data:
+        raise ValueError("--data needs at least one bag")
+    if not 0 < args.fraction <= 1:
+        raise ValueError(f"--fraction must be in (0, 1], got {args.fraction}")
+    torch.set_num_threads(args.threads)
+    numba.set_num_threads(min(args.threads, numba.config.NUMBA_NUM_THREADS))
+    t0 = time.perf_counter()
+    base = RainbowArgs()
+    transitions, config, episodes = bag_transitions([Path(b) for b in args.data], base.n_step,
+                                                    tuple(range(1, base.horizons + 1)), args.fraction,
+                                                    np.random.default_rng(args.seed))
+    size = len(transitions["action"])
+    rargs = dataclasses.replace(base, snce=args.snce, weight=args.weight, seed=args.seed, out=Path(args.out),
+                                capacity=size, batch_size=args.batch_size, threads=args.threads,
+                                progress=args.progress)
+    rargs.out.mkdir(parents=True, exist_ok=True)
+    (rargs.out / "candidates").mkdir(exist_ok=True)
+    run = Run(rargs, config)
+    run.replay.add(transitions)
+    val_seeds = phase_seeds(Phase.VAL, args.val_episodes)
+    for _ in range(args.updates):
+        _update(run, rargs, run.updates / args.updates)
+        if run.updates % args.val_every == 0 or run.updates == args.updates:
+            _validate(run, config, val_seeds, unit="update")
+    chosen = choose_candidate(run.validations)
+    model = RainbowNetwork()
+    model.load_state_dict(torch.load(rargs.out / chosen["checkpoint"], map_location="cpu", weights_only=True))
+    torch.save(model.state_dict(), rargs.out / "model.pt")
+    metrics = {}
+    if args.test_episodes:
+        metrics[f"test_{args.test_episodes}"] = evaluate_network(model, config, phase_seeds(Phase.TEST,
+                                                                                            args.test_episodes), "test")
+    card = {"name": "rainbow-offline" + ("" if args.snce == "none" else f"-snce-{args.snce}"),
+            "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in dataclasses.asdict(args).items()},
+            "rainbow": _args_dict(rargs), "network": dataclasses.asdict(RainbowConfig()),
+            "data": {"bags": list(args.data), "episodes": episodes, "transitions": size,
+                     "parts": [read_metadata(b).get("part", read_metadata(b).get("checkpoint")) for b in args.data]},
+            "selection": f"best validation dense return among candidates every {args.val_every} updates",
+            "chosen": chosen, "validation": run.validations, "metrics": metrics, "sim_config": config.to_dict(),
+            "wall_s": round(time.perf_counter() - t0, 1)}
+    (rargs.out / "run.json").write_text(json.dumps(card, indent=2) + "\n")
+    return card
+
+
+def _run(ns: argparse.Namespace) -> int:
+    card = train_offline(OfflineArgs(**flag_values(OfflineArgs, ns)))
+    print(json.dumps({"out": card["config"]["out"], "chosen": card["chosen"]["checkpoint"], "data": card["data"],
+                      **card["metrics"]}, indent=2))
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Add the `train-rainbow-offline` subcommand (its options are the fields of ``OfflineArgs``)."""
+    parser = subparsers.add_parser("train-rainbow-offline", help="train Rainbow from bags (offline RL)",
+                                   description=__doc__.split("\n\n")[0])
+    add_flags(parser, OfflineArgs)
+    parser.set_defaults(func=_run)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m snce_nav.rl.offline")
+    sub = parser.add_subparsers(dest="command", required=True)
+    register(sub)
+    ns = parser.parse_args(["train-rainbow-offline", *(sys.argv[1:] if argv is None else argv)])
+    return int(ns.func(ns))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

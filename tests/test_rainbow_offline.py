@@ -1,0 +1,63 @@
+"""Offline Rainbow from bags: a Rainbow exploration bag's commands are read back as the 81 actions exactly,
+a tiny offline run trains on (a share of) its episodes and writes its card, and a bag of another policy is
+refused with one line naming the bag and the episode."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from snce_nav.data import read_bag
+from snce_nav.jobs.collect import collect
+from snce_nav.rl.offline import OfflineArgs, OfflineDataError, action_indices, train_offline
+from snce_nav.rl.rainbow import world_actions
+from snce_nav.sim.config import SimConfig
+
+
+@pytest.fixture(scope="module")
+def bags(tmp_path_factory):
+    root = tmp_path_factory.mktemp("offline")
+    config = SimConfig(human_num=3, time_limit=8.0)
+    collect(policy_name="rainbow-explore", config=config, episodes=6, out_dir=root / "explore", progress=False)
+    collect(policy_name="orca", config=config, episodes=2, out_dir=root / "orca", progress=False)
+    return root
+
+
+def test_exploration_commands_read_back_as_the_81_actions(bags):
+    records = read_bag(bags / "explore")
+    greedy_like = 0
+    for rec in records:
+        index = action_indices(rec, "explore")
+        T = rec.steps
+        np.testing.assert_allclose(world_actions(index, rec.robot_path[:T], np.broadcast_to(rec.robot_goal, (T, 2)),
+                                                 np.full(T, rec.v_pref)), rec.actions, rtol=0, atol=1e-12)
+        greedy_like += len(set(index.tolist())) > 1
+    assert greedy_like >= 1  # the noisy network explores: not one action throughout
+    with pytest.raises(OfflineDataError, match=r"orca: episode seed=\d+ step \d+: command .* 81 actions"):
+        action_indices(read_bag(bags / "orca")[0], "orca")
+
+
+def test_a_tiny_offline_run_and_a_foreign_bag(bags, tmp_path):
+    card = train_offline(OfflineArgs(data=[str(bags / "explore")], snce="social", fraction=0.5, updates=20,
+                                     val_every=10, val_episodes=2, test_episodes=2, batch_size=16,
+                                     out=str(tmp_path / "run"), progress=False))
+    steps = {r.seed: r.steps for r in read_bag(bags / "explore")}
+    assert card["data"]["episodes"] == 3 and card["data"]["transitions"] in {
+        sum(c) for c in _triples(list(steps.values()))}
+    assert [v["update"] for v in card["validation"]] == [10, 20] and card["rainbow"]["weight"] == 0.1
+    assert (tmp_path / "run" / "model.pt").exists() and "test_2" in card["metrics"]
+    foreign = subprocess.run([sys.executable, "-m", "snce_nav.cli.main", "train-rainbow-offline", "--data",
+                              str(bags / "orca"), "--out", str(tmp_path / "foreign")], capture_output=True,
+                             text=True, timeout=120)
+    assert foreign.returncode == 2
+    lines = foreign.stderr.strip().splitlines()
+    assert len(lines) == 1 and "orca: episode seed=" in lines[0] and "not a Rainbow policy's bag" in lines[0]
+    assert json.loads((tmp_path / "run" / "run.json").read_text())["chosen"] == card["chosen"]
+
+
+def _triples(values: list[int]) -> list[tuple[int, int, int]]:
+    return [(a, b, c) for i, a in enumerate(values) for j, b in enumerate(values[i + 1:], i + 1)
+            for c in values[j + 1:]]
