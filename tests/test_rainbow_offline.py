@@ -61,3 +61,24 @@ def test_a_tiny_offline_run_and_a_foreign_bag(bags, tmp_path):
 def _triples(values: list[int]) -> list[tuple[int, int, int]]:
     return [(a, b, c) for i, a in enumerate(values) for j, b in enumerate(values[i + 1:], i + 1)
             for c in values[j + 1:]]
+
+
+def test_online_training_records_its_episodes_as_the_online_part(tmp_path):
+    from snce_nav.data import read_metadata
+    from snce_nav.rl.train import RainbowArgs, train
+
+    args = RainbowArgs(snce="none", episodes=10, parallel_envs=4, val_every=10, val_episodes=2, test_episodes=0,
+                       checkpoint_every=10, learn_start=32, batch_size=16, capacity=2000, out=tmp_path / "run",
+                       record_bag=str(tmp_path / "online"), progress=False)
+    train(args, SimConfig(human_num=3, time_limit=6.0))
+    bag = tmp_path / "online" / "from_episode_00000"
+    meta = read_metadata(bag)
+    assert meta["part"] == "online" and meta["first_episode"] == 1
+    records = read_bag(bag)
+    logged = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()
+              if '"outcome"' in line]
+    assert [r.seed for r in records] == [e["seed"] for e in logged]
+    assert [r.outcome.label for r in records] == [e["outcome"] for e in logged]
+    card = train_offline(OfflineArgs(data=[str(bag)], updates=4, val_every=4, val_episodes=2, test_episodes=0,
+                                     batch_size=16, out=str(tmp_path / "offline"), progress=False))
+    assert card["data"]["episodes"] == 10 and card["data"]["parts"] == ["online"]

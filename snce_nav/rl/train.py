@@ -38,6 +38,7 @@ import numba
 import numpy as np
 import torch
 
+from snce_nav.data import BagWriter
 from snce_nav.eval.metrics import summarize
 from snce_nav.eval.runner import run_episodes
 from snce_nav.flags import add_flags, flag, flag_name, flag_values
@@ -48,7 +49,7 @@ from snce_nav.rl.replay import PrioritizedReplay, episode_transitions
 from snce_nav.sim import rules
 from snce_nav.sim.config import Phase, Reward, SimConfig, phase_seeds
 from snce_nav.sim.crowd_sim import CrowdSim
-from snce_nav.sim.episode import Outcome
+from snce_nav.sim.episode import EpisodeRecord, Outcome
 from snce_nav.snce import Sampling, SocialNCE, SocialNCEConfig
 
 SNCE_CHOICES = ("none", "random", "social")
@@ -84,6 +85,8 @@ class RainbowArgs:
     test_episodes: int = flag(500, "test cases on which the chosen model is evaluated once (0: skip)")
     threads: int = flag(1, "torch threads")
     resume: bool = flag(True, "continue from the run directory's state.pt when there is one")
+    record_bag: str | None = flag(None, "also write every training episode to a bag in this directory, one bag per "
+                                        "session (from_episode_NNNNN): an offline dataset's online part")
     ship_as: str | None = flag(None, "after the run: copy its chosen weights and model card to "
                                      "snce_nav/checkpoints/<name>.pt/.json (rainbow, rainbow-snce)")
     progress: bool = flag(True, "print a progress line every 100 episodes")
@@ -102,7 +105,7 @@ class RainbowArgs:
         return dataclasses.replace(self, out=Path(out))
 
 
-OUTPUT_FIELDS = ("out", "resume", "progress", "threads", "ship_as")  # where and how visibly, not what is trained
+OUTPUT_FIELDS = ("out", "resume", "progress", "threads", "ship_as", "record_bag")  # where and how visibly, not what is trained
 
 
 def command_line(args: RainbowArgs) -> str:
@@ -256,6 +259,12 @@ def train(args: RainbowArgs, base_config: SimConfig | None = None) -> dict[str, 
     N, T_max, H = config.human_num, config.max_steps, args.horizons
     P = min(args.parallel_envs, args.episodes - run.finished)
     log = open(log_path, "a", buffering=1)  # line-buffered: the log is readable while the run goes
+    writer = None
+    if args.record_bag is not None and run.finished < args.episodes:
+        writer = BagWriter(Path(args.record_bag) / f"from_episode_{run.finished:05d}", {
+            "generator": "snce-nav train-rainbow", "part": "online", "command": command_line(args),
+            "first_episode": run.finished + 1, "sim_config": config.to_dict()})
+        writer.open()
     t0 = time.perf_counter()
     steps0, updates0, last_report = run.env_steps, run.updates, t0
     wall = {"collect_s": 0.0, "update_s": 0.0, "validate_s": 0.0, "checkpoint_s": 0.0}
@@ -267,7 +276,9 @@ def train(args: RainbowArgs, base_config: SimConfig | None = None) -> dict[str, 
             traj = {"state": np.zeros((P, T_max + 1, N, 13), np.float32), "mask": np.zeros((P, T_max + 1, N), bool),
                     "action": np.zeros((P, T_max), np.int64), "reward": np.zeros((P, T_max)),
                     "crowdnav": np.zeros((P, T_max)), "robot": np.zeros((P, T_max + 1, 2)),
-                    "humans": np.zeros((P, T_max + 1, N, 2))}
+                    "humans": np.zeros((P, T_max + 1, N, 2)), "robot_vel": np.zeros((P, T_max + 1, 2)),
+                    "human_vel": np.zeros((P, T_max + 1, N, 2)), "command": np.zeros((P, T_max, 2)),
+                    "d_min": np.zeros((P, T_max))}
             crowdnav_config = dataclasses.replace(config, reward=Reward.CROWDNAV)
             while run.finished < args.episodes:
                 tc = time.perf_counter()
@@ -276,6 +287,7 @@ def train(args: RainbowArgs, base_config: SimConfig | None = None) -> dict[str, 
                 state, mask = observation_state(obs)
                 traj["state"][active, k], traj["mask"][active, k] = state[active], mask[active]
                 traj["robot"][active, k], traj["humans"][active, k] = obs.robot_pos[active], obs.human_pos[active]
+                traj["robot_vel"][active, k], traj["human_vel"][active, k] = obs.robot_vel[active], obs.human_vel[active]
                 run.online.reset_noise(run.generator)
                 with torch.no_grad():
                     q = run.online.q_values(torch.from_numpy(state[active]), torch.from_numpy(mask[active]))
@@ -284,8 +296,8 @@ def train(args: RainbowArgs, base_config: SimConfig | None = None) -> dict[str, 
                 actions[active] = world_actions(choice, obs.robot_pos[active], obs.robot_goal[active],
                                                 obs.robot_v_pref[active])
                 obs, info = sim.step(actions)
-                traj["action"][active, k] = choice
-                traj["reward"][active, k] = info.reward[active]
+                traj["action"][active, k], traj["command"][active, k] = choice, actions[active]
+                traj["reward"][active, k], traj["d_min"][active, k] = info.reward[active], info.d_min[active]
                 traj["crowdnav"][active, k] = rules.crowdnav_reward(crowdnav_config, info.d_min[active],
                                                                     info.outcome[active])
                 run.env_steps += len(active)
@@ -295,6 +307,7 @@ def train(args: RainbowArgs, base_config: SimConfig | None = None) -> dict[str, 
                     s_T, m_T = observation_state(obs.select(np.array([b])))
                     traj["state"][b, T], traj["mask"][b, T] = s_T[0], m_T[0]
                     traj["robot"][b, T], traj["humans"][b, T] = obs.robot_pos[b], obs.human_pos[b]
+                    traj["robot_vel"][b, T], traj["human_vel"][b, T] = obs.robot_vel[b], obs.human_vel[b]
                     run.replay.add(episode_transitions(
                         traj["state"][b, :T + 1], traj["mask"][b, :T + 1], traj["action"][b, :T],
                         traj["reward"][b, :T], traj["robot"][b, :T + 1], traj["humans"][b, :T + 1],
@@ -306,6 +319,8 @@ def train(args: RainbowArgs, base_config: SimConfig | None = None) -> dict[str, 
                             "steps": T, "return": float(traj["crowdnav"][b, :T] @ discount),
                             "dense_return": float(traj["reward"][b, :T] @ discount), "updates": run.updates}
                     log.write(json.dumps(line) + "\n")
+                    if writer is not None:
+                        writer.write_record(_episode_record(traj, b, T, sim, outcome, line["return"], config.dt))
                     if started < args.episodes:
                         sim.reset_episodes([b], [first_seed + started])
                         started += 1
@@ -343,8 +358,23 @@ def train(args: RainbowArgs, base_config: SimConfig | None = None) -> dict[str, 
                 wall["update_s"] += time.perf_counter() - tu
     finally:
         log.close()
+        if writer is not None:
+            writer.close()
     elapsed = time.perf_counter() - t0
     return _finish(run, config, elapsed, wall)
+
+
+def _episode_record(traj: dict[str, np.ndarray], b: int, T: int, sim: CrowdSim, outcome: Outcome, ret: float,
+                    dt: float) -> EpisodeRecord:
+    """The finished episode in slot ``b`` (T steps) as the record a bag stores."""
+    return EpisodeRecord(
+        seed=int(sim.seeds[b]), outcome=outcome, time=float(sim.time[b]), ret=ret,
+        robot_path=traj["robot"][b, :T + 1].copy(), human_paths=traj["humans"][b, :T + 1].copy(),
+        human_goals=sim.human_goal[b].copy(), robot_goal=sim.robot_goal[b].copy(),
+        robot_radius=float(sim.robot_radius[b]), human_radius=sim.human_radius[b].copy(), dt=dt,
+        v_pref=float(sim.robot_v_pref[b]), robot_vel=traj["robot_vel"][b, :T + 1].copy(),
+        robot_theta=np.full(T + 1, sim.robot_theta[b]), human_vel=traj["human_vel"][b, :T + 1].copy(),
+        actions=traj["command"][b, :T].copy(), d_min=traj["d_min"][b, :T].copy(), phase="train")
 
 
 def _update(run: Run, args: RainbowArgs, progress: float) -> None:
