@@ -550,6 +550,8 @@ class ReproduceArgs:
     rl_variants: list[str] | None = flag(None, "rl-online: only these train-rainbow --snce variants (default: all)",
                                          nargs="+", choices=["none", "random", "social"])
     rl_sim_config: str | None = flag(None, "rl-online: train-rainbow --sim-config of every run (quick checks)")
+    rl_explore_episodes: int = flag(5000, "rl-offline: free-exploration episodes of each checkpoint of the dataset")
+    rl_updates: int = flag(20000, "rl-offline: updates of every offline run")
     ship: bool = flag(False, "bc-table (also with --preset ours): copy each method's final checkpoint of the first "
                              "seed to snce_nav/checkpoints with a model card")
 
@@ -654,6 +656,10 @@ def reproduce(ns: argparse.Namespace) -> int:
         from snce_nav.rl.study import reproduce_rl_online
 
         return reproduce_rl_online(ns)
+    if ns.experiment == "rl-offline":
+        from snce_nav.rl.study import reproduce_rl_offline
+
+        return reproduce_rl_offline(ns)
     if ns.experiment == "covariate-shift":
         from snce_nav.learn.covariate_shift import covariate_shift
 
@@ -722,7 +728,7 @@ def reproduce(ns: argparse.Namespace) -> int:
 def register(subparsers) -> None:
     p = subparsers.add_parser("reproduce", help="regenerate the paper's imitation experiments (docs/results)",
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("experiment", choices=[*EXPERIMENTS, "rl-online", "report"],
+    p.add_argument("experiment", choices=[*EXPERIMENTS, "rl-online", "rl-offline", "report"],
                    help="an experiment, or report: only rewrite the index (--index) from its report JSON")
     add_flags(p, ReproduceArgs)
     p.set_defaults(func=reproduce)

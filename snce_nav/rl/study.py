@@ -11,6 +11,13 @@ reused; an unfinished one resumes from its own ``state.pt``, so an interrupted s
   2,000 episodes, vanilla's not before 4,000, and random negatives bring no significant gain over vanilla
   (Welch interval of the difference of the final 500 episodes' means over seeds includes 0 or is below);
 - success / collision / time / reward of each run's chosen agent on the test cases (its model card).
+
+``snce-nav reproduce rl-offline`` (``reproduce_rl_offline``): the paper's offline dataset (an online vanilla
+run of ``--rl-episodes`` recorded with ``--record-bag``, and ``--rl-explore-episodes`` free-exploration
+episodes, ``rainbow-explore``, of its checkpoints at 5, 10, 30 and 50 % of the run: 500 / 1k / 3k / 5k of
+10k), offline Rainbow (``train-rainbow-offline``, lambda 0.1) on 100 / 50 / 25 / 10 % of its episodes per
+variant and seed, and the normalized score 100 (score - random) / (online best - random) of the test dense
+returns next to the paper's (``rl-offline.md``, ``.json``).
 """
 from __future__ import annotations
 
@@ -219,3 +226,120 @@ def reproduce_rl_online(ns: argparse.Namespace) -> int:
 
 
 __all__ = ["analyse", "mean_interval", "reproduce_rl_online", "student_t_quantile", "welch_interval"]
+
+
+# ---------------------------------------------------------------------------------------- offline
+FRACTIONS = (1.0, 0.5, 0.25, 0.1)  # share of the dataset's experiences (paper: 100 / 50 / 25 / 10 %)
+CHECKPOINT_SHARES = (0.05, 0.1, 0.3, 0.5)  # the exploring checkpoints, as shares of the online run (500 ... 5000 of 10k)
+PAPER_OFFLINE = {"none": (80.1, 75.2, 53.2, 14.4), "random": (81.3, 71.5, 51.7, 7.0),
+                 "social": (91.6, 84.6, 79.2, 69.0)}  # normalized score at 100 / 50 / 25 / 10 % (paper)
+
+
+class RandomActions:
+    """A uniformly random one of the 81 actions at every step (the normalized score's 0)."""
+
+    name = "random-actions"
+    privileged = False
+
+    def __init__(self, seed: int = 0) -> None:
+        self.rng = np.random.default_rng(seed)
+
+    def reset(self, config, batch_size: int) -> None:
+        pass
+
+    def act(self, obs) -> np.ndarray:
+        from snce_nav.policies.sarl import NUM_ACTIONS
+        from snce_nav.rl.rainbow import world_actions
+
+        index = self.rng.integers(NUM_ACTIONS, size=obs.batch_size)
+        return np.where(obs.active[:, None], world_actions(index, obs.robot_pos, obs.robot_goal, obs.robot_v_pref), 0.0)
+
+
+def normalized(score: float, random: float, best: float) -> float:
+    """100 (score - random) / (online best - random)."""
+    return 100.0 * (score - random) / (best - random)
+
+
+def _cli() -> list[str]:
+    return [sys.executable, "-m", "snce_nav.cli.main"]
+
+
+def reproduce_rl_offline(ns: argparse.Namespace) -> int:
+    """The rl-offline experiment: the dataset (an online vanilla run recorded, then free exploration of
+    four of its checkpoints), offline Rainbow on shares of it, normalized scores against the paper's."""
+    import subprocess
+
+    from snce_nav.eval.metrics import summarize
+    from snce_nav.eval.runner import run_episodes
+    from snce_nav.learn.reproduce import run_all
+    from snce_nav.sim.config import Phase, SimConfig, phase_seeds
+
+    online_episodes, explore, updates = int(ns.rl_episodes), int(ns.rl_explore_episodes), int(ns.rl_updates)
+    seeds, variants = list(ns.seeds), list(ns.rl_variants or VARIANTS)
+    sim_flags = ["--sim-config", ns.rl_sim_config] if ns.rl_sim_config else []
+    root = Path(ns.runs) / "rl-offline"
+    data = root / f"data_e{online_episodes}_x{explore}"
+    every = max(1, online_episodes // 20)
+    online = root / f"online_e{online_episodes}"
+    evals = ["--val-episodes", str(min(100, ns.eval_episodes)), "--test-episodes", str(ns.eval_episodes)]
+    run_all([(online.name, _cli() + ["train-rainbow", "--snce", "none", "--seed", "0", "--episodes",
+                                     str(online_episodes), "--out", str(online), "--record-bag", str(data / "online"),
+                                     "--val-every", str(every), "--no-progress", *evals, *sim_flags], online)], 1)
+    bags = sorted((data / "online").iterdir())
+    # the exploring checkpoints (episodes), each once (tiny runs round several shares to the same one)
+    ks = sorted({max(every, int(round(share * online_episodes / every)) * every) for share in CHECKPOINT_SHARES})
+    for i, k in enumerate(ks):
+        bag = data / f"explore_{k:05d}"
+        if not (bag / "metadata.yaml").is_file():
+            subprocess.run(_cli() + ["collect", "--policy", "rainbow-explore", "--checkpoint",
+                                     str(online / "candidates" / f"episode_{k:05d}.pt"), "--episodes", str(explore),
+                                     "--phase", "train", "--seed-offset", str(2000 + online_episodes + i * explore),
+                                     "--out", str(bag), "--no-progress", *sim_flags], check=True,
+                           stdout=subprocess.DEVNULL)
+        bags.append(bag)
+    names = {(v, f, s): f"{v}_n{int(f * 100)}_s{s}_u{updates}" for v in variants for f in FRACTIONS for s in seeds}
+    jobs = [(n, _cli() + ["train-rainbow-offline", "--data", *map(str, bags), "--snce", v, "--fraction", str(f),
+                          "--seed", str(s), "--updates", str(updates), "--val-every", str(max(1, updates // 10)),
+                          "--out", str(root / n), "--no-progress", *evals], root / n)
+            for (v, f, s), n in names.items()]
+    run_all(jobs, ns.jobs)
+    config = SimConfig() if not ns.rl_sim_config else _sim_config(Path(ns.rl_sim_config))
+    test = phase_seeds(Phase.TEST, ns.eval_episodes)
+    random_score = summarize(run_episodes(RandomActions(), config, test))["dense_reward_mean"]
+    best = next(iter(json.loads((online / "run.json").read_text())["metrics"].values()))["dense_reward_mean"]
+    result: dict[str, Any] = {"random_score": random_score, "online_best_score": best, "variants": {}}
+    for v in variants:
+        row = {}
+        for f in FRACTIONS:
+            scores = [normalized(next(iter(json.loads((root / names[v, f, s] / "run.json").read_text())["metrics"]
+                                           .values()))["dense_reward_mean"], random_score, best) for s in seeds]
+            mean, half = mean_interval(np.array(scores)[:, None])
+            row[f"{int(f * 100)}"] = {"scores": scores, "mean": float(mean[0]), "ci95": float(half[0])}
+        result["variants"][v] = row
+    command = (f"snce-nav reproduce rl-offline --rl-episodes {online_episodes} --rl-explore-episodes {explore} "
+               f"--rl-updates {updates} --seeds {' '.join(map(str, seeds))}"
+               + (f" --rl-sim-config {ns.rl_sim_config}" if ns.rl_sim_config else "")
+               + (f" --eval-episodes {ns.eval_episodes}" if ns.eval_episodes != 500 else ""))
+    results = Path(ns.results)
+    results.mkdir(parents=True, exist_ok=True)
+    lines = ["# Offline RL: Rainbow from a fixed dataset", "", f"Made by `{command}`.", "",
+             f"Dataset: {online_episodes} episodes of an online vanilla run (recorded) and {explore} free-exploration "
+             f"episodes of each of its checkpoints after {', '.join(map(str, ks))} "
+             f"episodes. Normalized score = 100 (score - random) / (online best - random), score = test dense return "
+             f"of the chosen agent (random actions {random_score:.3f}, online best {best:.3f}); mean ± 95 % interval "
+             "over seeds, the paper's in brackets.", "",
+             "| variant | 100 % | 50 % | 25 % | 10 % |", "|---|---|---|---|---|"]
+    for v, row in result["variants"].items():
+        lines.append(f"| {LABEL[v]} | " + " | ".join(
+            f"{row[str(int(f * 100))]['mean']:.1f} ± {row[str(int(f * 100))]['ci95']:.1f} ({p})"
+            for f, p in zip(FRACTIONS, PAPER_OFFLINE[v])) + " |")
+    (results / "rl-offline.md").write_text("\n".join(lines) + "\n")
+    (results / "rl-offline.json").write_text(json.dumps({"command": command, **result}, indent=2) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
+def _sim_config(path: Path):
+    from snce_nav.cli.main import read_sim_config_file
+
+    return read_sim_config_file(path)
