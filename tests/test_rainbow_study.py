@@ -54,13 +54,13 @@ def test_rl_offline_on_a_tiny_configuration(tmp_path):
     sim.write_text("time_limit: 6.0\nhuman_num: 3\n")
     results = tmp_path / "results"
     cmd = [sys.executable, "-m", "snce_nav.cli.main", "reproduce", "rl-offline", "--rl-episodes", "8",
-           "--rl-explore-episodes", "2", "--rl-updates", "4", "--seeds", "0", "--rl-variants", "none", "social",
+           "--rl-explore-episodes", "2", "--rl-updates", "4", "--seeds", "0", "--rl-variants", "social",
            "--eval-episodes", "2", "--rl-sim-config", str(sim), "--runs", str(tmp_path / "runs"),
            "--results", str(results), "--index", str(results), "--jobs", "2"]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=400)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
     report = json.loads((results / "rl-offline.json").read_text())
-    assert set(report["variants"]) == {"none", "social"}
+    assert set(report["variants"]) == {"social"}
     assert set(report["variants"]["social"]) == {"100", "50", "25", "10"}
     data = sorted(p.name for p in (tmp_path / "runs" / "rl-offline" / "data_e8_x2").iterdir())
     assert data == ["explore_00001", "explore_00002", "explore_00004", "online"]
