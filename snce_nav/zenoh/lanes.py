@@ -9,8 +9,9 @@ rmw_zenoh's attachment), ``cmd_vel`` in, ``crowd/reset`` as a queryable, and liv
 Each lane is driven by its own ``snce_nav.ros.lockstep.LockstepProtocol`` (start-up, reset handshake,
 re-publish, abort): this module is only its transport. Zenoh's callbacks run on Zenoh's threads and just
 queue what arrived; one thread (``LaneServer.run``) decodes, drives the protocols and steps the simulator,
-so nothing here needs a lock. A lane steps only its own episode: the others are held (marked done) for
-that call, which leaves their state untouched.
+so nothing here needs a lock. The replies that arrived together are delivered as one round, and every lane
+whose reply steps its episode steps in one batched ``CrowdSim.step`` (``LaneServer.deliver``); lanes
+without a step in that round are held (marked done for the call), which leaves their state untouched.
 
 With a ``policy`` (placement a), the policy runs here: every state a lane publishes is answered by the
 policy, batched over the lanes waiting at that moment, and the far side only resets and observes. Without
@@ -26,6 +27,7 @@ import math
 import queue
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
@@ -96,6 +98,9 @@ class LaneServer:
         self.sim.done[:] = True  # no lane runs until it is reset
         self.dt_ns = round(config.dt * 1e9)
         self.actions = np.zeros((lanes, 2))
+        self._round: deque = deque()  # replies of the round being delivered (``deliver``)
+        self._joined: dict[int, np.ndarray] = {}  # lanes waiting in ``_advance`` for the shared step
+        self._outcomes: dict[int, Outcome | None] = {}  # their outcomes, once stepped
         if policy is not None:
             policy.reset(config, lanes)
         zid = str(session.zid())
@@ -146,12 +151,22 @@ class LaneServer:
                 event = self.events.get(timeout=turn if self._idle() else 0.0)
             except queue.Empty:
                 event = None
+            replies: list[tuple[_LaneState, np.ndarray]] = []
             while event is not None:
-                self._handle(event)
+                kind, k, payload = event
+                if kind == "cmd":
+                    action = self._decode_cmd(self.lanes[k], payload)
+                    if action is not None:
+                        replies.append((self.lanes[k], action))
+                else:  # a reset comes after the commands that came before it
+                    self.deliver(replies)
+                    replies = []
+                    self._on_reset(self.lanes[k], payload)
                 try:
                     event = self.events.get_nowait()
                 except queue.Empty:
                     event = None
+            self.deliver(replies)
             if self.policy is not None:
                 self._answer_locally()
             now = time.monotonic()
@@ -163,25 +178,18 @@ class LaneServer:
     def _idle(self) -> bool:
         return self.policy is None or not any(lane.unanswered for lane in self.lanes)
 
-    def _handle(self, event: tuple) -> None:
-        kind, k, payload = event
-        lane = self.lanes[k]
-        if kind == "cmd":
-            self._on_cmd(lane, payload)
-        else:
-            self._on_reset(lane, payload)
-
-    def _on_cmd(self, lane: _LaneState, payload: bytes) -> None:
+    def _decode_cmd(self, lane: _LaneState, payload: bytes) -> np.ndarray | None:
+        """A cmd_vel payload as the action it commands (clamped to v_pref); None, counted, if unusable."""
         try:
             twist = decode_twist(payload)
         except MalformedMessageError as err:
             self.dropped.add(lane.keys.cmd_vel, err)
-            return
+            return None
         action = twists_to_actions(twist[[0, 1, 5]][None], self.config.kinematics, self.config.dt)[0]
         if not (np.isfinite(twist).all() and np.isfinite(action).all()):
             self.dropped.add(lane.keys.cmd_vel, MalformedMessageError(f"non-finite command {twist.tolist()}"))
-            return
-        lane.protocol.on_reply(self._clamp(lane, action))
+            return None
+        return self._clamp(lane, action)
 
     def _clamp(self, lane: _LaneState, action: np.ndarray) -> np.ndarray:
         action, clamped = clamp_speed(action, float(self.sim.robot_v_pref[lane.index]), self.config.kinematics)
@@ -194,18 +202,97 @@ class LaneServer:
             waiting = [lane.index for lane in self.lanes if lane.unanswered]
             if not waiting:
                 return
-            idx = np.array(waiting)
-            actions = np.asarray(self.policy.act(self.sim.observe().select(idx)), dtype=np.float64)
+            actions = np.asarray(self.policy.act(self.sim.observe().select(np.array(waiting))), dtype=np.float64)
+            replies = []
             for k, action in zip(waiting, actions):
                 lane = self.lanes[k]
                 lane.unanswered -= 1
                 if not np.isfinite(action).all():
                     raise SimError(f"policy '{getattr(self.policy, 'name', '?')}' returned {action.tolist()} "
                                    f"on lane {k} (seed {int(self.sim.seeds[k])})")
-                lane.protocol.on_reply(self._clamp(lane, action))
+                replies.append((lane, self._clamp(lane, action)))
+            self.deliver(replies)
+
+    # ------------------------------------------------------------------------------ one step for many lanes
+    def deliver(self, replies: list[tuple[_LaneState, np.ndarray]]) -> None:
+        """Give each reply to its lane's protocol; the lanes whose reply steps their episode step together.
+
+        A protocol asks for its step (``advance``) from inside ``on_reply`` and needs the outcome before it
+        returns. So ``_advance`` first delivers the remaining replies of the round (other lanes' protocols,
+        each called at most once per round), and the innermost one steps every lane that asked, in one
+        batched step; the outer ones then find their outcome ready. A lane with two replies gets the second
+        in the next round.
+        """
+        while replies:
+            this_round, later, seen = [], [], set()
+            for lane, action in replies:
+                (later if lane.index in seen else this_round).append((lane, action))
+                seen.add(lane.index)
+            self._round.extend(this_round)
+            self._deliver_round()
+            replies = later
+
+    def _deliver_round(self) -> None:
+        while self._round:
+            lane, action = self._round.popleft()
+            lane.protocol.on_reply(action)
+
+    def _advance(self, lane: _LaneState, action: np.ndarray) -> Outcome | None:
+        self._joined[lane.index] = action
+        self._deliver_round()  # the other lanes' replies may join this step
+        if lane.index not in self._outcomes:
+            self._step_joined()
+        return self._outcomes.pop(lane.index)
+
+    def _step_joined(self) -> None:
+        """One batched step of every lane that asked for one; the other running lanes are held (marked done)."""
+        sim = self.sim
+        joined = np.zeros(len(self.lanes), dtype=bool)
+        joined[list(self._joined)] = True
+        self.actions[:] = 0.0
+        for k, action in self._joined.items():
+            self.actions[k] = action
+        held = ~sim.done & ~joined
+        sim.done[held] = True
+        try:
+            _, info = sim.step(self.actions)
+        except SimError as err:
+            sim.done[held] = False
+            self._step_alone(err)
+            return
+        sim.done[held] = False
+        for k in self._joined:
+            lane = self.lanes[k]
+            lane.rewards.append(float(info.reward[k]))
+            lane.min_separation = min(lane.min_separation, float(info.d_min[k]))
+            lane.clock_ns += self.dt_ns
+            self._outcomes[k] = Outcome(int(info.outcome[k]))
+        self._joined.clear()
+
+    def _step_alone(self, err: SimError) -> None:
+        """The batched step was refused: step the lanes one at a time so only the guilty ones fail."""
+        joined, self._joined = dict(self._joined), {}
+        if len(joined) == 1:
+            k = next(iter(joined))
+            lane = self.lanes[k]
+            self.log(f"lane {k} episode {lane.episode_id} (seed {int(self.sim.seeds[k])}): {err}")
+            self.sim.done[k] = True
+            self._outcomes[k] = None
+            return
+        for k, action in joined.items():
+            self._joined = {k: action}
+            self._step_joined()  # refused again: only this lane's episode ends
 
     def _on_reset(self, lane: _LaneState, query: zenoh.Query) -> None:
-        """The reset service: the reply says which episode and seed will run; the protocol starts it."""
+        """The reset service: the reply says which episode and seed will run; the protocol starts it.
+
+        The query is dropped once answered: Zenoh ends it for the querier only then."""
+        try:
+            self._answer_reset(lane, query)
+        finally:
+            query.drop()
+
+    def _answer_reset(self, lane: _LaneState, query: zenoh.Query) -> None:
         try:
             phase, seed = decode_reset_request(query.payload.to_bytes() if query.payload is not None else b"")
             phase = Phase(phase or lane.phase).value
@@ -244,27 +331,6 @@ class LaneServer:
         if self.policy is not None:
             lane.unanswered += 1
 
-    def _advance(self, lane: _LaneState, action: np.ndarray) -> Outcome | None:
-        """Step lane k alone: the other running lanes are held (marked done) for this call."""
-        k = lane.index
-        sim = self.sim
-        held = ~sim.done
-        held[k] = False
-        self.actions[k] = action
-        sim.done[held] = True
-        try:
-            _, info = sim.step(self.actions)
-        except SimError as err:
-            self.log(f"lane {k} episode {lane.episode_id} (seed {int(sim.seeds[k])}): {err}")
-            sim.done[k] = True
-            return None
-        finally:
-            sim.done[held] = False
-        lane.rewards.append(float(info.reward[k]))
-        lane.min_separation = min(lane.min_separation, float(info.d_min[k]))
-        lane.clock_ns += self.dt_ns
-        return Outcome(int(info.outcome[k]))
-
     def _end(self, lane: _LaneState, outcome: Outcome) -> None:
         if outcome is Outcome.ABORTED:
             self.sim.done[lane.index] = True
@@ -295,7 +361,10 @@ class LaneServer:
                 "steps": sum(f["steps"] for f in lanes), "dropped": self.dropped.to_dict(), "per_lane": lanes}
 
     def _on_stats(self, query: zenoh.Query) -> None:
-        query.reply(stats_key(self.domain_id), json.dumps(self.figures()).encode())
+        try:
+            query.reply(stats_key(self.domain_id), json.dumps(self.figures()).encode())
+        finally:
+            query.drop()
 
     def close(self) -> None:
         for item in reversed(self._declared):

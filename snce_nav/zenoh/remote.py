@@ -98,6 +98,9 @@ class _Lane:
     assembler: EpisodeAssembler | None = None
     last_heard: float = 0.0
     retry_at: float = 0.0  # an idle lane whose reset failed tries again from then on
+    resetting: int | None = None  # the reset query in flight (its number), and its seed
+    reset_seed: int = -1
+    early: list = field(default_factory=list)  # messages that came before the reset's answer
     pending: deque = field(default_factory=deque)  # placement b: states still to answer, oldest first
 
 
@@ -121,6 +124,8 @@ class _Client:
         self.lanes: list[_Lane] = []
         self._declared = []
         self.by_state_name: dict[str, int] = {}
+        self.todo: deque = deque()  # seeds not started yet (and seeds to run again), next first
+        self.queries = 0
         for k in range(lanes):
             keys = LaneKeys.make(dialect, lane_namespace(k, lanes), domain_id)
             lane = _Lane(k, keys, Publisher(session, keys.cmd_vel) if policy is not None else None)
@@ -145,7 +150,7 @@ class _Client:
     # ------------------------------------------------------------------------------ the loop
     def run(self, seeds: Sequence[int], on_episode: Callable[[int, EpisodeRecord], None] | None,
             bar) -> list[EpisodeRecord]:
-        todo = deque(int(s) for s in seeds)
+        self.todo = deque(int(s) for s in seeds)
         done: dict[int, EpisodeRecord] = {}
         self.heard = time.monotonic()
         for lane in self.lanes:
@@ -153,8 +158,8 @@ class _Client:
         while len(done) < len(seeds):
             now = time.monotonic()
             for lane in self.lanes:
-                if lane.seed is None and todo and now >= lane.retry_at:
-                    self._reset(lane, todo.popleft(), todo)
+                if lane.seed is None and lane.resetting is None and self.todo and now >= lane.retry_at:
+                    self._reset(lane, self.todo.popleft())
             try:
                 event = self.events.get(timeout=0.01)
             except queue.Empty:
@@ -174,31 +179,40 @@ class _Client:
                     event = None
             if self.policy is not None:
                 self._answer()
-            self._check_stalls(todo, done, seeds)
+            self._check_stalls(done, seeds)
         return [done[int(s)] for s in seeds]
 
-    def _reset(self, lane: _Lane, seed: int, todo: deque) -> None:
-        """Ask lane's far side for an episode of ``seed``; on no answer the seed goes back to the queue."""
+    def _reset(self, lane: _Lane, seed: int) -> None:
+        """Ask lane's far side for an episode of ``seed``. The answer comes as an event: a reply, then the
+        query's end (a blocking get would hold up Zenoh's delivery of the samples queued meanwhile)."""
+        self.queries += 1
+        token, k = self.queries, lane.index
         lane.pending.clear()
-        replies = list(self.session.get(lane.keys.reset, payload=encode_reset_request(self.phase, seed),
-                                        timeout=self.query_timeout))
-        for reply in replies:
-            if reply.ok is None:
-                continue
-            try:
-                response = decode_reset_response(reply.ok.payload.to_bytes())
-            except MalformedMessageError as err:
-                self.stats.dropped.add(lane.keys.reset, err)
-                continue
-            if not response.success:
-                raise ZenohLayerError(f"{lane.keys.reset}: the simulator refused a reset to seed {seed}: "
-                                      f"{response.message}")
-            lane.seed, lane.episode_id = seed, int(response.episode_id)
-            lane.assembler = EpisodeAssembler(self.config)
-            lane.last_heard = self.heard = time.monotonic()
-            return
-        todo.appendleft(seed)  # nobody answered (a restart under way): try again shortly
-        lane.retry_at = time.monotonic() + 0.2
+        lane.early.clear()
+        lane.resetting, lane.reset_seed = token, seed
+        handler = zenoh.handlers.Callback(lambda reply: self.events.put(("reply", k, (token, reply))),
+                                          lambda: self.events.put(("reply_done", k, token)),
+                                          indirect=False)  # in order: the replies, then the end
+        self.session.get(lane.keys.reset, handler, payload=encode_reset_request(self.phase, seed),
+                         timeout=self.query_timeout)
+
+    def _on_reply(self, lane: _Lane, token: int, reply: zenoh.Reply) -> list[EpisodeRecord]:
+        if token != lane.resetting or reply.ok is None:
+            return []
+        try:
+            response = decode_reset_response(reply.ok.payload.to_bytes())
+        except MalformedMessageError as err:
+            self.stats.dropped.add(lane.keys.reset, err)
+            return []
+        if not response.success:
+            raise ZenohLayerError(f"{lane.keys.reset}: the simulator refused a reset to seed {lane.reset_seed}: "
+                                  f"{response.message}")
+        lane.resetting = None
+        lane.seed, lane.episode_id = lane.reset_seed, int(response.episode_id)
+        lane.assembler = EpisodeAssembler(self.config)
+        lane.last_heard = self.heard = time.monotonic()
+        early, lane.early = lane.early, []
+        return [rec for kind, message in early for rec in self._assemble(lane, kind, message)]
 
     def _handle(self, event: tuple) -> list[EpisodeRecord]:
         kind, k, payload = event
@@ -206,24 +220,37 @@ class _Client:
             self._on_token(payload)
             return []
         lane = self.lanes[k]
-        now = time.monotonic()
+        if kind == "reply":
+            return self._on_reply(lane, *payload)
+        if kind == "reply_done":
+            if payload == lane.resetting:  # the query ended unanswered (a restart under way): try again soon
+                lane.resetting = None
+                self.todo.appendleft(lane.reset_seed)
+                lane.retry_at = time.monotonic() + 0.2
+            return []
         key = lane.keys.state if kind == "state" else lane.keys.status
         try:
             message = decode_crowd_state(payload) if kind == "state" else decode_episode_status(payload)
         except MalformedMessageError as err:
             self.stats.dropped.add(key, err)
             return []
-        self.heard = now
+        self.heard = time.monotonic()
         if kind == "state" and lane.cmd is not None:
             lane.pending.append(message)  # every copy is answered, whichever episode it belongs to
+        if lane.resetting is not None:
+            lane.early.append((kind, message))
+            return []
+        return self._assemble(lane, kind, message)
+
+    def _assemble(self, lane: _Lane, kind: str, message) -> list[EpisodeRecord]:
         if lane.seed is None or int(message.episode_id) != lane.episode_id or int(message.seed) != lane.seed:
             self.stats.stale_messages += 1
             return []
-        lane.last_heard = now
+        lane.last_heard = time.monotonic()
         try:
             records = lane.assembler.add_state(message) if kind == "state" else lane.assembler.add_status(message)
         except EpisodeAssemblyError as err:
-            self.stats.dropped.add(key, err)
+            self.stats.dropped.add(lane.keys.state if kind == "state" else lane.keys.status, err)
             return []
         if records:
             lane.seed = lane.episode_id = None
@@ -257,7 +284,7 @@ class _Client:
             obs.human_next_vel = human_next_velocities(self.config, state)
         return obs
 
-    def _check_stalls(self, todo: deque, done: dict, seeds: Sequence[int]) -> None:
+    def _check_stalls(self, done: dict, seeds: Sequence[int]) -> None:
         now = time.monotonic()
         for lane in self.lanes:
             if lane.seed is not None and now - lane.last_heard > self.stall_timeout:
@@ -267,22 +294,22 @@ class _Client:
                       "simulator went away); it runs again when the far side answers", flush=True)
                 lane.seed = lane.episode_id = None
                 lane.pending.clear()
-                todo.appendleft(seed)
+                self.todo.appendleft(seed)
         if now - self.heard > self.give_up_after:
             unevaluated = [int(s) for s in seeds if int(s) not in done]
             raise ZenohEvaluationError(
                 f"no answer from {self.endpoint} for {self.give_up_after:g}s; {len(unevaluated)} seeds not "
                 f"evaluated: {unevaluated}", [done[int(s)] for s in seeds if int(s) in done], unevaluated)
 
-    def far_side_figures(self, domain_id: int) -> dict:
-        """The serve's own figures, from its stats queryable (empty when it does not answer)."""
-        for reply in self.session.get(ready_key(domain_id), timeout=self.query_timeout):
-            if reply.ok is not None:
-                try:
-                    return json.loads(reply.ok.payload.to_bytes())
-                except ValueError:
-                    return {}
-        return {}
+def far_side_figures(session: zenoh.Session, domain_id: int, timeout: float) -> dict:
+    """The serve's own figures, from its stats queryable (empty when it does not answer)."""
+    for reply in session.get(ready_key(domain_id), timeout=timeout):
+        if reply.ok is not None:
+            try:
+                return json.loads(reply.ok.payload.to_bytes())
+            except ValueError:
+                return {}
+    return {}
 
 
 def wait_until_serving(session: zenoh.Session, domain_id: int, timeout: float, endpoint: str,
@@ -385,7 +412,9 @@ def evaluate_zenoh(
                 bar.close()
         stats.wall_s = time.monotonic() - t0
         stats.env_steps = sum(r.steps for r in records)
-        stats.far_side = client.far_side_figures(domain_id)
+        client.close()  # no subscriber callbacks left while this thread waits for the figures
+        client = None
+        stats.far_side = far_side_figures(session, domain_id, query_timeout)
         return records, stats
     finally:
         if client is not None:
