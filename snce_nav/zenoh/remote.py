@@ -387,7 +387,9 @@ def evaluate_zenoh(
                                         log_dir=log_dir)
             connect = server.endpoint
         alive = server.problem if server is not None else (lambda: None)
-        session = open_client(connect, startup_timeout, zenoh_config, alive)
+        # a serve started here may take a while (imports, kernels); one named by the user is there or not
+        session = open_client(connect, startup_timeout if server is not None else min(startup_timeout, 10.0),
+                              zenoh_config, alive)
         wait_until_serving(session, domain_id, startup_timeout, connect, alive)
         stats = ZenohRunStats(endpoint=connect, lanes=lanes, placement="b" if remote_policy else "a",
                               started_serve=server is not None)
