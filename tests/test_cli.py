@@ -227,5 +227,6 @@ def test_whole_process_time_is_measured_by_running_the_command(tmp_path):
 
 def test_backend_choices_are_the_existing_backends():
     parser = build_parser(["evaluate"])
+    assert parser.parse_args(["evaluate", "--backend", "zenoh"]).backend == "zenoh"
     with pytest.raises(SystemExit):
-        parser.parse_args(["evaluate", "--backend", "zenoh"])
+        parser.parse_args(["evaluate", "--backend", "dds"])
