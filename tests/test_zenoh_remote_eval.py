@@ -132,27 +132,30 @@ def test_a_silent_far_side_ends_the_run_naming_the_seeds_not_evaluated():
 
 def test_a_serve_killed_and_started_again_mid_run_lets_the_run_finish_and_reports_the_seeds():
     seeds = phase_seeds("test", 16)
-    serve = ServeProcess.start(CONFIG, lanes=2, sim="batched", policy="orca")
+    serve = ServeProcess.start(CONFIG, lanes=4, sim="batched", policy="orca")
     endpoint = serve.endpoint
     servers = [serve]
     finished = threading.Event()
 
     def restart() -> None:
-        time.sleep(0.05)  # the other lane is mid-episode
-        servers[0].process.send(signal.SIGKILL)
-        servers[0].stop()
+        servers[0].stop()  # SIGKILLed already
         time.sleep(0.5)
-        servers.append(ServeProcess.start(CONFIG, lanes=2, sim="batched", policy="orca", listen=endpoint))
+        servers.append(ServeProcess.start(CONFIG, lanes=4, sim="batched", policy="orca", listen=endpoint))
         finished.wait(60)  # a child dies with the thread that started it (PR_SET_PDEATHSIG)
 
     restarter = threading.Thread(target=restart, daemon=True)
 
+    before = set()  # the seeds finished before the kill
+
     def on_episode(index, record):
-        if index == 3:
+        if index <= 5:
+            before.add(record.seed)
+        if index == 5:  # the other lanes are mid-episode (or between two)
+            servers[0].process.send(signal.SIGKILL)
             restarter.start()
 
     try:
-        records, stats = evaluate_zenoh("orca", CONFIG, seeds, connect=endpoint, lanes=2, stall_timeout=2.0,
+        records, stats = evaluate_zenoh("orca", CONFIG, seeds, connect=endpoint, lanes=4, stall_timeout=2.0,
                                         give_up_after=30.0, on_episode=on_episode)
     finally:
         for s in servers:
@@ -161,4 +164,4 @@ def test_a_serve_killed_and_started_again_mid_run_lets_the_run_finish_and_report
     assert len(servers) == 2
     assert_equal_to_inprocess(records, "orca", seeds)
     affected = stats.to_dict()["affected_seeds"]
-    assert 1 <= len(affected) <= 2 and set(affected) <= set(seeds[3:])
+    assert 1 <= len(affected) <= 3 and not set(affected) & before  # one kill: at most one per other lane
