@@ -36,6 +36,7 @@ import zenoh
 
 from snce_nav.data.conventions import twists_to_actions
 from snce_nav.policies.base import Policy
+from snce_nav.ros import names
 from snce_nav.ros.cdr import decode_twist, encode_crowd_state
 from snce_nav.ros.convert import state_from_sim
 from snce_nav.ros.episodes import StatusData
@@ -51,7 +52,6 @@ from snce_nav.zenoh import dialect as dl
 from snce_nav.zenoh.client import (RESET_TYPE, STATE_TYPE, STATUS_TYPE, TWIST_TYPE, Dropped, LaneKeys, Publisher,
                                    ResetResponse, decode_reset_request, encode_episode_status, encode_reset_response,
                                    lane_namespace, stats_key)
-from snce_nav.ros import names
 
 NODE_NAME = "sim_node"
 
@@ -109,7 +109,8 @@ class LaneServer:
         for k in range(lanes):
             ns = lane_namespace(k, lanes)
             keys = LaneKeys.make(dialect, ns, self.domain_id)
-            lane = _LaneState(k, keys, Publisher(session, keys.state), Publisher(session, keys.status), phase=self.phase)
+            lane = _LaneState(k, keys, Publisher(session, keys.state), Publisher(session, keys.status),
+                              phase=self.phase)
             lane.protocol = LockstepProtocol(
                 clock=time.monotonic, start=lambda ph, seed, ln=lane: self._start(ln, ph, seed),
                 publish=lambda ln=lane: self._publish_state(ln), advance=lambda a, ln=lane: self._advance(ln, a),

@@ -23,7 +23,6 @@ import signal
 import sys
 import tempfile
 import threading
-import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -189,8 +188,9 @@ class ServeProcess:
         sim_file = Path(work.name) / "sim_config.json"
         sim_file.write_text(json.dumps(config.to_dict()), encoding="utf-8")
         endpoint = listen or f"tcp/127.0.0.1:{free_loopback_port()}"
+        dialect = str(getattr(dialect, "value", dialect))
         cmd = [sys.executable, *wrap, "-m", "snce_nav.cli.main", "serve", "--listen", endpoint, "--lanes", str(lanes),
-               "--sim", sim or default_sim(lanes), "--phase", phase, "--dialect", str(getattr(dialect, "value", dialect)),
+               "--sim", sim or default_sim(lanes), "--phase", phase, "--dialect", dialect,
                "--domain-id", str(domain_id), "--sim-config", str(sim_file), *extra]
         if policy is not None:
             cmd += ["--policy", policy]
