@@ -23,6 +23,7 @@ from snce_nav.zenoh.client import (ResetResponse, decode_episode_status, decode_
                                    encode_reset_response)
 from snce_nav.zenoh.remote import evaluate_zenoh
 from snce_nav.zenoh.serve import ServeProcess
+from test_zenoh_bridge import sdk_messages  # noqa: F401  (the .msg files zenoh-ros2-sdk reads)
 
 CONFIG = SimConfig()
 
@@ -117,3 +118,48 @@ def test_status_and_reset_codecs_agree_with_rclpy():
     assert decode_reset_response(serialize_message(back)) == response
     with pytest.raises(Exception, match="EpisodeStatus"):
         decode_episode_status(serialize_message(msg)[:30])
+
+
+def test_a_lane_of_the_batched_serve_is_driven_by_zenoh_ros2_sdk(sdk_messages):
+    """zenoh-ros2-sdk (an rmw_zenoh-dialect client nobody here wrote) resets /lane1 through its service,
+    decodes its crowd/state and drives it with Twists on /lane1/cmd_vel: the lanes speak the bridge's dialect."""
+    pytest.importorskip("zenoh_ros2_sdk")
+    import zenoh_ros2_sdk.message_registry as registry
+    from zenoh_ros2_sdk import ROS2Publisher, ROS2ServiceClient, ROS2Subscriber
+
+    from snce_nav.zenoh.remote import open_client, wait_until_serving
+
+    serve = ServeProcess.start(CONFIG, lanes=2, sim="batched")
+    states: list = []
+    try:
+        session = open_client(serve.endpoint, 60.0)
+        wait_until_serving(session, 0, 60.0, serve.endpoint)
+        session.close()
+        registry._registry = registry.MessageRegistry(str(sdk_messages))
+        port = int(serve.endpoint.rsplit(":", 1)[1])
+        common = dict(domain_id=0, router_ip="127.0.0.1", router_port=port)
+        pub = ROS2Publisher("/lane1/cmd_vel", "geometry_msgs/msg/Twist", **common)
+        vector3 = pub.session_mgr.store.types["geometry_msgs/msg/Vector3"]
+
+        def on_state(msg) -> None:
+            states.append((msg.seed, msg.step, msg.robot.velocity.x, msg.robot.velocity.y))
+            pub.publish(linear=vector3(x=0.3, y=0.0, z=0.0), angular=vector3(x=0.0, y=0.0, z=0.0))
+
+        sub = ROS2Subscriber("/lane1/crowd/state", "snce_nav_msgs/msg/CrowdState", on_state, **common)
+        client = ROS2ServiceClient("/lane1/crowd/reset", "snce_nav_msgs/srv/ResetEpisode", timeout=10.0, **common)
+        try:
+            time.sleep(0.5)  # the subscription reaches the router before the episode starts
+            response = client.call(phase="test", seed=1234)
+            deadline = time.monotonic() + 30
+            while len(states) < 10 and time.monotonic() < deadline:
+                time.sleep(0.05)
+        finally:
+            for endpoint in (client, sub, pub):
+                endpoint.close()
+    finally:
+        serve.stop()
+    assert response is not None and response.success and response.seed == 1234 and response.episode_id == 0
+    rows = np.array(states[:10])
+    assert len(rows) == 10 and (rows[:, 0] == 1234).all(), serve.log_text()
+    assert list(rows[:, 1]) == list(range(10))  # each Twist stepped the lane once
+    np.testing.assert_allclose(rows[1:, 2:], np.tile([0.3, 0.0], (9, 1)), atol=1e-12)

@@ -123,8 +123,9 @@ class LaneServer:
             if policy is None:
                 self._declared.append(session.declare_subscriber(
                     keys.cmd_vel, lambda sample, k=k: self.events.put(("cmd", k, sample.payload.to_bytes()))))
+            # complete, as rmw_zenoh's service servers: its clients query with target ALL_COMPLETE
             self._declared.append(session.declare_queryable(
-                keys.reset, lambda query, k=k: self.events.put(("reset", k, query))))
+                keys.reset, lambda query, k=k: self.events.put(("reset", k, query)), complete=True))
             self._declared += self._tokens(zid, k, ns)
             self.lanes.append(lane)
         self._declared.append(session.declare_queryable(stats_key(self.domain_id), self._on_stats))
