@@ -301,6 +301,7 @@ class _Client:
                 f"no answer from {self.endpoint} for {self.give_up_after:g}s; {len(unevaluated)} seeds not "
                 f"evaluated: {unevaluated}", [done[int(s)] for s in seeds if int(s) in done], unevaluated)
 
+
 def far_side_figures(session: zenoh.Session, domain_id: int, timeout: float) -> dict:
     """The serve's own figures, from its stats queryable (empty when it does not answer)."""
     for reply in session.get(ready_key(domain_id), timeout=timeout):
@@ -377,6 +378,8 @@ def evaluate_zenoh(
     seeds = [int(s) for s in seeds]
     if lanes < 1:
         raise ValueError(f"--lanes must be >= 1, got {lanes}")
+    if len(set(seeds)) != len(seeds):
+        raise ValueError("the zenoh backend runs each seed once: the seeds repeat")
     t_start = time.monotonic()
     server: ServeProcess | None = None
     session = client = None
