@@ -19,16 +19,31 @@ def flags_of(command: str) -> dict[tuple[str, ...], object]:
             if a.option_strings and not isinstance(a, argparse._HelpAction)}
 
 
+OLD_TRAIN_BC_DEFAULTS = {
+    "data": Path("data/demos"), "method": "social", "demos": 5000, "successful_only": True, "encoder": "sarl",
+    "horizon": "1-4", "weight": 0.1, "temperature": 0.1, "across_horizons": True, "epochs": 200, "lr": 0.001,
+    "lr_schedule": "constant", "batch_size": 128, "checkpoint_every": 5, "seed": 0, "out": Path("runs/bc"),
+    "eval_last": 10, "eval_episodes": 500, "eval_phase": "test", "threads": 1, "fused": True, "progress": True,
+}
+
+
 def test_train_bc_keeps_its_flags_and_defaults():
-    assert flags_of("train-bc") == {
-        ("--data",): Path("data/demos"), ("--method",): "social", ("--demos",): 5000,
-        ("--successful-only", "--no-successful-only"): True, ("--encoder",): "sarl", ("--horizon",): "1-4",
-        ("--weight",): 0.1, ("--temperature",): 0.1, ("--across-horizons", "--no-across-horizons"): True,
-        ("--epochs",): 200, ("--lr",): 0.001, ("--lr-schedule",): "constant", ("--batch-size",): 128,
-        ("--checkpoint-every",): 5, ("--seed",): 0, ("--out",): Path("runs/bc"), ("--eval-last",): 10,
-        ("--eval-episodes",): 500, ("--eval-phase",): "test", ("--threads",): 1,
-        ("--fused", "--no-fused"): True, ("--progress", "--no-progress"): True,
-    }
+    """train-bc's flags are "given only" (a --preset fills what is not given); with neither, a run is what it
+    always was: every old flag still exists and resolves to its old default."""
+    from snce_nav.learn.bc import BCArgs
+    from snce_nav.learn.presets import resolve
+
+    flags = flags_of("train-bc")
+    assert flags.pop(("--preset",)) is None
+    assert set(flags.values()) == {argparse.SUPPRESS}
+    for name in OLD_TRAIN_BC_DEFAULTS:
+        dashed = "--" + name.replace("_", "-")
+        assert any(dashed in option for option in flags), dashed
+    ns = build_parser(["train-bc"]).parse_args(["train-bc"])
+    args = resolve(ns.preset, flag_values(BCArgs, ns))
+    assert {name: getattr(args, name) for name in OLD_TRAIN_BC_DEFAULTS} == OLD_TRAIN_BC_DEFAULTS
+    given = build_parser(["train-bc"]).parse_args(["train-bc", "--preset", "official", "--seed", "7"])
+    assert resolve(given.preset, flag_values(BCArgs, given)).seed == 7
 
 
 def test_train_sarl_keeps_its_flags_and_defaults():
@@ -45,12 +60,16 @@ def test_train_sarl_keeps_its_flags_and_defaults():
 
 
 def test_reproduce_keeps_its_flags_and_defaults_and_gains_the_index():
-    assert flags_of("reproduce") == {
+    flags = flags_of("reproduce")
+    old = {
         ("--data",): "data/demos/sarl_train_10k", ("--runs",): "runs/reproduce", ("--results",): "docs/results",
-        ("--index",): "docs/results", ("--epochs",): 200, ("--seeds",): [0, 1, 2], ("--weight",): 0.1,
+        ("--index",): "docs/results", ("--epochs",): 200, ("--weight",): 0.1,
         ("--temperature",): 0.1, ("--methods",): None, ("--demos",): None, ("--lr-schedule",): None,
         ("--encoder",): None, ("--jobs",): 2, ("--ship",): False,
     }
+    assert {k: flags[k] for k in old} == old
+    assert flags[("--seeds",)] == [0, 1, 2, 3, 4]  # at least five seeds per row
+    assert flags[("--preset",)] is None
     ns = build_parser(["reproduce"]).parse_args(["reproduce", "bc-table", "--seeds", "3", "4", "--methods",
                                                  "vanilla", "social", "--demos", "3500", "--encoder", "absolute"])
     assert (ns.seeds, ns.methods, ns.demos, ns.encoder) == ([3, 4], ["vanilla", "social"], 3500, "absolute")
