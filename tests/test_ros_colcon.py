@@ -27,7 +27,7 @@ def test_colcon_build_puts_the_node_executables_where_ros2_run_looks(tmp_path):
     build = subprocess.run(["make", "-C", str(REPO), "-o", str(STAMP), "colcon-check", f"COLCON_WS={ws}"],
                            capture_output=True, text=True, timeout=600)
     assert build.returncode == 0, build.stdout[-4000:] + build.stderr[-4000:]
-    for exe in ("sim_node", "policy_node", "recorder_node"):
+    for exe in ("sim_node", "policy_node", "recorder_node", "zenoh_bridge"):
         assert os.access(ws / "install/snce_nav/lib/snce_nav" / exe, os.X_OK)
     # what `ros2 run snce_nav policy_node` does: find the package prefix in the ament index, run lib/<pkg>/<exe>
     script = ("source install/setup.bash && "

@@ -25,7 +25,6 @@ import tempfile
 import threading
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 from snce_nav.errors import SnceNavError
 from snce_nav.ros.processes import NodeProcess, graph_environment
@@ -115,14 +114,6 @@ def serve_batched(args: argparse.Namespace, config: SimConfig, stop: threading.E
     return 0
 
 
-def _params(values: dict[str, Any]) -> list[str]:
-    out = []
-    for key, value in values.items():
-        text = ("true" if value else "false") if isinstance(value, bool) else str(value)
-        out += ["-p", f"{key}:={text}"]
-    return out
-
-
 def serve_ros(args: argparse.Namespace, config: SimConfig, stop: threading.Event) -> int:
     from snce_nav.ros.params import sim_config_to_values
     from snce_nav.ros.processes import NodeGraph, random_domain_id
@@ -150,9 +141,7 @@ def serve_ros(args: argparse.Namespace, config: SimConfig, stop: threading.Event
                       "allow_remote": args.allow_remote}
             if args.zenoh_config is not None:
                 bridge["zenoh_config"] = str(args.zenoh_config)
-            cmd = [sys.executable, "-m", "snce_nav.ros.zenoh_bridge", "--ros-args", *_params(bridge)]
-            log = Path(args.log_dir or tmp) / "zenoh_bridge.log"
-            graph.processes["zenoh_bridge"] = NodeProcess("zenoh_bridge", cmd, graph.env, log)
+            graph.start("zenoh_bridge", bridge)
             print(f"serving {args.lanes} lane(s): sim_node{' + policy_node' if args.policy else ''} behind the "
                   f"zenoh_bridge on {args.listen} (ROS_DOMAIN_ID {graph.domain_id}); SIGINT/SIGTERM stops",
                   flush=True)
