@@ -12,7 +12,7 @@ import pytest
 
 from snce_nav.data import read_bag
 from snce_nav.jobs.collect import collect
-from snce_nav.rl.offline import OfflineArgs, OfflineDataError, action_indices, train_offline
+from snce_nav.rl.offline import OfflineArgs, OfflineDataError, action_indices, bag_transitions, train_offline
 from snce_nav.rl.rainbow import world_actions
 from snce_nav.sim.config import SimConfig
 
@@ -82,3 +82,18 @@ def test_online_training_records_its_episodes_as_the_online_part(tmp_path):
     card = train_offline(OfflineArgs(data=[str(bag)], updates=4, val_every=4, val_episodes=2, test_episodes=0,
                                      batch_size=16, out=str(tmp_path / "offline"), progress=False))
     assert card["data"]["episodes"] == 10 and card["data"]["parts"] == ["online"]
+
+
+def test_the_transition_cache_gives_what_the_bags_give(bags, tmp_path):
+    """A share drawn from cached bags is the same transitions as one read from the bags; a bag that changes
+    gets a new entry instead of its stale one."""
+    args = dict(n=3, horizons=(1, 2, 3, 4), fraction=0.5)
+    read, _, kept = bag_transitions([bags / "explore"], rng=np.random.default_rng(3), **args)
+    for _ in range(2):  # the first call builds the entry, the second reads it
+        cached, _, again = bag_transitions([bags / "explore"], rng=np.random.default_rng(3), cache=tmp_path, **args)
+        assert again == kept and cached.keys() == read.keys()
+        assert all(np.array_equal(cached[k], read[k]) and cached[k].dtype == read[k].dtype for k in read)
+    assert len(list(tmp_path.iterdir())) == 1
+    (bags / "explore" / "metadata.yaml").touch()
+    bag_transitions([bags / "explore"], rng=np.random.default_rng(3), cache=tmp_path, **args)
+    assert len(list(tmp_path.iterdir())) == 2

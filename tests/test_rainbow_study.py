@@ -63,7 +63,10 @@ def test_rl_offline_on_a_tiny_configuration(tmp_path):
     assert set(report["variants"]) == {"social"}
     assert set(report["variants"]["social"]) == {"100", "50", "25", "10"}
     data = sorted(p.name for p in (tmp_path / "runs" / "rl-offline" / "data_e8_x2").iterdir())
-    assert data == ["explore_00001", "explore_00002", "explore_00004", "online"]
+    assert data == ["cache", "explore_00001", "explore_00002", "explore_00004", "online"]
+    # one cache entry per bag, built once and shared by the runs (two at a time here)
+    cached = sorted(p.name.split("-")[0] for p in (tmp_path / "runs" / "rl-offline" / "data_e8_x2" / "cache").iterdir())
+    assert cached == ["explore_00001", "explore_00002", "explore_00004", "from_episode_00000"]
     run = json.loads((tmp_path / "runs" / "rl-offline" / "social_n25_s0_u4" / "run.json").read_text())
     assert run["config"]["fraction"] == 0.25 and run["rainbow"]["weight"] == 0.1
     assert "| Social-NCE |" in (results / "rl-offline.md").read_text()

@@ -20,7 +20,9 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
 import json
+import os
 import sys
 import time
 from dataclasses import dataclass
@@ -63,6 +65,7 @@ class OfflineArgs:
     test_episodes: int = flag(500, "test cases for the chosen model (0: skip)")
     batch_size: int = flag(128, "transitions per update")
     out: str = flag("runs/rainbow-offline", "run directory")
+    cache: str = flag("", "directory keeping each bag's transitions for later runs on the same bags (empty: none)")
     threads: int = flag(1, "torch threads")
     progress: bool = flag(True, "print the validations")
 
@@ -82,28 +85,15 @@ def action_indices(rec: EpisodeRecord, where: str) -> np.ndarray:
     return index
 
 
-def bag_transitions(bags: Sequence[Path], n: int, horizons: Sequence[int], fraction: float,
-                    rng: np.random.Generator) -> tuple[dict[str, np.ndarray], SimConfig, int]:
-    """All transitions of the chosen share of the bags' finished episodes, their simulator settings
-    (one for all bags) and the number of episodes used."""
-    config, records = None, []
-    for bag in bags:
-        meta = read_metadata(bag)
-        if "sim_config" not in meta:
-            raise OfflineDataError(f"{bag}: no sim_config in its metadata (not a snce-nav collect bag)")
-        bag_config = train_config(SimConfig.from_dict(meta["sim_config"]))
-        if config is not None and bag_config != config:
-            raise OfflineDataError(f"{bag}: other simulator settings than {bags[0]}")
-        config = bag_config
-        records += [(bag, r) for r in read_bag(bag) if r.outcome in (Outcome.SUCCESS, Outcome.COLLISION,
-                                                                     Outcome.TIMEOUT) and r.steps > 0]
-    if not records:
-        raise OfflineDataError(f"{bags[0]}: no finished episodes")
-    keep = max(1, int(round(fraction * len(records))))
-    chosen = [records[i] for i in sorted(rng.permutation(len(records))[:keep])]
+CACHE_VERSION = 1  # bump when the transitions a bag gives change
+
+
+def _episode_parts(bag: Path, records: Sequence[EpisodeRecord], config: SimConfig, n: int,
+                   horizons: Sequence[int]) -> list[dict[str, np.ndarray]]:
+    """The transitions of each of a bag's finished episodes, one dict per episode."""
     gamma = step_discount(config)
     parts = []
-    for bag, rec in chosen:
+    for rec in records:
         T, N = rec.steps, rec.human_paths.shape[1]
         rewards = episode_arrays(rec, config)["rewards"]
         states = rotate_joint_state(rec.robot_path, rec.robot_vel, np.broadcast_to(rec.robot_goal, (T + 1, 2)),
@@ -112,7 +102,71 @@ def bag_transitions(bags: Sequence[Path], n: int, horizons: Sequence[int], fract
         parts.append(episode_transitions(states, np.ones((T + 1, N), bool), action_indices(rec, str(bag)), rewards,
                                          rec.robot_path, rec.human_paths, rec.robot_goal,
                                          rec.outcome in (Outcome.SUCCESS, Outcome.COLLISION), n, gamma, horizons))
-    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}, config, keep
+    return parts
+
+
+def _cache_path(cache: Path, bag: Path, config: SimConfig, n: int, horizons: Sequence[int]) -> Path:
+    """Where a bag's transitions are kept: named by the bag's files (path, size, mtime) and everything that
+    shapes its transitions, so a changed bag or setting never reads a stale entry."""
+    files = sorted((str(f.resolve()), f.stat().st_size, f.stat().st_mtime_ns) for f in bag.iterdir() if f.is_file())
+    key = json.dumps([CACHE_VERSION, files, config.to_dict(), n, list(horizons)], sort_keys=True)
+    return cache / f"{bag.name}-{hashlib.sha256(key.encode()).hexdigest()[:16]}.npz"
+
+
+def _bag_arrays(bag: Path, config: SimConfig, n: int, horizons: Sequence[int],
+                cache: Path | None) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """All transitions of a bag's finished episodes and each one's episode index (0 .. episodes - 1 in the
+    bag's order); read from ``cache`` when it holds them, else built (and kept there)."""
+    path = _cache_path(cache, bag, config, n, horizons) if cache is not None else None
+    if path is not None and path.is_file():
+        with np.load(path) as z:
+            arrays = {k: z[k] for k in z.files}
+        return arrays, arrays.pop("_episode")
+    records = [r for r in read_bag(bag) if r.outcome in (Outcome.SUCCESS, Outcome.COLLISION, Outcome.TIMEOUT)
+               and r.steps > 0]
+    if not records:
+        return {}, np.zeros(0, np.int64)
+    parts = _episode_parts(bag, records, config, n, horizons)
+    arrays = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    episode = np.repeat(np.arange(len(parts)), [len(p["action"]) for p in parts])
+    if path is not None:  # written whole, then renamed: concurrent runs never read half an entry
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
+        np.savez(tmp, _episode=episode, **arrays)
+        os.replace(tmp, path)
+    return arrays, episode
+
+
+def bag_transitions(bags: Sequence[Path], n: int, horizons: Sequence[int], fraction: float,
+                    rng: np.random.Generator, cache: Path | None = None,
+                    ) -> tuple[dict[str, np.ndarray], SimConfig, int]:
+    """All transitions of the chosen share of the bags' finished episodes, their simulator settings
+    (one for all bags) and the number of episodes used. The share is drawn over the episodes of all bags
+    together; ``cache`` (a directory) keeps each bag's transitions for the next run on the same bags."""
+    config = None
+    for bag in bags:
+        meta = read_metadata(bag)
+        if "sim_config" not in meta:
+            raise OfflineDataError(f"{bag}: no sim_config in its metadata (not a snce-nav collect bag)")
+        bag_config = train_config(SimConfig.from_dict(meta["sim_config"]))
+        if config is not None and bag_config != config:
+            raise OfflineDataError(f"{bag}: other simulator settings than {bags[0]}")
+        config = bag_config
+    per_bag, offset = [], 0
+    for bag in bags:
+        arrays, episode = _bag_arrays(bag, config, n, horizons, cache)
+        count = int(episode[-1]) + 1 if len(episode) else 0
+        per_bag.append((arrays, episode + offset))
+        offset += count
+    if offset == 0:
+        raise OfflineDataError(f"{bags[0]}: no finished episodes")
+    keep = max(1, int(round(fraction * offset)))
+    chosen = np.zeros(offset, bool)
+    chosen[rng.permutation(offset)[:keep]] = True
+    # transitions stay grouped by episode in the bags' order, as if the chosen episodes were read one by one
+    masks = [(arrays, chosen[episode]) for arrays, episode in per_bag if arrays]
+    keys = masks[0][0].keys()
+    return {k: np.concatenate([a[k][m] for a, m in masks]) for k in keys}, config, keep
 
 
 def train_offline(args: OfflineArgs) -> dict[str, Any]:
@@ -129,7 +183,8 @@ def train_offline(args: OfflineArgs) -> dict[str, Any]:
     base = RainbowArgs()
     transitions, config, episodes = bag_transitions([Path(b) for b in args.data], base.n_step,
                                                     tuple(range(1, base.horizons + 1)), args.fraction,
-                                                    np.random.default_rng(args.seed))
+                                                    np.random.default_rng(args.seed),
+                                                    Path(args.cache) if args.cache else None)
     size = len(transitions["action"])
     rargs = dataclasses.replace(base, snce=args.snce, weight=args.weight, seed=args.seed, out=Path(args.out),
                                 capacity=size, batch_size=args.batch_size, threads=args.threads,

@@ -297,10 +297,11 @@ def reproduce_rl_offline(ns: argparse.Namespace) -> int:
                                      "--out", str(bag), "--no-progress", *sim_flags], check=True,
                            stdout=subprocess.DEVNULL)
         bags.append(bag)
-    names = {(v, f, s): f"{v}_n{int(f * 100)}_s{s}_u{updates}" for v in variants for f in FRACTIONS for s in seeds}
+    # seed by seed, so a sweep cut short still has whole tables over its first seeds
+    names = {(v, f, s): f"{v}_n{int(f * 100)}_s{s}_u{updates}" for s in seeds for f in FRACTIONS for v in variants}
     jobs = [(n, _cli() + ["train-rainbow-offline", "--data", *map(str, bags), "--snce", v, "--fraction", str(f),
                           "--seed", str(s), "--updates", str(updates), "--val-every", str(max(1, updates // 10)),
-                          "--out", str(root / n), "--no-progress", *evals], root / n)
+                          "--out", str(root / n), "--cache", str(data / "cache"), "--no-progress", *evals], root / n)
             for (v, f, s), n in names.items()]
     run_all(jobs, ns.jobs)
     config = SimConfig() if not ns.rl_sim_config else _sim_config(Path(ns.rl_sim_config))
