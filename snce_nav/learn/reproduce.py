@@ -38,10 +38,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import re
 import statistics
-import subprocess
 import sys
 import time
 from dataclasses import dataclass, fields, replace
@@ -49,6 +47,7 @@ from pathlib import Path
 
 from snce_nav.eval.protocol import EPISODES, METRICS, PHASE, pool
 from snce_nav.flags import add_flags, flag
+from snce_nav.jobs.runner import Job, add_ray_argument, run_jobs
 from snce_nav.learn.bc import CONFIG_FILE, SCHEDULES, BCArgs, RunDirError, read_config
 from snce_nav.learn.presets import DEPARTURES, PRESETS, ablation_values, preset_values
 from snce_nav.policies.bc_policy import ENCODERS
@@ -191,34 +190,10 @@ def train_command(spec: Spec, data: Path, epochs: int, seed: int, out: Path,
     return cmd
 
 
-def run_all(jobs: list[tuple[str, list[str], Path]], parallel: int) -> None:
-    """Run the train-bc commands whose run.json is missing, ``parallel`` at a time."""
-    todo = [(n, c, o) for n, c, o in jobs if not (o / "run.json").is_file()]
-    print(f"{len(jobs) - len(todo)} of {len(jobs)} runs already done; {len(todo)} to train", flush=True)
-    running: list[tuple[str, subprocess.Popen, float]] = []
-    failed = []
-    # one torch thread per run; the compiled key kernel's threads share the cores among the runs (its
-    # OpenMP workers spin between batches, so more threads than cores would slow every run down)
-    env = dict(os.environ, OMP_NUM_THREADS="1", NUMBA_NUM_THREADS=str(max(1, (os.cpu_count() or 1) // parallel)))
-    while todo or running:
-        while todo and len(running) < parallel:
-            name, cmd, out = todo.pop(0)
-            out.mkdir(parents=True, exist_ok=True)
-            log = open(out / "train.log", "w")
-            running.append((name, subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env),
-                            time.perf_counter()))
-            print(f"  started {name}", flush=True)
-        time.sleep(1.0)
-        for item in list(running):
-            name, proc, t0 = item
-            if proc.poll() is not None:
-                running.remove(item)
-                status = "done" if proc.returncode == 0 else f"FAILED (exit {proc.returncode})"
-                print(f"  {status} {name} in {time.perf_counter() - t0:.0f} s", flush=True)
-                if proc.returncode != 0:
-                    failed.append(name)
-    if failed:
-        raise RuntimeError(f"train-bc failed for {', '.join(failed)}: see their train.log")
+def run_all(jobs: list[tuple[str, list[str], Path]], parallel: int, ray: str | None = None) -> None:
+    """Run the commands whose run.json is missing: ``parallel`` at a time here, or as Ray tasks at the
+    address ``ray`` (``snce_nav.jobs.runner``); each (name, command, run directory) logs to its train.log."""
+    run_jobs([Job(name, cmd, out) for name, cmd, out in jobs], parallel, ray)
 
 
 def pooled(runs: list[dict]) -> dict:
@@ -693,7 +668,7 @@ def reproduce(ns: argparse.Namespace) -> int:
         for (spec, s), n in names.items():  # a reused run must be this configuration
             if (runs_dir / n / "run.json").is_file():
                 check_run(runs_dir / n, spec.bc_args(data, ns.epochs, s, runs_dir / n, ns.eval_episodes))
-        run_all(jobs, ns.jobs)
+        run_all(jobs, ns.jobs, ns.ray)
         runs = {}
         for spec in specs:
             runs[spec] = [read_result(runs_dir / names[spec, s] / "run.json") for s in seeds]
@@ -731,6 +706,7 @@ def register(subparsers) -> None:
     p.add_argument("experiment", choices=[*EXPERIMENTS, "rl-online", "rl-offline", "report"],
                    help="an experiment, or report: only rewrite the index (--index) from its report JSON")
     add_flags(p, ReproduceArgs)
+    add_ray_argument(p, "the train-bc / train-rainbow / collect runs")
     p.set_defaults(func=reproduce)
 
 
