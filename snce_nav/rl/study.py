@@ -212,7 +212,7 @@ def reproduce_rl_online(ns: argparse.Namespace) -> int:
     if not ns.report_only:
         jobs = [(d.name, train_command(v, s, episodes, d, ns.eval_episodes, sim_config), d)
                 for v in variants for s, d in zip(seeds, dirs[v])]
-        run_all(jobs, ns.jobs)
+        run_all(jobs, ns.jobs, ns.ray)
     command = (f"snce-nav reproduce rl-online --rl-episodes {episodes} --seeds {' '.join(map(str, seeds))}"
                + (f" --rl-variants {' '.join(variants)}" if ns.rl_variants else "")
                + (f" --rl-sim-config {sim_config}" if sim_config else "")
@@ -267,10 +267,9 @@ def _cli() -> list[str]:
 def reproduce_rl_offline(ns: argparse.Namespace) -> int:
     """The rl-offline experiment: the dataset (an online vanilla run recorded, then free exploration of
     four of its checkpoints), offline Rainbow on shares of it, normalized scores against the paper's."""
-    import subprocess
-
     from snce_nav.eval.metrics import summarize
     from snce_nav.eval.runner import run_episodes
+    from snce_nav.jobs.runner import Job, run_jobs
     from snce_nav.learn.reproduce import run_all
     from snce_nav.sim.config import Phase, SimConfig, phase_seeds
 
@@ -284,26 +283,25 @@ def reproduce_rl_offline(ns: argparse.Namespace) -> int:
     evals = ["--val-episodes", str(min(100, ns.eval_episodes)), "--test-episodes", str(ns.eval_episodes)]
     run_all([(online.name, _cli() + ["train-rainbow", "--snce", "none", "--seed", "0", "--episodes",
                                      str(online_episodes), "--out", str(online), "--record-bag", str(data / "online"),
-                                     "--val-every", str(every), "--no-progress", *evals, *sim_flags], online)], 1)
+                                     "--val-every", str(every), "--no-progress", *evals, *sim_flags], online)],
+            1, ns.ray)
     bags = sorted((data / "online").iterdir())
     # the exploring checkpoints (episodes), each once (tiny runs round several shares to the same one)
     ks = sorted({max(every, int(round(share * online_episodes / every)) * every) for share in CHECKPOINT_SHARES})
-    for i, k in enumerate(ks):
-        bag = data / f"explore_{k:05d}"
-        if not (bag / "metadata.yaml").is_file():
-            subprocess.run(_cli() + ["collect", "--policy", "rainbow-explore", "--checkpoint",
-                                     str(online / "candidates" / f"episode_{k:05d}.pt"), "--episodes", str(explore),
-                                     "--phase", "train", "--seed-offset", str(2000 + online_episodes + i * explore),
-                                     "--out", str(bag), "--no-progress", *sim_flags], check=True,
-                           stdout=subprocess.DEVNULL)
-        bags.append(bag)
+    collects = [Job(f"explore_{k:05d}", _cli() + [
+        "collect", "--policy", "rainbow-explore", "--checkpoint", str(online / "candidates" / f"episode_{k:05d}.pt"),
+        "--episodes", str(explore), "--phase", "train", "--seed-offset", str(2000 + online_episodes + i * explore),
+        "--out", str(data / f"explore_{k:05d}"), "--no-progress", *sim_flags], data / f"explore_{k:05d}",
+        done="metadata.yaml", log_name="collect.log", fresh=True) for i, k in enumerate(ks)]
+    run_jobs(collects, ns.jobs, ns.ray)
+    bags += [c.out for c in collects]
     # seed by seed, so a sweep cut short still has whole tables over its first seeds
     names = {(v, f, s): f"{v}_n{int(f * 100)}_s{s}_u{updates}" for s in seeds for f in FRACTIONS for v in variants}
     jobs = [(n, _cli() + ["train-rainbow-offline", "--data", *map(str, bags), "--snce", v, "--fraction", str(f),
                           "--seed", str(s), "--updates", str(updates), "--val-every", str(max(1, updates // 10)),
                           "--out", str(root / n), "--cache", str(data / "cache"), "--no-progress", *evals], root / n)
             for (v, f, s), n in names.items()]
-    run_all(jobs, ns.jobs)
+    run_all(jobs, ns.jobs, ns.ray)
     config = SimConfig() if not ns.rl_sim_config else _sim_config(Path(ns.rl_sim_config))
     test = phase_seeds(Phase.TEST, ns.eval_episodes)
     random_score = summarize(run_episodes(RandomActions(), config, test))["dense_reward_mean"]
