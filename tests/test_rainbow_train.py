@@ -11,9 +11,11 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from snce_nav.policies.rainbow_policy import load_rainbow_network
+from snce_nav.rl.offline import bag_transitions
 from snce_nav.rl.train import ship
 
 TINY = ["--episodes", "40", "--parallel-envs", "4", "--checkpoint-every", "8", "--val-every", "20",
@@ -41,6 +43,8 @@ def _episodes(out: Path) -> list[int]:
 def test_a_killed_run_resumes_from_its_checkpoint_and_a_nan_loss_stops_it(tmp_path):
     out = tmp_path / "run"
     tiny = _tiny(tmp_path)
+    bags = tmp_path / "online"  # the run records its episodes: a killed session leaves a cut bag behind
+    tiny = ["--record-bag", str(bags), *tiny]
     proc = subprocess.Popen(_cli(*tiny, "--out", str(out)), env=ENV, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)
     deadline = time.monotonic() + 120
@@ -72,6 +76,11 @@ def test_a_killed_run_resumes_from_its_checkpoint_and_a_nan_loss_stops_it(tmp_pa
     assert card["chosen"]["checkpoint"] in {v["checkpoint"] for v in card["validation"]}
     assert set(card["metrics"]["test_4"]) >= {"success_rate", "reward_mean", "dense_reward_mean"}
     assert (out / "model.pt").exists()
+    # the recorded dataset: the killed session's copies of the rerun episodes give way to the rerun's
+    sessions = sorted(bags.iterdir())
+    assert [p.name for p in sessions] == ["from_episode_00000", f"from_episode_{resumed_at:05d}"]
+    _, _, episodes = bag_transitions(sessions, 3, (1, 2, 3, 4), 1.0, np.random.default_rng(0))
+    assert episodes == 40
 
     # a finished run asked again: nothing retrained or re-evaluated; shipping copies its weights and card
     before = (out / "run.json").read_text()

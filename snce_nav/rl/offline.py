@@ -10,6 +10,10 @@ CANDIDATE.pt`` for a checkpoint's free exploration). Every finished episode beco
   (``snce_nav.rl.minari_export.episode_arrays``, which also refuses a bag that does not replay);
 - n-step targets and the Social-NCE futures as online (``snce_nav.rl.replay.episode_transitions``).
 
+An online run's bags (one per session of ``train-rainbow --record-bag``) may include a killed session's:
+its bag ends mid-file and its episodes after the resumed session's first one are replaced by the
+resumed session's, so no episode counts twice.
+
 ``--fraction`` keeps that share of the episodes (a random subset drawn with ``--seed``). Then ``--updates``
 updates on the prioritized replay of all of them, the greedy network on the validation cases every
 ``--val-every`` updates (candidates), the best validation dense return chosen (the later on a tie) and
@@ -113,16 +117,17 @@ def _cache_path(cache: Path, bag: Path, config: SimConfig, n: int, horizons: Seq
     return cache / f"{bag.name}-{hashlib.sha256(key.encode()).hexdigest()[:16]}.npz"
 
 
-def _bag_arrays(bag: Path, config: SimConfig, n: int, horizons: Sequence[int],
-                cache: Path | None) -> tuple[dict[str, np.ndarray], np.ndarray]:
+def _bag_arrays(bag: Path, config: SimConfig, n: int, horizons: Sequence[int], cache: Path | None,
+                cut: bool = False) -> tuple[dict[str, np.ndarray], np.ndarray]:
     """All transitions of a bag's finished episodes and each one's episode index (0 .. episodes - 1 in the
-    bag's order); read from ``cache`` when it holds them, else built (and kept there)."""
+    bag's order); read from ``cache`` when it holds them, else built (and kept there). ``cut``: the bag
+    may end mid-file (a killed session's), its complete episodes are read."""
     path = _cache_path(cache, bag, config, n, horizons) if cache is not None else None
     if path is not None and path.is_file():
         with np.load(path) as z:
             arrays = {k: z[k] for k in z.files}
         return arrays, arrays.pop("_episode")
-    records = [r for r in read_bag(bag) if r.outcome in (Outcome.SUCCESS, Outcome.COLLISION, Outcome.TIMEOUT)
+    records = [r for r in read_bag(bag, allow_partial=cut) if r.outcome in (Outcome.SUCCESS, Outcome.COLLISION, Outcome.TIMEOUT)
                and r.steps > 0]
     if not records:
         return {}, np.zeros(0, np.int64)
@@ -137,15 +142,28 @@ def _bag_arrays(bag: Path, config: SimConfig, n: int, horizons: Sequence[int],
     return arrays, episode
 
 
+def _rerun_from(metas: Sequence[dict[str, Any]]) -> list[int | None]:
+    """For each bag, how many of its episodes stand when a later session of the same online run resumed
+    from a checkpoint and reran the rest (None: all of them). An online run (``train-rainbow --record-bag``)
+    writes one bag per session, ``first_episode`` in its metadata; a killed session's bag ends mid-file,
+    and its episodes after the next session's first one were trained on again by that session."""
+    rerun: list[int | None] = []
+    for meta in metas:
+        first = meta.get("first_episode") if meta.get("part") == "online" else None
+        later = [m["first_episode"] for m in metas if first is not None and m.get("part") == "online"
+                 and m.get("command") == meta.get("command") and m.get("first_episode", 0) > first]
+        rerun.append(min(later) - first if later else None)
+    return rerun
+
+
 def bag_transitions(bags: Sequence[Path], n: int, horizons: Sequence[int], fraction: float,
                     rng: np.random.Generator, cache: Path | None = None,
                     ) -> tuple[dict[str, np.ndarray], SimConfig, int]:
     """All transitions of the chosen share of the bags' finished episodes, their simulator settings
     (one for all bags) and the number of episodes used. The share is drawn over the episodes of all bags
     together; ``cache`` (a directory) keeps each bag's transitions for the next run on the same bags."""
-    config = None
-    for bag in bags:
-        meta = read_metadata(bag)
+    config, metas = None, [read_metadata(bag) for bag in bags]
+    for bag, meta in zip(bags, metas):
         if "sim_config" not in meta:
             raise OfflineDataError(f"{bag}: no sim_config in its metadata (not a snce-nav collect bag)")
         bag_config = train_config(SimConfig.from_dict(meta["sim_config"]))
@@ -153,9 +171,12 @@ def bag_transitions(bags: Sequence[Path], n: int, horizons: Sequence[int], fract
             raise OfflineDataError(f"{bag}: other simulator settings than {bags[0]}")
         config = bag_config
     per_bag, offset = [], 0
-    for bag in bags:
-        arrays, episode = _bag_arrays(bag, config, n, horizons, cache)
+    for bag, rerun in zip(bags, _rerun_from(metas)):
+        arrays, episode = _bag_arrays(bag, config, n, horizons, cache, cut=rerun is not None)
         count = int(episode[-1]) + 1 if len(episode) else 0
+        if rerun is not None and count > rerun:  # the resumed session's copies of these episodes are kept
+            keep_rows = episode < rerun
+            arrays, episode, count = {k: v[keep_rows] for k, v in arrays.items()}, episode[keep_rows], rerun
         per_bag.append((arrays, episode + offset))
         offset += count
     if offset == 0:
