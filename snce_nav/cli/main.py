@@ -12,6 +12,7 @@ from typing import Sequence
 from snce_nav.errors import SnceNavError
 from snce_nav.flags import add_flags, flag_values
 from snce_nav.jobs.evaluate import BACKENDS
+from snce_nav.jobs.runner import add_ray_argument
 from snce_nav.sim.config import Phase, SimConfig
 from snce_nav.sim.errors import ConfigError
 
@@ -107,12 +108,19 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def cmd_collect(args: argparse.Namespace) -> int:
-    from snce_nav.jobs.collect import collect
+    from snce_nav.jobs.collect import collect, collect_shard, collect_sharded
 
-    config = sim_config_from_args(args)
-    out = collect(policy_name=args.policy, checkpoint=args.checkpoint, config=config, episodes=args.episodes,
-                  phase=args.phase, seed_offset=args.seed_offset, noise=args.noise, noise_seed=args.noise_seed,
-                  out_dir=args.out, batch_size=args.batch_size, progress=not args.no_progress)
+    if args.shard is not None:
+        print(json.dumps(collect_shard(args.out, args.shard), indent=2))
+        return 0
+    settings = dict(policy_name=args.policy, checkpoint=args.checkpoint, config=sim_config_from_args(args),
+                    episodes=args.episodes, phase=args.phase, seed_offset=args.seed_offset, noise=args.noise,
+                    noise_seed=args.noise_seed, out_dir=args.out, batch_size=args.batch_size,
+                    progress=not args.no_progress)
+    if args.shards is not None or args.ray is not None:
+        out = collect_sharded(shards=args.shards or 1, parallel=args.jobs, ray=args.ray, **settings)
+    else:
+        out = collect(**settings)
     print(json.dumps(out, indent=2))
     return 0
 
@@ -170,6 +178,12 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     p.add_argument("--noise-seed", type=int, default=0, help="seed of the exploration noise")
     p.add_argument("--out", type=Path, required=True, help="bag directory to create")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--shards", type=int, default=None,
+                   help="N bags OUT/shard_000 ... (plan: OUT/shards.json), collected as N runs of the sweep runner")
+    p.add_argument("--jobs", type=int, default=2, help="with --shards: shards collected at a time here")
+    p.add_argument("--shard", type=int, default=None, help="collect only this shard of OUT/shards.json (what each "
+                                                           "run of --shards does; the settings are the plan's)")
+    add_ray_argument(p, "the shards")
     p.set_defaults(func=cmd_collect)
 
     p = sub.add_parser("bench", help="simulator and evaluation throughput")
