@@ -7,6 +7,8 @@ the same protocol (``snce_nav.eval.protocol``: each checkpoint on the cases of `
 over the checkpoints, pooled over the runs given) to any window of epochs, for example the epochs before
 a learning-rate schedule first changes the rate. The episodes run on the simulator settings of the runs'
 training bag (recorded in their run.json). It prints a table and, with ``--json``, writes every number.
+With ``--ray [ADDRESS]`` each run is evaluated in a Ray task of its own (``snce_nav.jobs.runner``), the
+same numbers.
 """
 from __future__ import annotations
 
@@ -16,6 +18,7 @@ import re
 from pathlib import Path
 
 from snce_nav.eval.protocol import _SUMMARY_KEYS, EPISODES, METRICS, PHASE, evaluate_checkpoints, mean_std, pool
+from snce_nav.jobs.runner import Job, add_ray_argument, run_jobs
 from snce_nav.sim.config import SimConfig, phase_seeds
 from snce_nav.sim.episode import Outcome
 
@@ -86,7 +89,9 @@ def run_sim_config(run_dir: Path) -> SimConfig:
 
 
 def evaluate_runs(run_dirs: list[Path], first: int, last: int, episodes: int = EPISODES,
-                  phase: str = PHASE) -> dict:
+                  phase: str = PHASE, ray: str | None = None) -> dict:
+    """The protocol on each run's checkpoints in [first, last], pooled over the runs: here one run after
+    the other, or with ``ray`` (an address, ``snce_nav.jobs.runner``) one Ray task per run."""
     if first > last:
         raise ValueError(f"--epochs {first} {last}: the first epoch is after the last")
     # every check before any episode
@@ -96,13 +101,35 @@ def evaluate_runs(run_dirs: list[Path], first: int, last: int, episodes: int = E
         different = next(d for d, c in zip(run_dirs, configs) if c != configs[0])
         raise ValueError(f"{different} was trained on other simulator settings than {run_dirs[0]}: "
                          "their checkpoints are not evaluated on the same cases, so they do not pool")
-    runs = [{"run": str(d), **evaluate_checkpoints(paths, config, episodes, phase)}
-            for d, paths, config in zip(run_dirs, windows, configs)]
+    if ray is None:
+        runs = [{"run": str(d), **evaluate_checkpoints(paths, config, episodes, phase)}
+                for d, paths, config in zip(run_dirs, windows, configs)]
+    else:
+        runs = _evaluate_as_tasks(run_dirs, first, last, episodes, phase, ray)
     return {"epochs": [first, last], "phase": phase, "episodes": episodes, "runs": runs, "pooled": pool(runs)}
 
 
+def _evaluate_as_tasks(run_dirs: list[Path], first: int, last: int, episodes: int, phase: str,
+                       ray: str) -> list[dict]:
+    """Each run's part of ``evaluate_runs``, as ``eval-checkpoints RUN ... --json`` in a Ray task."""
+    import shutil
+    import sys
+    import tempfile
+
+    work = Path(tempfile.mkdtemp(prefix="snce-nav-eval-"))
+    try:
+        jobs = [Job(Path(d).name, [sys.executable, "-m", "snce_nav.cli.main", "eval-checkpoints", str(d), "--epochs",
+                                   str(first), str(last), "--episodes", str(episodes), "--phase", phase, "--json",
+                                   str(work / f"run_{i:03d}" / "eval.json")],
+                    work / f"run_{i:03d}", done="eval.json", log_name="eval.log") for i, d in enumerate(run_dirs)]
+        run_jobs(jobs, ray=ray)
+        return [json.loads((j.out / j.done).read_text())["runs"][0] for j in jobs]
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
 def _run(ns: argparse.Namespace) -> int:
-    out = evaluate_runs([Path(d) for d in ns.runs], ns.epochs[0], ns.epochs[1], ns.episodes, ns.phase)
+    out = evaluate_runs([Path(d) for d in ns.runs], ns.epochs[0], ns.epochs[1], ns.episodes, ns.phase, ns.ray)
     print(f"checkpoints of epochs {ns.epochs[0]}-{ns.epochs[1]}, each on {ns.episodes} {ns.phase} cases")
     print("| run | checkpoints | reward | collision (%) |")
     print("| --- | --- | --- | --- |")
@@ -127,6 +154,7 @@ def register(subparsers) -> None:
     p.add_argument("--episodes", type=int, default=EPISODES)
     p.add_argument("--phase", choices=["test", "val"], default=PHASE)
     p.add_argument("--json", type=Path, default=None, help="also write every number here")
+    add_ray_argument(p, "each run's evaluation")
     p.set_defaults(func=_run)
 
 
