@@ -90,7 +90,8 @@ def run_jobs(jobs: list[Job], parallel: int = 2, ray: str | None = None) -> None
         return
     failed = _run_local(todo, parallel) if ray is None else _run_ray(todo, ray)
     if failed:
-        raise RuntimeError(f"{', '.join(failed)} failed: see " + ", ".join(str(j.log()) for j in todo if j.name in failed))
+        logs = ", ".join(str(j.log()) for j in todo if j.name in failed)
+        raise RuntimeError(f"{', '.join(failed)} failed: see {logs}")
 
 
 def _header(job: Job, token: str = "") -> str:
@@ -195,7 +196,8 @@ def _ray_run(job: Job, token: str, cwd: str) -> dict[str, Any]:
     with open(log, "a" if shared else "w") as out:
         if not shared:
             out.write(_header(job, token))
-            out.flush()
+        out.write(f"# attempt on {socket.gethostname()}, Ray worker pid {parent}\n")  # one line per attempt
+        out.flush()
         returncode = subprocess.run(job.command, cwd=cwd, stdout=out, stderr=subprocess.STDOUT, env=env,
                                     preexec_fn=lambda: _die_with_parent(libc, parent)).returncode
     result: dict[str, Any] = {"returncode": returncode, "seconds": time.perf_counter() - t0,
