@@ -4,7 +4,8 @@ temp directory) and ends whatever happens: a tiny ``reproduce bc-table`` sweep g
 the local pool and on Ray while the Ray worker running one of its runs is killed mid-run (the run is run
 again, the sweep completes, a second call reruns nothing); ``collect --shards`` writes separate bags that
 read back as the unsharded collection, episode for episode, and refuses a shard cut short or holding
-another shard's episodes; ``eval-checkpoints --ray`` gives the in-process numbers."""
+another shard's episodes; ``eval-checkpoints --ray`` gives the in-process numbers; a task on a machine
+that does not share the run directory returns its files."""
 from __future__ import annotations
 
 import dataclasses
@@ -25,6 +26,7 @@ import pytest
 from snce_nav.cli.main import main
 from snce_nav.data import read_bag, write_episodes
 from snce_nav.jobs.collect import ShardError, collect, read_sharded
+from snce_nav.jobs.runner import Job, _header, _land, _ray_run
 from snce_nav.sim.config import SimConfig
 
 ray = pytest.importorskip("ray")
@@ -214,3 +216,22 @@ def test_sharded_collect_reads_back_as_the_whole_collection(cluster, demos, tmp_
         read_sharded(out)
     assert main([*COLLECT, "--shards", "2", "--out", str(out)]) == 2  # other settings: refused, nothing lost
     assert "shards.json: a sharded collection of other settings" in capsys.readouterr().err
+
+
+def test_a_task_without_the_shared_filesystem_returns_the_run_directory(tmp_path):
+    out = tmp_path / "runs" / "r"
+    write = "import pathlib, sys; (pathlib.Path(sys.argv[1]) / 'run.json').write_text('{}'); print('trained')"
+    job = Job("r", [sys.executable, "-c", write, str(out)], out)
+    job.prepare()
+    job.log().write_text(_header(job, "token-of-the-sweep"))  # what the sweep opens for the task
+    shared = _ray_run(job, "token-of-the-sweep", str(tmp_path))  # the worker sees it: files stay where they are
+    assert shared["returncode"] == 0 and shared["files"] is None and (out / "run.json").is_file()
+    for f in out.iterdir():
+        f.unlink()
+    # a worker that does not see the log runs in the same paths on its own disk and returns what it wrote
+    elsewhere = _ray_run(job, "a-token-this-machine-never-wrote", str(tmp_path))
+    assert sorted(elsewhere["files"]) == [str(out / "run.json"), str(out / "train.log")]
+    for f in out.iterdir():
+        f.unlink()
+    _land(elsewhere["files"])
+    assert (out / "run.json").read_text() == "{}" and "trained" in (out / "train.log").read_text()

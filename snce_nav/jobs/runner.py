@@ -37,6 +37,7 @@ from snce_nav.errors import SnceNavError
 
 RETRIES = 3  # Ray task attempts after the first when the worker running it dies
 POLL_S = 1.0  # how often the local pool looks at its subprocesses
+CONNECT_TIMEOUT_S = 10.0  # for the head of a cluster given by address to accept a connection
 
 
 class RunnerError(SnceNavError):
@@ -155,6 +156,8 @@ def connect(address: str) -> Any:
     ray = _import_ray()
     if ray.is_initialized():
         return ray
+    if address not in ("", "auto") and "://" not in address:
+        _probe(address)  # ray.init waits minutes on an address where nothing listens
     options: dict[str, Any] = {"logging_level": "ERROR", "log_to_driver": False}
     try:
         if address:
@@ -165,6 +168,20 @@ def connect(address: str) -> Any:
         raise RunnerError(f"--ray {address or '(a cluster on this machine)'}: cannot connect: "
                           f"{' '.join(str(exc).split())[:300]}") from None
     return ray
+
+
+def _probe(address: str) -> None:
+    """A TCP connection to the cluster's head (host:port) within CONNECT_TIMEOUT_S, else one line."""
+    import socket
+
+    host, _, port = address.rpartition(":")
+    if not host or not port.isdigit():
+        raise RunnerError(f"--ray {address}: not host:port (or auto, or nothing to start a cluster here)")
+    try:
+        socket.create_connection((host, int(port)), timeout=CONNECT_TIMEOUT_S).close()
+    except OSError as exc:
+        raise RunnerError(f"--ray {address}: no Ray cluster answers there within {CONNECT_TIMEOUT_S:g} s "
+                          f"({exc.strerror or exc})") from None
 
 
 def _die_with_parent(libc: Any, parent: int) -> None:
