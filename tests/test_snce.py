@@ -1,5 +1,8 @@
 """Social-NCE: samplers, masks, the loss, and gradients into the encoder."""
 import math
+import os
+import subprocess
+import sys
 
 import pytest
 import torch
@@ -189,3 +192,30 @@ def test_compiled_key_kernel_gives_the_same_numbers_on_any_number_of_threads():
     finally:
         numba.set_num_threads(before)
     assert all(torch.equal(a, b) for a, b in zip(one, every))
+
+
+_KERNEL_RUN = """
+import sys, torch
+from snce_nav.snce import SocialNCE, SocialNCEConfig
+torch.manual_seed(3)
+snce = SocialNCE(8, SocialNCEConfig(fused=True))
+h = torch.randn(64, 8, requires_grad=True)
+g = torch.Generator().manual_seed(4)
+loss = snce(h, torch.randn(64, 4, 2, generator=g), torch.randn(64, 4, 5, 2, generator=g) * 2,
+            torch.rand(64, 4, generator=g) > 0.2, torch.rand(64, 5, generator=g) > 0.2, generator=g)
+loss.backward()
+torch.save([loss.detach(), h.grad] + [p.grad for p in snce.parameters()], sys.argv[1])
+"""
+
+
+def test_compiled_key_kernel_gives_the_same_numbers_compiled_or_from_its_cache(tmp_path):
+    # a fresh tree compiles the kernel, later processes load it from numba's cache: the same numbers
+    # either way (a run's results must not depend on whether the cache was warm)
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+    for name, threads in (("compiled", "1"), ("cached", "2")):
+        done = subprocess.run([sys.executable, "-c", _KERNEL_RUN, str(tmp_path / f"{name}.pt")], timeout=300,
+                              env={**env, "NUMBA_NUM_THREADS": threads}, capture_output=True, text=True)
+        assert done.returncode == 0, done.stderr[-2000:]
+    assert any((tmp_path / "cache").rglob("*.nbc"))  # the second process had a cache to load
+    compiled, cached = (torch.load(tmp_path / f"{n}.pt", weights_only=True) for n in ("compiled", "cached"))
+    assert all(torch.equal(a, b) for a, b in zip(compiled, cached))

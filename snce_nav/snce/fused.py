@@ -17,14 +17,16 @@ Shapes: B samples, H horizons, M negatives per horizon, E hidden units, D embedd
 """
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 import torch
 
 try:
-    from numba import njit, prange
+    import numba
+    from numba import njit
 except ImportError:  # pragma: no cover - numba is a pinned dependency
     njit = None
-    prange = range
 
 _NORM_EPS = 1e-12  # as torch.nn.functional.normalize
 
@@ -232,27 +234,46 @@ def _kernel(q, pos, neg, pos_mask, neg_valid, w1, c, w2, b2, inv_tau, across,
 
 if njit is not None:  # the helper first: the kernel's compilation looks it up by name
     _add_rows = njit(cache=True, fastmath=True, error_model="numpy", inline="always")(_add_rows)
-_compiled = njit(cache=True, fastmath=True, error_model="numpy")(_kernel) if njit is not None else _kernel
+# nogil: the pieces of a batch run on threads of one process (``_chunked``)
+_compiled = njit(cache=True, fastmath=True, error_model="numpy", nogil=True)(_kernel) if njit is not None else _kernel
 
-CHUNKS = 8  # the batch is cut into this many pieces, run on the available cores (numba threads)
+CHUNKS = 8  # the batch is cut into this many pieces, run on the available cores (numba's thread count)
+_pool: ThreadPoolExecutor | None = None
+
+
+def _threads() -> int:
+    return numba.get_num_threads() if njit is not None else 1
 
 
 def _chunked(q, pos, neg, pos_mask, neg_valid, w1, c, w2, b2, inv_tau, across, dq, dw1, dc, dw2, db2):
-    """``_kernel`` over CHUNKS contiguous pieces of the batch, in parallel; each piece accumulates into
-    its own gradient buffers, which are then added in a fixed order, so the result does not depend on
-    how many threads ran it."""
+    """``_kernel`` over CHUNKS contiguous pieces of the batch, on up to numba's thread count of threads;
+    each piece accumulates into its own gradient buffers, which are then added in a fixed order, so the
+    result depends neither on how many threads ran it nor on numba's cache.
+
+    Why threads here and not a ``prange`` loop in compiled code: numba links the kernel into a parallel
+    caller differently when it compiles the caller than when it loads the caller from its cache, and
+    under fastmath the two machine codes round differently, so a run's numbers depended on whether the
+    cache was warm. The kernel alone compiles to the same code either way."""
+    global _pool
     B = q.shape[0]
     n = min(CHUNKS, B)
-    totals = np.zeros(n)
     g_w1 = np.zeros((n,) + w1.shape, dtype=np.float32)
     g_c = np.zeros((n,) + c.shape, dtype=np.float32)
     g_w2 = np.zeros((n,) + w2.shape, dtype=np.float32)
     g_b2 = np.zeros((n,) + b2.shape, dtype=np.float32)
-    for t in prange(n):
-        b0 = t * B // n
-        b1 = (t + 1) * B // n
-        totals[t] = _compiled(q[b0:b1], pos[b0:b1], neg[b0:b1], pos_mask[b0:b1], neg_valid[b0:b1], w1, c, w2, b2,
-                              inv_tau, across, dq[b0:b1], g_w1[t], g_c[t], g_w2[t], g_b2[t])
+
+    def piece(t: int) -> float:
+        b0, b1 = t * B // n, (t + 1) * B // n
+        return _compiled(q[b0:b1], pos[b0:b1], neg[b0:b1], pos_mask[b0:b1], neg_valid[b0:b1], w1, c, w2, b2,
+                         inv_tau, across, dq[b0:b1], g_w1[t], g_c[t], g_w2[t], g_b2[t])
+
+    threads = min(_threads(), n)
+    if threads > 1:
+        if _pool is None or _pool._max_workers != threads:
+            _pool = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="snce-key-kernel")
+        totals = list(_pool.map(piece, range(n)))
+    else:
+        totals = [piece(t) for t in range(n)]
     total = 0.0
     for t in range(n):
         total += totals[t]
@@ -263,15 +284,12 @@ def _chunked(q, pos, neg, pos_mask, neg_valid, w1, c, w2, b2, inv_tau, across, d
     return total
 
 
-_parallel = njit(cache=True, parallel=True, error_model="numpy")(_chunked) if njit is not None else _chunked
-
-
 class _FusedInfoNCE(torch.autograd.Function):
     @staticmethod
     def forward(ctx, q, w1, c, w2, b2, pos, neg, pos_mask, neg_valid, temperature, across):
         qa = q.detach().contiguous().numpy()
         grads = [np.zeros(t.shape, dtype=np.float32) for t in (q, w1, c, w2, b2)]
-        total = _parallel(qa, pos.detach().contiguous().numpy(), neg.detach().contiguous().numpy(),
+        total = _chunked(qa, pos.detach().contiguous().numpy(), neg.detach().contiguous().numpy(),
                           pos_mask.contiguous().numpy(), neg_valid.contiguous().numpy(),
                           w1.detach().contiguous().numpy(), c.detach().contiguous().numpy(),
                           w2.detach().contiguous().numpy(), b2.detach().contiguous().numpy(),
