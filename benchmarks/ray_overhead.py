@@ -85,7 +85,8 @@ def projection(report: Path, seeds: int, cores: int, overhead_s: float, start_s:
              f"{sum(minutes):.1f} run-minutes (committed train minutes per run, {min(minutes):.2f}-"
              f"{max(minutes):.2f}, + {overhead_s:.2f} s each: an empty run's share of a core on Ray), on machines of "
              f"{cores} cores:", "",
-             "| machines | cores | sweep (min) | runs per hour | speed-up vs 1 machine |", "| --- | --- | --- | --- | --- |"]
+             "| machines | cores | sweep (min) | runs per hour | speed-up vs 1 machine |",
+             "| --- | --- | --- | --- | --- |"]
     one = makespan(minutes, cores) + start_s / 60
     for n in MACHINES:
         span = makespan(minutes, n * cores) + start_s / 60
