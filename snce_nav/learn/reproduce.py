@@ -12,7 +12,8 @@
 
 Each experiment: collect the SARL demonstration bag if it is missing (``snce-nav collect --policy sarl
 --episodes 10000 --noise 0.2 --phase train``), train every configuration and seed with
-``snce-nav train-bc`` (``--jobs`` at a time, one torch thread each, the cores shared by the key kernels;
+``snce-nav train-bc`` (``--jobs`` at a time, one torch thread each, the cores shared by the key kernels,
+or with ``--ray [ADDRESS]`` as tasks of a Ray cluster, ``snce_nav.jobs.runner`` and docs/scale.md;
 a run whose ``run.json`` exists is reused, so an interrupted experiment resumes and experiments share
 runs; a run directory's name is its key fields and a hash of its whole configuration, and a directory
 holding another configuration is refused, never overwritten), copy each run's ``run.json`` (with every
