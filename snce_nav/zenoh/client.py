@@ -12,7 +12,9 @@ response are here (the same CDR rules; tests compare them with rclpy's serialize
 """
 from __future__ import annotations
 
+import math
 import os
+import queue
 import struct
 import time
 from dataclasses import dataclass, field
@@ -216,6 +218,71 @@ class Publisher:
 
     def undeclare(self) -> None:
         self.publisher.undeclare()
+
+
+class Inbox:
+    """What one thread receives: samples from FIFO subscribers it polls, and events that callbacks queue.
+
+    A sample waits in Zenoh's own channel, filled by Zenoh's network thread without Python or the GIL, until
+    the loop takes it. A Python callback per sample (Zenoh's default) runs on a thread of its own that needs
+    the GIL, and holds up the loop thread meanwhile: a put was measured taking until the far side's answer
+    came. Rare events (query replies, liveliness, reset queries) still come through callbacks into
+    ``events``. ``wait`` spins (yielding the CPU) until ``spin`` seconds after the last thing came, since in
+    lockstep the next one usually comes within a fraction of a millisecond, then naps, from ``nap`` seconds
+    growing to ``max_nap`` (an idle loop wakes some 500 times a second and spins not at all).
+    """
+
+    def __init__(self, capacity: int = 4096, spin: float = 0.002, nap: float = 0.0002,
+                 max_nap: float = 0.002) -> None:
+        self.events: queue.SimpleQueue = queue.SimpleQueue()
+        self.capacity, self.spin, self.nap, self.max_nap = capacity, spin, nap, max_nap
+        self._subscribers: list[tuple[str, int, zenoh.Subscriber]] = []
+        self._last_got, self._nap = -math.inf, nap  # when something last came; the next nap
+
+    def subscribe(self, session: zenoh.Session, key: str, kind: str, lane: int) -> zenoh.Subscriber:
+        """Samples on ``key`` arrive from ``take`` as ``(kind, lane, payload bytes)``."""
+        subscriber = session.declare_subscriber(key, zenoh.handlers.FifoChannel(self.capacity))
+        self._subscribers.append((kind, lane, subscriber))
+        return subscriber
+
+    def take(self) -> list[tuple]:
+        """Everything that came, without waiting: the samples first, then the queued events (an event's
+        samples that came before it are in their channels by the time it is queued)."""
+        events = []
+        while True:
+            try:
+                events.append(self.events.get_nowait())
+            except queue.Empty:
+                break
+        samples = []
+        for kind, lane, subscriber in self._subscribers:
+            sample = subscriber.try_recv()
+            while sample is not None:
+                samples.append((kind, lane, sample.payload.to_bytes()))
+                sample = subscriber.try_recv()
+        return samples + events
+
+    def wait(self, timeout: float) -> list[tuple]:
+        """What ``take`` returns, once something came or ``timeout`` seconds passed (then maybe nothing)."""
+        got = self.take()
+        now = time.monotonic()
+        deadline = now + timeout
+        while not got and now < deadline:
+            if now < self._last_got + self.spin:
+                os.sched_yield()
+            else:
+                time.sleep(min(self._nap, deadline - now))
+                self._nap = min(self._nap * 1.5, self.max_nap)
+            got = self.take()
+            now = time.monotonic()
+        if got:
+            self._last_got, self._nap = now, self.nap
+        return got
+
+    def close(self) -> None:
+        for *_, subscriber in self._subscribers:
+            subscriber.undeclare()
+        self._subscribers.clear()
 
 
 @dataclass

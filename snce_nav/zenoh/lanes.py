@@ -7,11 +7,12 @@ rmw_zenoh's attachment), ``cmd_vel`` in, ``crowd/reset`` as a queryable, and liv
 ``sim_node`` and each endpoint, so a stock rmw_zenoh peer lists the lanes like any ROS graph.
 
 Each lane is driven by its own ``snce_nav.ros.lockstep.LockstepProtocol`` (start-up, reset handshake,
-re-publish, abort): this module is only its transport. Zenoh's callbacks run on Zenoh's threads and just
-queue what arrived; one thread (``LaneServer.run``) decodes, drives the protocols and steps the simulator,
-so nothing here needs a lock. The replies that arrived together are delivered as one round, and every lane
-whose reply steps its episode steps in one batched ``CrowdSim.step`` (``LaneServer.deliver``); lanes
-without a step in that round are held (marked done for the call), which leaves their state untouched.
+re-publish, abort): this module is only its transport. Commands wait in Zenoh's channels and reset queries
+in a queue (``snce_nav.zenoh.client.Inbox``); one thread (``LaneServer.run``) takes them, decodes, drives
+the protocols, steps the simulator and puts what the lanes publish back to back, so nothing here needs a
+lock. The replies that arrived together are delivered as one round, and every lane whose reply steps its
+episode steps in one batched ``CrowdSim.step`` (``LaneServer.deliver``); lanes without a step in that round
+are held (marked done for the call), which leaves their state untouched.
 
 With a ``policy`` (placement a), the policy runs here: every state a lane publishes is answered by the
 policy, batched over the lanes waiting at that moment, and the far side only resets and observes. Without
@@ -24,7 +25,6 @@ from __future__ import annotations
 
 import json
 import math
-import queue
 import threading
 import time
 from collections import deque
@@ -49,9 +49,9 @@ from snce_nav.sim.episode import Outcome
 from snce_nav.sim.errors import SimError
 from snce_nav.sim.rules import discounted_return
 from snce_nav.zenoh import dialect as dl
-from snce_nav.zenoh.client import (RESET_TYPE, STATE_TYPE, STATUS_TYPE, TWIST_TYPE, Dropped, LaneKeys, Publisher,
-                                   ResetResponse, decode_reset_request, encode_episode_status, encode_reset_response,
-                                   lane_namespace, stats_key)
+from snce_nav.zenoh.client import (RESET_TYPE, STATE_TYPE, STATUS_TYPE, TWIST_TYPE, Dropped, Inbox, LaneKeys,
+                                   Publisher, ResetResponse, decode_reset_request, encode_episode_status,
+                                   encode_reset_response, lane_namespace, stats_key)
 
 NODE_NAME = "sim_node"
 
@@ -90,7 +90,7 @@ class LaneServer:
             raise ValueError(f"--lanes must be >= 1, got {lanes}")
         self.session, self.config, self.policy, self.log = session, config, policy, log
         self.domain_id, self.phase = int(domain_id), Phase(phase).value
-        self.events: queue.SimpleQueue = queue.SimpleQueue()
+        self.inbox = Inbox()
         self.dropped = Dropped()
         self.sim = CrowdSim(config)
         self.sim.reset([SEED_OFFSETS[Phase(self.phase)]] * lanes)  # loads the ORCA kernels before any timing
@@ -99,6 +99,7 @@ class LaneServer:
         self.dt_ns = round(config.dt * 1e9)
         self.actions = np.zeros((lanes, 2))
         self._round: deque = deque()  # replies of the round being delivered (``deliver``)
+        self._outbox: list[tuple[Publisher, bytes]] = []  # samples to put together (``_flush``)
         self._joined: dict[int, np.ndarray] = {}  # lanes waiting in ``_advance`` for the shared step
         self._outcomes: dict[int, Outcome | None] = {}  # their outcomes, once stepped
         if policy is not None:
@@ -121,11 +122,10 @@ class LaneServer:
             self._declared.append(lane.pub_state.publisher.declare_matching_listener(
                 lambda status, ln=lane: setattr(ln, "peer_changes", ln.peer_changes + 1)))
             if policy is None:
-                self._declared.append(session.declare_subscriber(
-                    keys.cmd_vel, lambda sample, k=k: self.events.put(("cmd", k, sample.payload.to_bytes()))))
+                self.inbox.subscribe(session, keys.cmd_vel, "cmd", k)
             # complete, as rmw_zenoh's service servers: its clients query with target ALL_COMPLETE
             self._declared.append(session.declare_queryable(
-                keys.reset, lambda query, k=k: self.events.put(("reset", k, query)), complete=True))
+                keys.reset, lambda query, k=k: self.inbox.events.put(("reset", k, query)), complete=True))
             self._declared += self._tokens(zid, k, ns)
             self.lanes.append(lane)
         self._declared.append(session.declare_queryable(stats_key(self.domain_id), self._on_stats))
@@ -149,13 +149,8 @@ class LaneServer:
         """Serve until ``stop`` is set: queued events, the local policy, the protocols' timers."""
         next_poll = 0.0
         while not stop.is_set():
-            try:
-                event = self.events.get(timeout=turn if self._idle() else 0.0)
-            except queue.Empty:
-                event = None
             replies: list[tuple[_LaneState, np.ndarray]] = []
-            while event is not None:
-                kind, k, payload = event
+            for kind, k, payload in self.inbox.wait(turn if self._idle() else 0.0):
                 if kind == "cmd":
                     action = self._decode_cmd(self.lanes[k], payload)
                     if action is not None:
@@ -164,10 +159,6 @@ class LaneServer:
                     self.deliver(replies)
                     replies = []
                     self._on_reset(self.lanes[k], payload)
-                try:
-                    event = self.events.get_nowait()
-                except queue.Empty:
-                    event = None
             self.deliver(replies)
             if self.policy is not None:
                 self._answer_locally()
@@ -176,6 +167,14 @@ class LaneServer:
                 next_poll = now + turn
                 for lane in self.lanes:
                     lane.protocol.poll()
+            self._flush()
+
+    def _flush(self) -> None:
+        """Put what the lanes published, back to back: Zenoh sends a burst of puts as one batch, for a few
+        microseconds each, while a lone put wakes its sending thread (measured: about 4 against 27 us)."""
+        outbox, self._outbox = self._outbox, []
+        for publisher, payload in outbox:
+            publisher.put(payload)
 
     def _idle(self) -> bool:
         return self.policy is None or not any(lane.unanswered for lane in self.lanes)
@@ -233,6 +232,7 @@ class LaneServer:
             self._round.extend(this_round)
             self._deliver_round()
             replies = later
+        self._flush()
 
     def _deliver_round(self) -> None:
         while self._round:
@@ -329,7 +329,7 @@ class LaneServer:
 
     def _publish_state(self, lane: _LaneState) -> None:
         state = state_from_sim(self.sim, lane.index, episode_id=lane.episode_id, stamp_ns=lane.clock_ns)
-        lane.pub_state.put(encode_crowd_state(state))
+        self._outbox.append((lane.pub_state, encode_crowd_state(state)))
         if self.policy is not None:
             lane.unanswered += 1
 
@@ -347,7 +347,7 @@ class LaneServer:
                             discounted_return=discounted_return(np.array(lane.rewards), self.config.gamma,
                                                                 self.config.dt, float(self.sim.robot_v_pref[k])),
                             min_separation=lane.min_separation, steps=int(self.sim.steps[k]))
-        lane.pub_status.put(encode_episode_status(status, lane.clock_ns))
+        self._outbox.append((lane.pub_status, encode_episode_status(status, lane.clock_ns)))
 
     def _warn(self, lane: _LaneState, text: str) -> None:
         now = time.monotonic()
@@ -369,6 +369,7 @@ class LaneServer:
             query.drop()
 
     def close(self) -> None:
+        self.inbox.close()
         for item in reversed(self._declared):
             item.undeclare()
         for lane in self.lanes:

@@ -3,6 +3,8 @@
 The far side is ``snce-nav serve`` (a lanes server, or sim_node behind the bridge) reached over one Zenoh
 session; without an endpoint the evaluator starts its own serve on a free loopback port, as the ros
 backend starts its own graph. No rclpy here, and none needed: the client decodes with the CDR codecs.
+One thread takes what came (``snce_nav.zenoh.client.Inbox``: states and statuses from Zenoh's channels,
+query replies and liveliness from callbacks) and does everything else.
 
 Two placements of the policy:
 
@@ -24,7 +26,6 @@ naming the endpoint and every seed not evaluated (``ZenohEvaluationError``).
 from __future__ import annotations
 
 import json
-import queue
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -44,8 +45,8 @@ from snce_nav.sim.config import SimConfig
 from snce_nav.sim.crowd_sim import CrowdObservation
 from snce_nav.sim.episode import EpisodeRecord, Outcome
 from snce_nav.zenoh import dialect as dl
-from snce_nav.zenoh.client import (Dropped, LaneKeys, Publisher, decode_episode_status, decode_reset_response,
-                                   encode_reset_request, lane_namespace, ready_key)
+from snce_nav.zenoh.client import (Dropped, Inbox, LaneKeys, Publisher, decode_episode_status,
+                                   decode_reset_response, encode_reset_request, lane_namespace, ready_key)
 from snce_nav.zenoh.errors import SessionError, ZenohLayerError
 from snce_nav.zenoh.session import open_session, session_config
 
@@ -120,7 +121,7 @@ class _Client:
         self.session, self.config, self.policy, self.endpoint, self.phase = session, config, policy, endpoint, phase
         self.stall_timeout, self.give_up_after, self.query_timeout = stall_timeout, give_up_after, query_timeout
         self.stats = stats
-        self.events: queue.SimpleQueue = queue.SimpleQueue()
+        self.inbox = Inbox()
         self.lanes: list[_Lane] = []
         self._declared = []
         self.by_state_name: dict[str, int] = {}
@@ -129,18 +130,17 @@ class _Client:
         for k in range(lanes):
             keys = LaneKeys.make(dialect, lane_namespace(k, lanes), domain_id)
             lane = _Lane(k, keys, Publisher(session, keys.cmd_vel) if policy is not None else None)
-            self._declared.append(session.declare_subscriber(
-                keys.state, lambda s, k=k: self.events.put(("state", k, s.payload.to_bytes()))))
-            self._declared.append(session.declare_subscriber(
-                keys.status, lambda s, k=k: self.events.put(("status", k, s.payload.to_bytes()))))
+            self.inbox.subscribe(session, keys.state, "state", k)
+            self.inbox.subscribe(session, keys.status, "status", k)
             self.by_state_name[dl.fully_qualified_name(names.CROWD_STATE, keys.namespace)] = k
             self.lanes.append(lane)
         self._declared.append(session.liveliness().declare_subscriber(
-            f"{dl.ADMIN_SPACE}/{int(domain_id)}/**", lambda s: self.events.put(("token", -1, s))))
+            f"{dl.ADMIN_SPACE}/{int(domain_id)}/**", lambda s: self.inbox.events.put(("token", -1, s))))
         if policy is not None:
             policy.reset(config, lanes)
 
     def close(self) -> None:
+        self.inbox.close()
         for item in reversed(self._declared):
             item.undeclare()
         for lane in self.lanes:
@@ -160,11 +160,7 @@ class _Client:
             for lane in self.lanes:
                 if lane.seed is None and lane.resetting is None and self.todo and now >= lane.retry_at:
                     self._reset(lane, self.todo.popleft())
-            try:
-                event = self.events.get(timeout=0.01)
-            except queue.Empty:
-                event = None
-            while event is not None:
+            for event in self.inbox.wait(0.01):
                 for rec in self._handle(event):
                     done[rec.seed] = rec
                     if rec.outcome is Outcome.ABORTED:
@@ -173,10 +169,6 @@ class _Client:
                         on_episode(len(done) - 1, rec)
                     if bar is not None:
                         bar.update(1)
-                try:
-                    event = self.events.get_nowait()
-                except queue.Empty:
-                    event = None
             if self.policy is not None:
                 self._answer()
             self._check_stalls(done, seeds)
@@ -190,8 +182,8 @@ class _Client:
         lane.pending.clear()
         lane.early.clear()
         lane.resetting, lane.reset_seed = token, seed
-        handler = zenoh.handlers.Callback(lambda reply: self.events.put(("reply", k, (token, reply))),
-                                          lambda: self.events.put(("reply_done", k, token)),
+        handler = zenoh.handlers.Callback(lambda reply: self.inbox.events.put(("reply", k, (token, reply))),
+                                          lambda: self.inbox.events.put(("reply_done", k, token)),
                                           indirect=False)  # in order: the replies, then the end
         self.session.get(lane.keys.reset, handler, payload=encode_reset_request(self.phase, seed),
                          timeout=self.query_timeout)
