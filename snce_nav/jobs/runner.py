@@ -104,8 +104,8 @@ def add_ray_argument(parser: argparse.ArgumentParser, what: str = "the runs") ->
     """``--ray [ADDRESS]``: ``what`` as Ray tasks (ns.ray: None without the flag, "" with no address)."""
     parser.add_argument("--ray", nargs="?", const="", default=None, metavar="ADDRESS",
                         help=f"run {what} as Ray tasks: on the cluster at ADDRESS (host:port; auto: the cluster "
-                             "this machine belongs to; none: a cluster started here); default: the local pool, "
-                             "no Ray needed (docs/scale.md)")
+                             "this machine belongs to; no ADDRESS: a cluster started here for the runs); default: "
+                             "the local pool, no Ray needed (docs/scale.md)")
 
 
 # ---------------------------------------------------------------------------------------- local pool
