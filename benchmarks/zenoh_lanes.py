@@ -63,7 +63,7 @@ def run_row(policy: str, episodes: int, sim: str, lanes: int, placement: str, wr
 
 GROUPS = {  # (what, how a profile entry is recognised), cumulative time of the first match
     "zenoh put": lambda f, name: name == "<method 'put' of 'builtins.Publisher' objects>",
-    "waiting for the other end": lambda f, name: name == "<method 'get' of '_queue.SimpleQueue' objects>",
+    "waiting for the other end": lambda f, name: f.endswith("zenoh/client.py") and name == "wait",
     "cdr coding": lambda f, name: (f.endswith("ros/cdr.py") and "code_" in name)
     or (f.endswith("zenoh/client.py") and "code_" in name),
     "simulator step": lambda f, name: f.endswith("sim/crowd_sim.py") and name == "step",
@@ -76,7 +76,7 @@ def profile_groups(stats: pstats.Stats) -> dict:
     for (file, _, name), (_, _, tottime, cumtime, _) in stats.stats.items():
         for group, match in GROUPS.items():
             if match(file, name):
-                out[group] += cumtime if group in ("simulator step", "policy", "cdr coding") else tottime
+                out[group] += tottime if group == "zenoh put" else cumtime
     return {k: round(v, 3) for k, v in out.items()}
 
 

@@ -149,17 +149,15 @@ class LaneServer:
         """Serve until ``stop`` is set: queued events, the local policy, the protocols' timers."""
         next_poll = 0.0
         while not stop.is_set():
-            replies: list[tuple[_LaneState, np.ndarray]] = []
+            commands: list[tuple[_LaneState, bytes]] = []
             for kind, k, payload in self.inbox.wait(turn if self._idle() else 0.0):
                 if kind == "cmd":
-                    action = self._decode_cmd(self.lanes[k], payload)
-                    if action is not None:
-                        replies.append((self.lanes[k], action))
+                    commands.append((self.lanes[k], payload))
                 else:  # a reset comes after the commands that came before it
-                    self.deliver(replies)
-                    replies = []
+                    self.deliver(self._decode_cmds(commands))
+                    commands = []
                     self._on_reset(self.lanes[k], payload)
-            self.deliver(replies)
+            self.deliver(self._decode_cmds(commands))
             if self.policy is not None:
                 self._answer_locally()
             now = time.monotonic()
@@ -179,18 +177,29 @@ class LaneServer:
     def _idle(self) -> bool:
         return self.policy is None or not any(lane.unanswered for lane in self.lanes)
 
-    def _decode_cmd(self, lane: _LaneState, payload: bytes) -> np.ndarray | None:
-        """A cmd_vel payload as the action it commands (clamped to v_pref); None, counted, if unusable."""
-        try:
-            twist = decode_twist(payload)
-        except MalformedMessageError as err:
-            self.dropped.add(lane.keys.cmd_vel, err)
-            return None
-        action = twists_to_actions(twist[[0, 1, 5]][None], self.config.kinematics, self.config.dt)[0]
-        if not (np.isfinite(twist).all() and np.isfinite(action).all()):
-            self.dropped.add(lane.keys.cmd_vel, MalformedMessageError(f"non-finite command {twist.tolist()}"))
-            return None
-        return self._clamp(lane, action)
+    def _decode_cmds(self, commands: list[tuple[_LaneState, bytes]]) -> list[tuple[_LaneState, np.ndarray]]:
+        """cmd_vel payloads as the actions they command (clamped to v_pref), converted together; the unusable
+        ones are dropped and counted."""
+        lanes, twists = [], []
+        for lane, payload in commands:
+            try:
+                twists.append(decode_twist(payload))
+            except MalformedMessageError as err:
+                self.dropped.add(lane.keys.cmd_vel, err)
+                continue
+            lanes.append(lane)
+        if not lanes:
+            return []
+        twist = np.stack(twists)
+        actions = twists_to_actions(twist[:, [0, 1, 5]], self.config.kinematics, self.config.dt)
+        finite = np.isfinite(twist).all(axis=1) & np.isfinite(actions).all(axis=1)
+        replies = []
+        for lane, row, action, ok in zip(lanes, twist, actions, finite):
+            if ok:
+                replies.append((lane, self._clamp(lane, action)))
+            else:
+                self.dropped.add(lane.keys.cmd_vel, MalformedMessageError(f"non-finite command {row.tolist()}"))
+        return replies
 
     def _clamp(self, lane: _LaneState, action: np.ndarray) -> np.ndarray:
         action, clamped = clamp_speed(action, float(self.sim.robot_v_pref[lane.index]), self.config.kinematics)

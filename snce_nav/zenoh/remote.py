@@ -106,7 +106,9 @@ class _Lane:
 
 
 def _stack(observations: list[CrowdObservation]) -> CrowdObservation:
-    """B = 1 observations as one batch."""
+    """B = 1 observations as one batch (a single one as it is)."""
+    if len(observations) == 1:
+        return observations[0]
     fields = observations[0].__dict__
     return CrowdObservation(**{f: None if fields[f] is None else np.concatenate([o.__dict__[f] for o in observations])
                                for f in fields})
