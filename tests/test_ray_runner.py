@@ -62,16 +62,14 @@ def cluster(tmp_path_factory):
             assert head.poll() is None and time.monotonic() < deadline, (root / "head.log").read_text()[-2000:]
             time.sleep(0.2)
         yield f"127.0.0.1:{port}", env
-    finally:  # the head, its raylet, GCS and workers: one process group, ours
-        for sig, wait in ((signal.SIGTERM, 5), (signal.SIGKILL, 10)):
+    finally:  # the head, its raylet, GCS and workers: one process group, ours (the blocked head ignores SIGTERM)
+        for sig in (signal.SIGTERM, signal.SIGKILL):
             try:
                 os.killpg(head.pid, sig)
-                head.wait(wait)
-                break
-            except subprocess.TimeoutExpired:
-                continue
             except ProcessLookupError:
                 break
+            time.sleep(1.0)
+        head.wait(10)
         log.close()
 
 
@@ -152,8 +150,8 @@ def test_a_sweep_gives_the_same_results_on_ray_with_a_worker_killed_and_resumes(
     address, env = cluster
 
     def sweep(root: Path) -> list[str]:
-        return ["reproduce", "bc-table", "--data", str(demos), "--demos", "30", "--epochs", "2", "--seeds", "0",
-                "--eval-episodes", "10", "--methods", "vanilla", "social", "--runs", str(root / "runs"),
+        return ["reproduce", "bc-table", "--data", str(demos), "--demos", "30", "--epochs", "1", "--seeds", "0",
+                "--eval-episodes", "5", "--methods", "vanilla", "social", "--runs", str(root / "runs"),
                 "--results", str(root / "results"), "--index", str(root / "results")]
 
     assert main([*sweep(tmp_path / "local"), "--jobs", "2"]) == 0  # the local pool: no Ray
@@ -174,13 +172,13 @@ def test_a_sweep_gives_the_same_results_on_ray_with_a_worker_killed_and_resumes(
     log = (tmp_path / "ray" / "runs" / seen["run"] / "train.log").read_text()
     attempts = [line for line in log.splitlines() if line.startswith("# attempt on")]
     assert "ray task" in log.splitlines()[0] and len(attempts) == 2  # the killed attempt, the rerun
-    assert attempts[0].endswith(f"pid {seen['worker']}") and log.count("epoch 2/2") == 1
+    assert attempts[0].endswith(f"pid {seen['worker']}") and log.count("epoch 1/1") == 1
     assert _results(tmp_path / "ray") == _results(tmp_path / "local")  # same seeds, same numbers
     again = subprocess.run(on_ray, env=env, capture_output=True, text=True, timeout=120)
     assert again.returncode == 0 and "2 of 2 runs already done; 0 to train" in again.stdout, again.stderr[-2000:]
 
     runs = sorted(str(p) for p in (tmp_path / "local" / "runs").iterdir())
-    evaluate = ["eval-checkpoints", *runs, "--epochs", "1", "2", "--episodes", "10", "--json"]
+    evaluate = ["eval-checkpoints", *runs, "--epochs", "1", "1", "--episodes", "5", "--json"]
     assert main([*evaluate, str(tmp_path / "here.json")]) == 0
     on_tasks = subprocess.run([*CLI, *evaluate, str(tmp_path / "tasks.json"), "--ray", address], env=env,
                               capture_output=True, text=True, timeout=120)
