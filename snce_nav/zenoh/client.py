@@ -225,8 +225,9 @@ class Inbox:
 
     A sample waits in Zenoh's own channel, filled by Zenoh's network thread without Python or the GIL, until
     the loop takes it. A Python callback per sample (Zenoh's default) runs on a thread of its own that needs
-    the GIL, and holds up the loop thread meanwhile: a put was measured taking until the far side's answer
-    came. Rare events (query replies, liveliness, reset queries) still come through callbacks into
+    the GIL, and holds up the loop thread meanwhile: a put took until the far side's answer came
+    (``benchmarks/zenoh_lanes.py --profile``). A full channel holds Zenoh's network thread up, so lockstep
+    loses nothing. Rare events (query replies, liveliness, reset queries) still come through callbacks into
     ``events``. ``wait`` spins (yielding the CPU) until ``spin`` seconds after the last thing came, since in
     lockstep the next one usually comes within a fraction of a millisecond, then naps, from ``nap`` seconds
     growing to ``max_nap`` (an idle loop wakes some 500 times a second and spins not at all).

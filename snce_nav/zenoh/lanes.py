@@ -168,8 +168,8 @@ class LaneServer:
             self._flush()
 
     def _flush(self) -> None:
-        """Put what the lanes published, back to back: Zenoh sends a burst of puts as one batch, for a few
-        microseconds each, while a lone put wakes its sending thread (measured: about 4 against 27 us)."""
+        """Put what the lanes published, back to back: Zenoh sends a burst of puts as one batch, for a
+        fraction of what a lone put costs (each wakes Zenoh's sending thread)."""
         outbox, self._outbox = self._outbox, []
         for publisher, payload in outbox:
             publisher.put(payload)
