@@ -21,14 +21,11 @@ every worker. docs/scale.md: pointing a sweep at a cluster, what the workers nee
 from __future__ import annotations
 
 import argparse
-import ctypes
 import os
 import shutil
 import signal
 import subprocess
-import sys
 import time
-import uuid
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -184,7 +181,7 @@ def _probe(address: str) -> None:
                           f"({exc.strerror or exc})") from None
 
 
-def _die_with_parent(libc: Any, parent: int) -> None:
+def _die_with_parent(libc: Any, parent: int) -> None:  # libc: ctypes.CDLL
     """In the run's subprocess before it starts: SIGKILL it when the Ray worker that started it dies."""
     libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
     if os.getppid() != parent:  # the worker died before the line above
@@ -197,6 +194,7 @@ def _ray_run(job: Job, token: str, cwd: str) -> dict[str, Any]:
     this machine does not see the log the sweep opened for this task (its first line holds ``token``),
     the run directory is not shared: the task runs in the same paths here and returns the run
     directory's files and its log, {absolute path: bytes}."""
+    import ctypes
     import socket
 
     log = job.log()
@@ -235,6 +233,8 @@ def _land(files: dict[str, bytes]) -> None:
 
 def _run_ray(todo: list[Job], address: str) -> list[str]:
     """One Ray task per job (its CPUs and GPUs declared); the names of the runs that failed."""
+    import uuid
+
     ray = connect(address)
     task = ray.remote(_ray_run)
     cwd = os.getcwd()
