@@ -65,9 +65,9 @@ f32 = lambda *shape: rng.standard_normal(shape).astype(np.float32)
 args = [f32(B, D), f32(B, H, 2), f32(B, H, K, 2), np.ones((B, H), bool), np.ones((B, H, K), bool), f32(HID, 2),
         f32(H, HID), f32(D, HID), f32(D), np.float32(10.0), True]
 grads = [np.zeros(a.shape, np.float32) for a in (args[0], args[5], args[6], args[7], args[8])]
-fused._parallel(*args, *grads)
+fused._chunked(*args, *grads)
 print(json.dumps({name: [sum(d.stats.cache_hits.values()), sum(d.stats.cache_misses.values())]
-                  for name, d in (("orca", orca._crowd_kernel), ("fused", fused._parallel))}))
+                  for name, d in (("orca", orca._crowd_kernel), ("fused", fused._compiled))}))
 """
 
 
