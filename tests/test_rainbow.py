@@ -140,6 +140,26 @@ def test_noisy_layer_is_factorised_gaussian_and_resamples():
     torch.testing.assert_close(layer(x), x @ layer.weight_mu.T + layer.bias_mu)
 
 
+def test_the_taken_actions_head_is_the_full_heads_row():
+    # head_at(h, a) = head(h)[rows, a], with the noise on (training) and off, gradients included
+    torch.manual_seed(0)
+    net = RainbowNetwork()
+    net.reset_noise(torch.Generator().manual_seed(2))
+    h = torch.randn(24, net.config.feature_dim)
+    action = torch.randint(81, (24,))
+    for mode in (net.train, net.eval):
+        mode()
+        full = net.head(h)[torch.arange(24), action]
+        grads_full = torch.autograd.grad(full.exp().pow(2).sum(), list(net.parameters()), allow_unused=True)
+        taken = net.head_at(h, action)
+        grads_taken = torch.autograd.grad(taken.exp().pow(2).sum(), list(net.parameters()), allow_unused=True)
+        torch.testing.assert_close(taken, full, rtol=1e-5, atol=1e-6)
+        for a, b in zip(grads_taken, grads_full):
+            assert (a is None) == (b is None)
+            if a is not None:
+                torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)
+
+
 # ---------------------------------------------------------------------------------------- double Q
 def _batch(B=32, N=3, seed=0):
     g = torch.Generator().manual_seed(seed)

@@ -72,6 +72,14 @@ class NoisyLinear(nn.Module):
         self.eps_in = self._scaled(torch.randn(self.in_features, generator=generator))
         self.eps_out = self._scaled(torch.randn(self.out_features, generator=generator))
 
+    def effective(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The weight and bias this layer applies now: (mu + sigma * eps_out eps_in^T, ...), or the means
+        in evaluation."""
+        if not self.training:
+            return self.weight_mu, self.bias_mu
+        return (self.weight_mu + self.weight_sigma * torch.outer(self.eps_out, self.eps_in),
+                self.bias_mu + self.bias_sigma * self.eps_out)
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if not self.training:
             return F.linear(x, self.weight_mu, self.bias_mu)
@@ -131,6 +139,20 @@ class RainbowNetwork(nn.Module):
         advantage = self.advantage[1](F.relu(self.advantage[0](h))).view(-1, NUM_ACTIONS, self.config.atoms)
         return F.log_softmax(value + advantage - advantage.mean(1, keepdim=True), dim=-1)
 
+    def head_at(self, h: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """log p(z | s, a) of one action per row (B, atoms): ``head(h)[rows, action]`` without the other
+        80 actions' logits. The dueling mean is linear in the last layer, mean_a (W_a x + b_a) =
+        (mean_a W_a) x + mean_a b_a, so only the taken action's rows of W and their mean are applied
+        (the training loss and the target need no more; a third of an update's time on this head)."""
+        c = self.config
+        value = self.value[1](F.relu(self.value[0](h)))  # (B, atoms)
+        x = F.relu(self.advantage[0](h))  # (B, hidden)
+        weight, bias = self.advantage[1].effective()
+        weight, bias = weight.view(NUM_ACTIONS, c.atoms, -1), bias.view(NUM_ACTIONS, c.atoms)
+        taken = torch.einsum("bj,bkj->bk", x, weight[action]) + bias[action]
+        mean = F.linear(x, weight.mean(0), bias.mean(0))
+        return F.log_softmax(value + taken - mean, dim=-1)
+
     def forward(self, state: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         h = self.features(state, mask)
         return self.head(h), h
@@ -186,8 +208,7 @@ def categorical_targets(online: RainbowNetwork, target: RainbowNetwork, batch: d
     """The projected n-step double-Q target distributions (B, atoms), without gradient."""
     with torch.no_grad():
         best = double_q_actions(online, batch["next_state"], batch["next_mask"])
-        log_p, _ = target(batch["next_state"], batch["next_mask"])
-        next_probs = log_p.exp()[torch.arange(len(best)), best]
+        next_probs = target.head_at(target.features(batch["next_state"], batch["next_mask"]), best).exp()
         return project_distribution(next_probs, batch["reward"], batch["discount"], target.support)
 
 
@@ -206,8 +227,8 @@ def update(online: RainbowNetwork, target: RainbowNetwork, snce: SocialNCE | Non
     online.reset_noise(generator)
     target.reset_noise(generator)
     targets = categorical_targets(online, target, batch)
-    log_p, h = online(batch["state"], batch["mask"])
-    log_p_a = log_p[torch.arange(len(targets)), batch["action"]]
+    h = online.features(batch["state"], batch["mask"])
+    log_p_a = online.head_at(h, batch["action"])
     cross_entropy = -(targets * log_p_a).sum(-1)  # (B,)
     rl_loss = (is_weights * cross_entropy).mean()
     loss = rl_loss
