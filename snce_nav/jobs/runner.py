@@ -108,8 +108,8 @@ def add_ray_argument(parser: argparse.ArgumentParser, what: str = "the runs") ->
 # ---------------------------------------------------------------------------------------- local pool
 def _run_local(todo: list[Job], parallel: int) -> list[str]:
     """``parallel`` subprocesses at a time; the names of the runs that failed."""
-    # one torch thread per run; the compiled key kernel's threads share the cores among the runs (its
-    # OpenMP workers spin between batches, so more threads than cores would slow every run down)
+    # one torch thread per run; the compiled key kernel's threads share the cores among the runs (more
+    # threads than cores would have every run's threads contend for them)
     env = dict(os.environ, OMP_NUM_THREADS="1", NUMBA_NUM_THREADS=str(max(1, (os.cpu_count() or 1) // parallel)))
     running: list[tuple[Job, subprocess.Popen, float]] = []
     failed = []

@@ -127,8 +127,8 @@ def _bag_arrays(bag: Path, config: SimConfig, n: int, horizons: Sequence[int], c
         with np.load(path) as z:
             arrays = {k: z[k] for k in z.files}
         return arrays, arrays.pop("_episode")
-    records = [r for r in read_bag(bag, allow_partial=cut) if r.outcome in (Outcome.SUCCESS, Outcome.COLLISION, Outcome.TIMEOUT)
-               and r.steps > 0]
+    records = [r for r in read_bag(bag, allow_partial=cut)
+               if r.outcome in (Outcome.SUCCESS, Outcome.COLLISION, Outcome.TIMEOUT) and r.steps > 0]
     if not records:
         return {}, np.zeros(0, np.int64)
     parts = _episode_parts(bag, records, config, n, horizons)

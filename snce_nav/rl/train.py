@@ -235,8 +235,9 @@ def train(args: RainbowArgs, base_config: SimConfig | None = None) -> dict[str, 
     args = args.resolved()
     config = train_config(base_config)
     torch.set_num_threads(args.threads)
-    # the Social-NCE kernel's threads (numba) as many as torch's: two pools spinning against each other on
-    # shared cores cost 10x; the kernel's result does not depend on its thread count
+    # the Social-NCE kernel's threads (numba's thread count) as many as torch's: more threads than the run's
+    # cores contend for them (numba's spinning pool, before the kernel ran on a thread pool, cost 10x); the
+    # kernel's result does not depend on its thread count
     numba.set_num_threads(min(args.threads, numba.config.NUMBA_NUM_THREADS))
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "candidates").mkdir(exist_ok=True)

@@ -238,11 +238,7 @@ if njit is not None:  # the helper first: the kernel's compilation looks it up b
 _compiled = njit(cache=True, fastmath=True, error_model="numpy", nogil=True)(_kernel) if njit is not None else _kernel
 
 CHUNKS = 8  # the batch is cut into this many pieces, run on the available cores (numba's thread count)
-_pool: ThreadPoolExecutor | None = None
-
-
-def _threads() -> int:
-    return numba.get_num_threads() if njit is not None else 1
+_pools: dict[int, ThreadPoolExecutor] = {}  # by thread count
 
 
 def _chunked(q, pos, neg, pos_mask, neg_valid, w1, c, w2, b2, inv_tau, across, dq, dw1, dc, dw2, db2):
@@ -254,7 +250,6 @@ def _chunked(q, pos, neg, pos_mask, neg_valid, w1, c, w2, b2, inv_tau, across, d
     caller differently when it compiles the caller than when it loads the caller from its cache, and
     under fastmath the two machine codes round differently, so a run's numbers depended on whether the
     cache was warm. The kernel alone compiles to the same code either way."""
-    global _pool
     B = q.shape[0]
     n = min(CHUNKS, B)
     g_w1 = np.zeros((n,) + w1.shape, dtype=np.float32)
@@ -267,11 +262,11 @@ def _chunked(q, pos, neg, pos_mask, neg_valid, w1, c, w2, b2, inv_tau, across, d
         return _compiled(q[b0:b1], pos[b0:b1], neg[b0:b1], pos_mask[b0:b1], neg_valid[b0:b1], w1, c, w2, b2,
                          inv_tau, across, dq[b0:b1], g_w1[t], g_c[t], g_w2[t], g_b2[t])
 
-    threads = min(_threads(), n)
+    threads = min(numba.get_num_threads() if njit is not None else 1, n)
     if threads > 1:
-        if _pool is None or _pool._max_workers != threads:
-            _pool = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="snce-key-kernel")
-        totals = list(_pool.map(piece, range(n)))
+        if threads not in _pools:
+            _pools[threads] = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="snce-key-kernel")
+        totals = list(_pools[threads].map(piece, range(n)))
     else:
         totals = [piece(t) for t in range(n)]
     total = 0.0
@@ -290,10 +285,10 @@ class _FusedInfoNCE(torch.autograd.Function):
         qa = q.detach().contiguous().numpy()
         grads = [np.zeros(t.shape, dtype=np.float32) for t in (q, w1, c, w2, b2)]
         total = _chunked(qa, pos.detach().contiguous().numpy(), neg.detach().contiguous().numpy(),
-                          pos_mask.contiguous().numpy(), neg_valid.contiguous().numpy(),
-                          w1.detach().contiguous().numpy(), c.detach().contiguous().numpy(),
-                          w2.detach().contiguous().numpy(), b2.detach().contiguous().numpy(),
-                          np.float32(1.0 / temperature), bool(across), *grads)
+                         pos_mask.contiguous().numpy(), neg_valid.contiguous().numpy(),
+                         w1.detach().contiguous().numpy(), c.detach().contiguous().numpy(),
+                         w2.detach().contiguous().numpy(), b2.detach().contiguous().numpy(),
+                         np.float32(1.0 / temperature), bool(across), *grads)
         count = max(int(pos_mask.sum()), 1)
         ctx.grads = [torch.from_numpy(g / count).to(q.dtype) for g in grads]
         return q.new_tensor(total / count)
