@@ -132,20 +132,28 @@ def test_heads_embed_on_the_unit_sphere():
 
 @pytest.mark.parametrize("across", [True, False])
 @pytest.mark.parametrize("sampling", [Sampling.SOCIAL, Sampling.RANDOM])
-def test_compiled_key_kernel_matches_autograd(across, sampling):
-    # same loss and same gradient for every parameter (encoder included), with masked horizons and agents
+@pytest.mark.parametrize("event_encoder,horizons", [("joint", (1, 2, 3, 4)), ("official", (1, 2, 3, 4)),
+                                                    ("official", (4,))])
+def test_compiled_key_kernel_matches_autograd(across, sampling, event_encoder, horizons):
+    # same loss and same gradient for every parameter (encoder included), with masked horizons and agents;
+    # the official encoder with several horizons (its time branch: the deeper kernel) and with one (its
+    # spatial encoder: the joint kernel's form)
+    H = len(horizons)
+
     def run(fused):
         torch.manual_seed(7)
         encoder = torch.nn.Linear(6, 16)
         snce = SocialNCE(16, SocialNCEConfig(sampling=sampling, temperature=0.15, across_horizons=across,
-                                             fused=fused))
+                                             fused=fused, event_encoder=event_encoder, horizons=horizons,
+                                             event_hidden_dim=8 if event_encoder == "official" else 16,
+                                             random_noise=event_encoder == "official"))
         g = torch.Generator().manual_seed(8)
         B = 48
-        fm = torch.rand(B, 4, generator=g) > 0.25
+        fm = torch.rand(B, H, generator=g) > 0.25
         fm[0] = False  # a sample with no valid horizon adds nothing
         hm = torch.rand(B, 5, generator=g) > 0.2
-        loss = snce(encoder(torch.randn(B, 6, generator=g)), torch.randn(B, 4, 2, generator=g),
-                    torch.randn(B, 4, 5, 2, generator=g) * 2, fm, hm, generator=g)
+        loss = snce(encoder(torch.randn(B, 6, generator=g)), torch.randn(B, H, 2, generator=g),
+                    torch.randn(B, H, 5, 2, generator=g) * 2, fm, hm, generator=g)
         loss.backward()
         grads = [p.grad for p in list(encoder.parameters()) + list(snce.parameters())]
         return loss.detach(), grads
@@ -168,14 +176,15 @@ def test_compiled_key_kernel_keeps_the_no_key_case_finite():
     assert loss.item() == 0.0 and torch.isfinite(h.grad).all() and h.grad.abs().sum() == 0
 
 
-def test_compiled_key_kernel_gives_the_same_numbers_on_any_number_of_threads():
+@pytest.mark.parametrize("event_encoder", ["joint", "official"])
+def test_compiled_key_kernel_gives_the_same_numbers_on_any_number_of_threads(event_encoder):
     # the batch is cut into fixed pieces whose sums are added in a fixed order: 1 thread or all cores,
     # bit for bit the same loss and gradients
     import numba
 
     def run():
         torch.manual_seed(3)
-        snce = SocialNCE(8, SocialNCEConfig(fused=True))
+        snce = SocialNCE(8, SocialNCEConfig(fused=True, event_encoder=event_encoder))
         h = torch.randn(37, 8, requires_grad=True)  # not a multiple of the pieces
         g = torch.Generator().manual_seed(4)
         loss = snce(h, torch.randn(37, 4, 2, generator=g), torch.randn(37, 4, 5, 2, generator=g) * 2,
@@ -197,14 +206,17 @@ def test_compiled_key_kernel_gives_the_same_numbers_on_any_number_of_threads():
 _KERNEL_RUN = """
 import sys, torch
 from snce_nav.snce import SocialNCE, SocialNCEConfig
-torch.manual_seed(3)
-snce = SocialNCE(8, SocialNCEConfig(fused=True))
-h = torch.randn(64, 8, requires_grad=True)
-g = torch.Generator().manual_seed(4)
-loss = snce(h, torch.randn(64, 4, 2, generator=g), torch.randn(64, 4, 5, 2, generator=g) * 2,
-            torch.rand(64, 4, generator=g) > 0.2, torch.rand(64, 5, generator=g) > 0.2, generator=g)
-loss.backward()
-torch.save([loss.detach(), h.grad] + [p.grad for p in snce.parameters()], sys.argv[1])
+out = []
+for encoder in ("joint", "official"):  # both kernels
+    torch.manual_seed(3)
+    snce = SocialNCE(8, SocialNCEConfig(fused=True, event_encoder=encoder))
+    h = torch.randn(64, 8, requires_grad=True)
+    g = torch.Generator().manual_seed(4)
+    loss = snce(h, torch.randn(64, 4, 2, generator=g), torch.randn(64, 4, 5, 2, generator=g) * 2,
+                torch.rand(64, 4, generator=g) > 0.2, torch.rand(64, 5, generator=g) > 0.2, generator=g)
+    loss.backward()
+    out += [loss.detach(), h.grad] + [p.grad for p in snce.parameters()]
+torch.save(out, sys.argv[1])
 """
 
 

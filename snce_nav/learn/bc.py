@@ -115,8 +115,11 @@ class BCResult:
     cases: dict = field(default_factory=dict)  # every case of every evaluated checkpoint (``evaluate_with_cases``)
 
     def seconds_per_10k_samples(self) -> float:
-        """Mean epoch time scaled to 10,000 samples (the speed figure of docs/snce.md)."""
-        return statistics.fmean(self.epoch_seconds) / self.samples * 10_000
+        """Mean epoch time scaled to 10,000 samples (the speed figure of docs/snce.md). The first epoch is
+        left out when there are others: it carries one-time costs (the key kernel compiled or loaded from
+        numba's cache, torch's first calls), up to a second, which would dominate a short timing run."""
+        steady = self.epoch_seconds[1:] or self.epoch_seconds
+        return statistics.fmean(steady) / self.samples * 10_000
 
 
 def build(args: BCArgs):

@@ -52,9 +52,6 @@ OFFICIAL: dict[str, Setting] = {
     "eval_last": Setting(11, "README.md:58 (\"Averaged results from the 150th to 200th epochs\": the checkpoints "
                              "of epochs 150, 155, ..., 200), script/run_snce.sh:25-29, run_vanilla.sh:24-27 (each "
                              "checkpoint on the 500 test cases, test.py:123)"),
-    "fused": Setting(False, "ours: the hand-written backward knows only the SARL encoder with the mlp head, the "
-                            "key kernel only the joint event encoder, so the official configuration trains with "
-                            "autograd"),
     "weight": Setting(2.0, "script/run_snce.sh:10, script/run_local.sh:10 (WEIGHT_NCE=2.0)"),
     "temperature": Setting(0.2, "imitate.py:28 (default 0.2; the run scripts' PREFIX names temperature-0.20)"),
     "across_horizons": Setting(True, "snce/contrastive.py:68 (each horizon's positive against every horizon's "
@@ -114,7 +111,6 @@ DEPARTURES: tuple[Departure, ...] = (
     Departure("inputs", ("encoder", "speed_clip"),
               "the SARL-style encoder on the rotated joint state, speed clipped to v_pref, instead of the official "
               "network on world-frame inputs, unclipped"),
-    Departure("training step", ("fused",), "the hand-written backward and key kernel (the same model up to rounding)"),
 )
 
 

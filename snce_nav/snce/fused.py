@@ -7,8 +7,10 @@ the contrastive task cost 4x the imitation task. Here one loop per sample comput
 the softmax weights, and back-propagates through each key's small MLP while its numbers are in cache.
 
 It computes exactly ``info_nce(q, phi(pos, dt), phi(neg, dt), ...)`` for the ``EventEncoder`` phi
-(2-layer MLP on [x, y] plus a per-horizon bias, normalized); ``tests/test_snce.py`` checks the loss and
-every gradient against the autograd version. The query q arrives already normalized (its projection head
+(2-layer MLP on [x, y] plus a per-horizon bias, normalized; ``_kernel``) and for the official code's
+encoders (``OfficialEventEncoder``: its spatial one has the same form, its temporal one a location layer
+more, ``_deep_kernel``); ``tests/test_snce.py`` checks the loss and every gradient against the autograd
+version. The query q arrives already normalized (its projection head
 and normalization stay in autograd), so gradients flow on into the encoder as usual.
 
 Shapes: B samples, H horizons, M negatives per horizon, E hidden units, D embedding dimension.
@@ -21,6 +23,8 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import torch
+
+from snce_nav.snce.heads import EventEncoder
 
 try:
     import numba
@@ -232,19 +236,220 @@ def _kernel(q, pos, neg, pos_mask, neg_valid, w1, c, w2, b2, inv_tau, across,
     return total
 
 
+
+def _deep_kernel(q, pos, neg, pos_mask, neg_valid, ws, bs, wa, c, w2, b2, inv_tau, across,
+                 dq, dws, dbs, dwa, dc, dw2, db2):
+    """``_kernel`` for the official code's temporal event encoder, one layer deeper: a location layer
+    s = ReLU(ws [x, y] + bs) (P units) before the hidden layer z = ReLU(wa s + c_h) (E units), then
+    o = w2 z + b2 as before. ``c`` (H, E) is the time branch of each horizon already passed through its
+    layer and the hidden layer's time columns and bias (computed once per batch, in autograd).
+
+    The same key layout, softmax and backward through the normalization as ``_kernel``; it is a
+    separate function (not a flag of ``_kernel``) so that the joint encoder's machine code, and with it
+    the numbers of every run trained with it, stays what it was.
+    """
+    B, H, M = neg.shape[0], neg.shape[1], neg.shape[2]
+    P, E, D = ws.shape[0], wa.shape[0], w2.shape[0]
+    K1 = M + 1
+    K = H * K1
+    total = 0.0
+    x0 = np.zeros(K, dtype=np.float32)
+    x1 = np.zeros(K, dtype=np.float32)
+    valid = np.zeros(K, dtype=np.bool_)
+    sp = np.empty((P, K), dtype=np.float32)  # location layer, then its gradient
+    z = np.empty((E, K), dtype=np.float32)  # hidden layer
+    dz = np.empty((E, K), dtype=np.float32)
+    o = np.empty((D, K), dtype=np.float32)  # unnormalized embeddings, then d(loss)/d(o)
+    nn = np.empty(K, dtype=np.float32)
+    dot = np.empty(K, dtype=np.float32)
+    inv = np.empty(K, dtype=np.float32)
+    kq = np.empty(K, dtype=np.float32)
+    gs = np.empty(K, dtype=np.float32)
+    s = np.empty(K, dtype=np.float64)
+    ex = np.empty(K, dtype=np.float64)
+    neg_sum = np.empty(H, dtype=np.float64)
+    row_w = np.empty(H, dtype=np.float64)
+    qb = np.empty(D, dtype=np.float32)
+    a_ws = np.zeros((P, 2), dtype=np.float32)
+    a_bs = np.zeros(P, dtype=np.float32)
+    a_wa = np.zeros((E, P), dtype=np.float32)
+    a_c = np.zeros((H, E), dtype=np.float32)
+    a_w2 = np.zeros((D, E), dtype=np.float32)
+    a_b2 = np.zeros(D, dtype=np.float32)
+    a_q = np.empty(D, dtype=np.float32)
+    wat = np.ascontiguousarray(wa.T)  # (P, E): the hidden layer's columns as rows, for the backward
+    w2t = np.ascontiguousarray(w2.T)  # (E, D)
+    ck = np.empty((E, K), dtype=np.float32)
+    for e in range(E):
+        for h in range(H):
+            for j in range(h * K1, (h + 1) * K1):
+                ck[e, j] = c[h, e]
+    for b in range(B):
+        any_pos = False
+        for h in range(H):
+            any_pos = any_pos or pos_mask[b, h]
+        if not any_pos:
+            continue
+        for d in range(D):
+            qb[d] = q[b, d]
+        for h in range(H):
+            j0 = h * K1
+            x0[j0] = pos[b, h, 0]
+            x1[j0] = pos[b, h, 1]
+            valid[j0] = pos_mask[b, h]
+            for m in range(M):
+                x0[j0 + 1 + m] = neg[b, h, m, 0]
+                x1[j0 + 1 + m] = neg[b, h, m, 1]
+                valid[j0 + 1 + m] = pos_mask[b, h] and neg_valid[b, h, m]
+        # forward: location layer, hidden layer, embedding, norms, similarities
+        for p in range(P):
+            wp0 = ws[p, 0]
+            wp1 = ws[p, 1]
+            bp = bs[p]
+            sr = sp[p]
+            for j in range(K):
+                sr[j] = max(wp0 * x0[j] + wp1 * x1[j] + bp, np.float32(0))
+        for e in range(E):
+            ze = z[e]
+            ce = ck[e]
+            for j in range(K):
+                ze[j] = ce[j]
+            _add_rows(ze, wa[e], sp)
+            for j in range(K):
+                ze[j] = max(ze[j], np.float32(0))
+        for d in range(D):
+            od = o[d]
+            bd = b2[d]
+            for j in range(K):
+                od[j] = bd
+            _add_rows(od, w2[d], z)
+        for j in range(K):
+            nn[j] = 0
+            dot[j] = 0
+        for d in range(D):
+            qd = qb[d]
+            for j in range(K):
+                nn[j] += o[d, j] * o[d, j]
+                dot[j] += o[d, j] * qd
+        mx = -np.inf
+        for j in range(K):
+            inv[j] = np.float32(1) / max(np.sqrt(nn[j]), np.float32(_NORM_EPS))
+            kq[j] = dot[j] * inv[j]
+            s[j] = kq[j] * inv_tau
+            if valid[j] and s[j] > mx:
+                mx = s[j]
+        for j in range(K):
+            ex[j] = np.exp(s[j] - mx) if valid[j] else 0.0
+        for h in range(H):
+            acc = 0.0
+            for j in range(h * K1 + 1, (h + 1) * K1):
+                acc += ex[j]
+            neg_sum[h] = acc
+            row_w[h] = 0.0
+        for h in range(H):
+            gs[h * K1] = 0
+            if not pos_mask[b, h]:
+                continue
+            dn = ex[h * K1]
+            if across:
+                for hh in range(H):
+                    dn += neg_sum[hh]
+            else:
+                dn += neg_sum[h]
+            total += mx + np.log(dn) - s[h * K1]
+            gs[h * K1] = np.float32((ex[h * K1] / dn - 1.0) * inv_tau)
+            if across:
+                for hh in range(H):
+                    row_w[hh] += 1.0 / dn
+            else:
+                row_w[h] += 1.0 / dn
+        for h in range(H):
+            for j in range(h * K1 + 1, (h + 1) * K1):
+                gs[j] = np.float32(ex[j] * row_w[h] * inv_tau)
+        # backward: similarity and normalization -> o; then w2, b2 and the hidden layer
+        for d in range(D):
+            qd = qb[d]
+            acc_q = np.float32(0)
+            acc_b = np.float32(0)
+            for j in range(K):
+                kd = o[d, j] * inv[j]
+                acc_q += gs[j] * kd
+                g = gs[j] * (qd - kd * kq[j]) * inv[j]
+                o[d, j] = g
+                acc_b += g
+            a_q[d] = acc_q
+            a_b2[d] += acc_b
+            od = o[d]
+            for e in range(E):
+                ze = z[e]
+                acc = np.float32(0)
+                for j in range(K):
+                    acc += od[j] * ze[j]
+                a_w2[d, e] += acc
+        for d in range(D):
+            dq[b, d] += a_q[d]
+        for e in range(E):
+            de = dz[e]
+            for j in range(K):
+                de[j] = 0
+            _add_rows(de, w2t[e], o)
+            ze = z[e]
+            for j in range(K):
+                if ze[j] <= 0:
+                    de[j] = 0
+            for h in range(H):
+                acc_h = np.float32(0)
+                for j in range(h * K1, (h + 1) * K1):
+                    acc_h += de[j]
+                a_c[h, e] += acc_h
+            for p in range(P):
+                sr = sp[p]
+                acc = np.float32(0)
+                for j in range(K):
+                    acc += de[j] * sr[j]
+                a_wa[e, p] += acc
+        # the location layer: its gradient overwrites its activations, row by row
+        for p in range(P):
+            sr = sp[p]
+            for j in range(K):
+                nn[j] = 0
+            _add_rows(nn, wat[p], dz)
+            acc0 = np.float32(0)
+            acc1 = np.float32(0)
+            acc_b = np.float32(0)
+            for j in range(K):
+                g = nn[j] if sr[j] > 0 else np.float32(0)
+                acc0 += g * x0[j]
+                acc1 += g * x1[j]
+                acc_b += g
+            a_ws[p, 0] += acc0
+            a_ws[p, 1] += acc1
+            a_bs[p] += acc_b
+    dws += a_ws
+    dbs += a_bs
+    dwa += a_wa
+    dc += a_c
+    dw2 += a_w2
+    db2 += a_b2
+    return total
+
+
 if njit is not None:  # the helper first: the kernel's compilation looks it up by name
     _add_rows = njit(cache=True, fastmath=True, error_model="numpy", inline="always")(_add_rows)
 # nogil: the pieces of a batch run on threads of one process (``_chunked``)
 _compiled = njit(cache=True, fastmath=True, error_model="numpy", nogil=True)(_kernel) if njit is not None else _kernel
+_compiled_deep = (njit(cache=True, fastmath=True, error_model="numpy", nogil=True)(_deep_kernel) if njit is not None
+                  else _deep_kernel)
 
 CHUNKS = 8  # the batch is cut into this many pieces, run on the available cores (numba's thread count)
 _pools: dict[int, ThreadPoolExecutor] = {}  # by thread count
 
 
-def _chunked(q, pos, neg, pos_mask, neg_valid, w1, c, w2, b2, inv_tau, across, dq, dw1, dc, dw2, db2):
-    """``_kernel`` over CHUNKS contiguous pieces of the batch, on up to numba's thread count of threads;
-    each piece accumulates into its own gradient buffers, which are then added in a fixed order, so the
-    result depends neither on how many threads ran it nor on numba's cache.
+def _chunked(kernel, q, pos, neg, pos_mask, neg_valid, weights, inv_tau, across, dq, dweights):
+    """``kernel`` (``_compiled`` or ``_compiled_deep``) over CHUNKS contiguous pieces of the batch, on up
+    to numba's thread count of threads; each piece accumulates into its own gradient buffers, which are
+    then added in a fixed order, so the result depends neither on how many threads ran it nor on numba's
+    cache. ``weights`` are the kernel's shared arrays, ``dweights`` their gradients (same shapes).
 
     Why threads here and not a ``prange`` loop in compiled code: numba links the kernel into a parallel
     caller differently when it compiles the caller than when it loads the caller from its cache, and
@@ -252,15 +457,12 @@ def _chunked(q, pos, neg, pos_mask, neg_valid, w1, c, w2, b2, inv_tau, across, d
     cache was warm. The kernel alone compiles to the same code either way."""
     B = q.shape[0]
     n = min(CHUNKS, B)
-    g_w1 = np.zeros((n,) + w1.shape, dtype=np.float32)
-    g_c = np.zeros((n,) + c.shape, dtype=np.float32)
-    g_w2 = np.zeros((n,) + w2.shape, dtype=np.float32)
-    g_b2 = np.zeros((n,) + b2.shape, dtype=np.float32)
+    pieces = [np.zeros((n,) + w.shape, dtype=np.float32) for w in weights]
 
     def piece(t: int) -> float:
         b0, b1 = t * B // n, (t + 1) * B // n
-        return _compiled(q[b0:b1], pos[b0:b1], neg[b0:b1], pos_mask[b0:b1], neg_valid[b0:b1], w1, c, w2, b2,
-                         inv_tau, across, dq[b0:b1], g_w1[t], g_c[t], g_w2[t], g_b2[t])
+        return kernel(q[b0:b1], pos[b0:b1], neg[b0:b1], pos_mask[b0:b1], neg_valid[b0:b1], *weights,
+                      inv_tau, across, dq[b0:b1], *(g[t] for g in pieces))
 
     threads = min(numba.get_num_threads() if njit is not None else 1, n)
     if threads > 1:
@@ -272,44 +474,57 @@ def _chunked(q, pos, neg, pos_mask, neg_valid, w1, c, w2, b2, inv_tau, across, d
     total = 0.0
     for t in range(n):
         total += totals[t]
-        dw1 += g_w1[t]
-        dc += g_c[t]
-        dw2 += g_w2[t]
-        db2 += g_b2[t]
+        for dw, g in zip(dweights, pieces):
+            dw += g[t]
     return total
 
 
 class _FusedInfoNCE(torch.autograd.Function):
+    """The loss of ``kernel`` and, in backward, its gradients for q and each weight (computed in forward)."""
+
     @staticmethod
-    def forward(ctx, q, w1, c, w2, b2, pos, neg, pos_mask, neg_valid, temperature, across):
-        qa = q.detach().contiguous().numpy()
-        grads = [np.zeros(t.shape, dtype=np.float32) for t in (q, w1, c, w2, b2)]
-        total = _chunked(qa, pos.detach().contiguous().numpy(), neg.detach().contiguous().numpy(),
-                         pos_mask.contiguous().numpy(), neg_valid.contiguous().numpy(),
-                         w1.detach().contiguous().numpy(), c.detach().contiguous().numpy(),
-                         w2.detach().contiguous().numpy(), b2.detach().contiguous().numpy(),
-                         np.float32(1.0 / temperature), bool(across), *grads)
+    def forward(ctx, kernel, pos, neg, pos_mask, neg_valid, temperature, across, q, *weights):
+        arrays = [w.detach().contiguous().numpy() for w in weights]
+        dq = np.zeros(q.shape, dtype=np.float32)
+        dweights = [np.zeros(w.shape, dtype=np.float32) for w in arrays]
+        total = _chunked(kernel, q.detach().contiguous().numpy(), pos.detach().contiguous().numpy(),
+                         neg.detach().contiguous().numpy(), pos_mask.contiguous().numpy(),
+                         neg_valid.contiguous().numpy(), arrays, np.float32(1.0 / temperature), bool(across),
+                         dq, dweights)
         count = max(int(pos_mask.sum()), 1)
-        ctx.grads = [torch.from_numpy(g / count).to(q.dtype) for g in grads]
+        ctx.grads = [torch.from_numpy(g / count).to(q.dtype) for g in [dq, *dweights]]
         return q.new_tensor(total / count)
 
     @staticmethod
     def backward(ctx, grad_out):
-        gq, gw1, gc, gw2, gb2 = (g * grad_out for g in ctx.grads)
-        return gq, gw1, gc, gw2, gb2, None, None, None, None, None, None
+        return (None,) * 7 + tuple(g * grad_out for g in ctx.grads)
 
 
 def fused_info_nce(query, event_encoder, positives, negatives, pos_mask, neg_valid, horizons,
                    temperature: float, across_horizons: bool) -> torch.Tensor:
     """``info_nce`` of the event encoder's keys, computed by the compiled kernel (CPU tensors).
 
-    ``horizons``: (H,) steps ahead; the event encoder's temporal layer is evaluated once per horizon.
+    ``event_encoder``: an ``EventEncoder`` or an ``OfficialEventEncoder`` (heads.py), with or without
+    its time branch. ``horizons``: (H,) steps ahead; whatever depends on the horizon only (the time
+    branch, through the first layer it feeds) is evaluated once per horizon, in autograd. The kernel
+    masks by ``pos_mask`` too.
     """
     ee = event_encoder
-    dt = (horizons.to(query) / ee.max_horizon)[:, None]  # (H, 1)
-    c = ee.temporal(dt)  # (H, E): per-horizon bias of the first layer, through autograd
-    return _FusedInfoNCE.apply(query, ee.spatial.weight, c, ee.out.weight, ee.out.bias, positives, negatives,
-                               pos_mask, neg_valid, temperature, across_horizons)  # the kernel masks by pos_mask too
+    args = (positives, negatives, pos_mask, neg_valid, temperature, across_horizons, query)
+    if isinstance(ee, EventEncoder):
+        dt = (horizons.to(query) / ee.max_horizon)[:, None]  # (H, 1)
+        c = ee.temporal(dt)  # (H, E): per-horizon bias of the first layer
+        return _FusedInfoNCE.apply(_compiled, *args, ee.spatial.weight, c, ee.out.weight, ee.out.bias)
+    location, out = ee.spatial[0], ee.encoder[-1]
+    if ee.temporal is None:  # SpatialEncoder: the joint kernel's form, the location bias as the one horizon's
+        c = location.bias.expand(len(horizons), -1)
+        return _FusedInfoNCE.apply(_compiled, *args, location.weight, c, out.weight, out.bias)
+    hidden = ee.encoder[0]  # Linear(2E, E) on [time, location]
+    E = ee.temporal[0].out_features
+    time = ee.temporal(ee.time_input(horizons.to(query))[:, None])  # (H, E)
+    c = time @ hidden.weight[:, :E].T + hidden.bias  # (H, E): the hidden layer's time columns and bias
+    return _FusedInfoNCE.apply(_compiled_deep, *args, location.weight, location.bias, hidden.weight[:, E:], c,
+                               out.weight, out.bias)
 
 
 __all__ = ["fused_info_nce"]

@@ -109,7 +109,7 @@ class SocialNCE(nn.Module):
                                                    distribution=c.noise_distribution)
         query = self.projection_head(h)  # (B, D)
         hz = self.horizons.to(h)
-        if c.fused and h.device.type == "cpu" and c.event_encoder == "joint":  # the kernel knows EventEncoder only
+        if c.fused and h.device.type == "cpu":  # both event encoders have a kernel (fused.py)
             return fused_info_nce(query, self.event_encoder, positives, negatives, future_mask, neg_mask, hz,
                                   c.temperature, c.across_horizons)
         key_pos = self.event_encoder(positives, hz[None, :])  # (B, H, D)
