@@ -316,16 +316,20 @@ def test_schedule_specs_name_their_runs_and_pass_the_schedule(tmp_path, capsys):
     assert not missing.exists()
 
 
-def test_fused_training_follows_autograd_training_and_saves_plain_checkpoints(demo_bag, tmp_path):
+@pytest.mark.parametrize("preset", ["ours", "official"])
+def test_fused_training_follows_autograd_training_and_saves_plain_checkpoints(demo_bag, tmp_path, preset):
     # the default step (hand-written network backward, flat Adam, compiled key kernel) and --no-fused
-    # (autograd) train the same way up to rounding; checkpoints hold the network's own tensors only
-    runs = {fused: train(BCArgs(data=demo_bag, method="social", demos=40, epochs=2, checkpoint_every=1, seed=5,
-                                out=tmp_path / str(fused), eval_last=0, progress=False, fused=fused))
+    # (autograd) train the same way up to rounding, on our network and loss and on the official ones;
+    # checkpoints hold the network's own tensors only
+    from snce_nav.learn.presets import resolve
+    runs = {fused: train(resolve(preset, dict(data=demo_bag, method="social", demos=40, epochs=2, checkpoint_every=1,
+                                              seed=5, out=tmp_path / str(fused), eval_last=0, progress=False,
+                                              fused=fused)))
             for fused in (True, False)}
     for a, b in zip(runs[True].losses, runs[False].losses):
         assert a["task"] == pytest.approx(b["task"], rel=1e-3) and a["snce"] == pytest.approx(b["snce"], rel=1e-3)
     sd = torch.load(runs[True].checkpoints[-1], weights_only=True)
-    net = ImitationNetwork()
+    net = ImitationNetwork() if preset == "ours" else ImitationNetwork("world", "linear", clip_speed=False)
     assert list(sd) == list(net.state_dict())
     assert all(t.untyped_storage().nbytes() == t.numel() * t.element_size() for t in sd.values())
     net.load_state_dict(sd)

@@ -19,14 +19,15 @@ def outputs_and_grads(model, forward, state, mask, label, g_h):
     return [velocity.detach(), h.detach()] + [p.grad.clone() for p in model.parameters()]
 
 
-@pytest.mark.parametrize("humans", [5, 3, 1])
+@pytest.mark.parametrize("network,humans", [(("sarl", "mlp"), 5), (("sarl", "mlp"), 3), (("sarl", "mlp"), 1),
+                                            (("world", "linear"), 5)])
 @pytest.mark.parametrize("with_h", [True, False])
-def test_direct_step_writes_the_autograd_gradients_into_the_flat_buffer(humans, with_h):
+def test_direct_step_writes_the_autograd_gradients_into_the_flat_buffer(network, humans, with_h):
     # DirectStep (no autograd graph) gives the module's velocity and h and overwrites every parameter's
     # .grad with what autograd computes, whatever the buffer held before; absent humans and a sample
-    # with none present
+    # with none present; the default network and the official one (world encoder, linear head)
     torch.manual_seed(3)
-    ref, net = ImitationNetwork(), ImitationNetwork()
+    ref, net = ImitationNetwork(*network), ImitationNetwork(*network)
     net.load_state_dict(ref.state_dict())
     flat = flatten_parameters(net.parameters())
     flat.grad.fill_(123.0)  # stale values must not leak into the result
@@ -45,7 +46,7 @@ def test_direct_step_writes_the_autograd_gradients_into_the_flat_buffer(humans, 
     got = [velocity, h] + [p.grad for p in net.parameters()]
     names = ["velocity", "h"] + [n for n, _ in net.named_parameters()]
     for name, a, b in zip(names, got, want):
-        if name == "encoder.attention_out.bias":  # softmax ignores a shift: its gradient is rounding noise
+        if name in ("encoder.attention_out.bias", "encoder.attention.2.bias"):  # softmax ignores a shift: noise
             assert a.abs().max() < 1e-6 and b.abs().max() < 1e-6
             continue
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6, msg=lambda m: f"{name}: {m}")
@@ -55,6 +56,7 @@ def test_direct_step_writes_the_autograd_gradients_into_the_flat_buffer(humans, 
 
 def test_direct_step_refuses_what_it_cannot_do():
     assert not supports_fused(ImitationNetwork("absolute")) and supports_fused(ImitationNetwork())
+    assert supports_fused(ImitationNetwork("world", "linear")) and not supports_fused(ImitationNetwork("world"))
     with pytest.raises(ValueError, match="hand-written backward"):
         DirectStep(ImitationNetwork("absolute"))  # train-bc uses autograd for it
     with pytest.raises(ValueError, match=r"\.grad"):

@@ -7,9 +7,12 @@ parameter) and the optimizer's per-call overhead cost about as much as the arith
 ``DirectStep`` runs ``ImitationNetwork.forward`` for the default SARL-style encoder without a graph
 and writes the analytic gradient of every parameter straight into its ``.grad`` (views of the flat
 buffer of ``flatten_parameters``), with in-place activations. The attention layer's e-part and mlp2
-read the same input and are one matrix product. ``FlatAdam`` makes torch's fused Adam update, bit for
-bit. ``tests/test_fused_net.py`` checks outputs and every gradient against autograd (masked humans, a
-sample with none, other crowd sizes) and FlatAdam against torch.optim.Adam. The checkpoints are the
+read the same input and are one matrix product. The official code's network (``WorldStateEncoder``
+with the linear head, ``--preset official``) has one too (``_WorldNet``: its Linear + ReLU chains
+forward and back, the masked attention's softmax, the pooling). ``FlatAdam`` makes torch's fused Adam
+update, bit for bit. ``tests/test_fused_net.py`` checks outputs and every gradient of both networks
+against autograd (masked humans, a sample with none, other crowd sizes) and FlatAdam against
+torch.optim.Adam. The checkpoints are the
 module's own state_dict; nothing about the model changes, only how its gradients are computed.
 """
 from __future__ import annotations
@@ -17,7 +20,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from snce_nav.policies.bc_policy import ImitationNetwork, SocialAttentionEncoder
+from snce_nav.policies.bc_policy import ImitationNetwork, SocialAttentionEncoder, WorldStateEncoder
 
 _relu_grad = torch.ops.aten.threshold_backward  # grad * (activation > 0), one pass
 _relu_grad_into = torch.ops.aten.threshold_backward.grad_input
@@ -102,6 +105,115 @@ def _net_backward(saved, g_vel, g_h, out) -> None:
     torch.sum(ga1, 0, out=out[1])  # gb_1
 
 
+def _linears(seq: nn.Sequential) -> list[tuple[nn.Linear, bool]]:
+    """The Linear layers of an ``mlp`` and whether a ReLU follows each."""
+    mods = list(seq)
+    return [(m, i + 1 < len(mods) and isinstance(mods[i + 1], nn.ReLU))
+            for i, m in enumerate(mods) if isinstance(m, nn.Linear)]
+
+
+def _chain_forward(x, layers):
+    """Linear (+ ReLU) layers in turn; returns the input and every layer's output (what backward needs)."""
+    acts = [x]
+    for w, b, relu in layers:
+        y = torch.addmm(b, acts[-1], w.t())
+        acts.append(y.relu_() if relu else y)
+    return acts
+
+
+def _chain_backward(acts, layers, g, out, need_input: bool = True):
+    """Back through ``_chain_forward``'s layers from the gradient ``g`` of its last output; each layer's
+    weight and bias gradients go into the next two tensors of the iterator ``out``, last layer first.
+    Returns the gradient of the chain's input (None without ``need_input``)."""
+    for i in range(len(layers) - 1, -1, -1):
+        w, _, relu = layers[i]
+        if relu:
+            g = _relu_grad(g, acts[i + 1], 0)
+        torch.mm(g.t(), acts[i], out=next(out))
+        torch.sum(g, 0, out=next(out))
+        if i == 0 and not need_input:
+            return None
+        g = g @ w
+    return g
+
+
+class _WorldNet:
+    """``WorldStateEncoder`` with the linear head (the official network): forward without a graph and
+    the analytic backward, in the module's own operations (``bc_policy.py``)."""
+
+    BLOCKS = ("robot_encoder", "human_encoder", "human_head", "joint_embedding", "pairwise", "attention",
+              "task_encoder", "joint_encoder")
+
+    def __init__(self, model: ImitationNetwork) -> None:
+        enc = model.encoder
+        self.chains = {name: [(m.weight, m.bias, relu) for m, relu in _linears(getattr(enc, name))]
+                       for name in self.BLOCKS}
+        self.chains["head"] = [(m.weight, m.bias, relu) for m, relu in _linears(model.head)]
+        # the order in which backward fills the gradients: blocks as they are reached, each last layer first
+        order = ("head", "joint_encoder", "task_encoder", "attention", "pairwise", "joint_embedding", "human_head",
+                 "human_encoder", "robot_encoder")
+        self.grad_order = [t for name in order for w, b, _ in reversed(self.chains[name]) for t in (w, b)]
+        self.N = enc.max_humans
+
+    def forward(self, state, mask):
+        B, N, _ = state.shape
+        if N != self.N:
+            raise ValueError(f"WorldStateEncoder was built for {self.N} humans, got {N}")
+        c = self.chains
+        robot = state[:, 0, :6]
+        human = state[..., 6:10]
+        offsets = human[:, None, :, :] - human[:, :, None, :]
+        others = ~torch.eye(N, dtype=torch.bool, device=state.device)
+        offsets = offsets[:, others].reshape(B, N, (N - 1) * 4)
+        x_human = torch.cat([human, offsets], dim=-1).reshape(B * N, -1)
+        a_human = _chain_forward(x_human, c["human_encoder"])
+        a_head = _chain_forward(a_human[-1], c["human_head"])
+        a_robot = _chain_forward(robot[:, :4].contiguous(), c["robot_encoder"])
+        emb_robot = a_robot[-1]
+        pair_in = torch.cat([emb_robot[:, None, :].expand(B, N, -1).reshape(B * N, -1), a_head[-1]], dim=-1)
+        a_pair = _chain_forward(pair_in, c["joint_embedding"])
+        pair = a_pair[-1]
+        a_att = _chain_forward(pair, c["attention"])
+        scores = a_att[-1].view(B, N).masked_fill(~mask, -1e9)
+        soft = torch.softmax(scores, dim=1)
+        a_pw = _chain_forward(pair, c["pairwise"])
+        W = a_pw[-1].shape[1]
+        pw = a_pw[-1].view(B, N, W)
+        crowd = (soft.unsqueeze(-1) * pw).sum(1)
+        task_in = torch.cat([robot[:, 4:6] - robot[:, :2], robot[:, 2:4]], dim=-1)
+        a_task = _chain_forward(task_in, c["task_encoder"])
+        a_joint = _chain_forward(torch.cat([a_task[-1], crowd], dim=-1), c["joint_encoder"])
+        h = a_joint[-1]
+        a_out = _chain_forward(h, c["head"])
+        saved = (mask, a_human, a_head, a_robot, a_pair, a_att, soft, a_pw, a_task, a_joint, a_out)
+        return a_out[-1], h, saved
+
+    def backward(self, saved, g_vel, g_h, out) -> None:
+        mask, a_human, a_head, a_robot, a_pair, a_att, soft, a_pw, a_task, a_joint, a_out = saved
+        c = self.chains
+        B, N = soft.shape
+        out = iter(out)
+        gh = _chain_backward(a_out, c["head"], g_vel, out)
+        if g_h is not None:  # Social-NCE's gradient on h
+            gh = gh + g_h
+        g_joint_in = _chain_backward(a_joint, c["joint_encoder"], gh, out)
+        T = a_task[-1].shape[1]
+        _chain_backward(a_task, c["task_encoder"], g_joint_in[:, :T], out, need_input=False)
+        g_crowd = g_joint_in[:, T:]
+        pw = a_pw[-1].view(B, N, -1)
+        g_soft = (pw * g_crowd.unsqueeze(1)).sum(2)  # (B, N)
+        g_scores = (soft * (g_soft - (g_soft * soft).sum(1, keepdim=True))).masked_fill_(~mask, 0.0)
+        g_pair = _chain_backward(a_att, c["attention"], g_scores.view(B * N, 1), out)
+        g_pw = (soft.unsqueeze(-1) * g_crowd.unsqueeze(1)).view(B * N, -1)
+        g_pair += _chain_backward(a_pw, c["pairwise"], g_pw, out)
+        g_pair_in = _chain_backward(a_pair, c["joint_embedding"], g_pair, out)
+        R = a_robot[-1].shape[1]
+        g_head = _chain_backward(a_head, c["human_head"], g_pair_in[:, R:], out)
+        _chain_backward(a_human, c["human_encoder"], g_head, out, need_input=False)
+        _chain_backward(a_robot, c["robot_encoder"], g_pair_in[:, :R].reshape(B, N, R).sum(1), out,
+                        need_input=False)
+
+
 class DirectStep:
     """The network's training step without autograd: gradients written straight into ``p.grad``.
 
@@ -113,8 +225,10 @@ class DirectStep:
 
     def __init__(self, model: ImitationNetwork) -> None:
         if not supports_fused(model):
-            raise ValueError("DirectStep: only the default SARL-style imitation network has a hand-written backward")
-        self.params = _parameters(model)
+            raise ValueError("DirectStep: only the default SARL-style imitation network and the official network "
+                             "(world encoder, linear head) have a hand-written backward")
+        self._world = _WorldNet(model) if isinstance(model.encoder, WorldStateEncoder) else None
+        self.params = _parameters(model) if self._world is None else self._world.grad_order
         if any(p.grad is None for p in self.params):
             raise ValueError("DirectStep: every parameter needs a .grad to write into (see flatten_parameters)")
         self.grads = [p.grad for p in self.params]
@@ -122,14 +236,20 @@ class DirectStep:
 
     def forward(self, state: torch.Tensor, mask: torch.Tensor):
         with torch.no_grad():
-            velocity, h, self._saved = _net_forward(state, mask, *self.params)
+            if self._world is not None:
+                velocity, h, self._saved = self._world.forward(state, mask)
+            else:
+                velocity, h, self._saved = _net_forward(state, mask, *self.params)
         return velocity, h
 
     def backward(self, g_velocity: torch.Tensor, g_h: torch.Tensor | None = None) -> None:
         if self._saved is None:
             raise RuntimeError("DirectStep.backward before forward")
         with torch.no_grad():
-            _net_backward(self._saved, g_velocity, g_h, out=self.grads)
+            if self._world is not None:
+                self._world.backward(self._saved, g_velocity, g_h, out=self.grads)
+            else:
+                _net_backward(self._saved, g_velocity, g_h, out=self.grads)
         self._saved = None
 
 
@@ -142,9 +262,13 @@ def _parameters(model: ImitationNetwork) -> list[torch.Tensor]:
 
 
 def supports_fused(model: nn.Module) -> bool:
-    """Whether ``DirectStep`` has a hand-written backward for this network (the default SARL encoder)."""
-    return (isinstance(model, ImitationNetwork) and isinstance(model.encoder, SocialAttentionEncoder)
-            and len(model.encoder.mlp1) == 4 and len(model.head) == 3)
+    """Whether ``DirectStep`` has a hand-written backward for this network: the default SARL encoder with
+    the mlp head, or the official network (world encoder, linear head)."""
+    if not isinstance(model, ImitationNetwork):
+        return False
+    if isinstance(model.encoder, WorldStateEncoder):
+        return model.head_kind == "linear"
+    return isinstance(model.encoder, SocialAttentionEncoder) and len(model.encoder.mlp1) == 4 and len(model.head) == 3
 
 
 def flatten_parameters(params) -> nn.Parameter:
