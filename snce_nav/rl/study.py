@@ -36,6 +36,7 @@ WINDOW = 100  # episodes per point of a curve
 THRESHOLD = 0.6  # the paper's reward level
 PAPER = {"social_before": 2000, "vanilla_after": 4000}  # episodes to reach 0.6 (paper, online RL figure)
 FINAL = 500  # episodes whose mean is each run's final score
+TEST_KEYS = ("success_rate", "collision_rate", "nav_time", "reward_mean", "dense_reward_mean")
 
 
 # ---------------------------------------------------------------------------------------- statistics
@@ -109,12 +110,16 @@ def analyse(runs: dict[str, list[Path]], episodes: int) -> dict[str, Any]:
         finals[variant] = np.array([run_curve(d / "log.jsonl", episodes)[-max(1, last // w):].mean() for d in dirs])
         cards = [json.loads((d / "run.json").read_text()) for d in dirs]
         tests = [next(iter(c["metrics"].values())) for c in cards if c["metrics"]]
+        per_seed = {k: [t[k] for t in tests if t[k] is not None] for k in TEST_KEYS}
+        final_mean, final_half = mean_interval(finals[variant])
         out["variants"][variant] = {
             "runs": [str(d) for d in dirs], "mean": mean.tolist(), "ci95": half.tolist(),
             "reaches_threshold_at": first_reaching(mean, THRESHOLD, w),
-            "final_mean": float(finals[variant].mean()),
-            "test": {k: float(np.mean([t[k] for t in tests if t[k] is not None])) if tests else None
-                     for k in ("success_rate", "collision_rate", "nav_time", "reward_mean", "dense_reward_mean")},
+            "final_mean": float(final_mean), "final_ci95": float(final_half),
+            "final_per_seed": finals[variant].tolist(),
+            "test": {k: float(np.mean(vals)) if vals else None for k, vals in per_seed.items()},
+            "test_ci95": {k: float(mean_interval(np.array(vals))[1]) if vals else None for k, vals in per_seed.items()},
+            "test_per_seed": per_seed,
         }
     v = out["variants"]
     claims = []
@@ -131,6 +136,18 @@ def analyse(runs: dict[str, list[Path]], episodes: int) -> dict[str, Any]:
         claims.append({"claim": "random negatives: no significant gain over vanilla (final episodes)",
                        "holds": lo <= 0.0, "measured": {"difference": diff, "ci95": [lo, hi]}})
     out["claims"] = claims
+    # not a claim of the paper's, but what a reader asks next: Social-NCE against vanilla, at the end
+    out["differences"] = []
+    for variant in ("social", "random"):
+        if variant not in v or "none" not in v or len(finals[variant]) < 2 or len(finals["none"]) < 2:
+            continue
+        rows = [("final episodes' dense return", finals[variant], finals["none"])]
+        rows += [(f"test {k}", np.array(v[variant]["test_per_seed"][k]), np.array(v["none"]["test_per_seed"][k]))
+                 for k in ("success_rate", "collision_rate", "dense_reward_mean")]
+        for what, a, b in rows:
+            if len(a) > 1 and len(b) > 1:
+                diff, lo, hi = welch_interval(a, b)
+                out["differences"].append({"variant": variant, "of": what, "difference": diff, "ci95": [lo, hi]})
     return out
 
 
@@ -175,15 +192,30 @@ def write_report(result: dict[str, Any], command: str, results: Path) -> Path:
     lines += ["", "Claims of the paper, tested" + (" (on one seed: an observation, not a test)" if seeds < 2 else "")
               + ":", ""]
     for c in result["claims"]:
-        measured = "0.6 not reached in the run" if c["measured"] is None else c["measured"]
-        lines.append(f"- {c['claim']}: **{'holds' if c['holds'] else 'does not hold'}** (measured: {measured})")
-    lines += ["", "Chosen agents (best validation dense return) on the test cases, mean over seeds:", "",
-              "| variant | success | collision | nav time (s) | reward | dense reward |", "|---|---|---|---|---|---|"]
+        m = c["measured"]
+        if m is None:
+            measured = f"the mean curve never reaches {THRESHOLD} in the run"
+        elif isinstance(m, dict):
+            measured = f"random - vanilla {m['difference']:+.3f}, Welch 95 % [{m['ci95'][0]:+.3f}, {m['ci95'][1]:+.3f}]"
+        else:
+            measured = f"the mean curve first reaches {THRESHOLD} in the window ending at episode {m}"
+        lines.append(f"- {c['claim']}: **{'holds' if c['holds'] else 'does not hold'}** ({measured})")
+    lines += ["", "Chosen agents (best validation dense return) on the test cases, mean ± 95 % Student-t half-width "
+              "over seeds:", "",
+              "| variant | seeds | success | collision | nav time (s) | reward | dense reward |",
+              "|---|---|---|---|---|---|---|"]
     for variant, r in result["variants"].items():
-        t = r["test"]
-        cells = ["-" if t[k] is None else f"{t[k]:.3f}" for k in
-                 ("success_rate", "collision_rate", "nav_time", "reward_mean", "dense_reward_mean")]
-        lines.append(f"| {LABEL[variant]} | " + " | ".join(cells) + " |")
+        t, half = r["test"], r.get("test_ci95", {})
+        n = len(r.get("test_per_seed", {}).get("success_rate", r["runs"]))
+        cells = ["-" if t[k] is None else f"{t[k]:.3f}" + (f" ± {half[k]:.3f}" if n > 1 and half.get(k) is not None
+                                                            else "") for k in TEST_KEYS]
+        lines.append(f"| {LABEL[variant]} | {n} | " + " | ".join(cells) + " |")
+    if result.get("differences"):
+        lines += ["", "Against vanilla (difference of the means over seeds, Welch 95 % interval):", "",
+                  "| variant | of | difference | 95 % interval |", "|---|---|---|---|"]
+        for d in result["differences"]:
+            lines.append(f"| {LABEL[d['variant']]} | {d['of']} | {d['difference']:+.3f} | "
+                         f"[{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}] |")
     md = results / "rl-online.md"
     md.write_text("\n".join(lines) + "\n")
     (results / "rl-online.json").write_text(json.dumps({"command": command, **result}, indent=2) + "\n")
