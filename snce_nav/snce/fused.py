@@ -52,6 +52,159 @@ def _add_rows(out, weights, rows):
             out[j] += w * row[j]
 
 
+def _horizon_table(c, K1):
+    """(E, H * K1): each horizon's term c[h] (H, E) spread over its K1 keys."""
+    H, E = c.shape
+    ck = np.empty((E, H * K1), dtype=np.float32)
+    for e in range(E):
+        for h in range(H):
+            for j in range(h * K1, (h + 1) * K1):
+                ck[e, j] = c[h, e]
+    return ck
+
+
+def _load_sample(b, q, pos, neg, pos_mask, neg_valid, qb, x0, x1, valid):
+    """Sample b's query into qb and its keys side by side: key j = h * (M + 1) + k, k = 0 the positive of
+    horizon h, k >= 1 its negatives; ``valid`` says which enter the loss. False (nothing loaded) when the
+    sample has no valid positive."""
+    H, M = neg.shape[1], neg.shape[2]
+    any_pos = False
+    for h in range(H):
+        any_pos = any_pos or pos_mask[b, h]
+    if not any_pos:
+        return False
+    for d in range(qb.shape[0]):
+        qb[d] = q[b, d]
+    K1 = M + 1
+    for h in range(H):
+        j0 = h * K1
+        x0[j0] = pos[b, h, 0]
+        x1[j0] = pos[b, h, 1]
+        valid[j0] = pos_mask[b, h]
+        for m in range(M):
+            x0[j0 + 1 + m] = neg[b, h, m, 0]
+            x1[j0 + 1 + m] = neg[b, h, m, 1]
+            valid[j0 + 1 + m] = pos_mask[b, h] and neg_valid[b, h, m]
+    return True
+
+
+def _info_nce_grads(total, b, o, qb, valid, pos_mask, inv_tau, across, nn, dot, inv, kq, s, ex, neg_sum, row_w, gs):
+    """From sample b's unnormalized embeddings o (D, K) and its query qb: the norms, the similarities s, the
+    softmax of each valid positive over itself and its negatives; adds its terms to ``total`` (returned)
+    and leaves in ``gs`` d(loss sum) / d(q . key) of every key."""
+    H = pos_mask.shape[1]
+    K = valid.shape[0]
+    K1 = K // H
+    D = qb.shape[0]
+    for j in range(K):
+        nn[j] = 0
+        dot[j] = 0
+    for d in range(D):
+        qd = qb[d]
+        for j in range(K):
+            nn[j] += o[d, j] * o[d, j]
+            dot[j] += o[d, j] * qd
+    mx = -np.inf
+    for j in range(K):
+        inv[j] = np.float32(1) / max(np.sqrt(nn[j]), np.float32(_NORM_EPS))
+        kq[j] = dot[j] * inv[j]
+        s[j] = kq[j] * inv_tau
+        if valid[j] and s[j] > mx:
+            mx = s[j]
+    # the softmax of each valid positive over itself and its negatives
+    for j in range(K):
+        ex[j] = np.exp(s[j] - mx) if valid[j] else 0.0
+    for h in range(H):
+        acc = 0.0
+        for j in range(h * K1 + 1, (h + 1) * K1):
+            acc += ex[j]
+        neg_sum[h] = acc
+        row_w[h] = 0.0
+    for h in range(H):
+        gs[h * K1] = 0
+        if not pos_mask[b, h]:
+            continue
+        dn = ex[h * K1]
+        if across:
+            for hh in range(H):
+                dn += neg_sum[hh]
+        else:
+            dn += neg_sum[h]
+        total += mx + np.log(dn) - s[h * K1]
+        gs[h * K1] = np.float32((ex[h * K1] / dn - 1.0) * inv_tau)
+        if across:
+            for hh in range(H):
+                row_w[hh] += 1.0 / dn
+        else:
+            row_w[h] += 1.0 / dn
+    for h in range(H):
+        for j in range(h * K1 + 1, (h + 1) * K1):
+            gs[j] = np.float32(ex[j] * row_w[h] * inv_tau)
+    return total
+
+
+def _normalization_backward(od, qd, gs, inv, kq):
+    """Row d of the embeddings: overwrites o[d] with d(loss)/d(o[d]) through q . o / |o|; returns the
+    row's contributions to d(loss)/d(q[d]) and to the output bias."""
+    acc_q = np.float32(0)
+    acc_b = np.float32(0)
+    for j in range(od.shape[0]):
+        kd = od[j] * inv[j]
+        acc_q += gs[j] * kd
+        g = gs[j] * (qd - kd * kq[j]) * inv[j]
+        od[j] = g
+        acc_b += g
+    return acc_q, acc_b
+
+def _embed(o, w2, b2, z):
+    """The output layer: o = w2 z + b2, (D, K) from the hidden activations z (E, K)."""
+    for d in range(o.shape[0]):
+        od = o[d]
+        bd = b2[d]
+        for j in range(od.shape[0]):
+            od[j] = bd
+        _add_rows(od, w2[d], z)
+
+
+def _output_backward(o, qb, gs, inv, kq, z, a_q, a_b2, a_w2):
+    """Back through the normalization (o becomes d(loss)/d(o)) and the output layer: the sample's
+    d(loss)/d(q) into a_q, and adds to the bias's and weight's accumulators a_b2, a_w2; the weight's
+    gradient takes four hidden units at a time (unroll and jam)."""
+    D, K = o.shape
+    E = z.shape[0]
+    E4 = E - E % 4
+    for d in range(D):
+        acc_q, acc_b = _normalization_backward(o[d], qb[d], gs, inv, kq)
+        a_q[d] = acc_q
+        a_b2[d] += acc_b
+        od = o[d]
+        for e in range(0, E4, 4):
+            za = z[e]
+            zb = z[e + 1]
+            zc = z[e + 2]
+            zd = z[e + 3]
+            sa = np.float32(0)
+            sb = np.float32(0)
+            sc = np.float32(0)
+            sd = np.float32(0)
+            for j in range(K):
+                g = od[j]
+                sa += g * za[j]
+                sb += g * zb[j]
+                sc += g * zc[j]
+                sd += g * zd[j]
+            a_w2[d, e] += sa
+            a_w2[d, e + 1] += sb
+            a_w2[d, e + 2] += sc
+            a_w2[d, e + 3] += sd
+        for e in range(E4, E):
+            ze = z[e]
+            acc = np.float32(0)
+            for j in range(K):
+                acc += od[j] * ze[j]
+            a_w2[d, e] += acc
+
+
 def _kernel(q, pos, neg, pos_mask, neg_valid, w1, c, w2, b2, inv_tau, across,
             dq, dw1, dc, dw2, db2):
     """Returns the sum over valid positives of -log softmax(positive); accumulates d(sum)/d(inputs).
@@ -67,7 +220,6 @@ def _kernel(q, pos, neg, pos_mask, neg_valid, w1, c, w2, b2, inv_tau, across,
     E, D = w1.shape[0], w2.shape[0]
     K1 = M + 1
     K = H * K1
-    E4 = E - E % 4  # hidden units taken four at a time in the gradient of w2 (unroll and jam)
     total = 0.0
     x0 = np.zeros(K, dtype=np.float32)  # the keys' locations
     x1 = np.zeros(K, dtype=np.float32)
@@ -90,28 +242,10 @@ def _kernel(q, pos, neg, pos_mask, neg_valid, w1, c, w2, b2, inv_tau, across,
     a_b2 = np.zeros(D, dtype=np.float32)
     a_q = np.empty(D, dtype=np.float32)
     dz = np.empty(K, dtype=np.float32)
-    ck = np.empty((E, K), dtype=np.float32)  # the horizon term of each hidden unit and key (same for all samples)
-    for e in range(E):
-        for h in range(H):
-            for j in range(h * K1, (h + 1) * K1):
-                ck[e, j] = c[h, e]
+    ck = _horizon_table(c, K1)  # the horizon term of each hidden unit and key (same for all samples)
     for b in range(B):
-        any_pos = False
-        for h in range(H):
-            any_pos = any_pos or pos_mask[b, h]
-        if not any_pos:
+        if not _load_sample(b, q, pos, neg, pos_mask, neg_valid, qb, x0, x1, valid):
             continue
-        for d in range(D):
-            qb[d] = q[b, d]
-        for h in range(H):
-            j0 = h * K1
-            x0[j0] = pos[b, h, 0]
-            x1[j0] = pos[b, h, 1]
-            valid[j0] = pos_mask[b, h]
-            for m in range(M):
-                x0[j0 + 1 + m] = neg[b, h, m, 0]
-                x1[j0 + 1 + m] = neg[b, h, m, 1]
-                valid[j0 + 1 + m] = pos_mask[b, h] and neg_valid[b, h, m]
         # forward: event encoder, norms, similarities
         for e in range(E):
             we0 = w1[e, 0]
@@ -120,95 +254,11 @@ def _kernel(q, pos, neg, pos_mask, neg_valid, w1, c, w2, b2, inv_tau, across,
             ce = ck[e]
             for j in range(K):
                 ze[j] = max(we0 * x0[j] + we1 * x1[j] + ce[j], np.float32(0))
-        for d in range(D):
-            od = o[d]
-            bd = b2[d]
-            for j in range(K):
-                od[j] = bd
-            _add_rows(od, w2[d], z)
-        for j in range(K):
-            nn[j] = 0
-            dot[j] = 0
-        for d in range(D):
-            qd = qb[d]
-            for j in range(K):
-                nn[j] += o[d, j] * o[d, j]
-                dot[j] += o[d, j] * qd
-        mx = -np.inf
-        for j in range(K):
-            inv[j] = np.float32(1) / max(np.sqrt(nn[j]), np.float32(_NORM_EPS))
-            kq[j] = dot[j] * inv[j]
-            s[j] = kq[j] * inv_tau
-            if valid[j] and s[j] > mx:
-                mx = s[j]
-        # the softmax of each valid positive over itself and its negatives
-        for j in range(K):
-            ex[j] = np.exp(s[j] - mx) if valid[j] else 0.0
-        for h in range(H):
-            acc = 0.0
-            for j in range(h * K1 + 1, (h + 1) * K1):
-                acc += ex[j]
-            neg_sum[h] = acc
-            row_w[h] = 0.0
-        for h in range(H):
-            gs[h * K1] = 0
-            if not pos_mask[b, h]:
-                continue
-            dn = ex[h * K1]
-            if across:
-                for hh in range(H):
-                    dn += neg_sum[hh]
-            else:
-                dn += neg_sum[h]
-            total += mx + np.log(dn) - s[h * K1]
-            gs[h * K1] = np.float32((ex[h * K1] / dn - 1.0) * inv_tau)
-            if across:
-                for hh in range(H):
-                    row_w[hh] += 1.0 / dn
-            else:
-                row_w[h] += 1.0 / dn
-        for h in range(H):
-            for j in range(h * K1 + 1, (h + 1) * K1):
-                gs[j] = np.float32(ex[j] * row_w[h] * inv_tau)
+        _embed(o, w2, b2, z)
+        total = _info_nce_grads(total, b, o, qb, valid, pos_mask, inv_tau, across, nn, dot, inv, kq, s, ex, neg_sum,
+                                row_w, gs)
         # backward: through the similarity, the normalization and the event encoder
-        for d in range(D):
-            qd = qb[d]
-            acc_q = np.float32(0)
-            acc_b = np.float32(0)
-            for j in range(K):
-                kd = o[d, j] * inv[j]
-                acc_q += gs[j] * kd
-                g = gs[j] * (qd - kd * kq[j]) * inv[j]  # d/d o of q . o / |o|
-                o[d, j] = g
-                acc_b += g
-            a_q[d] = acc_q
-            a_b2[d] += acc_b
-            od = o[d]
-            for e in range(0, E4, 4):
-                za = z[e]
-                zb = z[e + 1]
-                zc = z[e + 2]
-                zd = z[e + 3]
-                sa = np.float32(0)
-                sb = np.float32(0)
-                sc = np.float32(0)
-                sd = np.float32(0)
-                for j in range(K):
-                    g = od[j]
-                    sa += g * za[j]
-                    sb += g * zb[j]
-                    sc += g * zc[j]
-                    sd += g * zd[j]
-                a_w2[d, e] += sa
-                a_w2[d, e + 1] += sb
-                a_w2[d, e + 2] += sc
-                a_w2[d, e + 3] += sd
-            for e in range(E4, E):
-                ze = z[e]
-                acc = np.float32(0)
-                for j in range(K):
-                    acc += od[j] * ze[j]
-                a_w2[d, e] += acc
+        _output_backward(o, qb, gs, inv, kq, z, a_q, a_b2, a_w2)
         for d in range(D):
             dq[b, d] += a_q[d]
         for e in range(E):
@@ -244,9 +294,10 @@ def _deep_kernel(q, pos, neg, pos_mask, neg_valid, ws, bs, wa, c, w2, b2, inv_ta
     o = w2 z + b2 as before. ``c`` (H, E) is the time branch of each horizon already passed through its
     layer and the hidden layer's time columns and bias (computed once per batch, in autograd).
 
-    The same key layout, softmax and backward through the normalization as ``_kernel``; it is a
-    separate function (not a flag of ``_kernel``) so that the joint encoder's machine code, and with it
-    the numbers of every run trained with it, stays what it was.
+    It is made of ``_kernel``'s pieces (the inlined helpers above: key layout, output layer, softmax,
+    backward through the normalization and the output layer) plus its own first two layers; a separate
+    function, not a flag of ``_kernel``, so that the joint encoder's machine code, and with it the numbers
+    of every run trained with it, stays what it was.
     """
     B, H, M = neg.shape[0], neg.shape[1], neg.shape[2]
     P, E, D = ws.shape[0], wa.shape[0], w2.shape[0]
@@ -279,28 +330,10 @@ def _deep_kernel(q, pos, neg, pos_mask, neg_valid, ws, bs, wa, c, w2, b2, inv_ta
     a_q = np.empty(D, dtype=np.float32)
     wat = np.ascontiguousarray(wa.T)  # (P, E): the hidden layer's columns as rows, for the backward
     w2t = np.ascontiguousarray(w2.T)  # (E, D)
-    ck = np.empty((E, K), dtype=np.float32)
-    for e in range(E):
-        for h in range(H):
-            for j in range(h * K1, (h + 1) * K1):
-                ck[e, j] = c[h, e]
+    ck = _horizon_table(c, K1)
     for b in range(B):
-        any_pos = False
-        for h in range(H):
-            any_pos = any_pos or pos_mask[b, h]
-        if not any_pos:
+        if not _load_sample(b, q, pos, neg, pos_mask, neg_valid, qb, x0, x1, valid):
             continue
-        for d in range(D):
-            qb[d] = q[b, d]
-        for h in range(H):
-            j0 = h * K1
-            x0[j0] = pos[b, h, 0]
-            x1[j0] = pos[b, h, 1]
-            valid[j0] = pos_mask[b, h]
-            for m in range(M):
-                x0[j0 + 1 + m] = neg[b, h, m, 0]
-                x1[j0 + 1 + m] = neg[b, h, m, 1]
-                valid[j0 + 1 + m] = pos_mask[b, h] and neg_valid[b, h, m]
         # forward: location layer, hidden layer, embedding, norms, similarities
         for p in range(P):
             wp0 = ws[p, 0]
@@ -317,75 +350,11 @@ def _deep_kernel(q, pos, neg, pos_mask, neg_valid, ws, bs, wa, c, w2, b2, inv_ta
             _add_rows(ze, wa[e], sp)
             for j in range(K):
                 ze[j] = max(ze[j], np.float32(0))
-        for d in range(D):
-            od = o[d]
-            bd = b2[d]
-            for j in range(K):
-                od[j] = bd
-            _add_rows(od, w2[d], z)
-        for j in range(K):
-            nn[j] = 0
-            dot[j] = 0
-        for d in range(D):
-            qd = qb[d]
-            for j in range(K):
-                nn[j] += o[d, j] * o[d, j]
-                dot[j] += o[d, j] * qd
-        mx = -np.inf
-        for j in range(K):
-            inv[j] = np.float32(1) / max(np.sqrt(nn[j]), np.float32(_NORM_EPS))
-            kq[j] = dot[j] * inv[j]
-            s[j] = kq[j] * inv_tau
-            if valid[j] and s[j] > mx:
-                mx = s[j]
-        for j in range(K):
-            ex[j] = np.exp(s[j] - mx) if valid[j] else 0.0
-        for h in range(H):
-            acc = 0.0
-            for j in range(h * K1 + 1, (h + 1) * K1):
-                acc += ex[j]
-            neg_sum[h] = acc
-            row_w[h] = 0.0
-        for h in range(H):
-            gs[h * K1] = 0
-            if not pos_mask[b, h]:
-                continue
-            dn = ex[h * K1]
-            if across:
-                for hh in range(H):
-                    dn += neg_sum[hh]
-            else:
-                dn += neg_sum[h]
-            total += mx + np.log(dn) - s[h * K1]
-            gs[h * K1] = np.float32((ex[h * K1] / dn - 1.0) * inv_tau)
-            if across:
-                for hh in range(H):
-                    row_w[hh] += 1.0 / dn
-            else:
-                row_w[h] += 1.0 / dn
-        for h in range(H):
-            for j in range(h * K1 + 1, (h + 1) * K1):
-                gs[j] = np.float32(ex[j] * row_w[h] * inv_tau)
+        _embed(o, w2, b2, z)
+        total = _info_nce_grads(total, b, o, qb, valid, pos_mask, inv_tau, across, nn, dot, inv, kq, s, ex, neg_sum,
+                                row_w, gs)
         # backward: similarity and normalization -> o; then w2, b2 and the hidden layer
-        for d in range(D):
-            qd = qb[d]
-            acc_q = np.float32(0)
-            acc_b = np.float32(0)
-            for j in range(K):
-                kd = o[d, j] * inv[j]
-                acc_q += gs[j] * kd
-                g = gs[j] * (qd - kd * kq[j]) * inv[j]
-                o[d, j] = g
-                acc_b += g
-            a_q[d] = acc_q
-            a_b2[d] += acc_b
-            od = o[d]
-            for e in range(E):
-                ze = z[e]
-                acc = np.float32(0)
-                for j in range(K):
-                    acc += od[j] * ze[j]
-                a_w2[d, e] += acc
+        _output_backward(o, qb, gs, inv, kq, z, a_q, a_b2, a_w2)
         for d in range(D):
             dq[b, d] += a_q[d]
         for e in range(E):
@@ -434,8 +403,15 @@ def _deep_kernel(q, pos, neg, pos_mask, neg_valid, ws, bs, wa, c, w2, b2, inv_ta
     return total
 
 
-if njit is not None:  # the helper first: the kernel's compilation looks it up by name
+if njit is not None:  # the helpers first: the kernels' compilation looks them up by name
     _add_rows = njit(cache=True, fastmath=True, error_model="numpy", inline="always")(_add_rows)
+    _horizon_table = njit(cache=True, fastmath=True, error_model="numpy", inline="always")(_horizon_table)
+    _load_sample = njit(cache=True, fastmath=True, error_model="numpy", inline="always")(_load_sample)
+    _info_nce_grads = njit(cache=True, fastmath=True, error_model="numpy", inline="always")(_info_nce_grads)
+    _normalization_backward = njit(cache=True, fastmath=True, error_model="numpy",
+                                   inline="always")(_normalization_backward)
+    _embed = njit(cache=True, fastmath=True, error_model="numpy", inline="always")(_embed)
+    _output_backward = njit(cache=True, fastmath=True, error_model="numpy", inline="always")(_output_backward)
 # nogil: the pieces of a batch run on threads of one process (``_chunked``)
 _compiled = njit(cache=True, fastmath=True, error_model="numpy", nogil=True)(_kernel) if njit is not None else _kernel
 _compiled_deep = (njit(cache=True, fastmath=True, error_model="numpy", nogil=True)(_deep_kernel) if njit is not None
