@@ -664,8 +664,10 @@ def reproduce(ns: argparse.Namespace) -> int:
         runs = {spec: [read_result(results / "runs" / f"{names[spec, s]}.json") for s in seeds] for spec in specs}
     else:
         _collect_if_missing(data)
-        jobs = [(n, train_command(spec, data, ns.epochs, s, runs_dir / n, ns.eval_episodes), runs_dir / n)
-                for (spec, s), n in names.items()]
+        # seed by seed: a sweep cut short (its runs are retrained from scratch) has whole seeds of every row
+        jobs = [(names[spec, s], train_command(spec, data, ns.epochs, s, runs_dir / names[spec, s],
+                                               ns.eval_episodes), runs_dir / names[spec, s])
+                for s in seeds for spec in specs]
         for (spec, s), n in names.items():  # a reused run must be this configuration
             if (runs_dir / n / "run.json").is_file():
                 check_run(runs_dir / n, spec.bc_args(data, ns.epochs, s, runs_dir / n, ns.eval_episodes))
