@@ -25,7 +25,7 @@ from snce_nav.data import read_bag, read_metadata
 from snce_nav.errors import SnceNavError
 from snce_nav.sim.config import Reward, SimConfig
 from snce_nav.sim.crowd_sim import CrowdObservation
-from snce_nav.sim.episode import EpisodeRecord, Outcome
+from snce_nav.sim.episode import FINISHED, EpisodeRecord, Outcome
 from snce_nav.sim.gym_env import CrowdNavEnv, flatten_observation
 from snce_nav.sim.rules import step_outcome
 
@@ -78,8 +78,7 @@ def export_minari(bag: Path | str, out: Path | str, dataset_id: str | None = Non
         raise ExportError(f"{bag}: only holonomic bags are exported (this one is {config.kinematics.value})")
     name = re.sub(r"[^A-Za-z0-9_]+", "_", bag.name).strip("_") or "bag"
     dataset_id = dataset_id or f"snce-nav/{name}-v0"
-    records = [r for r in read_bag(bag) if r.outcome in (Outcome.SUCCESS, Outcome.COLLISION, Outcome.TIMEOUT)
-               and r.steps > 0]
+    records = [r for r in read_bag(bag) if r.outcome in FINISHED and r.steps > 0]
     if not records:
         raise ExportError(f"{bag}: no finished episodes to export")
     buffers = []

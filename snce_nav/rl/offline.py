@@ -47,7 +47,7 @@ from snce_nav.rl.replay import episode_transitions
 from snce_nav.rl.train import (SNCE_CHOICES, RainbowArgs, Run, _args_dict, _update, _validate, choose_candidate,
                                evaluate_network, step_discount, train_config)
 from snce_nav.sim.config import Phase, SimConfig, phase_seeds
-from snce_nav.sim.episode import EpisodeRecord, Outcome
+from snce_nav.sim.episode import FINISHED, EpisodeRecord, Outcome
 
 ACTION_TOLERANCE = 1e-6  # m/s: how far a recorded command may lie from the action it is read as
 
@@ -127,8 +127,7 @@ def _bag_arrays(bag: Path, config: SimConfig, n: int, horizons: Sequence[int], c
         with np.load(path) as z:
             arrays = {k: z[k] for k in z.files}
         return arrays, arrays.pop("_episode")
-    records = [r for r in read_bag(bag, allow_partial=cut)
-               if r.outcome in (Outcome.SUCCESS, Outcome.COLLISION, Outcome.TIMEOUT) and r.steps > 0]
+    records = [r for r in read_bag(bag, allow_partial=cut) if r.outcome in FINISHED and r.steps > 0]
     if not records:
         return {}, np.zeros(0, np.int64)
     parts = _episode_parts(bag, records, config, n, horizons)

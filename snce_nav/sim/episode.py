@@ -51,6 +51,9 @@ class Outcome(IntEnum):
         return cls(int(value))
 
 
+FINISHED = (Outcome.SUCCESS, Outcome.COLLISION, Outcome.TIMEOUT)  # the outcomes of an episode that ended
+
+
 @dataclass
 class EpisodeRecord:
     """Everything known about one episode, however it was run or stored.
