@@ -75,7 +75,7 @@ class BCArgs:
     eval_last: int = flag(10, "evaluate the last K checkpoints on the cases of --eval-phase (0: skip)")
     eval_episodes: int = flag(EPISODES, "cases per checkpoint evaluation")
     eval_phase: str = flag(PHASE, "test for results; val for choosing hyper-parameters (the sweep)")
-    threads: int = flag(1, "torch threads")
+    threads: int = flag(1, "torch's threads and the Social-NCE key kernel's")
     fused: bool = flag(True, "hand-written network backward, flat Adam, compiled key kernel; --no-fused: autograd")
     progress: bool = flag(True, "progress bar")
 
@@ -295,7 +295,13 @@ def run_epoch(model, snce, optimizer, data: DemoTensors, args: BCArgs, gen: torc
 
 
 def train(args: BCArgs) -> BCResult:
+    import numba
+
     torch.set_num_threads(args.threads)
+    # the key kernel's threads as many as torch's: with more threads than the run has cores, every batch's
+    # pieces are handed between threads that wait for a core (beside two other busy processes on 2 cores,
+    # an epoch took 6x as long); the kernel's numbers do not depend on its thread count
+    numba.set_num_threads(min(args.threads, numba.config.NUMBA_NUM_THREADS))
     torch.manual_seed(args.seed)
     horizons = args.horizons()
     check_args(args)
