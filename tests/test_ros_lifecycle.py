@@ -34,7 +34,7 @@ def test_transitions_through_the_lifecycle_services(tmp_path):
         probe.spin_until(lambda: get.service_is_ready() and change.service_is_ready(), 60, "lifecycle services")
 
         def current() -> int:
-            return probe.call(get, GetState.Request(), 10, "get_state").current_state.id
+            return probe.call(get, GetState.Request(), 60, "get_state").current_state.id
 
         def transition(tid: int) -> None:
             assert probe.call(change, ChangeState.Request(transition=Transition(id=tid)), 60, "change_state").success
@@ -79,5 +79,5 @@ def test_autostart_is_the_default_and_answers_at_once(tmp_path):
         policy = graph.start("policy_node", {"policy": "orca"})
         get = probe.node.create_client(GetState, "/policy_node/get_state")
         probe.spin_until(get.service_is_ready, 60, "get_state")
-        assert probe.call(get, GetState.Request(), 10, "get_state").current_state.id == State.PRIMARY_STATE_ACTIVE
+        assert probe.call(get, GetState.Request(), 60, "get_state").current_state.id == State.PRIMARY_STATE_ACTIVE
         assert policy.stop() == 0

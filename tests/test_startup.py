@@ -62,12 +62,15 @@ orca.crowd_orca_velocities(pos, np.zeros((E, M, 2)), -pos, np.full((E, M), 0.3),
                            np.zeros((E, M)))
 B, H, K, HID, D = 4, 2, 3, 8, 4
 f32 = lambda *shape: rng.standard_normal(shape).astype(np.float32)
-args = [f32(B, D), f32(B, H, 2), f32(B, H, K, 2), np.ones((B, H), bool), np.ones((B, H, K), bool), f32(HID, 2),
-        f32(H, HID), f32(D, HID), f32(D), np.float32(10.0), True]
-grads = [np.zeros(a.shape, np.float32) for a in (args[0], args[5], args[6], args[7], args[8])]
-fused._chunked(*args, *grads)
+keys = [f32(B, D), f32(B, H, 2), f32(B, H, K, 2), np.ones((B, H), bool), np.ones((B, H, K), bool)]
+for kernel, weights in ((fused._compiled, [f32(HID, 2), f32(H, HID), f32(D, HID), f32(D)]),
+                        (fused._compiled_deep, [f32(HID, 2), f32(HID), f32(HID, HID), f32(H, HID), f32(D, HID),
+                                                f32(D)])):
+    fused._chunked(kernel, *keys, weights, np.float32(10.0), True, np.zeros((B, D), np.float32),
+                   [np.zeros(w.shape, np.float32) for w in weights])
 print(json.dumps({name: [sum(d.stats.cache_hits.values()), sum(d.stats.cache_misses.values())]
-                  for name, d in (("orca", orca._crowd_kernel), ("fused", fused._compiled))}))
+                  for name, d in (("orca", orca._crowd_kernel), ("fused", fused._compiled),
+                                  ("fused_deep", fused._compiled_deep))}))
 """
 
 
@@ -75,4 +78,4 @@ def test_the_compiled_kernels_load_from_the_cache_in_a_second_process(tmp_path):
     # numba's JIT and its cache (an empty kernel cache: the ORCA kernels compiled ahead of time are not there)
     _python(CACHE_PROBE, kernel_cache=tmp_path)  # compiles and saves where the cache is cold (a fresh checkout)
     second = json.loads(_python(CACHE_PROBE, kernel_cache=tmp_path))
-    assert second == {"orca": [1, 0], "fused": [1, 0]}, second  # [cache hits, compilations]
+    assert second == {"orca": [1, 0], "fused": [1, 0], "fused_deep": [1, 0]}, second  # [cache hits, compilations]
