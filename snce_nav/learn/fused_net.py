@@ -153,22 +153,15 @@ class _WorldNet:
         order = ("head", "joint_encoder", "task_encoder", "attention", "pairwise", "joint_embedding", "human_head",
                  "human_encoder", "robot_encoder")
         self.grad_order = [t for name in order for w, b, _ in reversed(self.chains[name]) for t in (w, b)]
-        self.N = enc.max_humans
+        self.inputs = enc.inputs  # the module's own input features
 
     def forward(self, state, mask):
         B, N, _ = state.shape
-        if N != self.N:
-            raise ValueError(f"WorldStateEncoder was built for {self.N} humans, got {N}")
         c = self.chains
-        robot = state[:, 0, :6]
-        human = state[..., 6:10]
-        offsets = human[:, None, :, :] - human[:, :, None, :]
-        others = ~torch.eye(N, dtype=torch.bool, device=state.device)
-        offsets = offsets[:, others].reshape(B, N, (N - 1) * 4)
-        x_human = torch.cat([human, offsets], dim=-1).reshape(B * N, -1)
-        a_human = _chain_forward(x_human, c["human_encoder"])
+        humans, robot, task_in = self.inputs(state)
+        a_human = _chain_forward(humans.reshape(B * N, -1), c["human_encoder"])
         a_head = _chain_forward(a_human[-1], c["human_head"])
-        a_robot = _chain_forward(robot[:, :4].contiguous(), c["robot_encoder"])
+        a_robot = _chain_forward(robot.contiguous(), c["robot_encoder"])
         emb_robot = a_robot[-1]
         pair_in = torch.cat([emb_robot[:, None, :].expand(B, N, -1).reshape(B * N, -1), a_head[-1]], dim=-1)
         a_pair = _chain_forward(pair_in, c["joint_embedding"])
@@ -180,7 +173,6 @@ class _WorldNet:
         W = a_pw[-1].shape[1]
         pw = a_pw[-1].view(B, N, W)
         crowd = (soft.unsqueeze(-1) * pw).sum(1)
-        task_in = torch.cat([robot[:, 4:6] - robot[:, :2], robot[:, 2:4]], dim=-1)
         a_task = _chain_forward(task_in, c["task_encoder"])
         a_joint = _chain_forward(torch.cat([a_task[-1], crowd], dim=-1), c["joint_encoder"])
         h = a_joint[-1]

@@ -155,7 +155,9 @@ class WorldStateEncoder(nn.Module):
         self.joint_encoder = mlp(2 * width, [width], last_relu=True)
         self.feature_dim = width
 
-    def forward(self, state: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    def inputs(self, state: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The three inputs the network reads from a world-frame joint state: each human with its offsets to
+        the others (B, N, 4N), the robot's (px, py, vx, vy) (B, 4) and the task (g - p, v) (B, 4)."""
         B, N, _ = state.shape
         if N != self.max_humans:
             raise ValueError(f"WorldStateEncoder was built for {self.max_humans} humans, got {N}")
@@ -164,12 +166,18 @@ class WorldStateEncoder(nn.Module):
         offsets = human[:, None, :, :] - human[:, :, None, :]  # (B, i, j, 4): s_j - s_i
         others = ~torch.eye(N, dtype=torch.bool, device=state.device)
         offsets = offsets[:, others].reshape(B, N, (N - 1) * 4)  # j != i, in order
-        emb_human = self.human_head(self.human_encoder(torch.cat([human, offsets], dim=-1)))
-        emb_robot = self.robot_encoder(robot[:, :4])[:, None, :].expand(B, N, -1)
+        task = torch.cat([robot[:, 4:6] - robot[:, :2], robot[:, 2:4]], dim=-1)
+        return torch.cat([human, offsets], dim=-1), robot[:, :4], task
+
+    def forward(self, state: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        B, N, _ = state.shape
+        humans, robot, task_in = self.inputs(state)
+        emb_human = self.human_head(self.human_encoder(humans))
+        emb_robot = self.robot_encoder(robot)[:, None, :].expand(B, N, -1)
         pair = self.joint_embedding(torch.cat([emb_robot, emb_human], dim=-1))
         scores = self.attention(pair).squeeze(-1).masked_fill(~mask, -1e9)
         crowd = (torch.softmax(scores, dim=1).unsqueeze(-1) * self.pairwise(pair)).sum(1)
-        task = self.task_encoder(torch.cat([robot[:, 4:6] - robot[:, :2], robot[:, 2:4]], dim=-1))
+        task = self.task_encoder(task_in)
         return self.joint_encoder(torch.cat([task, crowd], dim=-1))
 
 
