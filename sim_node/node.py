@@ -101,12 +101,10 @@ class SimNode(Node):
         cmd_type = TwistStamped if self.stamped else Twist
         cmd_sub = self.create_subscription(cmd_type, names.CMD_VEL, self.on_cmd, qos.reliable(qos.COMMAND_DEPTH),
                                            raw=True)
-        self.cmd_sub = cmd_sub
-        self.peer_counts = (0, 0)
         self.hot_subscriptions = [cmd_sub]  # served by snce_nav.ros.spin.FastSpinner
         self.protocol = LockstepProtocol(
             clock=time.monotonic, start=self.start_episode, publish=self.publish_state, advance=self.step,
-            end=self.end_episode, ready=self.policy_ready, peers=self.peers, warn=self.warn_lockstep,
+            end=self.end_episode, ready=self.policy_ready, warn=self.warn_lockstep,
             reply_timeout=p["reply_timeout"], abort_after=p["abort_after"], stamped=self.stamped) \
             if self.lockstep else None
         self.create_service(ResetEpisode, names.RESET_SERVICE, self.on_reset)
@@ -153,7 +151,6 @@ class SimNode(Node):
     def housekeeping(self) -> None:
         """Lockstep: let the protocol start, re-publish or abort. Realtime: start a pending reset."""
         if self.protocol is not None:
-            self.peer_counts = self.pub_state.get_subscription_count(), self.cmd_sub.get_publisher_count()
             self.protocol.poll()
             return
         if self.pending_reset is None or self.pub_state.get_subscription_count() < self.p["min_subscribers"]:
@@ -188,11 +185,6 @@ class SimNode(Node):
         if self.policy_seen_at is None:
             self.policy_seen_at = now
         return matched >= len(subs) or now - self.policy_seen_at >= MATCH_GRACE_S
-
-    def peers(self) -> tuple[int, int]:
-        """Changes when a policy (or another peer) comes or goes: the matched counts of both topics, as of
-        the last housekeeping turn (every 20 ms; asking rmw on every step would cost time on the hot path)."""
-        return self.peer_counts
 
     def warn_lockstep(self, text: str) -> None:
         where = f"episode {self.episode_id} (seed {int(self.sim.seeds[0])}) step {int(self.sim.steps[0])}"

@@ -3,6 +3,8 @@ and a scripted policy. State -> exactly one reply -> step; start-up gate; the re
 an unanswered state; matching plain and stamped replies when copies were re-published; ABORTED."""
 from __future__ import annotations
 
+import random
+
 import pytest
 
 from snce_nav.ros.lockstep import LockstepProtocol
@@ -21,11 +23,10 @@ class World:
         self.actions: list[tuple[int, int, object]] = []  # (episode, step, action) of every executed step
         self.ended: list[tuple[int, Outcome]] = []
         self.is_ready = True
-        self.peer_set = 1
         self.warnings: list[str] = []
         self.p = LockstepProtocol(clock=lambda: self.now, start=self.start, publish=self.publish,
                                   advance=self.advance, end=lambda o: self.ended.append((self.episode, o)),
-                                  ready=lambda: self.is_ready, peers=lambda: self.peer_set,
+                                  ready=lambda: self.is_ready,
                                   warn=self.warnings.append, **kwargs)
 
     def start(self, phase, seed):
@@ -97,12 +98,14 @@ def test_a_state_without_reply_is_published_again_every_reply_timeout_and_steppe
     w.p.request_reset("test", 1)
     w.wait(1.3)  # the state got lost (e.g. it went out before the policy's subscription matched)
     assert w.sent == [(0, 0)] * 3 and w.p.republished == 2 and w.warnings
-    w.peer_set = 2  # the policy came (a new peer)
-    w.wait(0.25)
-    assert w.sent == [(0, 0)] * 4  # the 4th copy, after the peers changed
-    assert w.p.on_reply("r")  # the policy answers the copy it got
+    w.wait(0.25)  # the policy came; it hears the 4th copy
+    assert w.sent == [(0, 0)] * 4
+    assert w.p.on_reply("r")  # its answer goes to the oldest copy, of the same state: the step is right
     assert w.actions == [(0, 0, "r")] and w.sent[-1] == (0, 1)
-    assert w.p.on_reply("r1") and w.actions[-1] == (0, 1, "r1")  # no stale copies left to absorb it
+    assert not w.p.on_reply("r1")  # taken by a lost copy of state 0
+    w.wait(0.55)  # state 1 times out: an old copy took a reply, so the lost copies are written off
+    assert w.p.written_off == 3 and w.sent[-1] == (0, 1)  # two lost copies and the first of state 1
+    assert w.p.on_reply("r1 again") and w.actions[-1] == (0, 1, "r1 again")
 
 
 def test_a_slow_policy_that_answers_every_copy_never_has_a_copy_taken_for_the_next_state():
@@ -124,9 +127,7 @@ def test_a_restarted_policy_resumes_the_episode():
     w.p.on_reply("a1")
     assert w.current == (0, 2)
     # the policy dies holding state 2; 3 s later a new one is up
-    w.wait(3.0)
-    w.peer_set = 2
-    w.wait(0.5)
+    w.wait(3.5)
     assert w.p.on_reply("new policy, state 2")  # it answers the copy it got
     assert w.actions[-1] == (0, 2, "new policy, state 2") and w.current == (0, 3)
     # the dead policy's copies are written off at the next timeout at the latest; then every reply steps
@@ -135,6 +136,73 @@ def test_a_restarted_policy_resumes_the_episode():
             w.wait(0.5)
             assert w.p.on_reply(f"s{k}")
     assert [s for _, s, _ in w.actions] == list(range(9)) and w.ended == []
+
+
+class Policy:
+    """A plain-reply policy on the fake wire: it hears the copies published from ``hears_from`` on, queues
+    them while it is not yet spinning, then answers each queued copy in order with the state it carried."""
+
+    def __init__(self, world: World, hears_from: int) -> None:
+        self.w, self.heard = world, hears_from  # index into world.sent of the next copy it will hear
+        self.queue: list[tuple[int, int]] = []
+
+    def hear(self) -> None:
+        self.queue += self.w.sent[self.heard:]
+        self.heard = len(self.w.sent)
+
+    def answer_all(self) -> None:
+        self.hear()
+        while self.queue:
+            self.w.p.on_reply(self.queue.pop(0))
+            self.hear()
+
+
+def test_a_restarted_policy_with_a_backlog_never_answers_one_state_with_another():
+    # The new policy answers only once it spins, after a copy it heard timed out: it answers both copies of
+    # state 1 it heard, late and in a burst, and nothing in between may be taken for a later state.
+    w = World(length=12, reply_timeout=0.5, abort_after=30.0)
+    w.p.request_reset("test", 1)
+    w.p.on_reply((0, 0))
+    w.wait(3.0)  # the policy died holding state 1
+    new = Policy(w, hears_from=len(w.sent))
+    w.wait(0.5)  # the new policy hears this copy, and those after it
+    w.wait(0.5)  # the copy times out and is published again: both copies of state 1 wait in the policy's queue
+    assert len(new.queue) + len(w.sent) - new.heard == 2
+    for _ in range(40):
+        new.answer_all()
+        w.wait(0.1)
+    assert w.actions == [(0, k, (0, k)) for k in range(12)] and w.ended == [(0, Outcome.SUCCESS)]
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_plain_replies_never_step_a_state_with_the_answer_to_another(seed):
+    # Random restarts: the policy dies at a random step; the next one hears the copies from a random moment
+    # on, spins a random time later (a backlog of heard copies), then answers each copy in order, each in
+    # less than reply_timeout. Every step must be taken with the answer to that very state.
+    rng = random.Random(seed)
+    w = World(length=30, reply_timeout=0.5, abort_after=0.0)
+    w.p.request_reset("test", 1)
+    heard, due = 0, []  # copies heard so far (index into w.sent); answers on the wire: (time, answer)
+    spin_at, dies_at = 0.0, rng.randrange(1, 25)
+    restarts = 0
+    while w.ended == [] and w.now < 120.0:
+        if restarts < 3 and len(w.actions) >= dies_at:  # the policy dies with what it heard unanswered
+            restarts += 1
+            due.clear()
+            hears_at = w.now + rng.uniform(0.0, 3.0)
+            spin_at = hears_at + rng.uniform(0.0, 2.0)
+            w.wait(hears_at - w.now, tick=0.01)
+            heard = len(w.sent)
+            dies_at = len(w.actions) + rng.randrange(1, 10)
+        while heard < len(w.sent):  # answered in order, each within reply_timeout once it spins
+            last = due[-1][0] if due else 0.0
+            due.append((max(w.now, spin_at, last) + rng.uniform(0.0, 0.1), w.sent[heard]))
+            heard += 1
+        while due and due[0][0] <= w.now:
+            w.p.on_reply(due.pop(0)[1])
+        w.wait(0.01, tick=0.01)
+    assert w.ended == [(0, Outcome.SUCCESS)], (w.now, w.actions[-3:])
+    assert w.actions == [(0, k, (0, k)) for k in range(30)]
 
 
 def test_a_lost_reply_costs_at_most_two_timeouts_then_the_steps_go_on():

@@ -22,28 +22,34 @@ says whether a reply answers the current state, and the first such reply steps i
 to re-published copies) carry an old stamp and are ignored. Plain replies carry nothing: every copy of a
 state the policy received is answered once, in order, so the class keeps the copies it published and not
 yet saw answered in a FIFO (``owed``) and gives each reply to the oldest one. A reply that falls to a
-copy of the current state steps it; one that falls to a copy of an older state is that copy's late answer
-and is ignored. Copies whose answers will never come (the policy that got them died, or the state went
-out before the policy's subscription matched) are written off when a state times out and either the set
-of peers changed since the oldest copy went out (``peers()``), or a reply was already given to an old copy
-since the last publish and still none answered the current state. So matching is exact as long as the
-policy answers within ``reply_timeout``; a policy slower than that should use stamped replies.
+copy of the current state steps it; one that falls to a copy of an older state is ignored (it is that
+copy's late answer, or the answer to a later copy while older ones will never be answered).
+
+A policy hears the copies published after its subscription matched, so the replies that come answer a
+tail of the FIFO whose start is unknown. A reply given to a copy older than the one it answers is
+harmless (same state: the step is right; older state: ignored); given to a newer copy, the answer to
+state s would step state s + 1, and every later reply would lag one state behind. Copies are therefore
+written off only on evidence that the ones in front will never be answered: a state timed out, an old
+copy took a reply since the last publish, the current state still got none, and no reply came for
+``reply_timeout / 2``. The whole FIFO is then cleared, which is exact as long as the policy answers each
+copy within ``reply_timeout`` once it spins; a policy slower than that should use stamped replies. The
+quiet half-timeout matters after a restart: the new policy answers the copies it heard before it began to
+spin in one burst, and clearing in the middle of it would hand the rest of the burst to later states.
+A change of peers is not such evidence (the restarted policy may have heard copies sent just before the
+simulator saw it): a restart costs one or two ``reply_timeout``s while the dead policy's copies in front
+take the new one's first replies. At most ``MAX_OWED`` copies are kept, the oldest dropped first, so a
+state that nobody answers does not grow the FIFO forever.
 """
 from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
-from typing import Any, Callable, Hashable
+from typing import Any, Callable
 
 from snce_nav.sim.episode import Outcome
 
 
-@dataclass
-class _Copy:
-    serial: int  # which state (one number per new state, copies share it)
-    at: float  # when it was published
-    peers: Hashable  # the transport's peer set at that moment
+MAX_OWED = 1024  # plain replies: unanswered copies kept (about 8.5 min of re-publishes at 0.5 s)
 
 
 class LockstepProtocol:
@@ -57,7 +63,6 @@ class LockstepProtocol:
       episode goes on) or None when the step failed and the episode cannot go on;
     - ``end(outcome)``: the episode ended (after its final state went out; ABORTED without one);
     - ``ready()``: whether the policy is there to hear a first state;
-    - ``peers()``: any hashable value that changes when the transport's peers change (optional);
     - ``warn(text)``: a warning for the log (the class throttles nothing itself; the transport may).
 
     ``clock()`` returns seconds on a monotonic clock. ``abort_after`` <= 0 never aborts.
@@ -65,7 +70,7 @@ class LockstepProtocol:
 
     def __init__(self, *, clock: Callable[[], float], start: Callable[[str, int], None], publish: Callable[[], None],
                  advance: Callable[[Any], Outcome | None], end: Callable[[Outcome], None],
-                 ready: Callable[[], bool] = lambda: True, peers: Callable[[], Hashable] = lambda: None,
+                 ready: Callable[[], bool] = lambda: True,
                  warn: Callable[[str], None] = lambda text: None, reply_timeout: float = 0.5,
                  abort_after: float = 10.0, stamped: bool = False) -> None:
         if not (reply_timeout > 0 and math.isfinite(reply_timeout)):
@@ -73,7 +78,7 @@ class LockstepProtocol:
         if math.isnan(abort_after):
             raise ValueError("parameter 'abort_after': must be a number, got nan")
         self.clock, self._start, self._publish, self._advance, self._end = clock, start, publish, advance, end
-        self._ready, self._peers, self._warn = ready, peers, warn
+        self._ready, self._warn = ready, warn
         self.reply_timeout = float(reply_timeout)
         self.abort_after = float(abort_after)
         self.stamped = bool(stamped)
@@ -81,10 +86,12 @@ class LockstepProtocol:
         self.running = False  # an episode is in progress; its current state awaits a reply
         self.answered = True  # the current state got its reply (or none is due)
         self.serial = -1  # number of the current state
-        self.owed: deque[_Copy] = deque()  # plain replies: copies published and not yet answered, oldest first
+        # plain replies: the state number of each copy published and not yet answered, oldest first
+        self.owed: deque[int] = deque(maxlen=MAX_OWED)
         self.last_publish = -math.inf  # when the current state was last (re)published
         self.last_progress = -math.inf  # when the current state was first published
         self.old_reply_since_publish = False
+        self.last_reply = -math.inf  # when the last reply of any kind came
         # figures
         self.steps = 0
         self.ignored = 0  # replies that stepped nothing
@@ -106,6 +113,7 @@ class LockstepProtocol:
 
         Returns whether it stepped the simulation.
         """
+        self.last_reply = self.clock()
         if self.stamped:
             if not matches or self.answered:
                 self.ignored += 1
@@ -115,8 +123,8 @@ class LockstepProtocol:
             if not self.owed:
                 self.ignored += 1  # nobody asked for it
                 return False
-            copy = self.owed.popleft()
-            if copy.serial != self.serial or self.answered:
+            serial = self.owed.popleft()
+            if serial != self.serial or self.answered:
                 self.ignored += 1  # the late answer to an older copy
                 self.old_reply_since_publish = True
                 return False
@@ -181,14 +189,14 @@ class LockstepProtocol:
         self.last_publish = now
         self.old_reply_since_publish = False
         if not self.stamped:
-            self.owed.append(_Copy(self.serial, now, self._peers()))
+            self.owed.append(self.serial)
         self._publish()
 
     def _write_off(self, now: float) -> None:
         """A state timed out: give up on copies whose answers cannot come (see the module's docstring)."""
         if not self.owed:
             return
-        if self.old_reply_since_publish or self.owed[0].peers != self._peers():
+        if self.old_reply_since_publish and now - self.last_reply >= self.reply_timeout / 2:
             self.written_off += len(self.owed)
             self.owed.clear()
         self.old_reply_since_publish = False

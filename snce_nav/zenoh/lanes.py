@@ -72,7 +72,6 @@ class _LaneState:
     min_separation: float = math.inf
     next_case: dict = field(default_factory=lambda: {ph.value: 0 for ph in Phase})
     unanswered: int = 0  # placement a: published copies the local policy still owes a reply
-    peer_changes: int = 0  # changes of the state publisher's matching status (the protocol's peers())
     clamped: int = 0
 
 
@@ -117,10 +116,8 @@ class LaneServer:
                 publish=lambda ln=lane: self._publish_state(ln), advance=lambda a, ln=lane: self._advance(ln, a),
                 end=lambda outcome, ln=lane: self._end(ln, outcome),
                 ready=(lambda: True) if policy is not None else lane.pub_state.matching,
-                peers=lambda ln=lane: ln.peer_changes, warn=lambda text, ln=lane: self._warn(ln, text),
+                warn=lambda text, ln=lane: self._warn(ln, text),
                 reply_timeout=reply_timeout, abort_after=abort_after)
-            self._declared.append(lane.pub_state.publisher.declare_matching_listener(
-                lambda status, ln=lane: setattr(ln, "peer_changes", ln.peer_changes + 1)))
             if policy is None:
                 self.inbox.subscribe(session, keys.cmd_vel, "cmd", k)
             # complete, as rmw_zenoh's service servers: its clients query with target ALL_COMPLETE
