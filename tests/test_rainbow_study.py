@@ -4,6 +4,7 @@ finished runs. The interval arithmetic against textbook values."""
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 
@@ -70,3 +71,17 @@ def test_rl_offline_on_a_tiny_configuration(tmp_path):
     run = json.loads((tmp_path / "runs" / "rl-offline" / "social_n25_s0_u4" / "run.json").read_text())
     assert run["config"]["fraction"] == 0.25 and run["rainbow"]["weight"] == 0.1
     assert "| Social-NCE |" in (results / "rl-offline.md").read_text()
+    saved = sorted(p.name for p in (results / "runs" / "rl-offline").iterdir())
+    runs = [f"social_n{n}_s0_u4.json" for n in (100, 50, 25, 10)]
+    assert saved == sorted(["online_e8.json", "random_actions_test2.json", *runs])
+    assert (results / "rl-offline.png").stat().st_size > 10_000
+    # the report again from the saved results alone, with the runs gone
+    shutil.rmtree(tmp_path / "runs")
+    first = (results / "rl-offline.json").read_text()
+    again = subprocess.run(cmd + ["--report-only"], capture_output=True, text=True, timeout=120)
+    assert again.returncode == 0, again.stdout[-2000:] + again.stderr[-2000:]
+    assert (results / "rl-offline.json").read_text() == first
+    (results / "runs" / "rl-offline" / "social_n50_s0_u4.json").unlink()
+    gone = subprocess.run(cmd + ["--report-only"], capture_output=True, text=True, timeout=120)
+    assert gone.returncode != 0 and "social_n50_s0_u4.json: no result of this run (1 of 6 missing)" in gone.stderr
+    assert "Traceback" not in gone.stderr

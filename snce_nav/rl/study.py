@@ -17,7 +17,10 @@ run of ``--rl-episodes`` recorded with ``--record-bag``, and ``--rl-explore-epis
 episodes, ``rainbow-explore``, of its checkpoints at 5, 10, 30 and 50 % of the run: 500 / 1k / 3k / 5k of
 10k), offline Rainbow (``train-rainbow-offline``, lambda 0.1) on 100 / 50 / 25 / 10 % of its episodes per
 variant and seed, and the normalized score 100 (score - random) / (online best - random) of the test dense
-returns next to the paper's (``rl-offline.md``, ``.json``).
+returns next to the paper's, with intervals over seeds, Welch differences to vanilla and the paper's claims
+tested (``rl-offline.md``, ``.json``, ``.png``). Each run's ``run.json`` (and the online run's, and the random
+actions' test metrics) is copied to ``<results>/runs/rl-offline/``; ``--report-only`` recomputes the report
+from those files alone.
 """
 from __future__ import annotations
 
@@ -313,13 +316,18 @@ def reproduce_rl_offline(ns: argparse.Namespace) -> int:
     every = max(1, online_episodes // 20)
     online = root / f"online_e{online_episodes}"
     evals = ["--val-episodes", str(min(100, ns.eval_episodes)), "--test-episodes", str(ns.eval_episodes)]
+    # the exploring checkpoints (episodes), each once (tiny runs round several shares to the same one)
+    ks = sorted({max(every, int(round(share * online_episodes / every)) * every) for share in CHECKPOINT_SHARES})
+    # seed by seed, so a sweep cut short still has whole tables over its first seeds
+    names = {(v, f, s): f"{v}_n{int(f * 100)}_s{s}_u{updates}" for s in seeds for f in FRACTIONS for v in variants}
+    random_name = f"random_actions_test{ns.eval_episodes}"
+    if ns.report_only:
+        return _offline_report(ns, names, online.name, random_name, ks)
     run_all([(online.name, _cli() + ["train-rainbow", "--snce", "none", "--seed", "0", "--episodes",
                                      str(online_episodes), "--out", str(online), "--record-bag", str(data / "online"),
                                      "--val-every", str(every), "--no-progress", *evals, *sim_flags], online)],
             1, ns.ray)
     bags = sorted((data / "online").iterdir())
-    # the exploring checkpoints (episodes), each once (tiny runs round several shares to the same one)
-    ks = sorted({max(every, int(round(share * online_episodes / every)) * every) for share in CHECKPOINT_SHARES})
     collects = [Job(f"explore_{k:05d}", _cli() + [
         "collect", "--policy", "rainbow-explore", "--checkpoint", str(online / "candidates" / f"episode_{k:05d}.pt"),
         "--episodes", str(explore), "--phase", "train", "--seed-offset", str(2000 + online_episodes + i * explore),
@@ -327,47 +335,178 @@ def reproduce_rl_offline(ns: argparse.Namespace) -> int:
         done="metadata.yaml", log_name="collect.log", fresh=True) for i, k in enumerate(ks)]
     run_jobs(collects, ns.jobs, ns.ray)
     bags += [c.out for c in collects]
-    # seed by seed, so a sweep cut short still has whole tables over its first seeds
-    names = {(v, f, s): f"{v}_n{int(f * 100)}_s{s}_u{updates}" for s in seeds for f in FRACTIONS for v in variants}
     jobs = [(n, _cli() + ["train-rainbow-offline", "--data", *map(str, bags), "--snce", v, "--fraction", str(f),
                           "--seed", str(s), "--updates", str(updates), "--val-every", str(max(1, updates // 10)),
                           "--out", str(root / n), "--cache", str(data / "cache"), "--no-progress", *evals], root / n)
             for (v, f, s), n in names.items()]
     run_all(jobs, ns.jobs, ns.ray)
+    saved = Path(ns.results) / "runs" / "rl-offline"
+    for n in [online.name, *names.values()]:
+        _save_result(root / n / "run.json", saved / f"{n}.json")
     config = SimConfig() if not ns.rl_sim_config else _sim_config(Path(ns.rl_sim_config))
-    test = phase_seeds(Phase.TEST, ns.eval_episodes)
-    random_score = summarize(run_episodes(RandomActions(), config, test))["dense_reward_mean"]
-    best = next(iter(json.loads((online / "run.json").read_text())["metrics"].values()))["dense_reward_mean"]
-    result: dict[str, Any] = {"random_score": random_score, "online_best_score": best, "variants": {}}
+    random_metrics = summarize(run_episodes(RandomActions(), config, phase_seeds(Phase.TEST, ns.eval_episodes)))
+    random_metrics.pop("per_episode", None)
+    _save_result(None, saved / f"{random_name}.json", {"name": random_name, "policy": RandomActions.name,
+                                                          "seed": 0, "metrics": {"test": random_metrics}})
+    return _offline_report(ns, names, online.name, random_name, ks)
+
+
+def _save_result(run_json: Path | None, path: Path, data: dict | None = None) -> None:
+    """Copy a run's run.json (or write ``data``) to the results, refusing to replace a different one."""
+    text = json.dumps(json.loads(run_json.read_text()) if data is None else data, indent=1) + "\n"
+    if path.is_file() and json.loads(path.read_text()) != json.loads(text):
+        raise FileExistsError(f"{path}: holds another result of this run; it is not overwritten (move it away "
+                              "to replace it)")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text)
+
+
+def _test_metrics(path: Path) -> dict:
+    """The test metrics of a saved result (one test phase per run)."""
+    metrics = json.loads(path.read_text())["metrics"]
+    return next(v for k, v in metrics.items() if k.startswith("test"))
+
+
+OFFLINE_KEYS = ("success_rate", "collision_rate", "nav_time", "dense_reward_mean")
+
+
+def _offline_report(ns: argparse.Namespace, names: dict, online_name: str, random_name: str, ks: list[int]) -> int:
+    """rl-offline.{md,json,png} from the saved results alone (``<results>/runs/rl-offline/``)."""
+    from snce_nav.learn.reproduce import _inside, write_index
+
+    results = Path(ns.results)
+    saved = results / "runs" / "rl-offline"
+    needed = [online_name, random_name, *names.values()]
+    missing = [n for n in needed if not (saved / f"{n}.json").is_file()]
+    if missing:
+        raise FileNotFoundError(f"{saved / (missing[0] + '.json')}: no result of this run ({len(missing)} of "
+                                f"{len(needed)} missing); run the experiment without --report-only")
+    seeds = sorted({s for _, _, s in names})
+    variants = list(dict.fromkeys(v for v, _, _ in names))
+    random_score = _test_metrics(saved / f"{random_name}.json")["dense_reward_mean"]
+    online = _test_metrics(saved / f"{online_name}.json")
+    best = online["dense_reward_mean"]
+    result: dict[str, Any] = {"random_score": random_score, "online_best_score": best,
+                              "online_best": {k: online[k] for k in OFFLINE_KEYS}, "seeds": seeds,
+                              "variants": {}, "differences": [], "claims": []}
     for v in variants:
         row = {}
         for f in FRACTIONS:
-            scores = [normalized(next(iter(json.loads((root / names[v, f, s] / "run.json").read_text())["metrics"]
-                                           .values()))["dense_reward_mean"], random_score, best) for s in seeds]
-            mean, half = mean_interval(np.array(scores)[:, None])
-            row[f"{int(f * 100)}"] = {"scores": scores, "mean": float(mean[0]), "ci95": float(half[0])}
+            tests = [_test_metrics(saved / f"{names[v, f, s]}.json") for s in seeds]
+            scores = np.array([normalized(t["dense_reward_mean"], random_score, best) for t in tests])
+            mean, half = mean_interval(scores[:, None])
+            raw = {k: np.array([t[k] for t in tests], dtype=float) for k in OFFLINE_KEYS}
+            row[f"{int(f * 100)}"] = {
+                "runs": [names[v, f, s] for s in seeds], "scores": scores.tolist(), "mean": float(mean[0]),
+                "ci95": float(half[0]), "test": {k: float(x.mean()) for k, x in raw.items()},
+                "test_ci95": {k: float(mean_interval(x[:, None])[1][0]) for k, x in raw.items()},
+                "test_per_seed": {k: x.tolist() for k, x in raw.items()}}
         result["variants"][v] = row
-    command = (f"snce-nav reproduce rl-offline --rl-episodes {online_episodes} --rl-explore-episodes {explore} "
-               f"--rl-updates {updates} --seeds {' '.join(map(str, seeds))}"
+    if "none" in variants and len(seeds) > 1:
+        for v in (x for x in variants if x != "none"):
+            for f in FRACTIONS:
+                key = f"{int(f * 100)}"
+                diff, lo, hi = welch_interval(np.array(result["variants"][v][key]["scores"]),
+                                              np.array(result["variants"]["none"][key]["scores"]))
+                paper = PAPER_OFFLINE[v][FRACTIONS.index(f)] - PAPER_OFFLINE["none"][FRACTIONS.index(f)]
+                result["differences"].append({"variant": v, "data": key, "difference": diff, "ci95": [lo, hi],
+                                              "paper": round(paper, 1)})
+        by = {(d["variant"], d["data"]): d for d in result["differences"]}
+        if "social" in variants:
+            above = [k for k in ("100", "50", "25", "10") if by["social", k]["ci95"][0] > 0]
+            result["claims"].append({"claim": "Social-NCE scores above vanilla at every share of the data",
+                                     "holds": len(above) == 4, "measured": {"significant_at": above}})
+            gaps = [by["social", k]["difference"] for k in ("100", "50", "25", "10")]
+            result["claims"].append({"claim": "Social-NCE's lead over vanilla grows as the data shrinks (paper: "
+                                              "+11.5, +9.4, +26.0, +54.6 points at 100 / 50 / 25 / 10 %)",
+                                     "holds": bool(gaps[3] > gaps[0]), "measured": {"differences": gaps}})
+        if "random" in variants:
+            gain = [k for k in ("100", "50", "25", "10") if by["random", k]["ci95"][0] > 0]
+            result["claims"].append({"claim": "random negatives bring no significant gain over vanilla",
+                                     "holds": not gain, "measured": {"significant_at": gain}})
+    command = (f"snce-nav reproduce rl-offline --rl-episodes {ns.rl_episodes} --rl-explore-episodes "
+               f"{ns.rl_explore_episodes} --rl-updates {ns.rl_updates} --seeds {' '.join(map(str, seeds))}"
+               + (f" --rl-variants {' '.join(variants)}" if ns.rl_variants else "")
                + (f" --rl-sim-config {ns.rl_sim_config}" if ns.rl_sim_config else "")
-               + (f" --eval-episodes {ns.eval_episodes}" if ns.eval_episodes != 500 else ""))
-    results = Path(ns.results)
-    results.mkdir(parents=True, exist_ok=True)
-    lines = ["# Offline RL: Rainbow from a fixed dataset", "", f"Made by `{command}`.", "",
-             f"Dataset: {online_episodes} episodes of an online vanilla run (recorded) and {explore} free-exploration "
-             f"episodes of each of its checkpoints after {', '.join(map(str, ks))} "
-             f"episodes. Normalized score = 100 (score - random) / (online best - random), score = test dense return "
-             f"of the chosen agent (random actions {random_score:.3f}, online best {best:.3f}); mean ± 95 % interval "
-             "over seeds, the paper's in brackets.", "",
-             "| variant | 100 % | 50 % | 25 % | 10 % |", "|---|---|---|---|---|"]
+               + (f" --eval-episodes {ns.eval_episodes}" if ns.eval_episodes != 500 else "")
+               + (f" --results {ns.results}" if ns.results != "docs/results" else ""))
+    md = _write_offline_report(result, command, ks, results)
+    print(md.read_text())
+    if _inside(results, Path(ns.index)):
+        print(f"wrote {write_index(Path(ns.index), ns.index)}", flush=True)
+    return 0
+
+
+def _write_offline_report(result: dict[str, Any], command: str, ks: list[int], results: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    shares = [int(f * 100) for f in FRACTIONS]
+    n = len(result["seeds"])
+    pm = (lambda m, h, d: f"{m:.{d}f} ± {h:.{d}f}") if n > 1 else (lambda m, h, d: f"{m:.{d}f}")
+    lines = ["# Offline RL: Rainbow from a fixed dataset", "", f"Made by `{command}` (`--report-only` "
+             "recomputes it from the run results in `runs/rl-offline/`).", "",
+             "Dataset: the episodes of an online vanilla run (recorded as it trained) and free-exploration episodes "
+             f"of each of its checkpoints after {', '.join(map(str, ks))} episodes. Each run trains on a random share "
+             "of the dataset's episodes and is scored by the test dense return of its agent chosen on validation. "
+             "Normalized score = 100 (score - random) / (online best - random), with random = uniformly random "
+             f"actions ({result['random_score']:.3f}) and online best = the online run's chosen agent "
+             f"({result['online_best_score']:.3f}; success {result['online_best']['success_rate']:.3f}, collision "
+             f"{result['online_best']['collision_rate']:.3f}). Mean" + (" ± 95 % Student-t half-width" if n > 1
+                                                                          else "")
+             + f" over {n} seed{'s' if n != 1 else ''}, the paper's in brackets:", "",
+             "| variant | " + " | ".join(f"{s} %" for s in shares) + " |", "|---|" + "---|" * len(shares)]
     for v, row in result["variants"].items():
         lines.append(f"| {LABEL[v]} | " + " | ".join(
-            f"{row[str(int(f * 100))]['mean']:.1f} ± {row[str(int(f * 100))]['ci95']:.1f} ({p})"
-            for f, p in zip(FRACTIONS, PAPER_OFFLINE[v])) + " |")
-    (results / "rl-offline.md").write_text("\n".join(lines) + "\n")
+            f"{pm(row[str(s)]['mean'], row[str(s)]['ci95'], 1)} ({p})" for s, p in zip(shares, PAPER_OFFLINE[v]))
+            + " |")
+    if result["differences"]:
+        lines += ["", "Against vanilla, normalized points (difference of the means over seeds, Welch 95 % interval; "
+                  "the paper's difference in brackets):", "",
+                  "| variant | " + " | ".join(f"{s} %" for s in shares) + " |", "|---|" + "---|" * len(shares)]
+        for v in (x for x in result["variants"] if x != "none"):
+            ds = {d["data"]: d for d in result["differences"] if d["variant"] == v}
+            lines.append(f"| {LABEL[v]} | " + " | ".join(
+                f"{ds[str(s)]['difference']:+.1f} [{ds[str(s)]['ci95'][0]:+.1f}, {ds[str(s)]['ci95'][1]:+.1f}] "
+                f"({ds[str(s)]['paper']:+.1f})" for s in shares) + " |")
+    if result["claims"]:
+        lines += ["", "Claims of the paper, tested:", ""]
+        for c in result["claims"]:
+            m = c["measured"]
+            said = (f"significant at {', '.join(k + ' %' for k in m['significant_at']) or 'no share'}"
+                    if "significant_at" in m else "differences " + ", ".join(f"{x:+.1f}" for x in m["differences"]))
+            lines.append(f"- {c['claim']}: **{'holds' if c['holds'] else 'does not hold'}** ({said})")
+    lines += ["", "The chosen agents on the test cases, mean" + (" ± 95 % half-width" if n > 1 else "")
+              + " over seeds:", "", "| variant | data | success | collision | nav time (s) | dense return |",
+              "|---|---|---|---|---|---|"]
+    for v, row in result["variants"].items():
+        for s in shares:
+            r = row[str(s)]
+            lines.append(f"| {LABEL[v]} | {s} % | " + " | ".join(
+                pm(r["test"][k], r["test_ci95"][k], 3) for k in OFFLINE_KEYS) + " |")
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for i, (v, row) in enumerate(result["variants"].items()):
+        mean = [row[str(s)]["mean"] for s in shares]
+        half = [row[str(s)]["ci95"] for s in shares]
+        line = ax.errorbar(np.array(shares) * (1 + 0.03 * (i - 1)), mean, yerr=half, marker="o", capsize=3,
+                           label=f"{LABEL[v]} ({n} seed{'s' if n != 1 else ''})")
+        ax.plot(shares, PAPER_OFFLINE[v], ls=":", marker="x", color=line[0].get_color(), label=f"{LABEL[v]}, paper")
+    ax.set_xscale("log")
+    ax.set_xticks(shares, [f"{s} %" for s in shares])
+    ax.set_xlabel("share of the dataset")
+    ax.set_ylabel("normalized score")
+    ax.set_title("Offline Rainbow: mean and 95 % interval over seeds")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    results.mkdir(parents=True, exist_ok=True)
+    fig.savefig(results / "rl-offline.png", dpi=120)
+    plt.close(fig)
+    md = results / "rl-offline.md"
+    md.write_text("\n".join(lines) + "\n")
     (results / "rl-offline.json").write_text(json.dumps({"command": command, **result}, indent=2) + "\n")
-    print("\n".join(lines))
-    return 0
+    return md
 
 
 def _sim_config(path: Path):
