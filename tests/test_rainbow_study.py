@@ -48,6 +48,13 @@ def test_rl_online_on_a_tiny_configuration(tmp_path):
     assert (results / "rl-online.png").stat().st_size > 10_000
     second = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert second.returncode == 0 and "6 of 6 runs already done; 0 to train" in second.stdout
+    # the report again from the saved results alone, with the runs gone
+    assert len(list((results / "runs" / "rl-online").glob("*_s[01]_e12.json"))) == 6
+    shutil.rmtree(tmp_path / "runs")
+    first = (results / "rl-online.json").read_text()
+    again = subprocess.run(cmd + ["--report-only"], capture_output=True, text=True, timeout=120)
+    assert again.returncode == 0, again.stdout[-2000:] + again.stderr[-2000:]
+    assert (results / "rl-online.json").read_text() == first
 
 
 def test_rl_offline_on_a_tiny_configuration(tmp_path):

@@ -12,6 +12,9 @@ reused; an unfinished one resumes from its own ``state.pt``, so an interrupted s
   (Welch interval of the difference of the final 500 episodes' means over seeds includes 0 or is below);
 - success / collision / time / reward of each run's chosen agent on the test cases (its model card).
 
+Each run's curve and run.json are saved to ``<results>/runs/rl-online/<run>.json``; the report is computed
+from those files, and ``--report-only`` recomputes it from them alone, without the runs.
+
 ``snce-nav reproduce rl-offline`` (``reproduce_rl_offline``): the paper's offline dataset (an online vanilla
 run of ``--rl-episodes`` recorded with ``--record-bag``, and ``--rl-explore-episodes`` free-exploration
 episodes, ``rainbow-explore``, of its checkpoints at 5, 10, 30 and 50 % of the run: 500 / 1k / 3k / 5k of
@@ -101,22 +104,30 @@ def first_reaching(curve: np.ndarray, threshold: float, window: int) -> int | No
     return int((hit[0] + 1) * window) if len(hit) else None
 
 
-def analyse(runs: dict[str, list[Path]], episodes: int) -> dict[str, Any]:
-    """Curves, intervals, final scores, the claims and the chosen agents' test metrics of the study's runs."""
+def run_result(run_dir: Path, episodes: int) -> dict[str, Any]:
+    """What the report needs of one run: its curve (``run_curve``) and its run.json (model card)."""
+    return {"name": run_dir.name, "episodes": episodes, "window": min(WINDOW, episodes),
+            "curve": run_curve(run_dir / "log.jsonl", episodes).tolist(),
+            "run": json.loads((run_dir / "run.json").read_text())}
+
+
+def analyse(runs: dict[str, list[dict]], episodes: int) -> dict[str, Any]:
+    """Curves, intervals, final scores, the claims and the chosen agents' test metrics of the study's runs
+    (each a ``run_result``)."""
     w = min(WINDOW, episodes)
     out: dict[str, Any] = {"window": w, "episodes": episodes, "variants": {}}
     finals = {}
-    for variant, dirs in runs.items():
-        curves = np.stack([run_curve(d / "log.jsonl", episodes) for d in dirs])
+    for variant, results in runs.items():
+        curves = np.stack([np.asarray(r["curve"], dtype=float) for r in results])
         mean, half = mean_interval(curves)
         last = min(FINAL, episodes)
-        finals[variant] = np.array([run_curve(d / "log.jsonl", episodes)[-max(1, last // w):].mean() for d in dirs])
-        cards = [json.loads((d / "run.json").read_text()) for d in dirs]
+        finals[variant] = curves[:, -max(1, last // w):].mean(1)
+        cards = [r["run"] for r in results]
         tests = [next(iter(c["metrics"].values())) for c in cards if c["metrics"]]
         per_seed = {k: [t[k] for t in tests if t[k] is not None] for k in TEST_KEYS}
         final_mean, final_half = mean_interval(finals[variant])
         out["variants"][variant] = {
-            "runs": [str(d) for d in dirs], "mean": mean.tolist(), "ci95": half.tolist(),
+            "runs": [r["name"] for r in results], "mean": mean.tolist(), "ci95": half.tolist(),
             "reaches_threshold_at": first_reaching(mean, THRESHOLD, w),
             "final_mean": float(final_mean), "final_ci95": float(final_half),
             "final_per_seed": finals[variant].tolist(),
@@ -244,16 +255,24 @@ def reproduce_rl_online(ns: argparse.Namespace) -> int:
     sim_config = Path(ns.rl_sim_config) if ns.rl_sim_config else None
     root = Path(ns.runs) / "rl-online"
     dirs = {v: [root / f"{v}_s{s}_e{episodes}" for s in seeds] for v in variants}
+    saved = Path(ns.results) / "runs" / "rl-online"
     if not ns.report_only:
         jobs = [(d.name, train_command(v, s, episodes, d, ns.eval_episodes, sim_config), d)
                 for v in variants for s, d in zip(seeds, dirs[v])]
         run_all(jobs, ns.jobs, ns.ray)
+        for d in (d for v in variants for d in dirs[v]):
+            _save_result(None, saved / f"{d.name}.json", run_result(d, episodes))
+    missing = [d.name for v in variants for d in dirs[v] if not (saved / f"{d.name}.json").is_file()]
+    if missing:
+        raise FileNotFoundError(f"{saved / (missing[0] + '.json')}: no result of this run ({len(missing)} missing); "
+                                "run the experiment without --report-only")
+    runs = {v: [json.loads((saved / f"{d.name}.json").read_text()) for d in dirs[v]] for v in variants}
     command = (f"snce-nav reproduce rl-online --rl-episodes {episodes} --seeds {' '.join(map(str, seeds))}"
                + (f" --rl-variants {' '.join(variants)}" if ns.rl_variants else "")
                + (f" --rl-sim-config {sim_config}" if sim_config else "")
                + (f" --eval-episodes {ns.eval_episodes}" if ns.eval_episodes != 500 else "")
                + (f" --results {ns.results}" if ns.results != "docs/results" else ""))
-    md = write_report(analyse(dirs, episodes), command, Path(ns.results))
+    md = write_report(analyse(runs, episodes), command, Path(ns.results))
     print(md.read_text())
     if _inside(Path(ns.results), Path(ns.index)):
         print(f"wrote {write_index(Path(ns.index), ns.index)}", flush=True)
