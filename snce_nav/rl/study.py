@@ -436,8 +436,8 @@ def _offline_report(ns: argparse.Namespace, names: dict, online_name: str, rando
             result["claims"].append({"claim": "Social-NCE scores above vanilla at every share of the data",
                                      "holds": len(above) == 4, "measured": {"significant_at": above}})
             gaps = [by["social", k]["difference"] for k in ("100", "50", "25", "10")]
-            result["claims"].append({"claim": "Social-NCE's lead over vanilla grows as the data shrinks (paper: "
-                                              "+11.5, +9.4, +26.0, +54.6 points at 100 / 50 / 25 / 10 %)",
+            result["claims"].append({"claim": "Social-NCE's lead over vanilla is larger with 10 % of the data than "
+                                              "with all of it (paper: +54.6 against +11.5 points)",
                                      "holds": bool(gaps[3] > gaps[0]), "measured": {"differences": gaps}})
         if "random" in variants:
             gain = [k for k in ("100", "50", "25", "10") if by["random", k]["ci95"][0] > 0]
