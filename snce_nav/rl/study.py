@@ -262,11 +262,8 @@ def reproduce_rl_online(ns: argparse.Namespace) -> int:
         run_all(jobs, ns.jobs, ns.ray)
         for d in (d for v in variants for d in dirs[v]):
             _save_result(None, saved / f"{d.name}.json", run_result(d, episodes))
-    missing = [d.name for v in variants for d in dirs[v] if not (saved / f"{d.name}.json").is_file()]
-    if missing:
-        raise FileNotFoundError(f"{saved / (missing[0] + '.json')}: no result of this run ({len(missing)} missing); "
-                                "run the experiment without --report-only")
-    runs = {v: [json.loads((saved / f"{d.name}.json").read_text()) for d in dirs[v]] for v in variants}
+    loaded = saved_results(saved, [d.name for v in variants for d in dirs[v]])
+    runs = {v: [loaded[d.name] for d in dirs[v]] for v in variants}
     command = (f"snce-nav reproduce rl-online --rl-episodes {episodes} --seeds {' '.join(map(str, seeds))}"
                + (f" --rl-variants {' '.join(variants)}" if ns.rl_variants else "")
                + (f" --rl-sim-config {sim_config}" if sim_config else "")
@@ -380,13 +377,23 @@ def _save_result(run_json: Path | None, path: Path, data: dict | None = None) ->
     path.write_text(text)
 
 
-def _test_metrics(path: Path) -> dict:
+def saved_results(saved: Path, names: list[str]) -> dict[str, dict]:
+    """The saved results ``<saved>/<name>.json`` of the named runs, by name; a missing one is named in the
+    error (run the experiment without --report-only to make it)."""
+    missing = [n for n in names if not (saved / f"{n}.json").is_file()]
+    if missing:
+        raise FileNotFoundError(f"{saved / (missing[0] + '.json')}: no result of this run ({len(missing)} of "
+                                f"{len(names)} missing); run the experiment without --report-only")
+    return {n: json.loads((saved / f"{n}.json").read_text()) for n in names}
+
+
+def _test_metrics(result: dict) -> dict:
     """The test metrics of a saved result (one test phase per run)."""
-    metrics = json.loads(path.read_text())["metrics"]
-    return next(v for k, v in metrics.items() if k.startswith("test"))
+    return next(v for k, v in result["metrics"].items() if k.startswith("test"))
 
 
 OFFLINE_KEYS = ("success_rate", "collision_rate", "nav_time", "dense_reward_mean")
+SHARES = tuple(str(int(f * 100)) for f in FRACTIONS)  # the report's keys of FRACTIONS: "100", "50", "25", "10"
 
 
 def _offline_report(ns: argparse.Namespace, names: dict, online_name: str, random_name: str, ks: list[int]) -> int:
@@ -394,28 +401,23 @@ def _offline_report(ns: argparse.Namespace, names: dict, online_name: str, rando
     from snce_nav.learn.reproduce import _inside, write_index
 
     results = Path(ns.results)
-    saved = results / "runs" / "rl-offline"
-    needed = [online_name, random_name, *names.values()]
-    missing = [n for n in needed if not (saved / f"{n}.json").is_file()]
-    if missing:
-        raise FileNotFoundError(f"{saved / (missing[0] + '.json')}: no result of this run ({len(missing)} of "
-                                f"{len(needed)} missing); run the experiment without --report-only")
+    loaded = saved_results(results / "runs" / "rl-offline", [online_name, random_name, *names.values()])
     seeds = sorted({s for _, _, s in names})
     variants = list(dict.fromkeys(v for v, _, _ in names))
-    random_score = _test_metrics(saved / f"{random_name}.json")["dense_reward_mean"]
-    online = _test_metrics(saved / f"{online_name}.json")
+    random_score = _test_metrics(loaded[random_name])["dense_reward_mean"]
+    online = _test_metrics(loaded[online_name])
     best = online["dense_reward_mean"]
     result: dict[str, Any] = {"random_score": random_score, "online_best_score": best,
                               "online_best": {k: online[k] for k in OFFLINE_KEYS}, "seeds": seeds,
                               "variants": {}, "differences": [], "claims": []}
     for v in variants:
         row = {}
-        for f in FRACTIONS:
-            tests = [_test_metrics(saved / f"{names[v, f, s]}.json") for s in seeds]
+        for f, key in zip(FRACTIONS, SHARES):
+            tests = [_test_metrics(loaded[names[v, f, s]]) for s in seeds]
             scores = np.array([normalized(t["dense_reward_mean"], random_score, best) for t in tests])
             mean, half = mean_interval(scores[:, None])
             raw = {k: np.array([t[k] for t in tests], dtype=float) for k in OFFLINE_KEYS}
-            row[f"{int(f * 100)}"] = {
+            row[key] = {
                 "runs": [names[v, f, s] for s in seeds], "scores": scores.tolist(), "mean": float(mean[0]),
                 "ci95": float(half[0]), "test": {k: float(x.mean()) for k, x in raw.items()},
                 "test_ci95": {k: float(mean_interval(x[:, None])[1][0]) for k, x in raw.items()},
@@ -423,24 +425,23 @@ def _offline_report(ns: argparse.Namespace, names: dict, online_name: str, rando
         result["variants"][v] = row
     if "none" in variants and len(seeds) > 1:
         for v in (x for x in variants if x != "none"):
-            for f in FRACTIONS:
-                key = f"{int(f * 100)}"
+            for i, key in enumerate(SHARES):
                 diff, lo, hi = welch_interval(np.array(result["variants"][v][key]["scores"]),
                                               np.array(result["variants"]["none"][key]["scores"]))
-                paper = PAPER_OFFLINE[v][FRACTIONS.index(f)] - PAPER_OFFLINE["none"][FRACTIONS.index(f)]
+                paper = PAPER_OFFLINE[v][i] - PAPER_OFFLINE["none"][i]
                 result["differences"].append({"variant": v, "data": key, "difference": diff, "ci95": [lo, hi],
                                               "paper": round(paper, 1)})
         by = {(d["variant"], d["data"]): d for d in result["differences"]}
         if "social" in variants:
-            above = [k for k in ("100", "50", "25", "10") if by["social", k]["ci95"][0] > 0]
+            above = [k for k in SHARES if by["social", k]["ci95"][0] > 0]
             result["claims"].append({"claim": "Social-NCE scores above vanilla at every share of the data",
                                      "holds": len(above) == 4, "measured": {"significant_at": above}})
-            gaps = [by["social", k]["difference"] for k in ("100", "50", "25", "10")]
+            gaps = [by["social", k]["difference"] for k in SHARES]
             result["claims"].append({"claim": "Social-NCE's lead over vanilla is larger with 10 % of the data than "
                                               "with all of it (paper: +54.6 against +11.5 points)",
                                      "holds": bool(gaps[3] > gaps[0]), "measured": {"differences": gaps}})
         if "random" in variants:
-            gain = [k for k in ("100", "50", "25", "10") if by["random", k]["ci95"][0] > 0]
+            gain = [k for k in SHARES if by["random", k]["ci95"][0] > 0]
             result["claims"].append({"claim": "random negatives bring no significant gain over vanilla",
                                      "holds": not gain, "measured": {"significant_at": gain}})
     command = (f"snce-nav reproduce rl-offline --rl-episodes {ns.rl_episodes} --rl-explore-episodes "
@@ -462,7 +463,7 @@ def _write_offline_report(result: dict[str, Any], command: str, ks: list[int], r
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    shares = [int(f * 100) for f in FRACTIONS]
+    shares = SHARES
     n = len(result["seeds"])
     pm = (lambda m, h, d: f"{m:.{d}f} ± {h:.{d}f}") if n > 1 else (lambda m, h, d: f"{m:.{d}f}")
     lines = ["# Offline RL: Rainbow from a fixed dataset", "", f"Made by `{command}` (`--report-only` "
@@ -479,7 +480,7 @@ def _write_offline_report(result: dict[str, Any], command: str, ks: list[int], r
              "| variant | " + " | ".join(f"{s} %" for s in shares) + " |", "|---|" + "---|" * len(shares)]
     for v, row in result["variants"].items():
         lines.append(f"| {LABEL[v]} | " + " | ".join(
-            f"{pm(row[str(s)]['mean'], row[str(s)]['ci95'], 1)} ({p})" for s, p in zip(shares, PAPER_OFFLINE[v]))
+            f"{pm(row[s]['mean'], row[s]['ci95'], 1)} ({p})" for s, p in zip(shares, PAPER_OFFLINE[v]))
             + " |")
     if result["differences"]:
         lines += ["", "Against vanilla, normalized points (difference of the means over seeds, Welch 95 % interval; "
@@ -488,8 +489,8 @@ def _write_offline_report(result: dict[str, Any], command: str, ks: list[int], r
         for v in (x for x in result["variants"] if x != "none"):
             ds = {d["data"]: d for d in result["differences"] if d["variant"] == v}
             lines.append(f"| {LABEL[v]} | " + " | ".join(
-                f"{ds[str(s)]['difference']:+.1f} [{ds[str(s)]['ci95'][0]:+.1f}, {ds[str(s)]['ci95'][1]:+.1f}] "
-                f"({ds[str(s)]['paper']:+.1f})" for s in shares) + " |")
+                f"{ds[s]['difference']:+.1f} [{ds[s]['ci95'][0]:+.1f}, {ds[s]['ci95'][1]:+.1f}] "
+                f"({ds[s]['paper']:+.1f})" for s in shares) + " |")
     if result["claims"]:
         lines += ["", "Claims of the paper, tested:", ""]
         for c in result["claims"]:
@@ -502,18 +503,19 @@ def _write_offline_report(result: dict[str, Any], command: str, ks: list[int], r
               "|---|---|---|---|---|---|"]
     for v, row in result["variants"].items():
         for s in shares:
-            r = row[str(s)]
+            r = row[s]
             lines.append(f"| {LABEL[v]} | {s} % | " + " | ".join(
                 pm(r["test"][k], r["test_ci95"][k], 3) for k in OFFLINE_KEYS) + " |")
     fig, ax = plt.subplots(figsize=(6, 4))
+    x = np.array([int(s) for s in shares])
     for i, (v, row) in enumerate(result["variants"].items()):
-        mean = [row[str(s)]["mean"] for s in shares]
-        half = [row[str(s)]["ci95"] for s in shares]
-        line = ax.errorbar(np.array(shares) * (1 + 0.03 * (i - 1)), mean, yerr=half, marker="o", capsize=3,
+        mean = [row[s]["mean"] for s in shares]
+        half = [row[s]["ci95"] for s in shares]
+        line = ax.errorbar(x * (1 + 0.03 * (i - 1)), mean, yerr=half, marker="o", capsize=3,
                            label=f"{LABEL[v]} ({n} seed{'s' if n != 1 else ''})")
-        ax.plot(shares, PAPER_OFFLINE[v], ls=":", marker="x", color=line[0].get_color(), label=f"{LABEL[v]}, paper")
+        ax.plot(x, PAPER_OFFLINE[v], ls=":", marker="x", color=line[0].get_color(), label=f"{LABEL[v]}, paper")
     ax.set_xscale("log")
-    ax.set_xticks(shares, [f"{s} %" for s in shares])
+    ax.set_xticks(x, [f"{s} %" for s in shares])
     ax.set_xlabel("share of the dataset")
     ax.set_ylabel("normalized score")
     ax.set_title("Offline Rainbow: mean and 95 % interval over seeds")
