@@ -24,8 +24,9 @@ LENGTH = 30
 TICK = 0.01
 
 
-def one_run(seed: int, loss: float, latency: float) -> tuple[bool, int, float]:
-    """(finished, steps taken with another state's answer, episode duration in s)."""
+def one_run(seed: int, loss: float, latency: float) -> tuple[bool, list[tuple[int, int]], float]:
+    """(finished, (state, state its answer was to) of every step, episode duration in s); tests/test_lockstep.py
+    runs it too."""
     rng = random.Random(seed)
     now, step, sent, steps, ended = 0.0, [0], [], [], []
 
@@ -59,8 +60,7 @@ def one_run(seed: int, loss: float, latency: float) -> tuple[bool, int, float]:
                 p.on_reply(answer)
         now += TICK
         p.poll()
-    wrong = sum(1 for s, answered in steps if s != answered)
-    return ended == [Outcome.SUCCESS], wrong, now
+    return ended == [Outcome.SUCCESS], steps, now
 
 
 def main() -> None:
@@ -68,7 +68,7 @@ def main() -> None:
     print(f"{runs} runs per setting, reply_timeout {REPLY_TIMEOUT} s, {LENGTH} steps, up to 3 restarts")
     for loss, latency in ((0.0, 0.1), (0.05, 0.1), (0.0, 0.2), (0.05, 0.05)):
         results = [one_run(seed, loss, latency) for seed in range(runs)]
-        wrong = sum(1 for _, w, _ in results if w)
+        wrong = sum(1 for _, steps, _ in results if any(s != answered for s, answered in steps))
         unfinished = sum(1 for done, _, _ in results if not done)
         times = [t for _, _, t in results]
         print(f"loss {loss:.2f}, latency <= {latency:.2f} s: {wrong} runs with a state stepped by another's answer, "

@@ -3,11 +3,15 @@ and a scripted policy. State -> exactly one reply -> step; start-up gate; the re
 an unanswered state; matching plain and stamped replies when copies were re-published; ABORTED."""
 from __future__ import annotations
 
-import random
+import sys
+from pathlib import Path
 
 import pytest
 
 from snce_nav.ros.lockstep import LockstepProtocol
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+import lockstep_restarts  # noqa: E402  (the random-restart model, shared with the benchmark)
 from snce_nav.sim.episode import Outcome
 
 
@@ -176,33 +180,14 @@ def test_a_restarted_policy_with_a_backlog_never_answers_one_state_with_another(
 
 @pytest.mark.parametrize("seed", range(40))
 def test_plain_replies_never_step_a_state_with_the_answer_to_another(seed):
-    # Random restarts: the policy dies at a random step; the next one hears the copies from a random moment
-    # on, spins a random time later (a backlog of heard copies), then answers each copy in order, each in
-    # less than reply_timeout. Every step must be taken with the answer to that very state.
-    rng = random.Random(seed)
-    w = World(length=30, reply_timeout=0.5, abort_after=0.0)
-    w.p.request_reset("test", 1)
-    heard, due = 0, []  # copies heard so far (index into w.sent); answers on the wire: (time, answer)
-    spin_at, dies_at = 0.0, rng.randrange(1, 25)
-    restarts = 0
-    while w.ended == [] and w.now < 120.0:
-        if restarts < 3 and len(w.actions) >= dies_at:  # the policy dies with what it heard unanswered
-            restarts += 1
-            due.clear()
-            hears_at = w.now + rng.uniform(0.0, 3.0)
-            spin_at = hears_at + rng.uniform(0.0, 2.0)
-            w.wait(hears_at - w.now, tick=0.01)
-            heard = len(w.sent)
-            dies_at = len(w.actions) + rng.randrange(1, 10)
-        while heard < len(w.sent):  # answered in order, each within reply_timeout once it spins
-            last = due[-1][0] if due else 0.0
-            due.append((max(w.now, spin_at, last) + rng.uniform(0.0, 0.1), w.sent[heard]))
-            heard += 1
-        while due and due[0][0] <= w.now:
-            w.p.on_reply(due.pop(0)[1])
-        w.wait(0.01, tick=0.01)
-    assert w.ended == [(0, Outcome.SUCCESS)], (w.now, w.actions[-3:])
-    assert w.actions == [(0, k, (0, k)) for k in range(30)]
+    # benchmarks/lockstep_restarts.py's random restarts: the policy dies at a random step; the next one hears
+    # the copies from a random moment on, spins a random time later (a backlog of heard copies), then
+    # answers each copy in order, up to 0.2 s apart. Every step must be taken with the answer to that very
+    # state. (At this latency the rules before, which cleared the FIFO in the middle of a burst, fail 3 of
+    # these 40 seeds.)
+    finished, steps, duration = lockstep_restarts.one_run(seed, loss=0.0, latency=0.2)
+    assert finished and duration < 120.0, (duration, steps[-3:])
+    assert steps == [(k, k) for k in range(lockstep_restarts.LENGTH)] and lockstep_restarts.LENGTH == 30
 
 
 def test_a_lost_reply_costs_at_most_two_timeouts_then_the_steps_go_on():
