@@ -36,6 +36,9 @@ from snce_nav.sim.config import SimConfig
 from snce_nav.snce import Sampling, SocialNCE, SocialNCEConfig
 
 
+OUTPUT_FIELDS = ("out", "progress", "resume")  # where and how visibly a run is made, not what it trains
+
+
 @dataclass
 class BCArgs:
     data: Path = flag(Path("data/demos"), "demonstration bag (snce-nav collect --policy sarl --noise 0.2)")
@@ -78,14 +81,16 @@ class BCArgs:
     threads: int = flag(1, "torch's threads and the Social-NCE key kernel's")
     fused: bool = flag(True, "hand-written network backward, flat Adam, compiled key kernel; --no-fused: autograd")
     progress: bool = flag(True, "progress bar")
+    resume: bool = flag(True, "go on from the run directory's resume point (resume.pt, written with every "
+                              "checkpoint) when a killed run left one; --no-resume starts over")
 
     def config(self) -> dict:
-        """Every field that shapes the run's results: all but where it is written and the progress bar, and
+        """Every field that shapes the run's results: all but where and how it is run (``OUTPUT_FIELDS``), and
         for vanilla the fields only the Social-NCE loss reads (``presets.SNCE_FIELDS``), for social the
         random baseline's ``random_noise``, so that runs which train the same model share one configuration."""
         from snce_nav.learn.presets import SNCE_FIELDS
 
-        unused = {"out", "progress"} | (set(SNCE_FIELDS) if self.method == "vanilla" else set())
+        unused = set(OUTPUT_FIELDS) | (set(SNCE_FIELDS) if self.method == "vanilla" else set())
         if self.method == "social":
             unused.add("random_noise")
         return {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(self).items() if k not in unused}
@@ -316,11 +321,15 @@ def train(args: BCArgs) -> BCResult:
     gen = torch.Generator().manual_seed(args.seed)
     claim_run_dir(args)
     result = BCResult(checkpoints=[], epoch_seconds=[], losses=[], samples=len(data), episodes=data.episodes)
+    done = 0
+    if args.resume and (args.out / RESUME_FILE).is_file():
+        done = load_resume(args, model, snce, optimizer, scheduler, gen, result)
+        print(f"{args.out / RESUME_FILE}: resuming after epoch {done} of {args.epochs}", flush=True)
     bar = None
     if args.progress:
         from tqdm import tqdm
-        bar = tqdm(total=args.epochs, unit="epoch", desc=f"bc-{args.method}")
-    for epoch in range(1, args.epochs + 1):
+        bar = tqdm(total=args.epochs, initial=done, unit="epoch", desc=f"bc-{args.method}")
+    for epoch in range(done + 1, args.epochs + 1):
         t0 = time.perf_counter()
         task, nce = run_epoch(model, snce, optimizer, data, args, gen)
         result.epoch_seconds.append(time.perf_counter() - t0)
@@ -333,6 +342,7 @@ def train(args: BCArgs) -> BCResult:
             path = args.out / f"epoch_{epoch:04d}.pt"
             torch.save({k: v.clone() for k, v in model.state_dict().items()}, path)  # not the flat buffer
             result.checkpoints.append(path)
+            save_resume(args, epoch, model, snce, optimizer, scheduler, gen, result)
         if bar is not None:
             bar.set_postfix(task=f"{task:.4f}", snce=f"{nce:.3f}")
             bar.update(1)
@@ -346,7 +356,68 @@ def train(args: BCArgs) -> BCResult:
                                                 args.eval_episodes, args.eval_phase)
         result.cases = result.evaluation.pop("cases")
     write_run(args, result, sim_config)
+    (args.out / RESUME_FILE).unlink(missing_ok=True)  # the run is complete: run.json stands for it
     return result
+
+
+RESUME_FILE = "resume.pt"  # in a run directory: the state after its last checkpoint, while it trains
+
+
+def _cloned(state: dict) -> dict:
+    """A state_dict whose tensors own their storage (the flat buffers' views would save the whole buffer)."""
+    return {k: v.clone() if isinstance(v, torch.Tensor) else v for k, v in state.items()}
+
+
+def save_resume(args: BCArgs, epoch: int, model, snce, optimizer, scheduler, gen: torch.Generator,
+                result: BCResult) -> None:
+    """Everything the rest of the run depends on, after ``epoch``: weights, Adam's state, the schedule, the
+    random generator (sample order, Social-NCE's noise) and the record so far. Written to a temporary file
+    and renamed, so a kill while writing leaves the previous resume point."""
+    state = {"epoch": epoch, "config": args.config(), "model": _cloned(model.state_dict()),
+             "snce": _cloned(snce.state_dict()) if snce is not None else {},
+             "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict() if scheduler is not None else {},
+             "generator": gen.get_state(), "epoch_seconds": list(result.epoch_seconds), "losses": list(result.losses),
+             "checkpoints": [p.name for p in result.checkpoints]}
+    tmp = args.out / (RESUME_FILE + ".tmp")
+    torch.save(state, tmp)
+    tmp.replace(args.out / RESUME_FILE)
+
+
+def load_resume(args: BCArgs, model, snce, optimizer, scheduler, gen: torch.Generator, result: BCResult) -> int:
+    """Restore ``save_resume``'s state into a freshly built run; returns the epoch it was saved after. A
+    damaged file, one of another configuration or one whose checkpoints are gone is refused naming it."""
+    path = args.out / RESUME_FILE
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+        epoch = int(state["epoch"])
+        saved_config = state["config"]
+    except Exception as exc:  # noqa: BLE001 - any unreadable file gets the same one-line error
+        raise RunDirError(f"{path}: not a readable resume point ({exc.__class__.__name__}); delete it to start the "
+                          "run over, or train with --no-resume") from None
+    if saved_config != args.config():
+        raise RunDirError(f"{path}: the resume point of another configuration; delete it or train with --no-resume")
+    if not 0 < epoch < args.epochs:
+        raise RunDirError(f"{path}: saved after epoch {epoch}, outside this run's 1-{args.epochs - 1}; delete it or "
+                          "train with --no-resume")
+    missing = [n for n in state["checkpoints"] if not (args.out / n).is_file()]
+    if missing:
+        raise RunDirError(f"{path}: its checkpoint {args.out / missing[0]} is gone; delete the resume point to "
+                          "start the run over")
+    try:
+        model.load_state_dict(state["model"])
+        if snce is not None:
+            snce.load_state_dict(state["snce"])
+        optimizer.load_state_dict(state["optimizer"])
+        if scheduler is not None:
+            scheduler.load_state_dict(state["scheduler"])
+        gen.set_state(state["generator"])
+    except (KeyError, RuntimeError, ValueError) as exc:
+        raise RunDirError(f"{path}: does not fit this run ({' '.join(str(exc).split())[:200]}); delete it or train "
+                          "with --no-resume") from None
+    result.epoch_seconds[:] = [float(s) for s in state["epoch_seconds"]]
+    result.losses[:] = list(state["losses"])
+    result.checkpoints[:] = [args.out / n for n in state["checkpoints"]]
+    return epoch
 
 
 def bag_sim_config(bag: Path | str) -> SimConfig | None:
@@ -397,5 +468,5 @@ def _run(ns: argparse.Namespace) -> int:
     return 0
 
 
-__all__ = ["CONFIG_FILE", "BCArgs", "RunDirError", "bag_sim_config", "build", "claim_run_dir", "read_config",
-           "register", "run_epoch", "train"]
+__all__ = ["CONFIG_FILE", "OUTPUT_FIELDS", "RESUME_FILE", "BCArgs", "RunDirError", "bag_sim_config", "build",
+           "claim_run_dir", "load_resume", "read_config", "register", "run_epoch", "save_resume", "train"]

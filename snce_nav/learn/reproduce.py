@@ -49,7 +49,7 @@ from pathlib import Path
 from snce_nav.eval.protocol import EPISODES, METRICS, PHASE, pool
 from snce_nav.flags import add_flags, flag
 from snce_nav.jobs.runner import Job, add_ray_argument, run_jobs
-from snce_nav.learn.bc import CONFIG_FILE, SCHEDULES, BCArgs, RunDirError, read_config
+from snce_nav.learn.bc import CONFIG_FILE, OUTPUT_FIELDS, SCHEDULES, BCArgs, RunDirError, read_config
 from snce_nav.learn.presets import DEPARTURES, PRESETS, ablation_values, preset_values
 from snce_nav.policies.bc_policy import ENCODERS
 
@@ -596,7 +596,8 @@ def save_run_result(run: dict, path: Path) -> None:
     """Copy a run's run.json to the results (``<results>/runs/``), refusing to replace another configuration's."""
     if path.is_file():
         old = read_result(path)
-        if {k: v for k, v in old["args"].items() if k != "out"} != {k: v for k, v in run["args"].items() if k != "out"}:
+        same = lambda args: {k: v for k, v in args.items() if k not in OUTPUT_FIELDS}  # noqa: E731
+        if same(old["args"]) != same(run["args"]):
             raise RunDirError(f"{path}: holds the result of another configuration; it is not overwritten")
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(run) + "\n")
