@@ -3,17 +3,20 @@ a tiny offline run trains on (a share of) its episodes and writes its card, and 
 refused with one line naming the bag and the episode."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
 
 import numpy as np
 import pytest
+import torch
 
 from snce_nav.data import read_bag
 from snce_nav.jobs.collect import collect
+from snce_nav.rl import offline
 from snce_nav.rl.offline import OfflineArgs, OfflineDataError, action_indices, bag_transitions, train_offline
-from snce_nav.rl.rainbow import world_actions
+from snce_nav.rl.rainbow import TrainingError, world_actions
 from snce_nav.sim.config import SimConfig
 
 
@@ -97,3 +100,46 @@ def test_the_transition_cache_gives_what_the_bags_give(bags, tmp_path):
     (bags / "explore" / "metadata.yaml").touch()
     bag_transitions([bags / "explore"], rng=np.random.default_rng(3), cache=tmp_path, **args)
     assert len(list(tmp_path.iterdir())) == 2
+
+
+def _killed_at_update(monkeypatch, update):
+    """Make the update loop stop (as a kill would) when it is about to make update ``update``."""
+    real = offline._update
+
+    def _update(run, args, progress):
+        if run.updates + 1 == update:
+            raise KeyboardInterrupt
+        return real(run, args, progress)
+
+    monkeypatch.setattr(offline, "_update", _update)
+
+
+def test_a_killed_offline_run_resumes_to_the_run_never_stopped(bags, tmp_path, monkeypatch):
+    # a validation (and resume point) every 10 updates; killed in the 25th: resumed from update 20
+    def args(out, **over):
+        return OfflineArgs(data=[str(bags / "explore")], snce="social", fraction=1.0, seed=3, updates=40,
+                           val_every=10, val_episodes=2, test_episodes=2, batch_size=16, out=str(out),
+                           progress=False, **over)
+
+    whole = train_offline(args(tmp_path / "whole"))
+    with monkeypatch.context() as m:
+        _killed_at_update(m, 25)
+        with pytest.raises(KeyboardInterrupt):
+            train_offline(args(tmp_path / "killed"))
+    assert (tmp_path / "killed" / "state.pt").is_file() and not (tmp_path / "killed" / "run.json").exists()
+    resumed = train_offline(args(tmp_path / "killed"))
+    assert resumed["resumed_at_update"] == 20 and resumed["validation"] == whole["validation"]
+    for v in whole["validation"]:
+        a, b = (torch.load(d / v["checkpoint"], weights_only=True) for d in (tmp_path / "whole", tmp_path / "killed"))
+        assert all(torch.equal(a[k], b[k]) for k in a), v["checkpoint"]
+    assert resumed["metrics"] == whole["metrics"] and not (tmp_path / "killed" / "state.pt").exists()
+
+    # a resume point of other settings is refused naming it and the setting; --no-resume starts over
+    with monkeypatch.context() as m:
+        _killed_at_update(m, 15)
+        with pytest.raises(KeyboardInterrupt):
+            train_offline(args(tmp_path / "other"))
+    with pytest.raises(TrainingError, match=r"state.pt: a run with other settings \(updates: 40 there, 50 here\)"):
+        train_offline(dataclasses.replace(args(tmp_path / "other"), updates=50))
+    fresh = train_offline(args(tmp_path / "other", resume=False))
+    assert "resumed_at_update" not in fresh and fresh["validation"] == whole["validation"]

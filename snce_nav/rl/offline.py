@@ -72,6 +72,11 @@ class OfflineArgs:
     cache: str = flag("", "directory keeping each bag's transitions for later runs on the same bags (empty: none)")
     threads: int = flag(1, "torch threads")
     progress: bool = flag(True, "print the validations")
+    resume: bool = flag(True, "go on from the run directory's state.pt (written with every validation) when a "
+                              "killed run left one; --no-resume starts over")
+
+
+OFFLINE_OUTPUT_FIELDS = ("out", "cache", "threads", "progress", "resume")  # where and how, not what is trained
 
 
 def action_indices(rec: EpisodeRecord, where: str) -> np.ndarray:
@@ -213,11 +218,26 @@ def train_offline(args: OfflineArgs) -> dict[str, Any]:
     (rargs.out / "candidates").mkdir(exist_ok=True)
     run = Run(rargs, config)
     run.replay.add(transitions)
+    # the resume point holds the replay's priorities, not its transitions (the bags give them again), and
+    # the offline settings, which must match: the same bags, share, seed and length
+    setting = {k: v for k, v in _config_dict(args).items() if k not in OFFLINE_OUTPUT_FIELDS}
+    resumed_at = None
+    if args.resume and run.state_path.exists():
+        run.load(replay_data=False, extra=setting)
+        resumed_at = run.updates
+        missing = [v["checkpoint"] for v in run.validations if not (rargs.out / v["checkpoint"]).is_file()]
+        if missing:
+            raise OfflineDataError(f"{run.state_path}: its candidate {rargs.out / missing[0]} is gone; delete "
+                                   "state.pt to start the run over")
+        if args.progress:
+            print(f"resumed {run.state_path} at update {run.updates} of {args.updates}", flush=True)
     val_seeds = phase_seeds(Phase.VAL, args.val_episodes)
-    for _ in range(args.updates):
+    while run.updates < args.updates:
         _update(run, rargs, run.updates / args.updates)
         if run.updates % args.val_every == 0 or run.updates == args.updates:
             _validate(run, config, val_seeds, unit="update")
+            if run.updates < args.updates:
+                run.save(replay_data=False, extra=setting)
     chosen = choose_candidate(run.validations)
     model = RainbowNetwork()
     model.load_state_dict(torch.load(rargs.out / chosen["checkpoint"], map_location="cpu", weights_only=True))
@@ -227,15 +247,22 @@ def train_offline(args: OfflineArgs) -> dict[str, Any]:
         metrics[f"test_{args.test_episodes}"] = evaluate_network(model, config, phase_seeds(Phase.TEST,
                                                                                             args.test_episodes), "test")
     card = {"name": "rainbow-offline" + ("" if args.snce == "none" else f"-snce-{args.snce}"),
-            "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in dataclasses.asdict(args).items()},
+            "config": _config_dict(args),
             "rainbow": _args_dict(rargs), "network": dataclasses.asdict(RainbowConfig()),
             "data": {"bags": list(args.data), "episodes": episodes, "transitions": size,
                      "parts": [read_metadata(b).get("part", read_metadata(b).get("checkpoint")) for b in args.data]},
             "selection": f"best validation dense return among candidates every {args.val_every} updates",
             "chosen": chosen, "validation": run.validations, "metrics": metrics, "sim_config": config.to_dict(),
-            "wall_s": round(time.perf_counter() - t0, 1)}
+            "wall_s": round(time.perf_counter() - t0, 1)}  # of this process: after a resume, since it
+    if resumed_at is not None:
+        card["resumed_at_update"] = resumed_at
     (rargs.out / "run.json").write_text(json.dumps(card, indent=2) + "\n")
+    run.state_path.unlink(missing_ok=True)  # the run is complete: run.json stands for it
     return card
+
+
+def _config_dict(args: OfflineArgs) -> dict[str, Any]:
+    return {k: (str(v) if isinstance(v, Path) else v) for k, v in dataclasses.asdict(args).items()}
 
 
 def _run(ns: argparse.Namespace) -> int:

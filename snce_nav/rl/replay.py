@@ -157,15 +157,22 @@ class PrioritizedReplay:
         self.tree.update(slots, (loss + self.eps) ** self.omega)
 
     # ------------------------------------------------------------------ checkpoints
-    def state_dict(self) -> dict[str, torch.Tensor]:
-        """Everything needed to resume, as tensors (loadable with weights_only=True)."""
-        return {**{f"data.{k}": v for k, v in self.buffer.data.items()},
+    def state_dict(self, data: bool = True) -> dict[str, torch.Tensor]:
+        """Everything needed to resume, as tensors (loadable with weights_only=True); without ``data`` only the
+        priorities and counters (for a replay whose transitions are rebuilt as they were, as offline)."""
+        return {**({f"data.{k}": v for k, v in self.buffer.data.items()} if data else {}),
                 "tree": torch.from_numpy(self.tree.tree.copy()),
                 "counters": torch.tensor([self.buffer.size, self.buffer.next, self.buffer.added]),
                 "max_priority": torch.tensor(self.max_priority, dtype=torch.float64)}
 
-    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
-        for k, v in self.buffer.data.items():
+    def load_state_dict(self, state: dict[str, torch.Tensor], data: bool = True) -> None:
+        """``state_dict``'s state back; without ``data`` the transitions stay, and must be as many as saved."""
+        if not data:
+            counters = [int(x) for x in state["counters"]]
+            if counters != [self.buffer.size, self.buffer.next, self.buffer.added]:
+                raise ReplayError(f"replay of {counters[0]} transitions saved, {self.buffer.size} here (another "
+                                  "dataset)")
+        for k, v in self.buffer.data.items() if data else ():
             saved = state[f"data.{k}"]
             if saved.shape != v.shape or saved.dtype != v.dtype:
                 raise ReplayError(f"replay field {k}: saved {tuple(saved.shape)} {saved.dtype}, "

@@ -159,10 +159,13 @@ class Run:
     def state_path(self) -> Path:
         return self.args.out / "state.pt"
 
-    def save(self) -> None:
-        """Write the resume point atomically (a kill while writing leaves the previous one)."""
+    def save(self, replay_data: bool = True, extra: dict[str, Any] | None = None) -> None:
+        """Write the resume point atomically (a kill while writing leaves the previous one). Without
+        ``replay_data`` the replay's transitions are left out (offline runs rebuild them from the bags) but
+        not its priorities; ``extra`` settings are stored, and ``load`` requires them equal."""
         state = {"online": self.online.state_dict(), "target": self.target.state_dict(),
-                 "optimizer": self.optimizer.state_dict(), "replay": self.replay.state_dict(),
+                 "optimizer": self.optimizer.state_dict(), "replay": self.replay.state_dict(data=replay_data),
+                 "extra": extra or {},
                  "snce": self.snce.state_dict() if self.snce is not None else {},
                  "generator": self.generator.get_state(), "rng": self.rng.bit_generator.state,
                  "counters": {"finished": self.finished, "updates": self.updates, "env_steps": self.env_steps,
@@ -173,8 +176,9 @@ class Run:
         torch.save(state, tmp)
         os.replace(tmp, self.state_path)
 
-    def load(self) -> None:
-        """Continue from ``state.pt``; a file of another run (other settings) is an error naming it."""
+    def load(self, replay_data: bool = True, extra: dict[str, Any] | None = None) -> None:
+        """Continue from ``state.pt``; a file of another run (other settings) is an error naming it. Without
+        ``replay_data`` the replay must already hold the run's transitions (``save``'s)."""
         path = self.state_path
         try:
             state = torch.load(path, map_location="cpu", weights_only=True)
@@ -186,14 +190,17 @@ class Run:
         if not differ and state.get("sim_config") != self.config.to_dict():
             differ = ["sim_config"]
             saved, mine = {"sim_config": state.get("sim_config")}, {"sim_config": self.config.to_dict()}
+        if not differ and (extra or {}) != state.get("extra", {}):
+            saved, mine = state.get("extra", {}), extra or {}
+            differ = [next(k for k in sorted(set(saved) | set(mine)) if saved.get(k) != mine.get(k))]
         if differ:
             raise TrainingError(f"{path}: a run with other settings ({differ[0]}: {saved.get(differ[0])!r} there, "
-                                f"{mine[differ[0]]!r} here); use another --out or the same settings")
+                                f"{mine.get(differ[0])!r} here); use another --out or the same settings")
         try:
             self.online.load_state_dict(state["online"])
             self.target.load_state_dict(state["target"])
             self.optimizer.load_state_dict(state["optimizer"])
-            self.replay.load_state_dict(state["replay"])
+            self.replay.load_state_dict(state["replay"], data=replay_data)
             if self.snce is not None:
                 self.snce.load_state_dict(state["snce"])
         except (KeyError, RuntimeError, ValueError) as exc:
