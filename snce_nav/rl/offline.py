@@ -253,7 +253,7 @@ def train_offline(args: OfflineArgs) -> dict[str, Any]:
                      "parts": [read_metadata(b).get("part", read_metadata(b).get("checkpoint")) for b in args.data]},
             "selection": f"best validation dense return among candidates every {args.val_every} updates",
             "chosen": chosen, "validation": run.validations, "metrics": metrics, "sim_config": config.to_dict(),
-            "wall_s": round(time.perf_counter() - t0, 1)}  # of this process: after a resume, since it
+            "wall_s": round(time.perf_counter() - t0, 1)}  # this process's time: after a resume, since the resume
     if resumed_at is not None:
         card["resumed_at_update"] = resumed_at
     (rargs.out / "run.json").write_text(json.dumps(card, indent=2) + "\n")
