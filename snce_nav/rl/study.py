@@ -417,7 +417,12 @@ def _offline_report(ns: argparse.Namespace, names: dict, online_name: str, rando
             scores = np.array([normalized(t["dense_reward_mean"], random_score, best) for t in tests])
             mean, half = mean_interval(scores[:, None])
             raw = {k: np.array([t[k] for t in tests], dtype=float) for k in OFFLINE_KEYS}
+            cards = [loaded[names[v, f, s]] for s in seeds]
             row[key] = {
+                "validation": {  # what choosing on validation did: the chosen candidate against the last one
+                    "chosen_update": [c["chosen"]["update"] for c in cards],
+                    "chosen_dense_return": [c["chosen"]["dense_reward_mean"] for c in cards],
+                    "last_dense_return": [c["validation"][-1]["dense_reward_mean"] for c in cards]},
                 "runs": [names[v, f, s] for s in seeds], "scores": scores.tolist(), "mean": float(mean[0]),
                 "ci95": float(half[0]), "test": {k: float(x.mean()) for k, x in raw.items()},
                 "test_ci95": {k: float(mean_interval(x[:, None])[1][0]) for k, x in raw.items()},
@@ -506,6 +511,16 @@ def _write_offline_report(result: dict[str, Any], command: str, ks: list[int], r
             r = row[s]
             lines.append(f"| {LABEL[v]} | {s} % | " + " | ".join(
                 pm(r["test"][k], r["test_ci95"][k], 3) for k in OFFLINE_KEYS) + " |")
+    lines += ["", "What choosing on validation did: dense return on the validation cases of the chosen candidate "
+              "and of the last one (the end of training), mean over seeds, and the updates of the chosen ones:", "",
+              "| variant | " + " | ".join(f"{s} %" for s in shares) + " |", "|---|" + "---|" * len(shares)]
+    for v, row in result["variants"].items():
+        cells = []
+        for s in shares:
+            val = row[s]["validation"]
+            cells.append(f"{np.mean(val['chosen_dense_return']):.3f} / {np.mean(val['last_dense_return']):.3f} "
+                         f"({', '.join(f'{u // 1000}k' for u in val['chosen_update'])})")
+        lines.append(f"| {LABEL[v]} | " + " | ".join(cells) + " |")
     fig, ax = plt.subplots(figsize=(6, 4))
     x = np.array([int(s) for s in shares])
     for i, (v, row) in enumerate(result["variants"].items()):
