@@ -28,10 +28,8 @@ def first_actions(policy, n):
 
 
 @pytest.fixture(scope="module")
-def demo_bag(tmp_path_factory):
-    out = tmp_path_factory.mktemp("demos") / "orca_demos"
-    collect(policy_name="orca", config=SimConfig(), episodes=40, out_dir=out, noise=0.2, progress=False)
-    return out
+def demo_bag(orca_demos):
+    return orca_demos(40)
 
 
 def test_demonstration_tensors_have_futures_in_the_goal_frame_with_end_masks(demo_bag):

@@ -2,30 +2,27 @@
 import pytest
 import torch
 
-from snce_nav.jobs.collect import collect
 from snce_nav.learn import bc
 from snce_nav.learn.bc import RESUME_FILE, RunDirError, train
 from snce_nav.learn.presets import resolve
-from snce_nav.sim.config import SimConfig
 
 torch.set_num_threads(1)
 
 
 @pytest.fixture(scope="module")
-def demo_bag(tmp_path_factory):
-    out = tmp_path_factory.mktemp("demos") / "orca_demos"
-    collect(policy_name="orca", config=SimConfig(), episodes=24, out_dir=out, noise=0.2, progress=False)
-    return out
+def demo_bag(orca_demos):
+    return orca_demos(30)
 
 
 def _args(demo_bag, out, preset="official", **over):
     # 5 epochs, a checkpoint (and resume point) every 2: a kill in epoch 4 resumes after epoch 2
-    return resolve(preset, dict(data=demo_bag, method="social", demos=24, epochs=5, checkpoint_every=2, seed=7,
+    return resolve(preset, dict(data=demo_bag, method="social", demos=30, epochs=5, checkpoint_every=2, seed=7,
                                 out=out, eval_last=0, progress=False, **over))
 
 
-def _killed_in_epoch(monkeypatch, epoch):
-    """Make run_epoch raise at its ``epoch``-th call, as a kill during that epoch would stop the run."""
+def _train_killed_in_epoch(monkeypatch, args, epoch):
+    """Train ``args`` with run_epoch raising at its ``epoch``-th call, as a kill during that epoch would stop
+    the run; the run directory keeps what the run wrote until then."""
     calls = {"n": 0}
     real = bc.run_epoch
 
@@ -35,7 +32,10 @@ def _killed_in_epoch(monkeypatch, epoch):
             raise KeyboardInterrupt
         return real(*a, **k)
 
-    monkeypatch.setattr(bc, "run_epoch", run_epoch)
+    with monkeypatch.context() as m:
+        m.setattr(bc, "run_epoch", run_epoch)
+        with pytest.raises(KeyboardInterrupt):
+            train(args)
 
 
 def _weights(path):
@@ -47,10 +47,7 @@ def test_a_killed_run_resumes_to_the_weights_of_a_run_never_stopped(demo_bag, tm
     # the official preset has the plateau schedule, the official event encoder and the uniform noise;
     # ours with the cosine schedule: the resume point carries each schedule's state and the generator
     whole = train(_args(demo_bag, tmp_path / "whole", preset, **over))
-    with monkeypatch.context() as m:
-        _killed_in_epoch(m, 4)
-        with pytest.raises(KeyboardInterrupt):
-            train(_args(demo_bag, tmp_path / "killed", preset, **over))
+    _train_killed_in_epoch(monkeypatch, _args(demo_bag, tmp_path / "killed", preset, **over), 4)
     assert (tmp_path / "killed" / RESUME_FILE).is_file()
     assert not (tmp_path / "killed" / "run.json").exists()
     resumed = train(_args(demo_bag, tmp_path / "killed", preset, **over))
@@ -65,10 +62,7 @@ def test_a_killed_run_resumes_to_the_weights_of_a_run_never_stopped(demo_bag, tm
 
 def test_a_damaged_resume_point_is_refused_naming_it_and_no_resume_starts_over(demo_bag, tmp_path, monkeypatch):
     out = tmp_path / "run"
-    with monkeypatch.context() as m:
-        _killed_in_epoch(m, 4)
-        with pytest.raises(KeyboardInterrupt):
-            train(_args(demo_bag, out))
+    _train_killed_in_epoch(monkeypatch, _args(demo_bag, out), 4)
     point = out / RESUME_FILE
     point.write_bytes(point.read_bytes()[:100])  # truncated
     with pytest.raises(RunDirError, match=f"{point}: not a readable resume point"):
@@ -79,10 +73,7 @@ def test_a_damaged_resume_point_is_refused_naming_it_and_no_resume_starts_over(d
 
 def test_a_resume_point_whose_checkpoints_are_gone_is_refused(demo_bag, tmp_path, monkeypatch):
     out = tmp_path / "run"
-    with monkeypatch.context() as m:
-        _killed_in_epoch(m, 4)
-        with pytest.raises(KeyboardInterrupt):
-            train(_args(demo_bag, out))
+    _train_killed_in_epoch(monkeypatch, _args(demo_bag, out), 4)
     (out / "epoch_0002.pt").unlink()
     with pytest.raises(RunDirError, match="epoch_0002.pt is gone"):
         train(_args(demo_bag, out))

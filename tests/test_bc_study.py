@@ -5,17 +5,13 @@ import json
 import pytest
 
 from snce_nav.cli.main import main
-from snce_nav.jobs.collect import collect
 from snce_nav.learn.presets import DEPARTURES
 from snce_nav.learn.reproduce import Spec, ablation_specs, experiment_specs, train_command
-from snce_nav.sim.config import SimConfig
 
 
 @pytest.fixture(scope="module")
-def demo_bag(tmp_path_factory):
-    out = tmp_path_factory.mktemp("demos") / "orca_demos"
-    collect(policy_name="orca", config=SimConfig(), episodes=30, out_dir=out, noise=0.2, progress=False)
-    return out
+def demo_bag(orca_demos):
+    return orca_demos(30)
 
 
 def test_run_names_encode_the_whole_configuration(tmp_path):

@@ -9,7 +9,6 @@ import torch
 
 from snce_nav.cli.main import main
 from snce_nav.data import read_bag
-from snce_nav.jobs.collect import collect
 from snce_nav.learn.bc import BCArgs, RunDirError, claim_run_dir
 from snce_nav.learn.demos import demonstrations_from_episodes, first_samples, official_split
 from snce_nav.learn.presets import (DEPARTURES, METHODS, OFFICIAL, OFFICIAL_BY_METHOD, ablation_values,
@@ -27,10 +26,8 @@ torch.set_num_threads(1)
 
 
 @pytest.fixture(scope="module")
-def demo_bag(tmp_path_factory):
-    out = tmp_path_factory.mktemp("demos") / "orca_demos"
-    collect(policy_name="orca", config=SimConfig(), episodes=30, out_dir=out, noise=0.2, progress=False)
-    return out
+def demo_bag(orca_demos):
+    return orca_demos(30)
 
 
 def test_the_departures_lead_from_official_to_ours_one_difference_at_a_time():
