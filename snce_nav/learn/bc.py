@@ -170,6 +170,7 @@ class RunDirError(SnceNavError):
 
 
 CONFIG_FILE = "config.json"  # in a run directory: BCArgs.config() of the run it holds, written first
+RESUME_FILE = "resume.pt"  # in a run directory: the state after its last checkpoint, while it trains
 
 
 def claim_run_dir(args: BCArgs) -> None:
@@ -340,9 +341,10 @@ def train(args: BCArgs) -> BCResult:
             scheduler.step()
         if epoch % args.checkpoint_every == 0 or epoch == args.epochs:
             path = args.out / f"epoch_{epoch:04d}.pt"
-            torch.save({k: v.clone() for k, v in model.state_dict().items()}, path)  # not the flat buffer
+            weights = _cloned(model.state_dict())  # not the flat buffer
+            torch.save(weights, path)
             result.checkpoints.append(path)
-            save_resume(args, epoch, model, snce, optimizer, scheduler, gen, result)
+            save_resume(args, epoch, weights, snce, optimizer, scheduler, gen, result)
         if bar is not None:
             bar.set_postfix(task=f"{task:.4f}", snce=f"{nce:.3f}")
             bar.update(1)
@@ -360,20 +362,18 @@ def train(args: BCArgs) -> BCResult:
     return result
 
 
-RESUME_FILE = "resume.pt"  # in a run directory: the state after its last checkpoint, while it trains
-
-
 def _cloned(state: dict) -> dict:
     """A state_dict whose tensors own their storage (the flat buffers' views would save the whole buffer)."""
     return {k: v.clone() if isinstance(v, torch.Tensor) else v for k, v in state.items()}
 
 
-def save_resume(args: BCArgs, epoch: int, model, snce, optimizer, scheduler, gen: torch.Generator,
+def save_resume(args: BCArgs, epoch: int, weights: dict, snce, optimizer, scheduler, gen: torch.Generator,
                 result: BCResult) -> None:
-    """Everything the rest of the run depends on, after ``epoch``: weights, Adam's state, the schedule, the
-    random generator (sample order, Social-NCE's noise) and the record so far. Written to a temporary file
-    and renamed, so a kill while writing leaves the previous resume point."""
-    state = {"epoch": epoch, "config": args.config(), "model": _cloned(model.state_dict()),
+    """Everything the rest of the run depends on, after ``epoch``: the network's ``weights`` (its checkpoint's
+    state_dict), Adam's state, the schedule, the random generator (sample order, Social-NCE's noise) and the
+    record so far. Written to a temporary file and renamed, so a kill while writing leaves the previous
+    resume point."""
+    state = {"epoch": epoch, "config": args.config(), "model": weights,
              "snce": _cloned(snce.state_dict()) if snce is not None else {},
              "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict() if scheduler is not None else {},
              "generator": gen.get_state(), "epoch_seconds": list(result.epoch_seconds), "losses": list(result.losses),

@@ -413,11 +413,11 @@ def _offline_report(ns: argparse.Namespace, names: dict, online_name: str, rando
     for v in variants:
         row = {}
         for f, key in zip(FRACTIONS, SHARES):
-            tests = [_test_metrics(loaded[names[v, f, s]]) for s in seeds]
+            cards = [loaded[names[v, f, s]] for s in seeds]
+            tests = [_test_metrics(c) for c in cards]
             scores = np.array([normalized(t["dense_reward_mean"], random_score, best) for t in tests])
             mean, half = mean_interval(scores[:, None])
             raw = {k: np.array([t[k] for t in tests], dtype=float) for k in OFFLINE_KEYS}
-            cards = [loaded[names[v, f, s]] for s in seeds]
             row[key] = {
                 "validation": {  # what choosing on validation did: the chosen candidate against the last one
                     "chosen_update": [c["chosen"]["update"] for c in cards],
