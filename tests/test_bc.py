@@ -305,9 +305,11 @@ def test_schedule_specs_name_their_runs_and_pass_the_schedule(tmp_path, capsys):
     # the constant rows are the sweep's runs (shared, not retrained)
     assert specs[1].name(40, 0) == "social_d5000_h1-4_w0.5_t0.1_e40_val_s0"
     assert Spec("vanilla", schedule="plateau").name(40, 0) == "vanilla_d5000_lr-plateau_e40_test_s0"
-    cmd = train_command(Spec("social", weight=0.5, temperature=0.1, schedule="cosine"), tmp_path, 40, 0, tmp_path)
-    assert cmd[cmd.index("--lr-schedule") + 1] == "cosine"
-    assert "--lr-schedule" not in train_command(specs[1], tmp_path, 40, 0, tmp_path)
+    cmd = train_command(Spec("social", weight=0.5, temperature=0.1, schedule="plateau"), tmp_path, 40, 0, tmp_path)
+    assert cmd[cmd.index("--lr-schedule") + 1] == "plateau"
+    constant = train_command(specs[1], tmp_path, 40, 0, tmp_path)  # the legacy studies' rate, not the default
+    assert constant[constant.index("--lr-schedule") + 1] == "constant"
+    assert "--lr-schedule" not in train_command(Spec("social", schedule="cosine"), tmp_path, 40, 0, tmp_path)
     missing = tmp_path / "no_bag"
     assert main(["reproduce", "bc-schedule", "--lr-schedule", "cosine", "--data", str(missing)]) != 0
     assert "--lr-schedule does not go with bc-schedule" in capsys.readouterr().err

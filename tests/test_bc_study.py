@@ -5,7 +5,8 @@ import json
 import pytest
 
 from snce_nav.cli.main import main
-from snce_nav.learn.presets import DEPARTURES
+from snce_nav.learn.bc import RunDirError, train
+from snce_nav.learn.presets import DEPARTURES, resolve
 from snce_nav.learn.reproduce import Spec, ablation_specs, experiment_specs, train_command
 
 
@@ -97,6 +98,40 @@ def test_reproduce_ablation_trains_its_rows_on_validation(demo_bag, tmp_path):
     assert rows[1]["collision_diff"]["vs"] == "Vanilla (official)"  # each row against the one before
     md = (results / "bc-ablation.md").read_text()
     assert "+ protocol:" in md and "+ data:" in md and "(= ours)" in md
+    # the ends on validation and the protocol step evaluate the checkpoints of the ends' test runs
+    by_spec = {(r["spec"]["preset"], r["spec"]["steps"], r["spec"]["eval_phase"]): r["runs"][0] for r in rows}
+    trained_in = {}
+    for key, name in by_spec.items():
+        saved = json.loads((results / "runs" / f"{name}.json").read_text())
+        trained_in[key] = saved.get("trained_in", "").rsplit("/", 1)[-1]
+        assert bool(trained_in[key]) != any((tmp_path / "runs" / name).glob("epoch_*.pt")), key
+    assert trained_in[("official", None, "val")] == trained_in[("official", 1, "val")] == by_spec["official", None,
+                                                                                                     "test"]
+    assert trained_in[("ours", None, "val")] == by_spec["ours", None, "test"]
+    assert sum(bool(v) for v in trained_in.values()) == 3  # the other rows train
+
+
+def _small(demo_bag, out, **over):
+    values = dict(data=demo_bag, method="social", demos=30, epochs=2, checkpoint_every=1, seed=3, out=out, eval_last=2,
+                  eval_episodes=6, progress=False)
+    return resolve("official", {**values, **over})
+
+
+def test_evaluate_from_gives_the_evaluation_of_a_run_trained_for_it(demo_bag, tmp_path):
+    source = train(_small(demo_bag, tmp_path / "test"))
+    direct = train(_small(demo_bag, tmp_path / "val", eval_phase="val"))
+    derived = train(_small(demo_bag, tmp_path / "derived", eval_phase="val", evaluate_from=tmp_path / "test"))
+    assert derived.cases == direct.cases and derived.evaluation["collision_mean"] == direct.evaluation["collision_mean"]
+    assert derived.cases != source.cases  # other cases
+    run = json.loads((tmp_path / "derived" / "run.json").read_text())
+    assert run["trained_in"] == str(tmp_path / "test") and run["losses"] == source.losses
+    assert not any((tmp_path / "derived").glob("epoch_*.pt"))
+    # a run of another training, or one not finished, is refused naming it and what differs
+    with pytest.raises(RunDirError, match=r"test: trained with another configuration \(seed = 3 there, 4 here\)"):
+        train(_small(demo_bag, tmp_path / "other", eval_phase="val", seed=4, evaluate_from=tmp_path / "test"))
+    (tmp_path / "test" / "run.json").unlink()
+    with pytest.raises(RunDirError, match="not a finished train-bc run"):
+        train(_small(demo_bag, tmp_path / "late", eval_phase="val", evaluate_from=tmp_path / "test"))
 
 
 def test_reproduce_refuses_legacy_overrides_with_a_preset(tmp_path, capsys):

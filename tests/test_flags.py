@@ -22,7 +22,7 @@ def flags_of(command: str) -> dict[tuple[str, ...], object]:
 OLD_TRAIN_BC_DEFAULTS = {
     "data": Path("data/demos"), "method": "social", "demos": 5000, "successful_only": True, "encoder": "sarl",
     "horizon": "1-4", "weight": 0.1, "temperature": 0.1, "across_horizons": True, "epochs": 200, "lr": 0.001,
-    "lr_schedule": "constant", "batch_size": 128, "checkpoint_every": 5, "seed": 0, "out": Path("runs/bc"),
+    "lr_schedule": "cosine", "batch_size": 128, "checkpoint_every": 5, "seed": 0, "out": Path("runs/bc"),
     "eval_last": 10, "eval_episodes": 500, "eval_phase": "test", "threads": 1, "fused": True, "progress": True,
 }
 

@@ -36,7 +36,8 @@ from snce_nav.sim.config import SimConfig
 from snce_nav.snce import Sampling, SocialNCE, SocialNCEConfig
 
 
-OUTPUT_FIELDS = ("out", "progress", "resume")  # where and how visibly a run is made, not what it trains
+OUTPUT_FIELDS = ("out", "progress", "resume", "evaluate_from")  # where and how a run is made, not what it is
+EVAL_FIELDS = ("eval_last", "eval_episodes", "eval_phase")  # what is evaluated after training, not what is trained
 
 
 @dataclass
@@ -70,7 +71,8 @@ class BCArgs:
     across_horizons: bool = flag(True, "pair each horizon's positive with the negatives of all horizons")
     epochs: int = flag(200, "passes over the demonstration samples")
     lr: float = flag(1e-3, "Adam's learning rate")
-    lr_schedule: str = flag("constant", "constant | plateau (the official code's) | cosine; see lr_scheduler()")
+    lr_schedule: str = flag("cosine", "cosine (decay to 0) | constant | plateau (the official code's); see "
+                                      "lr_scheduler()")
     batch_size: int = flag(128, "samples per Adam step")
     checkpoint_every: int = flag(5, "epochs between checkpoints (and the last epoch)")
     seed: int = flag(0, "seed of torch: initial weights, sample order, Social-NCE's noise")
@@ -83,6 +85,9 @@ class BCArgs:
     progress: bool = flag(True, "progress bar")
     resume: bool = flag(True, "go on from the run directory's resume point (resume.pt, written with every "
                               "checkpoint) when a killed run left one; --no-resume starts over")
+    evaluate_from: Path | None = flag(None, "train nothing: evaluate the checkpoints of this finished run, trained "
+                                            "with the same configuration but for the --eval-* flags (its "
+                                            "config.json says so), and write run.json to --out", type=Path)
 
     def config(self) -> dict:
         """Every field that shapes the run's results: all but where and how it is run (``OUTPUT_FIELDS``), and
@@ -94,6 +99,11 @@ class BCArgs:
         if self.method == "social":
             unused.add("random_noise")
         return {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(self).items() if k not in unused}
+
+    def training_config(self) -> dict:
+        """``config()`` without the fields of the evaluation after training: runs with equal training
+        configurations train the same checkpoints."""
+        return training_part(self.config())
 
     def config_hash(self) -> str:
         """A short digest of ``config()``: equal configurations, equal hash."""
@@ -169,6 +179,11 @@ class RunDirError(SnceNavError):
     """A run directory that already holds a run of another configuration (or of an unknown one)."""
 
 
+def training_part(config: dict) -> dict:
+    """A run configuration (``BCArgs.config()``, a config.json) without the evaluation fields (``EVAL_FIELDS``)."""
+    return {k: v for k, v in config.items() if k not in EVAL_FIELDS}
+
+
 CONFIG_FILE = "config.json"  # in a run directory: BCArgs.config() of the run it holds, written first
 RESUME_FILE = "resume.pt"  # in a run directory: the state after its last checkpoint, while it trains
 
@@ -220,11 +235,12 @@ SCHEDULES = ("constant", "plateau", "cosine")
 def lr_scheduler(optimizer, args: BCArgs):
     """The learning-rate schedule, stepped once per epoch with that epoch's mean training objective.
 
-    constant: Adam at ``lr`` throughout (the protocol of the tables of docs/results unless they say otherwise).
+    constant: Adam at ``lr`` throughout (the legacy studies of docs/snce.md unless they say otherwise).
     plateau: the official Social-NCE code's schedule (its run scripts): halve the rate when the training
     objective has not improved by 1 % (relative) for epochs/10 epochs, then wait as long again before
     the next halving; never below 1e-5.
-    cosine: cosine decay from ``lr`` to 0 over the run's epochs.
+    cosine (the default, the ``ours`` preset's; chosen on the validation cases): cosine decay from ``lr`` to 0
+    over the run's epochs.
     """
     if args.lr_schedule == "constant":
         return None
@@ -303,6 +319,8 @@ def run_epoch(model, snce, optimizer, data: DemoTensors, args: BCArgs, gen: torc
 def train(args: BCArgs) -> BCResult:
     import numba
 
+    if args.evaluate_from is not None:
+        return evaluate_trained(args)
     torch.set_num_threads(args.threads)
     # the key kernel's threads as many as torch's: with more threads than the run has cores, every batch's
     # pieces are handed between threads that wait for a core (beside two other busy processes on 2 cores,
@@ -360,6 +378,49 @@ def train(args: BCArgs) -> BCResult:
     write_run(args, result, sim_config)
     (args.out / RESUME_FILE).unlink(missing_ok=True)  # the run is complete: run.json stands for it
     return result
+
+
+def evaluate_trained(args: BCArgs) -> BCResult:
+    """``--evaluate-from RUN``: the run ``args`` describes, made from the checkpoints of ``RUN``, a finished run
+    of the same training configuration (evaluated on other cases, or fewer checkpoints): its last
+    ``--eval-last`` checkpoints evaluated on ``--eval-phase``. The checkpoints stay in RUN; this run's
+    run.json says so (``trained_in``) and carries RUN's record of the training."""
+    src = Path(args.evaluate_from)
+    if not (src / "run.json").is_file() or not (src / CONFIG_FILE).is_file():
+        raise RunDirError(f"{src}: not a finished train-bc run (it needs run.json and {CONFIG_FILE}); nothing to "
+                          "evaluate")
+    if src.resolve() == Path(args.out).resolve():
+        raise RunDirError(f"{src}: --evaluate-from names the run's own directory (--out)")
+    theirs, ours = training_part(read_config(src / CONFIG_FILE)), args.training_config()
+    if theirs != ours:
+        key = next(k for k in sorted(set(theirs) | set(ours)) if theirs.get(k, "(none)") != ours.get(k, "(none)"))
+        raise RunDirError(f"{src}: trained with another configuration ({key} = {theirs.get(key, '(none)')!r} "
+                          f"there, {ours.get(key, '(none)')!r} here), so its checkpoints are not this run's")
+    if args.eval_last <= 0:
+        raise ValueError("--evaluate-from evaluates checkpoints: --eval-last must be at least 1")
+    try:
+        source = json.loads((src / "run.json").read_text())
+        names = [str(n) for n in source["checkpoints"]]
+    except (ValueError, KeyError, TypeError) as exc:
+        raise RunDirError(f"{src / 'run.json'}: not a readable train-bc result ({exc})") from None
+    checkpoints = [src / n for n in names]
+    missing = [p for p in checkpoints[-args.eval_last:] if not p.is_file()]
+    if missing:
+        raise RunDirError(f"{missing[0]}: a checkpoint of the run to evaluate is gone")
+    sim_config = bag_sim_config(args.data)
+    if sim_config is None:
+        raise ValueError(f"{args.data}: the bag's metadata records no sim_config, so checkpoints cannot be "
+                         "evaluated on its settings")
+    claim_run_dir(args)
+    evaluation = evaluate_with_cases(checkpoints[-args.eval_last:], sim_config, args.eval_episodes, args.eval_phase)
+    cases = evaluation.pop("cases")
+    summary = {**source, "args": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(args).items()},
+               "command": "snce-nav train-bc " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else "",
+               "trained_in": str(src), "evaluation": evaluation, "cases": cases}
+    (args.out / "run.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return BCResult(checkpoints=checkpoints, epoch_seconds=[float(source["seconds_per_epoch"])] * int(source["epochs"]),
+                    losses=list(source["losses"]), samples=int(source["samples"]),
+                    episodes=int(source.get("episodes", 0)), evaluation=evaluation, cases=cases)
 
 
 def _cloned(state: dict) -> dict:
@@ -468,5 +529,5 @@ def _run(ns: argparse.Namespace) -> int:
     return 0
 
 
-__all__ = ["CONFIG_FILE", "OUTPUT_FIELDS", "RESUME_FILE", "BCArgs", "RunDirError", "bag_sim_config", "build",
-           "claim_run_dir", "load_resume", "read_config", "register", "run_epoch", "save_resume", "train"]
+__all__ = ["CONFIG_FILE", "EVAL_FIELDS", "OUTPUT_FIELDS", "RESUME_FILE", "BCArgs", "RunDirError", "bag_sim_config", "build",
+           "claim_run_dir", "evaluate_trained", "load_resume", "read_config", "register", "run_epoch", "save_resume", "train"]

@@ -91,11 +91,11 @@ class Departure:
     why: str
 
 
+# In this order bc-ablation applies them. The data step comes late: the rows before it train on the official
+# split's 144.6k samples, not ours' 206.6k, so they cost 30 % less; any order is one path from official to ours.
 DEPARTURES: tuple[Departure, ...] = (
     Departure("protocol", ("eval_last",), "the last 10 checkpoints (epochs 155-200) instead of 11 (150-200)"),
-    Departure("data", ("demos", "holdout_fraction", "sample_fraction"),
-              "every sample of the first 5k demonstrations instead of the first 35 % of the samples of 10k"),
-    Departure("schedule", ("lr_schedule",), "a constant rate instead of halving on plateaus"),
+    Departure("schedule", ("lr_schedule",), "a cosine decay to 0 instead of halving on plateaus"),
     Departure("weights", ("weight", "temperature"), "λ 0.1, τ 0.1 instead of 2.0, 0.2"),
     Departure("noise", ("noise_distribution",), "N(0, 0.05²) instead of U(-0.025, 0.025) per axis"),
     Departure("key validity", ("key_validity",), "each horizon's keys while it lies in the episode"),
@@ -108,6 +108,8 @@ DEPARTURES: tuple[Departure, ...] = (
               "random: 10 noiseless negatives on each of 4 horizons with the event encoder, instead of 10 noisy "
               "ones on the 4th step with a spatial encoder"),
     Departure("query", ("head",), "a 64-64-2 head, so the query sits two layers from the output"),
+    Departure("data", ("demos", "holdout_fraction", "sample_fraction"),
+              "every sample of the first 5k demonstrations instead of the first 35 % of the samples of 10k"),
     Departure("inputs", ("encoder", "speed_clip"),
               "the SARL-style encoder on the rotated joint state, speed clipped to v_pref, instead of the official "
               "network on world-frame inputs, unclipped"),

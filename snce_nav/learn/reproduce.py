@@ -191,6 +191,25 @@ def train_command(spec: Spec, data: Path, epochs: int, seed: int, out: Path,
     return cmd
 
 
+def shared_trainings(specs: list[Spec], seeds: list[int], names: dict[tuple[Spec, int], str], data: Path,
+                     epochs: int, eval_episodes: int = EPISODES) -> dict[tuple[Spec, int], tuple[Spec, int]]:
+    """The runs that need no training of their own: (spec, seed) -> the (spec, seed) whose checkpoints they
+    evaluate (``train-bc --evaluate-from``), for runs whose configurations differ only in what is evaluated
+    after training (bc-ablation's ends on the validation cases beside their test runs; the protocol step,
+    which evaluates 10 checkpoints where official evaluates 11). Of each group of such runs the one on the
+    test cases trains, else the first; the trainings are the same, so the checkpoints are too."""
+    groups: dict[str, list[tuple[Spec, int]]] = {}
+    for s in seeds:
+        for spec in specs:
+            config = spec.bc_args(data, epochs, s, Path("."), eval_episodes).training_config()
+            groups.setdefault(json.dumps(config, sort_keys=True), []).append((spec, s))
+    shared = {}
+    for members in groups.values():
+        source = next((m for m in members if m[0].eval_phase == "test"), members[0])
+        shared.update({m: source for m in members if names[m] != names[source]})
+    return shared
+
+
 def run_all(jobs: list[tuple[str, list[str], Path]], parallel: int, ray: str | None = None) -> None:
     """Run the commands whose run.json is missing: ``parallel`` at a time here, or as Ray tasks at the
     address ``ray`` (``snce_nav.jobs.runner``); each (name, command, run directory) logs to its train.log."""
@@ -665,14 +684,21 @@ def reproduce(ns: argparse.Namespace) -> int:
         runs = {spec: [read_result(results / "runs" / f"{names[spec, s]}.json") for s in seeds] for spec in specs}
     else:
         _collect_if_missing(data)
-        # seed by seed: a sweep cut short (its runs are retrained from scratch) has whole seeds of every row
+        # seed by seed: a sweep cut short has whole seeds of every row (a killed run resumes)
+        shared = shared_trainings(specs, seeds, names, data, ns.epochs, ns.eval_episodes)
         jobs = [(names[spec, s], train_command(spec, data, ns.epochs, s, runs_dir / names[spec, s],
                                                ns.eval_episodes), runs_dir / names[spec, s])
-                for s in seeds for spec in specs]
+                for s in seeds for spec in specs if (spec, s) not in shared]
+        evaluations = [(names[spec, s], train_command(spec, data, ns.epochs, s, runs_dir / names[spec, s],
+                                                      ns.eval_episodes)
+                        + ["--evaluate-from", str(runs_dir / names[shared[spec, s]])], runs_dir / names[spec, s])
+                       for s in seeds for spec in specs if (spec, s) in shared]
         for (spec, s), n in names.items():  # a reused run must be this configuration
             if (runs_dir / n / "run.json").is_file():
                 check_run(runs_dir / n, spec.bc_args(data, ns.epochs, s, runs_dir / n, ns.eval_episodes))
         run_all(jobs, ns.jobs, ns.ray)
+        if evaluations:  # the runs that train nothing: another run's checkpoints on other cases, once it is done
+            run_all(evaluations, ns.jobs, ns.ray)
         runs = {}
         for spec in specs:
             runs[spec] = [read_result(runs_dir / names[spec, s] / "run.json") for s in seeds]
