@@ -179,6 +179,13 @@ class RunDirError(SnceNavError):
     """A run directory that already holds a run of another configuration (or of an unknown one)."""
 
 
+def first_difference(there: dict, here: dict) -> str:
+    """The first field (in name order) where two configurations differ: "field = X there, Y" (the caller ends
+    the sentence with "now" or "here")."""
+    key = next(k for k in sorted(set(there) | set(here)) if there.get(k, "(none)") != here.get(k, "(none)"))
+    return f"{key} = {there.get(key, '(none)')!r} there, {here.get(key, '(none)')!r}"
+
+
 def training_part(config: dict) -> dict:
     """A run configuration (``BCArgs.config()``, a config.json) without the evaluation fields (``EVAL_FIELDS``)."""
     return {k: v for k, v in config.items() if k not in EVAL_FIELDS}
@@ -199,9 +206,8 @@ def claim_run_dir(args: BCArgs) -> None:
     if path.is_file():
         old = read_config(path)
         if old != config:
-            key = next(k for k in sorted(set(old) | set(config)) if old.get(k, "(none)") != config.get(k, "(none)"))
-            raise RunDirError(f"{out}: holds a run of another configuration ({key} = {old.get(key, '(none)')!r} "
-                              f"there, {config.get(key, '(none)')!r} now); it is not overwritten: choose another --out")
+            raise RunDirError(f"{out}: holds a run of another configuration ({first_difference(old, config)} "
+                              "now); it is not overwritten: choose another --out")
     elif out.is_dir() and ((out / "run.json").is_file() or any(out.glob("epoch_*.pt"))):
         raise RunDirError(f"{out}: holds a run without {CONFIG_FILE} (its configuration is unknown); it is not "
                           "overwritten: choose another --out")
@@ -393,9 +399,8 @@ def evaluate_trained(args: BCArgs) -> BCResult:
         raise RunDirError(f"{src}: --evaluate-from names the run's own directory (--out)")
     theirs, ours = training_part(read_config(src / CONFIG_FILE)), args.training_config()
     if theirs != ours:
-        key = next(k for k in sorted(set(theirs) | set(ours)) if theirs.get(k, "(none)") != ours.get(k, "(none)"))
-        raise RunDirError(f"{src}: trained with another configuration ({key} = {theirs.get(key, '(none)')!r} "
-                          f"there, {ours.get(key, '(none)')!r} here), so its checkpoints are not this run's")
+        raise RunDirError(f"{src}: trained with another configuration ({first_difference(theirs, ours)} here), "
+                          "so its checkpoints are not this run's")
     if args.eval_last <= 0:
         raise ValueError("--evaluate-from evaluates checkpoints: --eval-last must be at least 1")
     try:
