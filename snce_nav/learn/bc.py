@@ -419,13 +419,12 @@ def evaluate_trained(args: BCArgs) -> BCResult:
     claim_run_dir(args)
     evaluation = evaluate_with_cases(checkpoints[-args.eval_last:], sim_config, args.eval_episodes, args.eval_phase)
     cases = evaluation.pop("cases")
-    summary = {**source, "args": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(args).items()},
-               "command": "snce-nav train-bc " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else "",
-               "trained_in": str(src), "evaluation": evaluation, "cases": cases}
+    summary = {**source, **_invocation(args), "trained_in": str(src), "evaluation": evaluation, "cases": cases}
     (args.out / "run.json").write_text(json.dumps(summary, indent=2) + "\n")
-    return BCResult(checkpoints=checkpoints, epoch_seconds=[float(source["seconds_per_epoch"])] * int(source["epochs"]),
-                    losses=list(source["losses"]), samples=int(source["samples"]),
-                    episodes=int(source.get("episodes", 0)), evaluation=evaluation, cases=cases)
+    # no epoch times: this process trained nothing (run.json keeps RUN's)
+    return BCResult(checkpoints=checkpoints, epoch_seconds=[], losses=list(source["losses"]),
+                    samples=int(source["samples"]), episodes=int(source.get("episodes", 0)), evaluation=evaluation,
+                    cases=cases)
 
 
 def _cloned(state: dict) -> dict:
@@ -496,10 +495,14 @@ def bag_sim_config(bag: Path | str) -> SimConfig | None:
     return None if meta is None else SimConfig.from_dict(meta)
 
 
+def _invocation(args: BCArgs) -> dict:
+    """run.json's record of how the run was made: every argument, and the command line."""
+    return {"args": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(args).items()},
+            "command": "snce-nav train-bc " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else ""}
+
+
 def write_run(args: BCArgs, result: BCResult, sim_config: SimConfig | None) -> None:
-    summary = {"args": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(args).items()},
-               "sim_config": None if sim_config is None else sim_config.to_dict(),
-               "command": "snce-nav train-bc " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else "",
+    summary = {**_invocation(args), "sim_config": None if sim_config is None else sim_config.to_dict(),
                "samples": result.samples, "episodes": result.episodes, "epochs": len(result.epoch_seconds),
                "seconds_per_epoch": statistics.fmean(result.epoch_seconds),
                "seconds_per_epoch_per_10k_samples": result.seconds_per_10k_samples(),
@@ -522,9 +525,13 @@ def register(subparsers) -> None:
 def _run(ns: argparse.Namespace) -> int:
     from snce_nav.learn.presets import resolve
 
-    result = train(resolve(ns.preset, flag_values(BCArgs, ns)))
-    print(f"{result.samples} samples, {statistics.fmean(result.epoch_seconds):.2f} s/epoch "
-          f"({result.seconds_per_10k_samples():.3f} s per 10k samples)")
+    args = resolve(ns.preset, flag_values(BCArgs, ns))
+    result = train(args)
+    if result.epoch_seconds:
+        print(f"{result.samples} samples, {statistics.fmean(result.epoch_seconds):.2f} s/epoch "
+              f"({result.seconds_per_10k_samples():.3f} s per 10k samples)")
+    else:
+        print(f"{result.samples} samples, trained in {args.evaluate_from}")
     if result.evaluation:
         e = result.evaluation
         print(f"last {len(e['checkpoints'])} checkpoints on {e['episodes']} {e['phase']} cases: "

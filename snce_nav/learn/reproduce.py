@@ -686,12 +686,12 @@ def reproduce(ns: argparse.Namespace) -> int:
         _collect_if_missing(data)
         # seed by seed: a sweep cut short has whole seeds of every row (a killed run resumes)
         shared = shared_trainings(specs, seeds, names, data, ns.epochs, ns.eval_episodes)
-        jobs = [(names[spec, s], train_command(spec, data, ns.epochs, s, runs_dir / names[spec, s],
-                                               ns.eval_episodes), runs_dir / names[spec, s])
-                for s in seeds for spec in specs if (spec, s) not in shared]
-        evaluations = [(names[spec, s], train_command(spec, data, ns.epochs, s, runs_dir / names[spec, s],
-                                                      ns.eval_episodes)
-                        + ["--evaluate-from", str(runs_dir / names[shared[spec, s]])], runs_dir / names[spec, s])
+        def job(spec: Spec, s: int, extra: tuple[str, ...] = ()) -> tuple[str, list[str], Path]:
+            out = runs_dir / names[spec, s]
+            return names[spec, s], [*train_command(spec, data, ns.epochs, s, out, ns.eval_episodes), *extra], out
+
+        jobs = [job(spec, s) for s in seeds for spec in specs if (spec, s) not in shared]
+        evaluations = [job(spec, s, ("--evaluate-from", str(runs_dir / names[shared[spec, s]])))
                        for s in seeds for spec in specs if (spec, s) in shared]
         for (spec, s), n in names.items():  # a reused run must be this configuration
             if (runs_dir / n / "run.json").is_file():
