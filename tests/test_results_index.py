@@ -84,7 +84,8 @@ def test_the_protocol_reproduces_the_committed_figures_from_their_checkpoints(pa
 def test_the_committed_report_pages_are_what_their_json_makes(path, tmp_path):
     data = json.loads(path.read_text())
     rows = [(Spec(**row["spec"]), row) for row in data["rows"]]
-    page = write_report(path.stem, rows, data["command"], tmp_path).read_text()
+    experiment = data["command"].split()[2]  # "snce-nav reproduce EXPERIMENT ...": a page may be named otherwise
+    page = write_report(experiment, rows, data["command"], tmp_path, name=path.stem).read_text()
 
     def undated(text):
         return re.sub(r" on \d{4}-\d\d-\d\d;", ";", text)
