@@ -458,7 +458,8 @@ def index_markdown(root: Path, shown_as: str | None = None) -> str:
              "from the report JSON in this directory and below it: do not edit it by hand.", "",
              "Every figure is the paper's protocol: each checkpoint evaluated on the cases, mean ± std over the "
              "checkpoints of all the runs (training seeds) of a configuration together "
-             "(`snce_nav/eval/protocol.py`). Collision in %. A row's configurations are in the order of its "
+             "(`snce_nav/eval/protocol.py`); reports whose runs keep each case's outcome show mean [95 % interval] "
+             "instead, a bootstrap over the seeds and the cases (`snce_nav/eval/stats.py`). Collision in %. A row's configurations are in the order of its "
              "figures, separated by \" / \"; the report's page has samples, navigation time, success, the "
              "figures per seed, the training cost and the plot.", "",
              "## Experiments (`snce-nav reproduce`)", "",
