@@ -60,6 +60,9 @@ def test_reproduce_bc_table_official_then_report_only(demo_bag, tmp_path, capsys
     report = json.loads((results / "bc-table-official.json").read_text())
     assert [r["spec"]["method"] for r in report["rows"]] == ["vanilla", "social"]
     social = report["rows"][1]
+    # the row says what was trained: the preset's values, not the Spec's defaults that the preset overrides
+    assert social["config"]["encoder"] == "world" and social["config"]["weight"] == 2.0
+    assert "seed" not in social["config"] and "out" not in social["config"]
     ci = social["collision_ci"]
     assert ci["lo"] <= social["collision"] <= ci["hi"] and social["collision_diff"]["vs"] == "Vanilla (official)"
     for name in social["runs"]:

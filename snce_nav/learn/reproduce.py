@@ -644,6 +644,18 @@ def with_intervals(rows: list[tuple[Spec, dict]], runs: dict[Spec, list[dict]], 
             row["collision_diff"] = {**diff.to_dict(), "vs": describe(other)}
 
 
+def shared_config(runs: list[dict]) -> dict:
+    """The training configuration that a row's runs share: their ``args`` without the seed and without where and
+    how each was run (a preset row's ``spec`` keeps the Spec's defaults for the fields the preset sets)."""
+    drop = {"seed", "threads", *OUTPUT_FIELDS}
+    configs = [{k: v for k, v in r["args"].items() if k not in drop} for r in runs]
+    differ = sorted(k for c in configs[1:] for k in c if c[k] != configs[0].get(k))
+    if differ:
+        raise RunDirError(f"the runs {', '.join(r['args'].get('out', '?') for r in runs)} of one row differ in "
+                          f"{differ[0]}")
+    return configs[0]
+
+
 def reproduce(ns: argparse.Namespace) -> int:
     index = Path(ns.index)
     if ns.experiment == "report":
@@ -721,7 +733,8 @@ def reproduce(ns: argparse.Namespace) -> int:
     md = write_report(ns.experiment, rows, command, results, name=report)
     (results / f"{report}.json").write_text(json.dumps(
         {"command": command, "data": str(data),
-         "rows": [{"spec": spec.__dict__, "runs": [names[spec, s] for s in seeds], **r} for spec, r in rows]},
+         "rows": [{"spec": spec.__dict__, "config": shared_config(runs[spec]), "runs": [names[spec, s] for s in seeds],
+                   **r} for spec, r in rows]},
         indent=2) + "\n")
     print(md.read_text())
     if _inside(results, index):
