@@ -11,6 +11,7 @@ import sys
 import numpy as np
 import pytest
 
+from snce_nav.learn.reproduce import portable
 from snce_nav.rl.study import mean_interval, student_t_quantile, welch_interval
 
 
@@ -24,6 +25,13 @@ def test_student_t_quantiles_and_intervals():
     assert half[0] == pytest.approx(4.3027 * 1.0 / np.sqrt(3), abs=1e-3) and half[1] == 0.0
     diff, lo, hi = welch_interval(np.array([1.0, 2.0, 3.0]), np.array([1.0, 2.0, 3.0]))
     assert diff == 0.0 and lo < 0 < hi
+
+
+def test_saved_results_name_paths_inside_the_checkout_relatively(tmp_path):
+    run = {"args": {"out": str(tmp_path / "runs" / "a"), "cache": [str(tmp_path / "data" / "cache")],
+                    "record_bag": None, "elsewhere": "/opt/data/x", "name": "runs"}}
+    assert portable(run, tmp_path) == {"args": {"out": "runs/a", "cache": ["data/cache"], "record_bag": None,
+                                                "elsewhere": "/opt/data/x", "name": "runs"}}
 
 
 def test_rl_online_on_a_tiny_configuration(tmp_path):

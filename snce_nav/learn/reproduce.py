@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
 import statistics
 import sys
@@ -612,10 +613,24 @@ def read_result(path: Path) -> dict:
         raise RunDirError(f"{path}: not a readable run result ({exc})") from None
 
 
+def portable(value, root: Path | None = None):
+    """``value`` with every absolute path string under ``root`` (the working directory) made relative to it, so
+    that a committed result names ``runs/...`` and not one machine's checkout."""
+    prefix = str((root or Path.cwd()).resolve()) + os.sep
+    if isinstance(value, dict):
+        return {k: portable(v, root) for k, v in value.items()}
+    if isinstance(value, list):
+        return [portable(v, root) for v in value]
+    if isinstance(value, str) and value.startswith(prefix):
+        return value[len(prefix):]
+    return value
+
+
 def save_run_result(run: dict, path: Path) -> None:
     """Copy a run's run.json to the results (``<results>/runs/``), refusing to replace another configuration's."""
+    run = portable(run)
     if path.is_file():
-        old = read_result(path)
+        old = portable(read_result(path))
         same = lambda args: {k: v for k, v in args.items() if k not in OUTPUT_FIELDS}  # noqa: E731
         if same(old["args"]) != same(run["args"]):
             raise RunDirError(f"{path}: holds the result of another configuration; it is not overwritten")

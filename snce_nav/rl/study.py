@@ -369,8 +369,10 @@ def reproduce_rl_offline(ns: argparse.Namespace) -> int:
 
 def _save_result(run_json: Path | None, path: Path, data: dict | None = None) -> None:
     """Copy a run's run.json (or write ``data``) to the results, refusing to replace a different one."""
-    text = json.dumps(json.loads(run_json.read_text()) if data is None else data, indent=1) + "\n"
-    if path.is_file() and json.loads(path.read_text()) != json.loads(text):
+    from snce_nav.learn.reproduce import portable
+
+    text = json.dumps(portable(json.loads(run_json.read_text()) if data is None else data), indent=1) + "\n"
+    if path.is_file() and portable(json.loads(path.read_text())) != json.loads(text):
         raise FileExistsError(f"{path}: holds another result of this run; it is not overwritten (move it away "
                               "to replace it)")
     path.parent.mkdir(parents=True, exist_ok=True)
