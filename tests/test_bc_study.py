@@ -146,3 +146,31 @@ def test_reproduce_refuses_legacy_overrides_with_a_preset(tmp_path, capsys):
                      "--report-only", "--results", str(tmp_path)]) == 2
         assert "--ship goes with bc-table, without --preset or with --preset ours" in capsys.readouterr().err
     assert not missing.exists()
+
+
+def test_reproduce_ours_ships_seed_0_final_checkpoint_with_a_card_that_retrains_it(demo_bag, tmp_path, monkeypatch):
+    import snce_nav.policies.bc_policy as bc_policy
+
+    monkeypatch.setattr(bc_policy, "CHECKPOINT_DIR", tmp_path / "checkpoints")
+    (tmp_path / "checkpoints").mkdir()
+    runs = tmp_path / "runs"
+    assert main(["reproduce", "bc-table", "--preset", "ours", "--ship", "--data", str(demo_bag), "--demos", "30",
+                 "--epochs", "2", "--seeds", "0", "1", "--eval-episodes", "5", "--runs", str(runs), "--results",
+                 str(tmp_path / "results"), "--index", str(tmp_path / "results"), "--methods", "social"]) == 0
+    card = json.loads((tmp_path / "checkpoints" / "bc-snce.json").read_text())
+    report = json.loads((tmp_path / "results" / "bc-table-ours.json").read_text())
+    seed0 = runs / report["rows"][0]["runs"][0]
+    assert card["selection"].startswith("final checkpoint (epoch 2) of training seed 0")
+    assert (tmp_path / "checkpoints" / "bc-snce.pt").read_bytes() == (seed0 / "epoch_0002.pt").read_bytes()
+    assert "--preset ours" in card["command"] and "--preset ours" in card["produced_by"]
+    assert set(card["metrics"]["test_500"]) >= {"success_rate", "collision_rate", "reward_mean"}
+    # the card's command, with the data and an output filled in, trains the very configuration shipped
+    command = card["command"].split()[1:]
+    command[command.index("DATA")] = str(demo_bag)
+    command[command.index("OUT")] = str(tmp_path / "again")
+    assert main([*command[:command.index("--epochs") + 1], "0", *command[command.index("--epochs") + 2:]]) == 2
+    command[command.index("--epochs") + 1] = "1"
+    assert main(command) == 0
+    again = json.loads((tmp_path / "again" / "config.json").read_text())
+    shipped = json.loads((seed0 / "config.json").read_text())
+    assert {k: v for k, v in again.items() if k != "epochs"} == {k: v for k, v in shipped.items() if k != "epochs"}

@@ -233,6 +233,9 @@ def check_args(args: BCArgs) -> None:
         raise ValueError(f"--holdout-fraction must lie in [0, 1), got {args.holdout_fraction}")
     if not 0.0 < args.sample_fraction <= 1.0:
         raise ValueError(f"--sample-fraction must lie in (0, 1], got {args.sample_fraction}")
+    for name in ("epochs", "batch_size", "checkpoint_every"):
+        if getattr(args, name) < 1:
+            raise ValueError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(args, name)}")
 
 
 SCHEDULES = ("constant", "plateau", "cosine")

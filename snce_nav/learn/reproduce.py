@@ -372,7 +372,7 @@ SHIP_NAMES = {"vanilla": "bc-vanilla", "random": "bc-random", "social": "bc-snce
 
 
 def ship(rows: list[tuple[Spec, dict]], run_dirs: dict[Spec, Path], epochs: int, seed: int, command: str,
-         data: Path) -> None:
+         data: Path, eval_episodes: int = EPISODES) -> None:
     """Copy each method's final checkpoint of training seed ``seed`` (its run directory in ``run_dirs``)
     into snce_nav/checkpoints with a model card. The rule is fixed in advance (last epoch, first seed):
     nothing is selected on the test cases. The card's test metrics are measured on the simulator
@@ -403,7 +403,8 @@ def ship(rows: list[tuple[Spec, dict]], run_dirs: dict[Spec, Path], epochs: int,
             "description": f"{describe(spec)} imitation policy: SARL-style attention encoder + velocity head "
                            "(snce_nav/policies/bc_policy.py), trained by behavioral cloning on SARL demonstrations",
             "checkpoint": f"{name}.pt",
-            "command": "snce-nav train-bc " + " ".join(train_command(spec, Path("DATA"), epochs, seed, Path("OUT"))[4:]),
+            "command": "snce-nav train-bc " + " ".join(train_command(spec, Path("DATA"), epochs, seed, Path("OUT"),
+                                                                 eval_episodes)[4:]),
             "produced_by": command + " --ship",
             "selection": f"final checkpoint (epoch {epochs}) of training seed {seed}; fixed in advance, not chosen on test",
             "config": run["args"],
@@ -755,7 +756,8 @@ def reproduce(ns: argparse.Namespace) -> int:
     if _inside(results, index):
         print(f"wrote {write_index(index, ns.index)}", flush=True)
     if ns.ship:
-        ship(rows, {spec: runs_dir / names[spec, seeds[0]] for spec in specs}, ns.epochs, seeds[0], command, data)
+        ship(rows, {spec: runs_dir / names[spec, seeds[0]] for spec in specs}, ns.epochs, seeds[0], command, data,
+             ns.eval_episodes)
     return 0
 
 
