@@ -38,3 +38,33 @@ def test_covariate_shift_runs_the_policies_and_redraws_from_its_json(tmp_path, c
     assert "no covariate-shift result" in capsys.readouterr().err
     covariate_shift(tmp_path, report_only=True)
     assert png.stat().st_size > 1000 and json.loads(path.read_text()) == data
+
+
+def test_covariate_shift_pools_the_final_checkpoints_of_the_ours_tables_seeds(tmp_path):
+    import shutil
+
+    import pytest
+
+    from snce_nav.policies.bc_policy import CHECKPOINT_DIR
+
+    runs, results = tmp_path / "runs", tmp_path / "results"
+    for name, shipped in (("v0", "bc-vanilla"), ("v1", "bc-snce")):  # two "seeds", the final checkpoint last
+        (runs / name).mkdir(parents=True)
+        shutil.copyfile(CHECKPOINT_DIR / f"{shipped}.pt", runs / name / "epoch_0002.pt")
+        shutil.copyfile(CHECKPOINT_DIR / "bc-random.pt", runs / name / "epoch_0001.pt")
+        (runs / name / "run.json").write_text(json.dumps({"checkpoints": ["epoch_0001.pt", "epoch_0002.pt"]}))
+    results.mkdir()
+    (results / "bc-table-ours.json").write_text(json.dumps({"rows": [
+        {"spec": {"method": "vanilla"}, "runs": ["v0", "v1"]}, {"spec": {"method": "random"}, "runs": ["nope"]}]}))
+    data = json.loads(covariate_shift(results, policies=("bc-vanilla", "bc-snce"), cases=4, runs=runs).read_text())
+    pooled = data["pooled"]["Vanilla (ours, 2 seeds, final checkpoints)"]
+    assert list(data["pooled"]) == ["Vanilla (ours, 2 seeds, final checkpoints)"]  # random rows are not pooled
+    assert pooled["episodes"] == 8 and pooled["runs"] == ["v0", "v1"]
+    # the seeds' final checkpoints are the shipped ones here, so each seed is that policy's summary
+    for seed, shipped in zip(pooled["per_seed"], ("bc-vanilla", "bc-snce")):
+        assert seed["states"] == data["policies"][shipped]["states"]
+        assert seed["share_below_0.8_m"] == data["policies"][shipped]["share_below_0.8_m"]
+    assert pooled["states"] == sum(s["states"] for s in pooled["per_seed"])
+    shutil.rmtree(runs / "v1")
+    with pytest.raises(FileNotFoundError, match="v1: no finished run of bc-table-ours.json"):
+        covariate_shift(results, policies=("bc-vanilla",), cases=2, runs=runs)

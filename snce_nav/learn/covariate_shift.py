@@ -6,7 +6,9 @@ demonstrations teach it little. This measures the states themselves: on the 500 
 expert (``sarl``) and the shipped ``bc-vanilla`` and ``bc-snce``, the distance from the robot's centre
 to the nearest human's centre at every state of every episode (the start, and the state after each
 step, so that a collision's contact state counts), as a histogram, with the share of states closer
-than 0.6 m (two body radii: in contact), 0.8 m (inside the 0.2 m discomfort zone) and 1.0 m. Writes
+than 0.6 m (two body radii: in contact), 0.8 m (inside the 0.2 m discomfort zone) and 1.0 m. One shipped
+checkpoint is one draw, so where the ``--preset ours`` table and its runs are there, the final checkpoints
+of all its training seeds are pooled per method as well (and drawn instead of the shipped ones). Writes
 ``covariate-shift.json`` (every count) and ``.png`` (the whole histogram, and its close range).
 """
 from __future__ import annotations
@@ -57,16 +59,25 @@ def summary(records: Sequence[EpisodeRecord]) -> dict:
     return out
 
 
+TABLE = "bc-table-ours.json"  # in the results: the runs whose seeds' final checkpoints are pooled
+POOLED = ("vanilla", "social")
+
+
 def covariate_shift(results: Path, policies: Sequence[str] = POLICIES, cases: int = CASES,
-                    report_only: bool = False) -> Path:
+                    report_only: bool = False, runs: Path | None = None) -> Path:
     """Run ``policies`` on the first ``cases`` test cases (default simulator settings: those the
     demonstration bag of the bc policies was collected with) and write the JSON and the plot; with
-    ``report_only``, only redraw the plot from the JSON already there."""
+    ``report_only``, only redraw the plot from the JSON already there.
+
+    With ``runs`` (the reproduce runs' directory) and ``<results>/bc-table-ours.json`` present, also pool
+    the final checkpoint of every training seed of that table's vanilla and Social-NCE rows (``pooled``:
+    the seeds' episodes together, and each seed's shares), so that a method is not one checkpoint."""
     path = results / "covariate-shift.json"
     if report_only:
         if not path.is_file():
             raise FileNotFoundError(f"{path}: no covariate-shift result to draw; run it without --report-only")
-        plot_histograms(json.loads(path.read_text())["policies"], results / "covariate-shift.png")
+        data = json.loads(path.read_text())
+        plot_histograms(_plotted(data), results / "covariate-shift.png")
         return path
     from snce_nav.eval.runner import run_episodes
     from snce_nav.policies.registry import make_policy
@@ -74,16 +85,62 @@ def covariate_shift(results: Path, policies: Sequence[str] = POLICIES, cases: in
 
     config = SimConfig()
     seeds = phase_seeds("test", cases)
+    table = results / TABLE
+    pooled_runs = _table_runs(table, runs) if runs is not None and table.is_file() else {}
     per = {name: summary(run_episodes(make_policy(name), config, seeds, phase="test")) for name in policies}
+    pooled = {}
+    for label, run_dirs in pooled_runs.items():
+        per_seed = [run_episodes(_final_checkpoint_policy(d), config, seeds, phase="test") for d in run_dirs]
+        pooled[label] = {**summary([r for recs in per_seed for r in recs]), "runs": [d.name for d in run_dirs],
+                         "per_seed": [{k: v for k, v in summary(recs).items() if k != "histogram"}
+                                      for recs in per_seed]}
     command = "snce-nav reproduce covariate-shift" + (f" --results {results}" if results != Path("docs/results")
                                                         else "")
     out = {"command": command, "date": time.strftime("%Y-%m-%d"), "cases": cases, "phase": "test",
            "distance": "robot centre to the nearest human centre (m), every pre-action state",
            "policies": per}
+    if pooled:
+        out["pooled"] = pooled
+        out["pooled_from"] = f"{TABLE}: the final checkpoint of each training seed"
     results.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(out, indent=1) + "\n")
-    plot_histograms(per, results / "covariate-shift.png")
+    plot_histograms(_plotted(out), results / "covariate-shift.png")
     return path
+
+
+def _plotted(data: dict) -> dict:
+    """What the plot draws: the expert and the pooled seeds where there are any, else every policy."""
+    if not data.get("pooled"):
+        return data["policies"]
+    expert = {k: v for k, v in data["policies"].items() if k == "sarl"}
+    return {**expert, **data["pooled"]}
+
+
+def _table_runs(table: Path, runs: Path) -> dict[str, list[Path]]:
+    """The run directories of the table's vanilla and Social-NCE rows, by label; a missing one is named."""
+    from snce_nav.learn.reproduce import METHOD_LABEL
+
+    rows = json.loads(table.read_text())["rows"]
+    out = {}
+    for row in rows:
+        method = row["spec"]["method"]
+        if method not in POOLED:
+            continue
+        dirs = [runs / name for name in row["runs"]]
+        for d in dirs:
+            if not (d / "run.json").is_file():
+                raise FileNotFoundError(f"{d}: no finished run of {table.name} (its seeds' final checkpoints are "
+                                        "pooled); run `snce-nav reproduce bc-table --preset ours` first, or point "
+                                        "--runs at its runs")
+        out[f"{METHOD_LABEL[method]} (ours, {len(dirs)} seeds, final checkpoints)"] = dirs
+    return out
+
+
+def _final_checkpoint_policy(run_dir: Path):
+    from snce_nav.policies.bc_policy import ImitationPolicy, load_imitation_network
+
+    run = json.loads((run_dir / "run.json").read_text())
+    return ImitationPolicy(load_imitation_network(run_dir / run["checkpoints"][-1]), name=run_dir.name)
 
 
 def plot_histograms(per: dict, png: Path) -> Path:
@@ -94,7 +151,7 @@ def plot_histograms(per: dict, png: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(10.0, 3.8))
+    fig, axes = plt.subplots(1, 2, figsize=(10.0, 3.8 + 0.25 * len(per)))
     for name, s in per.items():
         edges = np.asarray(s["histogram"]["edges"])
         share = np.asarray(s["histogram"]["counts"], dtype=float) / max(s["states"], 1)
@@ -115,8 +172,9 @@ def plot_histograms(per: dict, png: Path) -> Path:
     axes[1].set_ylim(1e-3, 1.5 * top)
     axes[1].set_title("close range (log scale)")
     axes[0].set_title(f"covariate shift: {next(iter(per.values()))['episodes']} test cases, every state")
-    axes[0].legend(fontsize=8)
-    fig.tight_layout()
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.tight_layout(rect=(0, 0.07 * len(per) / (1 + 0.07 * len(per)), 1, 1))
+    fig.legend(handles, labels, loc="lower center", fontsize=8, frameon=False)
     png.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(png, dpi=100)
     plt.close(fig)

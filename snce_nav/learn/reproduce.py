@@ -688,7 +688,7 @@ def reproduce(ns: argparse.Namespace) -> int:
     if ns.experiment == "covariate-shift":
         from snce_nav.learn.covariate_shift import covariate_shift
 
-        print(f"wrote {covariate_shift(Path(ns.results), report_only=ns.report_only)}")
+        print(f"wrote {covariate_shift(Path(ns.results), report_only=ns.report_only, runs=Path(ns.runs))}")
         if _inside(Path(ns.results), index):
             print(f"wrote {write_index(index, ns.index)}", flush=True)
         return 0
