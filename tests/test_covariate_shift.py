@@ -57,8 +57,8 @@ def test_covariate_shift_pools_the_final_checkpoints_of_the_ours_tables_seeds(tm
     (results / "bc-table-ours.json").write_text(json.dumps({"rows": [
         {"spec": {"method": "vanilla"}, "runs": ["v0", "v1"]}, {"spec": {"method": "random"}, "runs": ["nope"]}]}))
     data = json.loads(covariate_shift(results, policies=("bc-vanilla", "bc-snce"), cases=4, runs=runs).read_text())
-    pooled = data["pooled"]["Vanilla (ours, 2 seeds, final checkpoints)"]
-    assert list(data["pooled"]) == ["Vanilla (ours, 2 seeds, final checkpoints)"]  # random rows are not pooled
+    pooled = data["seeds_pooled"]["Vanilla (ours, 2 seeds, final checkpoints)"]
+    assert list(data["seeds_pooled"]) == ["Vanilla (ours, 2 seeds, final checkpoints)"]  # random rows are not pooled
     assert pooled["episodes"] == 8 and pooled["runs"] == ["v0", "v1"]
     # the seeds' final checkpoints are the shipped ones here, so each seed is that policy's summary
     for seed, shipped in zip(pooled["per_seed"], ("bc-vanilla", "bc-snce")):

@@ -100,8 +100,8 @@ def covariate_shift(results: Path, policies: Sequence[str] = POLICIES, cases: in
            "distance": "robot centre to the nearest human centre (m), every pre-action state",
            "policies": per}
     if pooled:
-        out["pooled"] = pooled
-        out["pooled_from"] = f"{TABLE}: the final checkpoint of each training seed"
+        out["seeds_pooled"] = pooled
+        out["seeds_pooled_from"] = f"{TABLE}: the final checkpoint of each training seed"
     results.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(out, indent=1) + "\n")
     plot_histograms(_plotted(out), results / "covariate-shift.png")
@@ -110,10 +110,10 @@ def covariate_shift(results: Path, policies: Sequence[str] = POLICIES, cases: in
 
 def _plotted(data: dict) -> dict:
     """What the plot draws: the expert and the pooled seeds where there are any, else every policy."""
-    if not data.get("pooled"):
+    if not data.get("seeds_pooled"):
         return data["policies"]
     expert = {k: v for k, v in data["policies"].items() if k == "sarl"}
-    return {**expert, **data["pooled"]}
+    return {**expert, **data["seeds_pooled"]}
 
 
 def _table_runs(table: Path, runs: Path) -> dict[str, list[Path]]:
