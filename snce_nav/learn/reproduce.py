@@ -618,13 +618,17 @@ def portable(value, root: Path | None = None):
     """``value`` with every absolute path string under ``root`` (the working directory) made relative to it, so
     that a committed result names ``runs/...`` and not one machine's checkout."""
     prefix = str((root or Path.cwd()).resolve()) + os.sep
-    if isinstance(value, dict):
-        return {k: portable(v, root) for k, v in value.items()}
-    if isinstance(value, list):
-        return [portable(v, root) for v in value]
-    if isinstance(value, str) and value.startswith(prefix):
-        return value[len(prefix):]
-    return value
+
+    def relative(v):
+        if isinstance(v, dict):
+            return {k: relative(x) for k, x in v.items()}
+        if isinstance(v, list):
+            return [relative(x) for x in v]
+        if isinstance(v, str) and v.startswith(prefix):
+            return v[len(prefix):]
+        return v
+
+    return relative(value)
 
 
 def save_run_result(run: dict, path: Path) -> None:
