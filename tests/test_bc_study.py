@@ -1,6 +1,7 @@
 """snce-nav reproduce for the presets: bc-table --preset official, bc-ablation, run names that encode the
 whole configuration, the per-run results, and --report-only recomputing every table from them."""
 import json
+import shutil
 
 import pytest
 
@@ -114,6 +115,41 @@ def test_reproduce_ablation_trains_its_rows_on_validation(demo_bag, tmp_path):
     assert sum(bool(v) for v in trained_in.values()) == 3  # the other rows train
 
 
+def test_reuse_results_goes_on_from_the_results_of_another_machine(demo_bag, tmp_path, capsys):
+    results, runs = tmp_path / "results", tmp_path / "runs"
+    args = ["reproduce", "bc-ablation", "--data", str(demo_bag), "--demos", "30", "--epochs", "1", "--seeds", "0",
+            "--eval-episodes", "3", "--runs", str(runs), "--results", str(results), "--index", str(results),
+            "--methods", "vanilla"]
+    assert main(args) == 0
+    rows = json.loads((results / "bc-ablation.json").read_text())["rows"]
+    name = {(r["spec"]["preset"], r["spec"]["steps"], r["spec"]["eval_phase"]): r["runs"][0] for r in rows}
+    # elsewhere: no run directories, and two results missing, one of a row that evaluates the official test run's
+    # checkpoints, one of a row that trains
+    shutil.rmtree(runs)
+    for key in (("official", None, "val"), ("official", 2, "val")):
+        (results / "runs" / f"{name[key]}.json").unlink()
+    capsys.readouterr()
+    assert main([*args, "--reuse-results"]) == 0
+    out = capsys.readouterr().out
+    assert f"{name['official', None, 'test']}: trained again, the same evaluation, case for case" in out
+    # the missing two run, and the official test run trains again for its checkpoints; nothing else
+    assert sorted(p.name for p in runs.iterdir()) == sorted(name[k] for k in (
+        ("official", None, "val"), ("official", 2, "val"), ("official", None, "test")))
+    wall = ("seconds_per_epoch_per_10k_samples", "train_minutes")
+    same = lambda rs: [{k: v for k, v in r.items() if k not in wall} for r in rs]  # noqa: E731
+    assert same(json.loads((results / "bc-ablation.json").read_text())["rows"]) == same(rows)
+    # a kept result must hold the configuration its name says
+    path = results / "runs" / f"{name['ours', None, 'val']}.json"
+    saved = json.loads(path.read_text())
+    saved["args"]["lr"] = 0.5
+    path.write_text(json.dumps(saved))
+    shutil.rmtree(runs)
+    capsys.readouterr()
+    assert main([*args, "--reuse-results"]) == 2
+    err = capsys.readouterr().err
+    assert path.name in err and "(lr = 0.5 there, 0.001 here)" in err and len(err.strip().splitlines()) == 1
+
+
 def _small(demo_bag, out, **over):
     values = dict(data=demo_bag, method="social", demos=30, epochs=2, checkpoint_every=1, seed=3, out=out, eval_last=2,
                   eval_episodes=6, progress=False)
@@ -145,6 +181,11 @@ def test_reproduce_refuses_legacy_overrides_with_a_preset(tmp_path, capsys):
         assert main(["reproduce", "bc-table", "--preset", preset, "--ship", "--data", str(missing),
                      "--report-only", "--results", str(tmp_path)]) == 2
         assert "--ship goes with bc-table, without --preset or with --preset ours" in capsys.readouterr().err
+    assert main(["reproduce", "bc-table", "--preset", "ours", "--ship", "--reuse-results", "--data", str(missing),
+                 "--results", str(tmp_path)]) == 2
+    assert "--ship needs the first seed's checkpoints" in capsys.readouterr().err
+    assert main(["reproduce", "rl-online", "--reuse-results", "--results", str(tmp_path)]) == 2
+    assert "--reuse-results goes with the bc-* experiments, not with rl-online" in capsys.readouterr().err
     assert not missing.exists()
 
 

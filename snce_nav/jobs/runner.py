@@ -28,7 +28,7 @@ import subprocess
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 from snce_nav.errors import SnceNavError
 
@@ -44,7 +44,9 @@ class RunnerError(SnceNavError):
 @dataclass(frozen=True)
 class Job:
     """One run of a sweep: ``command`` writes its results to ``out``; the run is done once ``out/done``
-    exists. ``cpus``/``gpus`` are what it occupies (Ray packs the runs by them). With ``fresh`` the command
+    exists. ``after``: the run directory of another job of the sweep whose results this one reads (its
+    checkpoints, say); the job starts once that one has finished. ``cpus``/``gpus`` are what it occupies
+    (Ray packs the runs by them). With ``fresh`` the command
     creates ``out`` itself (a bag: its writer refuses an existing directory), so an unfinished ``out`` is
     removed before the run and its log is kept beside ``out`` until the run has finished, then moved in."""
 
@@ -56,9 +58,14 @@ class Job:
     cpus: float = 1.0
     gpus: float = 0.0
     fresh: bool = False
+    after: Path | None = None
 
     def finished(self) -> bool:
         return (self.out / self.done).is_file()
+
+    def ready(self) -> bool:
+        """Whether the job it waits for (``after``) has finished."""
+        return self.after is None or (self.after / self.done).is_file()
 
     def log(self) -> Path:
         """Where the run's output goes while it runs."""
@@ -80,13 +87,16 @@ class Job:
             self.log().replace(self.out / self.log_name)
 
 
-def run_jobs(jobs: list[Job], parallel: int = 2, ray: str | None = None) -> None:
-    """Run the unfinished ``jobs``: ``parallel`` at a time here, or as Ray tasks (``ray`` not None)."""
+def run_jobs(jobs: list[Job], parallel: int = 2, ray: str | None = None,
+             on_done: Callable[[Job], None] | None = None) -> None:
+    """Run the unfinished ``jobs``: ``parallel`` at a time here, or as Ray tasks (``ray`` not None);
+    ``on_done(job)`` as soon as a job has finished well (a sweep stopped part-way keeps what it did)."""
     todo = [j for j in jobs if not j.finished()]
     print(f"{len(jobs) - len(todo)} of {len(jobs)} runs already done; {len(todo)} to train", flush=True)
     if not todo:
         return
-    failed = _run_local(todo, parallel) if ray is None else _run_ray(todo, ray)
+    done = on_done or (lambda job: None)
+    failed = _run_local(todo, parallel, done) if ray is None else _run_ray(todo, ray, done)
     if failed:
         logs = ", ".join(str(j.log()) for j in todo if j.name in failed)
         raise RuntimeError(f"{', '.join(failed)} failed: see {logs}")
@@ -106,7 +116,7 @@ def add_ray_argument(parser: argparse.ArgumentParser, what: str = "the runs") ->
 
 
 # ---------------------------------------------------------------------------------------- local pool
-def _run_local(todo: list[Job], parallel: int) -> list[str]:
+def _run_local(todo: list[Job], parallel: int, on_done: Callable[[Job], None]) -> list[str]:
     """``parallel`` subprocesses at a time; the names of the runs that failed."""
     # one torch thread per run; the compiled key kernel's threads share the cores among the runs (more
     # threads than cores would have every run's threads contend for them)
@@ -115,8 +125,8 @@ def _run_local(todo: list[Job], parallel: int) -> list[str]:
     failed = []
     todo = list(todo)
     while todo or running:
-        while todo and len(running) < parallel:
-            job = todo.pop(0)
+        while len(running) < parallel and (job := next((j for j in todo if j.ready()), None)) is not None:
+            todo.remove(job)
             job.prepare()
             with open(job.log(), "w") as log:
                 log.write(_header(job))
@@ -134,6 +144,12 @@ def _run_local(todo: list[Job], parallel: int) -> list[str]:
                 print(f"  {status} {job.name} in {time.perf_counter() - t0:.0f} s", flush=True)
                 if proc.returncode != 0:
                     failed.append(job.name)
+                else:
+                    on_done(job)
+        if todo and not running and not any(j.ready() for j in todo):  # what they wait for failed
+            print(f"  not started: {', '.join(j.name for j in todo)} (the runs they need failed)", flush=True)
+            failed += [j.name for j in todo]
+            break
     return failed
 
 
@@ -231,7 +247,7 @@ def _land(files: dict[str, bytes]) -> None:
         path.write_bytes(data)
 
 
-def _run_ray(todo: list[Job], address: str) -> list[str]:
+def _run_ray(todo: list[Job], address: str, on_done: Callable[[Job], None]) -> list[str]:
     """One Ray task per job (its CPUs and GPUs declared); the names of the runs that failed."""
     import uuid
 
@@ -239,15 +255,22 @@ def _run_ray(todo: list[Job], address: str) -> list[str]:
     task = ray.remote(_ray_run)
     cwd = os.getcwd()
     pending = {}
-    for job in (replace(j, out=j.out.absolute()) for j in todo):
-        token = uuid.uuid4().hex
-        job.prepare()
-        job.log().write_text(_header(job, token))
-        ref = task.options(num_cpus=job.cpus, num_gpus=job.gpus, max_retries=RETRIES,
-                           name=f"snce-nav {job.name}").remote(job, token, cwd)
-        pending[ref] = job
+    waiting = [replace(j, out=j.out.absolute(), after=None if j.after is None else j.after.absolute()) for j in todo]
+
+    def submit() -> None:  # the jobs whose inputs are there; the others once the runs they wait for land
+        for job in [j for j in waiting if j.ready()]:
+            waiting.remove(job)
+            token = uuid.uuid4().hex
+            job.prepare()
+            job.log().write_text(_header(job, token))
+            ref = task.options(num_cpus=job.cpus, num_gpus=job.gpus, max_retries=RETRIES,
+                               name=f"snce-nav {job.name}").remote(job, token, cwd)
+            pending[ref] = job
+
+    submit()
     cpus = ray.cluster_resources().get("CPU", 0)
-    print(f"  {len(todo)} runs sent to the Ray cluster ({len(ray.nodes())} node(s), {cpus:g} CPUs)", flush=True)
+    print(f"  {len(pending)} runs sent to the Ray cluster ({len(ray.nodes())} node(s), {cpus:g} CPUs)"
+          + (f", {len(waiting)} more once the runs they need are done" if waiting else ""), flush=True)
     failed = []
     while pending:
         ready, _ = ray.wait(list(pending), num_returns=1)
@@ -266,6 +289,12 @@ def _run_ray(todo: list[Job], address: str) -> list[str]:
         print(f"  {status} {job.name} in {result['seconds']:.0f} s on {result['node']}", flush=True)
         if not ok:
             failed.append(job.name)
+        else:
+            on_done(job)
+        submit()
+    if waiting:
+        print(f"  not started: {', '.join(j.name for j in waiting)} (the runs they need failed)", flush=True)
+        failed += [j.name for j in waiting]
     return failed
 
 

@@ -46,6 +46,7 @@ import sys
 import time
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
+from typing import Callable
 
 from snce_nav.eval.protocol import EPISODES, METRICS, PHASE, pool
 from snce_nav.flags import add_flags, flag
@@ -211,10 +212,13 @@ def shared_trainings(specs: list[Spec], seeds: list[int], names: dict[tuple[Spec
     return shared
 
 
-def run_all(jobs: list[tuple[str, list[str], Path]], parallel: int, ray: str | None = None) -> None:
+def run_all(jobs: list[tuple[str, list[str], Path]], parallel: int, ray: str | None = None,
+            on_done: Callable[[Job], None] | None = None, after: dict[str, Path] | None = None) -> None:
     """Run the commands whose run.json is missing: ``parallel`` at a time here, or as Ray tasks at the
-    address ``ray`` (``snce_nav.jobs.runner``); each (name, command, run directory) logs to its train.log."""
-    run_jobs([Job(name, cmd, out) for name, cmd, out in jobs], parallel, ray)
+    address ``ray`` (``snce_nav.jobs.runner``); each (name, command, run directory) logs to its train.log. A job
+    named in ``after`` starts once the run in that directory has finished."""
+    run_jobs([Job(name, cmd, out, after=(after or {}).get(name)) for name, cmd, out in jobs], parallel, ray,
+             on_done)
 
 
 def pooled(runs: list[dict]) -> dict:
@@ -543,6 +547,10 @@ class ReproduceArgs:
     eval_episodes: int = flag(EPISODES, "cases per evaluated checkpoint (the protocol's 500; fewer for quick checks)")
     report_only: bool = flag(False, "recompute the report from the run results under <results>/runs/ only "
                                     "(nothing is trained or evaluated)")
+    reuse_results: bool = flag(False, "take a run that has no run directory but a result under <results>/runs/ "
+                                      "(committed by an earlier sweep) as done, and train the others: a long sweep "
+                                      "goes on across machines; a kept run whose checkpoints another run needs "
+                                      "trains again")
     jobs: int = flag(2, "train-bc processes at a time (one torch thread each)")
     rl_episodes: int = flag(5000, "rl-online: training episodes of every run (snce_nav/rl/study.py)")
     rl_variants: list[str] | None = flag(None, "rl-online: only these train-rainbow --snce variants (default: all)",
@@ -604,6 +612,44 @@ def check_run(out: Path, args: BCArgs) -> None:
     if read_config(path) != args.config():
         raise RunDirError(f"{out}: holds a run of another configuration than its name says; it is neither reused "
                           "nor overwritten (move it away)")
+
+
+def kept_results(names: dict[tuple[Spec, int], str], args: dict[tuple[Spec, int], BCArgs], runs_dir: Path,
+                 results: Path) -> dict[tuple[Spec, int], dict]:
+    """``--reuse-results``: the runs without a run directory whose result is already under ``<results>/runs/``
+    (committed, say), each checked to hold its configuration; they are not trained again."""
+    kept = {}
+    for key, n in names.items():
+        path = results / "runs" / f"{n}.json"
+        if (runs_dir / n / "run.json").is_file() or not path.is_file():
+            continue
+        result = read_result(path)
+        saved = {k: v for k, v in result.get("args", {}).items() if k in BCArgs.__dataclass_fields__}
+        try:
+            config = BCArgs(**saved).config()
+        except TypeError as exc:
+            raise RunDirError(f"{path}: not a train-bc run result ({exc})") from None
+        mine = args[key].config()
+        differ = sorted(k for k in {*config, *mine} if k not in ("data", "out") and config.get(k) != mine.get(k))
+        if differ or Path(config.get("data", "")).resolve() != Path(mine["data"]).resolve():
+            field = differ[0] if differ else "data"
+            raise RunDirError(f"{path}: holds a run of another configuration than its name says ({field} = "
+                              f"{config.get(field)!r} there, {mine.get(field)!r} here); it is neither reused nor "
+                              "overwritten (move it away)")
+        kept[key] = result
+    if kept:
+        print(f"{len(kept)} of {len(names)} runs taken from their results under {results / 'runs'} "
+              "(--reuse-results)", flush=True)
+    return kept
+
+
+def same_evaluation(run: dict, kept: dict) -> str:
+    """Whether a run trained again evaluates as its kept result did, in words."""
+    if run.get("cases") == kept.get("cases") and run["evaluation"] == kept["evaluation"]:
+        return "the same evaluation, case for case, as its kept result"
+    a, b = run["evaluation"]["collision_mean"], kept["evaluation"]["collision_mean"]
+    return (f"NOT the evaluation of its kept result (collision {a:.4f} against {b:.4f}); the report keeps the kept "
+            "result")
 
 
 def read_result(path: Path) -> dict:
@@ -678,6 +724,8 @@ def shared_config(runs: list[dict]) -> dict:
 
 def reproduce(ns: argparse.Namespace) -> int:
     index = Path(ns.index)
+    if ns.reuse_results and not ns.experiment.startswith("bc-"):
+        raise ValueError(f"--reuse-results goes with the bc-* experiments, not with {ns.experiment}")
     if ns.experiment == "report":
         print(f"wrote {write_index(index, ns.index)}")
         return 0
@@ -696,6 +744,9 @@ def reproduce(ns: argparse.Namespace) -> int:
         if _inside(Path(ns.results), index):
             print(f"wrote {write_index(index, ns.index)}", flush=True)
         return 0
+    if ns.ship and ns.reuse_results:
+        raise ValueError("--ship needs the first seed's checkpoints, which a run kept by --reuse-results does not "
+                         "have; ship without --reuse-results")
     if ns.ship and (ns.experiment != "bc-table" or ns.preset == "official" or ns.report_only):
         raise ValueError("--ship goes with bc-table, without --preset or with --preset ours, and not with "
                          "--report-only (it ships bc-vanilla, bc-random and bc-snce from the runs' checkpoints)")
@@ -717,26 +768,47 @@ def reproduce(ns: argparse.Namespace) -> int:
         runs = {spec: [read_result(results / "runs" / f"{names[spec, s]}.json") for s in seeds] for spec in specs}
     else:
         _collect_if_missing(data)
-        # seed by seed: a sweep cut short has whole seeds of every row (a killed run resumes)
         shared = shared_trainings(specs, seeds, names, data, ns.epochs, ns.eval_episodes)
-        def job(spec: Spec, s: int, extra: tuple[str, ...] = ()) -> tuple[str, list[str], Path]:
-            out = runs_dir / names[spec, s]
-            return names[spec, s], [*train_command(spec, data, ns.epochs, s, out, ns.eval_episodes), *extra], out
-
-        jobs = [job(spec, s) for s in seeds for spec in specs if (spec, s) not in shared]
-        evaluations = [job(spec, s, ("--evaluate-from", str(runs_dir / names[shared[spec, s]])))
-                       for s in seeds for spec in specs if (spec, s) in shared]
-        for (spec, s), n in names.items():  # a reused run must be this configuration
+        args = {key: spec.bc_args(data, ns.epochs, key[1], runs_dir / n, ns.eval_episodes)
+                for key, n in names.items() for spec in (key[0],)}
+        for key, n in names.items():  # a reused run must be this configuration
             if (runs_dir / n / "run.json").is_file():
-                check_run(runs_dir / n, spec.bc_args(data, ns.epochs, s, runs_dir / n, ns.eval_episodes))
-        run_all(jobs, ns.jobs, ns.ray)
-        if evaluations:  # the runs that train nothing: another run's checkpoints on other cases, once it is done
-            run_all(evaluations, ns.jobs, ns.ray)
+                check_run(runs_dir / n, args[key])
+        kept = kept_results(names, args, runs_dir, results) if ns.reuse_results else {}
+        # a kept run trains again only where a run without a result evaluates its checkpoints
+        needed = {shared[key] for key in shared if key not in kept}
+
+        def job(key: tuple[Spec, int]) -> tuple[str, list[str], Path]:
+            spec, s = key
+            out = runs_dir / names[key]
+            extra = ("--evaluate-from", str(runs_dir / names[shared[key]])) if key in shared else ()
+            return names[key], [*train_command(spec, data, ns.epochs, s, out, ns.eval_episodes), *extra], out
+
+        # seed by seed (a sweep cut short has whole seeds of every row; a killed run resumes), in each seed first
+        # the runs whose checkpoints others evaluate, then those evaluations (they start once their run is done;
+        # they train nothing), then the rest; every result goes to <results>/runs/ as soon as its run is done
+        order = []
+        for s in seeds:
+            keys = [(spec, s) for spec in specs if (spec, s) not in kept or (spec, s) in needed]
+            order += ([k for k in keys if k in needed] + [k for k in keys if k in shared]
+                      + [k for k in keys if k not in needed and k not in shared])
+        by_name = {n: key for key, n in names.items()}
+
+        def saved(j: Job) -> None:  # a kept result stays as it is; its run trained again is compared with it
+            run = read_result(j.out / "run.json")
+            if by_name[j.name] in kept:
+                print(f"  {j.name}: trained again, {same_evaluation(run, kept[by_name[j.name]])}", flush=True)
+            else:
+                save_run_result(run, results / "runs" / f"{j.name}.json")
+
+        run_all([job(k) for k in order], ns.jobs, ns.ray, on_done=saved,
+                after={names[k]: runs_dir / names[shared[k]] for k in order if k in shared})
         runs = {}
         for spec in specs:
-            runs[spec] = [read_result(runs_dir / names[spec, s] / "run.json") for s in seeds]
+            runs[spec] = [kept.get((spec, s)) or read_result(runs_dir / names[spec, s] / "run.json") for s in seeds]
             for s, run in zip(seeds, runs[spec]):
-                save_run_result(run, results / "runs" / f"{names[spec, s]}.json")
+                if (spec, s) not in kept:
+                    save_run_result(run, results / "runs" / f"{names[spec, s]}.json")
     rows = [(spec, pooled(runs[spec])) for spec in specs]
     with_intervals(rows, runs, ns.experiment)
     legacy = ns.preset is None and ns.experiment != "bc-ablation"
