@@ -51,7 +51,8 @@ from typing import Callable
 from snce_nav.eval.protocol import EPISODES, METRICS, PHASE, pool
 from snce_nav.flags import add_flags, flag
 from snce_nav.jobs.runner import Job, add_ray_argument, run_jobs
-from snce_nav.learn.bc import CONFIG_FILE, OUTPUT_FIELDS, SCHEDULES, BCArgs, RunDirError, read_config
+from snce_nav.learn.bc import (CONFIG_FILE, OUTPUT_FIELDS, SCHEDULES, BCArgs, RunDirError, first_difference,
+                               read_config)
 from snce_nav.learn.presets import DEPARTURES, PRESETS, ablation_values, preset_values
 from snce_nav.policies.bc_policy import ENCODERS
 
@@ -629,13 +630,12 @@ def kept_results(names: dict[tuple[Spec, int], str], args: dict[tuple[Spec, int]
             config = BCArgs(**saved).config()
         except TypeError as exc:
             raise RunDirError(f"{path}: not a train-bc run result ({exc})") from None
-        mine = args[key].config()
-        differ = sorted(k for k in {*config, *mine} if k not in ("data", "out") and config.get(k) != mine.get(k))
-        if differ or Path(config.get("data", "")).resolve() != Path(mine["data"]).resolve():
-            field = differ[0] if differ else "data"
-            raise RunDirError(f"{path}: holds a run of another configuration than its name says ({field} = "
-                              f"{config.get(field)!r} there, {mine.get(field)!r} here); it is neither reused nor "
-                              "overwritten (move it away)")
+        # the bag's path as written there (relative to its checkout) and here (as given)
+        theirs, mine = ({**c, "data": str(Path(c.get("data", "")).resolve())} for c in (config, args[key].config()))
+        if theirs != mine:
+            raise RunDirError(f"{path}: holds a run of another configuration than its name says "
+                              f"({first_difference(theirs, mine)} here); it is neither reused nor overwritten "
+                              "(move it away)")
         kept[key] = result
     if kept:
         print(f"{len(kept)} of {len(names)} runs taken from their results under {results / 'runs'} "
@@ -769,8 +769,8 @@ def reproduce(ns: argparse.Namespace) -> int:
     else:
         _collect_if_missing(data)
         shared = shared_trainings(specs, seeds, names, data, ns.epochs, ns.eval_episodes)
-        args = {key: spec.bc_args(data, ns.epochs, key[1], runs_dir / n, ns.eval_episodes)
-                for key, n in names.items() for spec in (key[0],)}
+        args = {(spec, s): spec.bc_args(data, ns.epochs, s, runs_dir / n, ns.eval_episodes)
+                for (spec, s), n in names.items()}
         for key, n in names.items():  # a reused run must be this configuration
             if (runs_dir / n / "run.json").is_file():
                 check_run(runs_dir / n, args[key])
