@@ -2,6 +2,7 @@
 import json
 
 import numpy as np
+import pytest
 
 from snce_nav.cli.main import main
 from snce_nav.learn.covariate_shift import covariate_shift, histogram, nearest_human_distances
@@ -31,6 +32,13 @@ def test_covariate_shift_runs_the_policies_and_redraws_from_its_json(tmp_path, c
     orca = data["policies"]["orca"]
     assert orca["episodes"] == 5 and sum(orca["histogram"]["counts"]) == orca["states"] > 5
     assert 0.0 <= orca["share_below_0.6_m"] <= orca["share_below_0.8_m"] <= orca["share_below_1_m"] <= 1.0
+    # per case: what the intervals resample, adding up to the totals
+    assert len(orca["per_case"]["states"]) == 5 and sum(orca["per_case"]["states"]) == orca["states"]
+    assert sum(orca["per_case"]["share_below_1_m"]) == round(orca["share_below_1_m"] * orca["states"])
+    for key in ("collision_rate", "share_below_0.6_m", "share_below_1_m"):
+        ci = orca[f"{key}_ci"]
+        assert ci["lo"] <= ci["mean"] <= ci["hi"] and ci["mean"] == pytest.approx(orca[key])
+    assert data["differences"] == []  # no Social-NCE policy to pair
     png = tmp_path / "covariate-shift.png"
     png.unlink()
     assert main(["reproduce", "covariate-shift", "--report-only", "--results", str(tmp_path / "none"),
@@ -42,8 +50,6 @@ def test_covariate_shift_runs_the_policies_and_redraws_from_its_json(tmp_path, c
 
 def test_covariate_shift_pools_the_final_checkpoints_of_the_ours_tables_seeds(tmp_path):
     import shutil
-
-    import pytest
 
     from snce_nav.policies.bc_policy import CHECKPOINT_DIR
 
@@ -65,6 +71,14 @@ def test_covariate_shift_pools_the_final_checkpoints_of_the_ours_tables_seeds(tm
         assert seed["states"] == data["policies"][shipped]["states"]
         assert seed["share_below_0.8_m"] == data["policies"][shipped]["share_below_0.8_m"]
     assert pooled["states"] == sum(s["states"] for s in pooled["per_seed"])
+    assert pooled["method"] == "vanilla"
+    ci = pooled["share_below_1_m_ci"]
+    assert ci["lo"] <= ci["mean"] <= ci["hi"] and ci["mean"] == pytest.approx(pooled["share_below_1_m"])
+    # the shipped pair is compared case for case; the pooled pair needs both methods
+    (diff,) = data["differences"]
+    assert (diff["a"], diff["b"]) == ("bc-snce", "bc-vanilla")
+    expected = data["policies"]["bc-snce"]["share_below_1_m"] - data["policies"]["bc-vanilla"]["share_below_1_m"]
+    assert diff["share_below_1_m"]["mean"] == pytest.approx(expected)
     shutil.rmtree(runs / "v1")
     with pytest.raises(FileNotFoundError, match="v1: no finished run of bc-table-ours.json"):
         covariate_shift(results, policies=("bc-vanilla",), cases=2, runs=runs)

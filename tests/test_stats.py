@@ -74,3 +74,27 @@ def test_case_values_read_run_json_evaluations():
     with pytest.raises(StatsError, match="no per-case results"):
         case_values([{"evaluation": {"collision_mean": 0.0}}], "collision")
     assert Interval(0.034, 0.02, 0.05).format(100) == "3.40 [2.00, 5.00]"
+
+
+def test_a_ratio_interval_pools_unequal_units_and_a_paired_ratio_difference_of_equals_is_zero():
+    from snce_nav.eval.stats import paired_ratio_difference, ratio_interval
+
+    # one long case with no hits and one short case all hits: the pooled share is 2/12, not the mean share 1/2
+    iv = ratio_interval([[0, 2]], [[10, 2]], replicates=400)
+    assert iv.mean == pytest.approx(2 / 12) and 0.0 <= iv.lo < iv.mean < iv.hi <= 1.0
+    rng = np.random.default_rng(3)
+    den = rng.integers(20, 60, size=(5, 300))
+    num = rng.binomial(den, 0.02)
+    assert ratio_interval(num, den).mean == pytest.approx(num.sum() / den.sum())
+    assert ratio_interval(den, den) == Interval(1.0, 1.0, 1.0)  # a constant ratio is a point
+    d = paired_ratio_difference(num, den, num, den)
+    assert d.mean == d.lo == d.hi == 0.0
+    other = rng.binomial(den, 0.04)
+    diff = paired_ratio_difference(other, den, num, den)
+    assert diff.excludes_zero() and diff.lo < 0.02 < diff.hi
+    with pytest.raises(StatsError, match="same seeds x cases"):
+        paired_ratio_difference(num[:4], den[:4], num, den)
+    with pytest.raises(StatsError, match="one shape"):
+        ratio_interval(num, den[:, :10])
+    with pytest.raises(StatsError, match="sum to zero"):
+        ratio_interval([[0, 0]], [[0, 0]])

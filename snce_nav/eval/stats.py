@@ -112,6 +112,44 @@ def paired_difference(a, b, replicates: int = REPLICATES, level: float = LEVEL, 
     return _interval(ma.mean() - mb.mean(), reps, level)
 
 
+def _counts(num, den) -> tuple[np.ndarray, np.ndarray]:
+    """(S, C) numerator and denominator counts, checked: same shape, finite, a positive denominator."""
+    n, d = np.asarray(num, dtype=np.float64), np.asarray(den, dtype=np.float64)
+    if n.ndim != 2 or n.shape != d.shape or 0 in n.shape:
+        raise StatsError(f"expected numerators and denominators of one shape (seeds, cases), got {n.shape} and "
+                         f"{d.shape}")
+    if not (np.isfinite(n).all() and np.isfinite(d).all()) or d.sum() <= 0:
+        raise StatsError("the counts hold NaN or infinity, or their denominators sum to zero")
+    return n, d
+
+
+def ratio_interval(num, den, replicates: int = REPLICATES, level: float = LEVEL, seed: int = SEED) -> Interval:
+    """sum(num) / sum(den) of (S, C) counts per seed and case, and its bootstrap interval over seeds and cases.
+
+    A share pooled over units of unequal size (the states of episodes of unequal length, say) is a ratio of
+    sums, not a mean of per-case shares; each replicate draws seeds and cases as ``bootstrap_interval``
+    does and takes the ratio of the drawn sums."""
+    n, d = _counts(num, den)
+    rng = np.random.default_rng(seed)
+    ws, wc = _weights(rng, n.shape[0], replicates), _weights(rng, n.shape[1], replicates)
+    return _interval(n.sum() / d.sum(), _replicates(n, ws, wc) / _replicates(d, ws, wc), level)
+
+
+def paired_ratio_difference(a_num, a_den, b_num, b_den, replicates: int = REPLICATES, level: float = LEVEL,
+                            seed: int = SEED) -> Interval:
+    """ratio(a) - ratio(b) (see ``ratio_interval``) and its paired interval: a and b on the same cases and as
+    many seeds, one draw of seeds and cases for both."""
+    an, ad = _counts(a_num, a_den)
+    bn, bd = _counts(b_num, b_den)
+    if an.shape != bn.shape:
+        raise StatsError(f"a paired difference needs the same seeds x cases on both sides: {an.shape} against "
+                         f"{bn.shape}")
+    rng = np.random.default_rng(seed)
+    ws, wc = _weights(rng, an.shape[0], replicates), _weights(rng, an.shape[1], replicates)
+    reps = (_replicates(an, ws, wc) / _replicates(ad, ws, wc)) - (_replicates(bn, ws, wc) / _replicates(bd, ws, wc))
+    return _interval(an.sum() / ad.sum() - bn.sum() / bd.sum(), reps, level)
+
+
 def case_values(runs: Sequence[dict], metric: str) -> np.ndarray:
     """(S, K, C) values of ``metric`` ("collision", "success", "timeout" or "reward") from the ``cases``
     of train-bc run.json files (one per seed; ``eval_runs.evaluate_with_cases``)."""
@@ -138,4 +176,4 @@ def case_values(runs: Sequence[dict], metric: str) -> np.ndarray:
 
 
 __all__ = ["LEVEL", "REPLICATES", "Interval", "StatsError", "bootstrap_interval", "case_values",
-           "paired_difference", "per_seed_case"]
+           "paired_difference", "paired_ratio_difference", "per_seed_case", "ratio_interval"]

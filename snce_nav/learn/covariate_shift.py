@@ -8,8 +8,10 @@ to the nearest human's centre at every state of every episode (the start, and th
 step, so that a collision's contact state counts), as a histogram, with the share of states closer
 than 0.6 m (two body radii: in contact), 0.8 m (inside the 0.2 m discomfort zone) and 1.0 m. One shipped
 checkpoint is one draw, so where the ``--preset ours`` table and its runs are there, the final checkpoints
-of all its training seeds are pooled per method as well (and drawn instead of the shipped ones). Writes
-``covariate-shift.json`` (every count) and ``.png`` (the whole histogram, and its close range).
+of all its training seeds are pooled per method as well (and drawn instead of the shipped ones). Every
+collision rate and share has a 95 % bootstrap interval (over the cases, and the seeds where they are
+pooled), and Social-NCE - vanilla a paired one. Writes ``covariate-shift.json`` (every count, per case as
+well) and ``.png`` (the whole histogram, and its close range).
 """
 from __future__ import annotations
 
@@ -49,14 +51,61 @@ def histogram(distances: np.ndarray) -> dict:
     return {"edges": [round(float(e), 6) for e in edges], "counts": [int(c) for c in counts]}
 
 
+def _share(t: float) -> str:
+    return f"share_below_{t:g}_m"
+
+
+def case_counts(records: Sequence[EpisodeRecord]) -> dict:
+    """Per episode (case order): its states, how many lie closer than each threshold, and whether it
+    collided; what the intervals resample."""
+    out = {"states": [], "collision": [int(r.outcome is Outcome.COLLISION) for r in records],
+           **{_share(t): [] for t in THRESHOLDS}}
+    for rec in records:
+        d = nearest_human_distances([rec])
+        out["states"].append(int(d.size))
+        for t in THRESHOLDS:
+            out[_share(t)].append(int((d < t).sum()))
+    return out
+
+
 def summary(records: Sequence[EpisodeRecord]) -> dict:
     d = nearest_human_distances(records)
     out = {"episodes": len(records), "states": int(d.size),
            "collision_rate": sum(r.outcome is Outcome.COLLISION for r in records) / len(records),
            "median_m": float(np.median(d)), "histogram": histogram(d)}
     for t in THRESHOLDS:
-        out[f"share_below_{t:g}_m"] = float((d < t).mean())
+        out[_share(t)] = float((d < t).mean())
     return out
+
+
+def _ratios(counts: Sequence[dict]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """(numerators, denominators), each (seeds, cases), of the collision rate and of every share."""
+    states = np.array([c["states"] for c in counts])
+    out = {"collision_rate": (np.array([c["collision"] for c in counts]), np.ones_like(states))}
+    out.update({_share(t): (np.array([c[_share(t)] for c in counts]), states) for t in THRESHOLDS})
+    return out
+
+
+def with_intervals(data: dict) -> dict:
+    """Add 95 % bootstrap intervals (``snce_nav.eval.stats``) from the per-case counts: each policy's
+    collision rate and shares over its cases (``<key>_ci``), the pooled seeds' over seeds and cases, and the
+    paired differences Social-NCE - vanilla (the shipped pair, and the pooled pair) in ``differences``."""
+    from snce_nav.eval.stats import paired_ratio_difference, ratio_interval
+
+    units = {name: [s["per_case"]] for name, s in data["policies"].items()}
+    units.update({name: [s["per_case"] for s in p["per_seed"]] for name, p in data.get("seeds_pooled", {}).items()})
+    ratios = {name: _ratios(c) for name, c in units.items()}
+    for name, entry in (*data["policies"].items(), *data.get("seeds_pooled", {}).items()):
+        for key, (num, den) in ratios[name].items():
+            entry[f"{key}_ci"] = ratio_interval(num, den).to_dict()
+    pooled = {p["method"]: name for name, p in data.get("seeds_pooled", {}).items() if "method" in p}
+    pairs = [("bc-snce", "bc-vanilla"), (pooled.get("social"), pooled.get("vanilla"))]
+    data["differences"] = [
+        {"a": a, "b": b, **{key: paired_ratio_difference(*ratios[a][key], *ratios[b][key]).to_dict()
+                            for key in ratios[a]}}
+        for a, b in pairs if a in ratios and b in ratios and np.shape(ratios[a]["collision_rate"][0])
+        == np.shape(ratios[b]["collision_rate"][0])]
+    return data
 
 
 TABLE = "bc-table-ours.json"  # in the results: the runs whose seeds' final checkpoints are pooled
@@ -87,13 +136,17 @@ def covariate_shift(results: Path, policies: Sequence[str] = POLICIES, cases: in
     seeds = phase_seeds("test", cases)
     table = results / TABLE
     pooled_runs = _table_runs(table, runs) if runs is not None and table.is_file() else {}
-    per = {name: summary(run_episodes(make_policy(name), config, seeds, phase="test")) for name in policies}
+    per = {}
+    for name in policies:
+        records = run_episodes(make_policy(name), config, seeds, phase="test")
+        per[name] = {**summary(records), "per_case": case_counts(records)}
     pooled = {}
-    for label, run_dirs in pooled_runs.items():
+    for (method, label), run_dirs in pooled_runs.items():
         per_seed = [run_episodes(_final_checkpoint_policy(d), config, seeds, phase="test") for d in run_dirs]
-        pooled[label] = {**summary([r for recs in per_seed for r in recs]), "runs": [d.name for d in run_dirs],
-                         "per_seed": [{k: v for k, v in summary(recs).items() if k != "histogram"}
-                                      for recs in per_seed]}
+        pooled[label] = {**summary([r for recs in per_seed for r in recs]), "method": method,
+                         "runs": [d.name for d in run_dirs],
+                         "per_seed": [{**{k: v for k, v in summary(recs).items() if k != "histogram"},
+                                       "per_case": case_counts(recs)} for recs in per_seed]}
     command = "snce-nav reproduce covariate-shift" + (f" --results {results}" if results != Path("docs/results")
                                                         else "")
     out = {"command": command, "date": time.strftime("%Y-%m-%d"), "cases": cases, "phase": "test",
@@ -102,6 +155,10 @@ def covariate_shift(results: Path, policies: Sequence[str] = POLICIES, cases: in
     if pooled:
         out["seeds_pooled"] = pooled
         out["seeds_pooled_from"] = f"{TABLE}: the final checkpoint of each training seed"
+    out["intervals"] = ("95 % bootstrap intervals (`snce_nav/eval/stats.py` ratio_interval): cases resampled, and "
+                        "the seeds too where they are pooled; a share is a ratio of the drawn cases' state counts; "
+                        "differences paired (the same draw of seeds and cases on both sides)")
+    with_intervals(out)
     results.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(out, indent=1) + "\n")
     plot_histograms(_plotted(out), results / "covariate-shift.png")
@@ -116,8 +173,9 @@ def _plotted(data: dict) -> dict:
     return {**expert, **data["seeds_pooled"]}
 
 
-def _table_runs(table: Path, runs: Path) -> dict[str, list[Path]]:
-    """The run directories of the table's vanilla and Social-NCE rows, by label; a missing one is named."""
+def _table_runs(table: Path, runs: Path) -> dict[tuple[str, str], list[Path]]:
+    """The run directories of the table's vanilla and Social-NCE rows, by (method, label); a missing one is
+    named."""
     from snce_nav.learn.reproduce import METHOD_LABEL
 
     rows = json.loads(table.read_text())["rows"]
@@ -132,7 +190,7 @@ def _table_runs(table: Path, runs: Path) -> dict[str, list[Path]]:
                 raise FileNotFoundError(f"{d}: no finished run of {table.name} (its seeds' final checkpoints are "
                                         "pooled); run `snce-nav reproduce bc-table --preset ours` first, or point "
                                         "--runs at its runs")
-        out[f"{METHOD_LABEL[method]} (ours, {len(dirs)} seeds, final checkpoints)"] = dirs
+        out[method, f"{METHOD_LABEL[method]} (ours, {len(dirs)} seeds, final checkpoints)"] = dirs
     return out
 
 
@@ -181,4 +239,5 @@ def plot_histograms(per: dict, png: Path) -> Path:
     return png
 
 
-__all__ = ["POLICIES", "covariate_shift", "histogram", "nearest_human_distances", "summary"]
+__all__ = ["POLICIES", "case_counts", "covariate_shift", "histogram", "nearest_human_distances", "summary",
+           "with_intervals"]
