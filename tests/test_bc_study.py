@@ -215,3 +215,18 @@ def test_reproduce_ours_ships_seed_0_final_checkpoint_with_a_card_that_retrains_
     again = json.loads((tmp_path / "again" / "config.json").read_text())
     shipped = json.loads((seed0 / "config.json").read_text())
     assert {k: v for k, v in again.items() if k != "epochs"} == {k: v for k, v in shipped.items() if k != "epochs"}
+
+
+def test_a_finished_run_directory_of_another_configuration_is_refused_naming_the_field(tmp_path):
+    from snce_nav.learn.bc import CONFIG_FILE
+    from snce_nav.learn.reproduce import check_run
+
+    args = _small(tmp_path / "bag", tmp_path / "run")
+    (tmp_path / "run").mkdir()
+    with pytest.raises(RunDirError, match=f"run: a finished run without {CONFIG_FILE}"):
+        check_run(tmp_path / "run", args)
+    (tmp_path / "run" / CONFIG_FILE).write_text(json.dumps({**args.config(), "seed": 4}))
+    with pytest.raises(RunDirError, match=r"another configuration than its name says \(seed = 4 there, 3 here\)"):
+        check_run(tmp_path / "run", args)
+    (tmp_path / "run" / CONFIG_FILE).write_text(json.dumps(args.config()))
+    check_run(tmp_path / "run", args)  # its own configuration: taken

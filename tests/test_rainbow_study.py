@@ -43,7 +43,7 @@ def test_rl_online_on_a_tiny_configuration(tmp_path):
            "--results", str(results), "--index", str(results), "--jobs", "2"]
     first = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert first.returncode == 0, first.stdout[-2000:] + first.stderr[-2000:]
-    assert "0 of 6 runs already done; 6 to train" in first.stdout
+    assert "0 of 6 runs already done; 6 to run" in first.stdout
     report = json.loads((results / "rl-online.json").read_text())
     assert set(report["variants"]) == {"none", "random", "social"}
     for variant in report["variants"].values():
@@ -55,7 +55,7 @@ def test_rl_online_on_a_tiny_configuration(tmp_path):
     assert "| episodes | Vanilla | Random | Social-NCE |" in md and "Claims of the paper, tested" in md
     assert (results / "rl-online.png").stat().st_size > 10_000
     second = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
-    assert second.returncode == 0 and "6 of 6 runs already done; 0 to train" in second.stdout
+    assert second.returncode == 0 and "6 of 6 runs already done; 0 to run" in second.stdout
     # the report again from the saved results alone, with the runs gone
     assert len(list((results / "runs" / "rl-online").glob("*_s[01]_e12.json"))) == 6
     shutil.rmtree(tmp_path / "runs")

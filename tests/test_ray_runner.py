@@ -175,7 +175,7 @@ def test_a_sweep_gives_the_same_results_on_ray_with_a_worker_killed_and_resumes(
     assert attempts[0].endswith(f"pid {seen['worker']}") and log.count("epoch 1/1") == 1
     assert _results(tmp_path / "ray") == _results(tmp_path / "local")  # same seeds, same numbers
     again = subprocess.run(on_ray, env=env, capture_output=True, text=True, timeout=120)
-    assert again.returncode == 0 and "2 of 2 runs already done; 0 to train" in again.stdout, again.stderr[-2000:]
+    assert again.returncode == 0 and "2 of 2 runs already done; 0 to run" in again.stdout, again.stderr[-2000:]
 
     runs = sorted(str(p) for p in (tmp_path / "local" / "runs").iterdir())
     evaluate = ["eval-checkpoints", *runs, "--epochs", "1", "1", "--episodes", "5", "--json"]
@@ -202,7 +202,7 @@ def test_sharded_collect_reads_back_as_the_whole_collection(cluster, demos, tmp_
         read_sharded(out)
     capsys.readouterr()
     assert main([*COLLECT, "--shards", "3", "--out", str(out)]) == 0  # resumed on the local pool
-    assert "2 of 3 runs already done; 1 to train" in capsys.readouterr().out
+    assert "2 of 3 runs already done; 1 to run" in capsys.readouterr().out
     _same_episodes(read_sharded(out), whole)
 
     foreign = out / "shard_002"  # a shard holding another shard's episodes

@@ -92,7 +92,7 @@ def run_jobs(jobs: list[Job], parallel: int = 2, ray: str | None = None,
     """Run the unfinished ``jobs``: ``parallel`` at a time here, or as Ray tasks (``ray`` not None);
     ``on_done(job)`` as soon as a job has finished well (a sweep stopped part-way keeps what it did)."""
     todo = [j for j in jobs if not j.finished()]
-    print(f"{len(jobs) - len(todo)} of {len(jobs)} runs already done; {len(todo)} to train", flush=True)
+    print(f"{len(jobs) - len(todo)} of {len(jobs)} runs already done; {len(todo)} to run", flush=True)
     if not todo:
         return
     done = on_done or (lambda job: None)

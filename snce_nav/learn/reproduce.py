@@ -610,9 +610,11 @@ def check_run(out: Path, args: BCArgs) -> None:
     if not path.is_file():
         raise RunDirError(f"{out}: a finished run without {CONFIG_FILE}; its configuration is unknown, so it is "
                           "neither reused nor overwritten (move it away)")
-    if read_config(path) != args.config():
-        raise RunDirError(f"{out}: holds a run of another configuration than its name says; it is neither reused "
-                          "nor overwritten (move it away)")
+    there = read_config(path)
+    if there != args.config():
+        raise RunDirError(f"{out}: holds a run of another configuration than its name says "
+                          f"({first_difference(there, args.config())} here); it is neither reused nor overwritten "
+                          "(move it away)")
 
 
 def kept_results(names: dict[tuple[Spec, int], str], args: dict[tuple[Spec, int], BCArgs], runs_dir: Path,
