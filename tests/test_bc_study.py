@@ -230,3 +230,32 @@ def test_a_finished_run_directory_of_another_configuration_is_refused_naming_the
         check_run(tmp_path / "run", args)
     (tmp_path / "run" / CONFIG_FILE).write_text(json.dumps(args.config()))
     check_run(tmp_path / "run", args)  # its own configuration: taken
+
+
+def test_each_ablation_row_of_social_nce_is_paired_with_vanilla_of_the_same_steps():
+    import numpy as np
+
+    from snce_nav.learn.reproduce import describe, with_intervals
+
+    specs = ablation_specs(("vanilla", "social"))
+    rng = np.random.default_rng(0)
+
+    def run(rate):
+        outcome = [["C" if x < rate else "S" for x in rng.random(40)] for _ in range(2)]
+        return {"cases": {"outcome": outcome, "reward": [[0.3] * 40] * 2, "seeds": list(range(40))}}
+
+    runs = {s: [run(0.3 if s.method == "vanilla" else 0.1) for _ in range(3)] for s in specs}
+    rows = [(s, {}) for s in specs]
+    with_intervals(rows, runs, "bc-ablation")
+    by = {(s.method, s.steps, s.preset, s.eval_phase): r for s, r in rows}
+    # the noise step changes nothing for vanilla: its vanilla is the schedule row, the last vanilla step before
+    noise = next(i for i, d in enumerate(DEPARTURES, 1) if d.name == "noise")
+    schedule = next(i for i, d in enumerate(DEPARTURES, 1) if d.name == "schedule")
+    gap = by["social", noise, "official", "val"]["vs_vanilla_diff"]
+    assert gap["vs"] == describe(Spec("vanilla", eval_phase="val", preset="official", steps=schedule))
+    assert gap["lo"] <= gap["mean"] <= gap["hi"] < 0  # Social-NCE collides less here by construction
+    assert by["social", None, "ours", "test"]["vs_vanilla_diff"]["vs"] == "Vanilla (ours)"
+    assert by["social", None, "official", "val"]["vs_vanilla_diff"]["vs"] == "Vanilla (official)"
+    assert all("vs_vanilla_diff" not in r for s, r in rows if s.method == "vanilla")
+    assert describe(Spec("social", eval_phase="val", preset="official", steps=noise)) == \
+        f"Social-NCE (official + {DEPARTURES[0].name} … noise)"

@@ -251,7 +251,9 @@ def fmt(r: dict, key: str, scale: float = 1.0, digits: int = 3) -> str:
 
 def describe(spec: Spec) -> str:
     if spec.preset is not None:
-        step = "" if spec.steps is None else f" + {', '.join(d.name for d in DEPARTURES[:spec.steps])}"
+        # an ablation row: official and the steps of DEPARTURES up to the one named, in order
+        step = ("" if spec.steps is None else f" + {DEPARTURES[0].name}" if spec.steps == 1
+                else f" + {DEPARTURES[0].name} … {DEPARTURES[spec.steps - 1].name}")
         return f"{METHOD_LABEL[spec.method]} ({spec.preset}{step})"
     details = [] if spec.method == "vanilla" else [
         f"h {spec.horizon}", f"λ {spec.weight:g}", f"τ {spec.temperature:g}"]
@@ -290,27 +292,42 @@ def interval_table(experiment: str, rows: list[tuple[Spec, dict]]) -> list[str]:
     """The table of a report whose rows have bootstrap intervals: mean [lo, hi] (95 %) of collision and
     reward, the paired difference of collision, the protocol's mean ± std over checkpoints beside them."""
     r0 = rows[0][1]
-    lines = [f"Each row: {r0['seeds']} training seeds x {r0['checkpoints'] // r0['seeds']} checkpoints x {r0['cases']} "
-             "cases (phase in the row). Figures: mean [95 % interval], a bootstrap over the seeds and the cases "
-             "(`snce_nav/eval/stats.py`); Δ is the paired difference of collision to the row named (seeds and "
-             "cases drawn together). The protocol's mean ± std over checkpoints is beside them. Collision in %.", "",
-             "| configuration | what changed | phase | episodes / samples | collision (%) | Δ collision (points) | "
-             "reward | collision ± std over checkpoints | paper collision |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    ablation = experiment == "bc-ablation"
+    per_seed = sorted({r["checkpoints"] // r["seeds"] for _, r in rows})
+    checkpoints = (f"{per_seed[0]} checkpoints" if len(per_seed) == 1
+                   else f"{' or '.join(map(str, per_seed))} checkpoints (the row's protocol)")
+    lines = [f"Each row: {r0['seeds']} training seeds x {checkpoints} x {r0['cases']} cases (phase in the row). Figures: mean [95 % interval], a bootstrap over the "
+             "seeds and the cases (`snce_nav/eval/stats.py`); Δ is the paired difference of collision to the row "
+             "named (seeds and cases drawn together). The protocol's mean ± std over checkpoints is beside them. "
+             "Collision in %."]
+    if ablation:
+        lines[0] += (" A row \"official + A … B\" is the official configuration with every step of "
+                     "`presets.DEPARTURES` from A to B applied, in order (a step that leaves a method's configuration "
+                     "as it is makes no row of it); the last Δ is Social-NCE's difference to vanilla with the same "
+                     "steps.")
+    head = ["configuration", "what changed", "phase", "episodes / samples", "collision (%)", "Δ collision (points)",
+            "reward", "collision ± std over checkpoints"]
+    head += ["Δ collision vs vanilla, same steps (points)"] if ablation else ["paper collision"]
+    lines += ["", "| " + " | ".join(head) + " |", "| " + " | ".join("---" for _ in head) + " |"]
     for spec, r in rows:
         changed = "-"
         if spec.steps is not None:
             step = DEPARTURES[spec.steps - 1]
             changed = f"+ {step.name}: {step.why}"
-        elif spec.preset == "ours" and experiment == "bc-ablation":
-            changed = f"+ {DEPARTURES[-1].name}: {DEPARTURES[-1].why} (= ours)"
+        elif spec.preset == "ours" and ablation:
+            changed = (f"+ {DEPARTURES[-1].name}: {DEPARTURES[-1].why} (= ours)" if spec.eval_phase == "val"
+                       else f"every step (= ours), against official on {spec.eval_phase}")
         diff = r.get("collision_diff")
         delta = "-" if diff is None else f"{_interval_text(diff, 100, 2)} vs {diff['vs']}"
-        paper = f"{PAPER['table'][spec.method][2]:.2f}" if experiment == "bc-table" else "-"
+        if ablation:
+            gap = r.get("vs_vanilla_diff")
+            last = "-" if gap is None else _interval_text(gap, 100, 2)
+        else:
+            last = f"{PAPER['table'][spec.method][2]:.2f}" if experiment == "bc-table" else "-"
         lines.append(f"| {describe(spec)} | {changed} | {spec.eval_phase} | {r.get('episodes', '-')} / "
                      f"{r['samples']} | {_interval_text(r['collision_ci'], 100, 2)} | {delta} | "
                      f"{_interval_text(r['reward_ci'], 1, 3)} | "
-                     f"{fmt_std(r, 'collision', 100, 2)} | {paper} |")
+                     f"{fmt_std(r, 'collision', 100, 2)} | {last} |")
     return lines
 
 
@@ -329,9 +346,13 @@ def write_report(experiment: str, rows: list[tuple[Spec, dict]], command: str, o
              f"directories it lists in `{name}.json`" + (" (their results: `runs/<run>.json`)."
                                                            if "collision_ci" in r0 else "."), ""]
     lines += interval_table(experiment, rows) if "collision_ci" in r0 else protocol_table(experiment, rows)
-    lines += ["", "Training cost per run: " + "; ".join(
-        f"{describe(s)} {r['train_minutes']:.1f} min ({r['seconds_per_epoch_per_10k_samples']:.3f} s per epoch "
-        "per 10k samples)" for s, r in rows), ""]
+    costs = [f"{describe(s)} {r['train_minutes']:.1f} min ({r['seconds_per_epoch_per_10k_samples']:.3f} s per epoch "
+             "per 10k samples)" for s, r in rows]
+    if experiment == "bc-ablation":  # one line a row, its phase named (the ends appear twice)
+        lines += ["", "Training cost per run (a row that evaluates another run's checkpoints gives that run's):", "",
+                  *(f"- {c}, {s.eval_phase}" for c, (s, _) in zip(costs, rows)), ""]
+    else:
+        lines += ["", "Training cost per run: " + "; ".join(costs), ""]
     lines += [f"![{name}]({plot(experiment, rows, out_dir, name).name})", ""]
     md = out_dir / f"{name}.md"
     md.write_text("\n".join(lines))
@@ -710,6 +731,22 @@ def with_intervals(rows: list[tuple[Spec, dict]], runs: dict[Spec, list[dict]], 
         if other is not None and other != spec:
             diff = paired_difference(case_values(runs[spec], "collision"), case_values(runs[other], "collision"))
             row["collision_diff"] = {**diff.to_dict(), "vs": describe(other)}
+        if experiment == "bc-ablation" and spec.method != "vanilla":
+            # vanilla with the same steps: its last row at or before this one's step (the loss's steps make none)
+            same = [s for s, _ in rows if s.method == "vanilla" and s.eval_phase == spec.eval_phase
+                    and _step_count(s) <= _step_count(spec)]
+            if same:
+                vanilla = max(same, key=_step_count)
+                gap = paired_difference(case_values(runs[spec], "collision"),
+                                        case_values(runs[vanilla], "collision"))
+                row["vs_vanilla_diff"] = {**gap.to_dict(), "vs": describe(vanilla)}
+
+
+def _step_count(spec: Spec) -> int:
+    """How many steps of DEPARTURES an ablation row has applied (official 0, ours all)."""
+    if spec.steps is not None:
+        return spec.steps
+    return len(DEPARTURES) if spec.preset == "ours" else 0
 
 
 def shared_config(runs: list[dict]) -> dict:
