@@ -238,6 +238,14 @@ def test_study_plots_write_pngs_of_the_study_size_and_reject_ragged_data(tmp_pat
         plot_bars(["a", "b"], [1.0], [0.1], tmp_path / "bad.png", "y", "t")
     with pytest.raises(ValueError, match="curve 'short' has 2 xs, 1 values"):
         plot_curves({"short": ([1, 2], [1.0], [0.1])}, tmp_path / "bad.png", "x", "y", "t")
+    from snce_nav.eval.plot import plot_interval_rows
+
+    rows = plot_interval_rows(["a, val", "b, val", "a, test"], [3.0, 2.0, 4.0], [2.0, 1.5, 3.0], [4.5, 2.5, 5.0],
+                              ["a", "b", "a"], tmp_path / "rows.png", "collision (%)", "t")
+    height, width = mpimg.imread(rows).shape[:2]
+    assert width == round((STUDY_FIGSIZE[0] + 2.0) * STUDY_DPI) and height == round((1.2 + 0.28 * 3) * STUDY_DPI)
+    with pytest.raises(ValueError, match="as many labels, values, bounds and groups"):
+        plot_interval_rows(["a"], [1.0], [0.5], [1.5, 2.0], ["a"], tmp_path / "bad.png", "x", "t")
 
 
 def test_training_curves_draw_four_panels(tmp_path):

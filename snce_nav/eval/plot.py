@@ -148,6 +148,34 @@ def plot_bars(labels: Sequence[str], values: Sequence[float], errors: Sequence[f
         plt.close(fig)
 
 
+def plot_interval_rows(labels: Sequence[str], values: Sequence[float], lo: Sequence[float], hi: Sequence[float],
+                       groups: Sequence[str], out_png: str | Path, xlabel: str, title: str) -> Path:
+    """One horizontal bar per label, top to bottom, with its interval [lo, hi] and a colour per group (a study
+    whose rows have long names, e.g. the steps of an ablation)."""
+    n = len(labels)
+    if not n or not (len(values) == len(lo) == len(hi) == len(groups) == n):
+        raise ValueError(f"plot_interval_rows() needs as many labels, values, bounds and groups, at least one; got "
+                         f"{n}, {len(values)}, {len(lo)}, {len(hi)}, {len(groups)}")
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(STUDY_FIGSIZE[0] + 2.0, 1.2 + 0.28 * n))
+    try:
+        colours = {g: f"C{i}" for i, g in enumerate(dict.fromkeys(groups))}
+        y = list(range(n))
+        err = [[v - a for v, a in zip(values, lo)], [b - v for v, b in zip(values, hi)]]
+        ax.barh(y, values, xerr=err, capsize=2, color=[colours[g] for g in groups], height=0.7)
+        ax.set_yticks(y, labels, fontsize=8)
+        ax.invert_yaxis()
+        ax.set_xlabel(xlabel)
+        ax.set_title(title)
+        ax.grid(alpha=0.3, axis="x")
+        ax.legend(handles=[plt.Rectangle((0, 0), 1, 1, color=c) for c in colours.values()], labels=list(colours),
+                  fontsize=8, loc="lower right")
+        fig.tight_layout()
+        return _save(fig, out_png, STUDY_DPI)
+    finally:
+        plt.close(fig)
+
+
 def plot_curves(curves: Mapping[str, tuple[Sequence[float], Sequence[float], Sequence[float]]], out_png: str | Path,
                 xlabel: str, ylabel: str, title: str, log_x: bool = False,
                 xticks: tuple[Sequence[float], Sequence[str]] | None = None) -> Path:

@@ -362,7 +362,7 @@ def write_report(experiment: str, rows: list[tuple[Spec, dict]], command: str, o
 def plot(experiment: str, rows: list[tuple[Spec, dict]], out_dir: Path, name: str | None = None) -> Path:
     """The experiment's collision rates (%, ± std over checkpoints): curves over the number of
     demonstrations for bc-low-data, one bar per configuration otherwise; ``<name>.png``."""
-    from snce_nav.eval.plot import plot_bars, plot_curves
+    from snce_nav.eval.plot import plot_bars, plot_curves, plot_interval_rows
 
     path = out_dir / f"{name or experiment}.png"
     ylabel = f"collision rate (%), {rows[0][0].eval_phase}"
@@ -374,6 +374,20 @@ def plot(experiment: str, rows: list[tuple[Spec, dict]], out_dir: Path, name: st
                                             [100 * r["collision_std"] for _, r in pts])
         return plot_curves(curves, path, "demonstrations (episodes)", ylabel, experiment, log_x=True,
                            xticks=([1000, 2000, 5000, 10000], ["1k", "2k", "5k", "10k"]))
+
+    if experiment == "bc-ablation":  # 22 rows of long names: horizontal bars, the intervals where there are any
+        def bounds(r: dict) -> tuple[float, float, float]:
+            if "collision_ci" in r:
+                return tuple(100 * r["collision_ci"][k] for k in ("mean", "lo", "hi"))
+            m, sd = 100 * r["collision"], 100 * r["collision_std"]
+            return m, m - sd, m + sd
+
+        values = [bounds(r) for _, r in rows]
+        interval = "95 % interval" if "collision_ci" in rows[0][1] else "± std over checkpoints"
+        return plot_interval_rows(
+            [f"{describe(s)}, {s.eval_phase}" for s, _ in rows], [v[0] for v in values], [v[1] for v in values],
+            [v[2] for v in values], [f"{METHOD_LABEL[s.method]}, {s.eval_phase}" for s, _ in rows], path,
+            f"collision rate (%), {interval}", experiment)
 
     def label(s: Spec) -> str:
         if s.preset is not None:
