@@ -511,9 +511,11 @@ def index_markdown(root: Path, shown_as: str | None = None) -> str:
         rows = [(Spec(**row["spec"]), row) for row in data["rows"]]
         vary_demos = len({spec.demos for spec, _ in rows}) > 1
         first = rows[0][1]
-        per_seed = first["checkpoints"] // first["seeds"]
+        per_seed = sorted({r["checkpoints"] // r["seeds"] for _, r in rows})
+        phases = " or ".join(dict.fromkeys(spec.eval_phase for spec, _ in rows))
         cases = (f"{first['seeds']} seed{'s' if first['seeds'] != 1 else ''} × "
-                 f"{per_seed} checkpoint{'s' if per_seed != 1 else ''} × {EPISODES} {rows[0][0].eval_phase} cases")
+                 f"{' or '.join(map(str, per_seed))} checkpoint{'s' if per_seed != [1] else ''} × {EPISODES} "
+                 f"{phases} cases")
         names = " / ".join(describe(spec) + (f", {spec.demos} demos" if vary_demos else "") for spec, _ in rows)
         collision = " / ".join(fmt(r, "collision", 100, 2) for _, r in rows)
         reward = " / ".join(fmt(r, "reward") for _, r in rows)
