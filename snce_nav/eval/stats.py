@@ -123,6 +123,11 @@ def _counts(num, den) -> tuple[np.ndarray, np.ndarray]:
     return n, d
 
 
+def _ratio_replicates(n: np.ndarray, d: np.ndarray, ws: np.ndarray, wc: np.ndarray) -> np.ndarray:
+    """The replicate ratios of the drawn sums of n and d (``_replicates``' weights; its 1 / (S C) cancels)."""
+    return _replicates(n, ws, wc) / _replicates(d, ws, wc)
+
+
 def ratio_interval(num, den, replicates: int = REPLICATES, level: float = LEVEL, seed: int = SEED) -> Interval:
     """sum(num) / sum(den) of (S, C) counts per seed and case, and its bootstrap interval over seeds and cases.
 
@@ -132,7 +137,7 @@ def ratio_interval(num, den, replicates: int = REPLICATES, level: float = LEVEL,
     n, d = _counts(num, den)
     rng = np.random.default_rng(seed)
     ws, wc = _weights(rng, n.shape[0], replicates), _weights(rng, n.shape[1], replicates)
-    return _interval(n.sum() / d.sum(), _replicates(n, ws, wc) / _replicates(d, ws, wc), level)
+    return _interval(n.sum() / d.sum(), _ratio_replicates(n, d, ws, wc), level)
 
 
 def paired_ratio_difference(a_num, a_den, b_num, b_den, replicates: int = REPLICATES, level: float = LEVEL,
@@ -146,7 +151,7 @@ def paired_ratio_difference(a_num, a_den, b_num, b_den, replicates: int = REPLIC
                          f"{bn.shape}")
     rng = np.random.default_rng(seed)
     ws, wc = _weights(rng, an.shape[0], replicates), _weights(rng, an.shape[1], replicates)
-    reps = (_replicates(an, ws, wc) / _replicates(ad, ws, wc)) - (_replicates(bn, ws, wc) / _replicates(bd, ws, wc))
+    reps = _ratio_replicates(an, ad, ws, wc) - _ratio_replicates(bn, bd, ws, wc)
     return _interval(an.sum() / ad.sum() - bn.sum() / bd.sum(), reps, level)
 
 

@@ -55,26 +55,20 @@ def _share(t: float) -> str:
     return f"share_below_{t:g}_m"
 
 
-def case_counts(records: Sequence[EpisodeRecord]) -> dict:
-    """Per episode (case order): its states, how many lie closer than each threshold, and whether it
-    collided; what the intervals resample."""
-    out = {"states": [], "collision": [int(r.outcome is Outcome.COLLISION) for r in records],
-           **{_share(t): [] for t in THRESHOLDS}}
-    for rec in records:
-        d = nearest_human_distances([rec])
-        out["states"].append(int(d.size))
-        for t in THRESHOLDS:
-            out[_share(t)].append(int((d < t).sum()))
-    return out
-
-
-def summary(records: Sequence[EpisodeRecord]) -> dict:
-    d = nearest_human_distances(records)
-    out = {"episodes": len(records), "states": int(d.size),
-           "collision_rate": sum(r.outcome is Outcome.COLLISION for r in records) / len(records),
+def summary(records: Sequence[EpisodeRecord], per_case: bool = False) -> dict:
+    """The episodes' state count, collision rate, median distance, histogram and shares; with ``per_case``,
+    also each episode's (case order) states, how many lie closer than each threshold, and whether it
+    collided (``per_case``): what the intervals resample."""
+    parts = [nearest_human_distances([rec]) for rec in records]
+    d = np.concatenate(parts) if parts else np.zeros(0)
+    collided = [int(r.outcome is Outcome.COLLISION) for r in records]
+    out = {"episodes": len(records), "states": int(d.size), "collision_rate": sum(collided) / len(records),
            "median_m": float(np.median(d)), "histogram": histogram(d)}
     for t in THRESHOLDS:
         out[_share(t)] = float((d < t).mean())
+    if per_case:
+        out["per_case"] = {"states": [int(p.size) for p in parts], "collision": collided,
+                           **{_share(t): [int((p < t).sum()) for p in parts] for t in THRESHOLDS}}
     return out
 
 
@@ -136,17 +130,15 @@ def covariate_shift(results: Path, policies: Sequence[str] = POLICIES, cases: in
     seeds = phase_seeds("test", cases)
     table = results / TABLE
     pooled_runs = _table_runs(table, runs) if runs is not None and table.is_file() else {}
-    per = {}
-    for name in policies:
-        records = run_episodes(make_policy(name), config, seeds, phase="test")
-        per[name] = {**summary(records), "per_case": case_counts(records)}
+    per = {name: summary(run_episodes(make_policy(name), config, seeds, phase="test"), per_case=True)
+           for name in policies}
     pooled = {}
     for (method, label), run_dirs in pooled_runs.items():
         per_seed = [run_episodes(_final_checkpoint_policy(d), config, seeds, phase="test") for d in run_dirs]
         pooled[label] = {**summary([r for recs in per_seed for r in recs]), "method": method,
                          "runs": [d.name for d in run_dirs],
-                         "per_seed": [{**{k: v for k, v in summary(recs).items() if k != "histogram"},
-                                       "per_case": case_counts(recs)} for recs in per_seed]}
+                         "per_seed": [{k: v for k, v in summary(recs, per_case=True).items() if k != "histogram"}
+                                      for recs in per_seed]}
     command = "snce-nav reproduce covariate-shift" + (f" --results {results}" if results != Path("docs/results")
                                                         else "")
     out = {"command": command, "date": time.strftime("%Y-%m-%d"), "cases": cases, "phase": "test",
@@ -239,5 +231,5 @@ def plot_histograms(per: dict, png: Path) -> Path:
     return png
 
 
-__all__ = ["POLICIES", "case_counts", "covariate_shift", "histogram", "nearest_human_distances", "summary",
+__all__ = ["POLICIES", "covariate_shift", "histogram", "nearest_human_distances", "summary",
            "with_intervals"]

@@ -288,14 +288,18 @@ def protocol_table(experiment: str, rows: list[tuple[Spec, dict]]) -> list[str]:
     return lines
 
 
+def checkpoints_per_seed(rows: list[tuple[Spec, dict]]) -> str:
+    """How many checkpoints per seed the rows evaluate: "10", or "10 or 11" where their protocols differ."""
+    return " or ".join(str(n) for n in sorted({r["checkpoints"] // r["seeds"] for _, r in rows}))
+
+
 def interval_table(experiment: str, rows: list[tuple[Spec, dict]]) -> list[str]:
     """The table of a report whose rows have bootstrap intervals: mean [lo, hi] (95 %) of collision and
     reward, the paired difference of collision, the protocol's mean ± std over checkpoints beside them."""
     r0 = rows[0][1]
     ablation = experiment == "bc-ablation"
-    per_seed = sorted({r["checkpoints"] // r["seeds"] for _, r in rows})
-    checkpoints = (f"{per_seed[0]} checkpoints" if len(per_seed) == 1
-                   else f"{' or '.join(map(str, per_seed))} checkpoints (the row's protocol)")
+    per_seed = checkpoints_per_seed(rows)
+    checkpoints = f"{per_seed} checkpoints" + (" (the row's protocol)" if " or " in per_seed else "")
     lines = [f"Each row: {r0['seeds']} training seeds x {checkpoints} x {r0['cases']} cases (phase in the row). Figures: mean [95 % interval], a bootstrap over the "
              "seeds and the cases (`snce_nav/eval/stats.py`); Δ is the paired difference of collision to the row "
              "named (seeds and cases drawn together). The protocol's mean ± std over checkpoints is beside them. "
@@ -511,11 +515,10 @@ def index_markdown(root: Path, shown_as: str | None = None) -> str:
         rows = [(Spec(**row["spec"]), row) for row in data["rows"]]
         vary_demos = len({spec.demos for spec, _ in rows}) > 1
         first = rows[0][1]
-        per_seed = sorted({r["checkpoints"] // r["seeds"] for _, r in rows})
+        per_seed = checkpoints_per_seed(rows)
         phases = " or ".join(dict.fromkeys(spec.eval_phase for spec, _ in rows))
         cases = (f"{first['seeds']} seed{'s' if first['seeds'] != 1 else ''} × "
-                 f"{' or '.join(map(str, per_seed))} checkpoint{'s' if per_seed != [1] else ''} × {EPISODES} "
-                 f"{phases} cases")
+                 f"{per_seed} checkpoint{'s' if per_seed != '1' else ''} × {EPISODES} {phases} cases")
         names = " / ".join(describe(spec) + (f", {spec.demos} demos" if vary_demos else "") for spec, _ in rows)
         collision = " / ".join(fmt(r, "collision", 100, 2) for _, r in rows)
         reward = " / ".join(fmt(r, "reward") for _, r in rows)
@@ -736,16 +739,17 @@ def with_intervals(rows: list[tuple[Spec, dict]], runs: dict[Spec, list[dict]], 
     if not all(r.get("cases") for rs in runs.values() for r in rs):
         return  # runs of an older train-bc: the protocol's ± only
     before: dict[tuple[str, str], Spec] = {}
+    collision = {spec: case_values(runs[spec], "collision") for spec, _ in rows}  # each read once, used up to 3x
     for spec, row in rows:
-        for key in ("collision", "reward"):
-            row[f"{key}_ci"] = bootstrap_interval(case_values(runs[spec], key)).to_dict()
+        row["collision_ci"] = bootstrap_interval(collision[spec]).to_dict()
+        row["reward_ci"] = bootstrap_interval(case_values(runs[spec], "reward")).to_dict()
         if experiment == "bc-ablation":
             other = before.get((spec.method, spec.eval_phase))
             before[(spec.method, spec.eval_phase)] = spec
         else:
             other = next((s for s, _ in rows if s.method == "vanilla" and s.eval_phase == spec.eval_phase), None)
         if other is not None and other != spec:
-            diff = paired_difference(case_values(runs[spec], "collision"), case_values(runs[other], "collision"))
+            diff = paired_difference(collision[spec], collision[other])
             row["collision_diff"] = {**diff.to_dict(), "vs": describe(other)}
         if experiment == "bc-ablation" and spec.method != "vanilla":
             # vanilla with the same steps: its last row at or before this one's step (the loss's steps make none)
@@ -753,8 +757,7 @@ def with_intervals(rows: list[tuple[Spec, dict]], runs: dict[Spec, list[dict]], 
                     and _step_count(s) <= _step_count(spec)]
             if same:
                 vanilla = max(same, key=_step_count)
-                gap = paired_difference(case_values(runs[spec], "collision"),
-                                        case_values(runs[vanilla], "collision"))
+                gap = paired_difference(collision[spec], collision[vanilla])
                 row["vs_vanilla_diff"] = {**gap.to_dict(), "vs": describe(vanilla)}
 
 
