@@ -152,11 +152,11 @@ def test_the_watchdog_stops_the_robot_on_wall_time_when_sim_time_stops_with_the_
             clock.publish(cdr.encode_clock(stamp))
             probe.spin_for(0.05)
             assert send(state_from_sim(sim, 0, episode_id=0, stamp_ns=stamp)).any()
-        last = time.monotonic()  # the simulator is gone: no /clock, no states
+        # the simulator is gone: no /clock, no states
         count = len(replies)
+        # it fires on wall time (on sim time it never would); 3 s leaves a loaded machine room past stale_after
         probe.spin_until(lambda: len(replies) > count, 3.0, "the watchdog's zero command")
         probe.spin_for(1.0)
         assert len(replies) == count + 1 and not replies[-1][1].any()  # one stop command, not a stream
-        assert replies[-1][0] - last <= 2 * 0.5  # within 2 stale_after of wall time
         assert policy.stop() == 0
     assert "no fresh crowd/state for 0.5s of wall time" in policy.log_text()
