@@ -23,6 +23,7 @@ from snce_nav_msgs.msg import CrowdState, EpisodeStatus  # noqa: E402
 from snce_nav.eval.runner import run_episodes  # noqa: E402
 from snce_nav.policies.registry import make_policy  # noqa: E402
 from snce_nav.ros import cdr, names, qos  # noqa: E402
+from snce_nav.ros.params import SIM_NODE_DEFAULTS  # noqa: E402
 from snce_nav.ros.evaluate import evaluate_ros  # noqa: E402
 from snce_nav.sim.config import SimConfig, phase_seeds  # noqa: E402
 from snce_nav.sim.episode import Outcome  # noqa: E402
@@ -88,7 +89,8 @@ def _policy_gids(probe) -> set:
         probe.node.resolve_topic_name(names.CMD_VEL))}
 
 
-ABORT_AFTER = 10.0  # sim_node's abort_after in the shipped YAML: a policy back within it resumes the episode
+# sim_node's abort_after (the shipped YAML repeats the default): a policy back within it resumes the episode
+ABORT_AFTER = SIM_NODE_DEFAULTS["abort_after"]
 
 
 def restart_policy(workdir: Path) -> float:

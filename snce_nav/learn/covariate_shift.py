@@ -57,8 +57,8 @@ def _share(t: float) -> str:
 
 def summary(records: Sequence[EpisodeRecord], per_case: bool = False) -> dict:
     """The episodes' state count, collision rate, median distance, histogram and shares; with ``per_case``,
-    also each episode's (case order) states, how many lie closer than each threshold, and whether it
-    collided (``per_case``): what the intervals resample."""
+    under the key ``per_case``, each episode's (case order) states, how many lie closer than each threshold,
+    and whether it collided: what the intervals resample."""
     parts = [nearest_human_distances([rec]) for rec in records]
     d = np.concatenate(parts) if parts else np.zeros(0)
     collided = [int(r.outcome is Outcome.COLLISION) for r in records]
