@@ -86,9 +86,11 @@ def test_reset_service_and_a_reset_that_waits_for_the_reply_to_the_last_state(tm
         assert new.stamp_ns == got["states"][1].stamp_ns + 250_000_000  # sim time never goes back
         third = reset("test", -1)
         assert third.seed == 1001  # "next case of the phase" continues after 1000
-        probe.spin_for(0.3)
-        running = [(s.episode_id, s.seed, s.phase) for s in got["status"] if s.outcome == EpisodeStatus.RUNNING]
-        assert running[:2] == [(0, 1000, "test"), (1, 5, "val")]
+        def running():
+            return [(s.episode_id, s.seed, s.phase) for s in got["status"] if s.outcome == EpisodeStatus.RUNNING]
+
+        probe.spin_until(lambda: len(running()) >= 2, 10, "two episodes' RUNNING status")
+        assert running()[:2] == [(0, 1000, "test"), (1, 5, "val")]
         assert got["goal"] and got["clock"] and got["odom"]
         odom = got["odom"][-1]
         assert odom.header.frame_id == "map" and odom.child_frame_id == "base_link"
@@ -109,10 +111,10 @@ def test_realtime_mode_steps_on_a_timer_and_zeroes_stale_commands(tmp_path):
         assert not got["states"][-1].robot_vel.any()  # no command at all: zero velocity
         twist = Twist()
         twist.linear.x, twist.linear.y = 0.25, -0.125
-        end = time.monotonic() + 1.0
-        while time.monotonic() < end:
+        end = time.monotonic() + 10.0  # waits, not windows: DDS can hold samples back for seconds
+        while not np.array_equal(got["states"][-1].robot_vel, [0.25, -0.125]) and time.monotonic() < end:
             cmd.publish(twist)
             probe.spin_for(0.02)
         np.testing.assert_array_equal(got["states"][-1].robot_vel, [0.25, -0.125])
-        probe.spin_for(0.6)  # commands stopped: stale after cmd_timeout
-        assert not got["states"][-1].robot_vel.any()
+        # commands stopped: stale after cmd_timeout, the robot stops
+        probe.spin_until(lambda: not got["states"][-1].robot_vel.any(), 10.0, "zero velocity once stale")

@@ -2,6 +2,8 @@
 configure loads the policy, activate answers states, deactivate stops the robot, cleanup frees it."""
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
@@ -40,9 +42,12 @@ def test_transitions_through_the_lifecycle_services(tmp_path):
             assert probe.call(change, ChangeState.Request(transition=Transition(id=tid)), 60, "change_state").success
 
         def answers() -> int:
-            """How many commands one state gets (after the listener matched)."""
-            before = len(replies)
+            """How many commands one state gets (after the listener matched): up to 3 s for the first (DDS can
+            hold a sample back for seconds on a loaded machine), then 0.5 s for any further one."""
+            before, end = len(replies), time.monotonic() + 3.0
             pub.publish(state)
+            while len(replies) == before and time.monotonic() < end:
+                probe.spin_once(0.05)
             probe.spin_for(0.5)
             return len(replies) - before
 

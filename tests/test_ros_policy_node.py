@@ -58,7 +58,10 @@ def test_watchdog_answers_every_bad_state_with_zero_and_stops_the_robot_when_sta
         assert not send(b"\x00\x01\x00\x00garbage").any()  # does not decode
         np.testing.assert_array_equal(send(stamped(good)), expected)  # recovered
         count = len(replies)
-        probe.spin_for(1.5)  # no state for 3 x stale_after: one stop command, not a stream
+        # no state for stale_after: one stop command, not a stream (a wait, not a window: DDS can hold a
+        # sample back for seconds on a loaded machine)
+        probe.spin_until(lambda: len(replies) > count, 5.0, "the watchdog's stop command")
+        probe.spin_for(1.5)
         assert len(replies) == count + 1 and not replies[-1].any()
         assert policy.alive()
         assert policy.stop() == 0, policy.log_text()[-3000:]  # SIGINT: a clean exit, close() ran
