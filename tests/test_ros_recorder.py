@@ -43,7 +43,9 @@ def test_a_live_lockstep_graph_is_recorded_like_the_fast_collector_records_it(tm
         graph.start("policy_node", {"use_sim_time": True, "policy": "orca"})
         graph.start("sim_node", {"episodes": 3, "min_subscribers": 2})  # policy + recorder see every state
         probe.spin_until(lambda: len(ended) == 3, 90, "three episodes")
-        probe.spin_for(0.5)
+        # the recorder says nothing before it closes; reliable DDS can hold a sample back for seconds under
+        # load, so its last messages get a few seconds to arrive
+        probe.spin_for(3.0)
         assert recorder.stop(sig=signal.SIGTERM) == 0
     assert (bag / "metadata.yaml").exists()  # closed cleanly
     reference = run_episodes(make_policy("orca"), SimConfig(), phase_seeds("test", 3))
