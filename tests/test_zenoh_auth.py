@@ -54,22 +54,24 @@ def pki(tmp_path_factory) -> dict[str, TlsFiles]:
 
 
 def received_by_router(router, client_config, key: str = "auth/probe") -> list[bytes]:
-    """Open the client, put one sample and return what the router's subscriber got (raises if refused)."""
+    """Open the client, put a sample until one arrives and return the distinct payloads the router's
+    subscriber got (raises if refused)."""
     got: list[bytes] = []
     sub = router.declare_subscriber(key, lambda s: got.append(s.payload.to_bytes()))
     try:
         client = open_session(client_config, OPEN_S)
         try:
-            time.sleep(0.2)  # the subscription reaches the client's routing table
-            client.put(key, b"hello")
-            deadline = time.monotonic() + 3.0
+            # put until one arrives: the router's subscription reaches the client's routing table after a
+            # moment, later on a loaded machine
+            deadline = time.monotonic() + 5.0
             while not got and time.monotonic() < deadline:
-                time.sleep(0.02)
+                client.put(key, b"hello")
+                time.sleep(0.1)
         finally:
             client.close()
     finally:
         sub.undeclare()
-    return got
+    return sorted(set(got))
 
 
 def refused(router, client_config) -> str:
