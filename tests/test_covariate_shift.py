@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from snce_nav.cli.main import main
-from snce_nav.learn.covariate_shift import covariate_shift, histogram, nearest_human_distances
+from snce_nav.learn.covariate_shift import _run_distances, covariate_shift, histogram, nearest_human_distances
 from snce_nav.sim.episode import EpisodeRecord, Outcome
 
 
@@ -79,6 +79,16 @@ def test_covariate_shift_pools_the_final_checkpoints_of_the_ours_tables_seeds(tm
     assert (diff["a"], diff["b"]) == ("bc-snce", "bc-vanilla")
     expected = data["policies"]["bc-snce"]["share_below_1_m"] - data["policies"]["bc-vanilla"]["share_below_1_m"]
     assert diff["share_below_1_m"]["mean"] == pytest.approx(expected)
+    # each run's distances are kept with the results: without its directory the pooled figure is the same
+    kept = results / "covariate-shift-runs"
+    assert sorted(p.name for p in kept.iterdir()) == ["v0.npz", "v1.npz"]
     shutil.rmtree(runs / "v1")
+    again = json.loads(covariate_shift(results, policies=("bc-vanilla", "bc-snce"), cases=4, runs=runs).read_text())
+    assert again["seeds_pooled"] == data["seeds_pooled"]
+    (kept / "v1.npz").unlink()
     with pytest.raises(FileNotFoundError, match="v1: no finished run of bc-table-ours.json"):
         covariate_shift(results, policies=("bc-vanilla",), cases=2, runs=runs)
+    # kept for other cases than asked: computed again from the directory
+    assert len(_run_distances(runs / "v0", kept, 2)[0]) == 2
+    with np.load(kept / "v0.npz") as z:
+        assert int(z["cases"]) == 2

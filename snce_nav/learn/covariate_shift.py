@@ -55,14 +55,24 @@ def _share(t: float) -> str:
     return f"share_below_{t:g}_m"
 
 
+def episode_distances(records: Sequence[EpisodeRecord]) -> tuple[list[np.ndarray], list[int]]:
+    """Each episode's nearest-human distances (``nearest_human_distances``) and whether it collided."""
+    return ([nearest_human_distances([rec]) for rec in records],
+            [int(r.outcome is Outcome.COLLISION) for r in records])
+
+
 def summary(records: Sequence[EpisodeRecord], per_case: bool = False) -> dict:
     """The episodes' state count, collision rate, median distance, histogram and shares; with ``per_case``,
     under the key ``per_case``, each episode's (case order) states, how many lie closer than each threshold,
     and whether it collided: what the intervals resample."""
-    parts = [nearest_human_distances([rec]) for rec in records]
-    d = np.concatenate(parts) if parts else np.zeros(0)
-    collided = [int(r.outcome is Outcome.COLLISION) for r in records]
-    out = {"episodes": len(records), "states": int(d.size), "collision_rate": sum(collided) / len(records),
+    return summarize(*episode_distances(records), per_case=per_case)
+
+
+def summarize(parts: Sequence[np.ndarray], collided: Sequence[int], per_case: bool = False) -> dict:
+    """``summary`` from each episode's distances and collision flag."""
+    d = np.concatenate(parts) if len(parts) else np.zeros(0)
+    collided = [int(c) for c in collided]
+    out = {"episodes": len(parts), "states": int(d.size), "collision_rate": sum(collided) / len(parts),
            "median_m": float(np.median(d)), "histogram": histogram(d)}
     for t in THRESHOLDS:
         out[_share(t)] = float((d < t).mean())
@@ -104,6 +114,9 @@ def with_intervals(data: dict) -> dict:
 
 TABLE = "bc-table-ours.json"  # in the results: the runs whose seeds' final checkpoints are pooled
 POOLED = ("vanilla", "social")
+# in the results: each pooled run's distances, kept so that the pooled figure is recomputed without the run
+# directories (they are not committed, and a table's seeds may be retrained in different sittings)
+RUN_DISTANCES = "covariate-shift-runs"
 
 
 def covariate_shift(results: Path, policies: Sequence[str] = POLICIES, cases: int = CASES,
@@ -114,7 +127,9 @@ def covariate_shift(results: Path, policies: Sequence[str] = POLICIES, cases: in
 
     With ``runs`` (the reproduce runs' directory) and ``<results>/bc-table-ours.json`` present, also pool
     the final checkpoint of every training seed of that table's vanilla and Social-NCE rows (``pooled``:
-    the seeds' episodes together, and each seed's shares), so that a method is not one checkpoint."""
+    the seeds' episodes together, and each seed's shares), so that a method is not one checkpoint. A run's
+    distances are kept in ``<results>/covariate-shift-runs/<run>.npz`` and read from there when its
+    directory is gone."""
     path = results / "covariate-shift.json"
     if report_only:
         if not path.is_file():
@@ -129,16 +144,18 @@ def covariate_shift(results: Path, policies: Sequence[str] = POLICIES, cases: in
     config = SimConfig()
     seeds = phase_seeds("test", cases)
     table = results / TABLE
-    pooled_runs = _table_runs(table, runs) if runs is not None and table.is_file() else {}
+    kept = results / RUN_DISTANCES
+    pooled_runs = _table_runs(table, runs, kept) if runs is not None and table.is_file() else {}
     per = {name: summary(run_episodes(make_policy(name), config, seeds, phase="test"), per_case=True)
            for name in policies}
     pooled = {}
     for (method, label), run_dirs in pooled_runs.items():
-        per_seed = [run_episodes(_final_checkpoint_policy(d), config, seeds, phase="test") for d in run_dirs]
-        pooled[label] = {**summary([r for recs in per_seed for r in recs]), "method": method,
-                         "runs": [d.name for d in run_dirs],
-                         "per_seed": [{k: v for k, v in summary(recs, per_case=True).items() if k != "histogram"}
-                                      for recs in per_seed]}
+        per_seed = [_run_distances(d, kept, cases) for d in run_dirs]
+        pooled[label] = {**summarize([p for parts, _ in per_seed for p in parts],
+                                     [c for _, flags in per_seed for c in flags]),
+                         "method": method, "runs": [d.name for d in run_dirs],
+                         "per_seed": [{k: v for k, v in summarize(parts, flags, per_case=True).items()
+                                       if k != "histogram"} for parts, flags in per_seed]}
     command = "snce-nav reproduce covariate-shift" + (f" --results {results}" if results != Path("docs/results")
                                                         else "")
     out = {"command": command, "date": time.strftime("%Y-%m-%d"), "cases": cases, "phase": "test",
@@ -165,9 +182,9 @@ def _plotted(data: dict) -> dict:
     return {**expert, **data["seeds_pooled"]}
 
 
-def _table_runs(table: Path, runs: Path) -> dict[tuple[str, str], list[Path]]:
-    """The run directories of the table's vanilla and Social-NCE rows, by (method, label); a missing one is
-    named."""
+def _table_runs(table: Path, runs: Path, kept: Path) -> dict[tuple[str, str], list[Path]]:
+    """The run directories of the table's vanilla and Social-NCE rows, by (method, label); one that is
+    neither finished nor kept in ``kept`` is named."""
     from snce_nav.learn.reproduce import METHOD_LABEL
 
     rows = json.loads(table.read_text())["rows"]
@@ -178,12 +195,32 @@ def _table_runs(table: Path, runs: Path) -> dict[tuple[str, str], list[Path]]:
             continue
         dirs = [runs / name for name in row["runs"]]
         for d in dirs:
-            if not (d / "run.json").is_file():
+            if not (d / "run.json").is_file() and not (kept / f"{d.name}.npz").is_file():
                 raise FileNotFoundError(f"{d}: no finished run of {table.name} (its seeds' final checkpoints are "
                                         "pooled); run `snce-nav reproduce bc-table --preset ours` first, or point "
                                         "--runs at its runs")
         out[method, f"{METHOD_LABEL[method]} (ours, {len(dirs)} seeds, final checkpoints)"] = dirs
     return out
+
+
+def _run_distances(run_dir: Path, kept: Path, cases: int) -> tuple[list[np.ndarray], list[int]]:
+    """``episode_distances`` of the run's final checkpoint on the first ``cases`` test cases: read from
+    ``kept`` when it holds them for as many cases, else computed (the run directory must be there) and kept."""
+    path = kept / f"{run_dir.name}.npz"
+    if path.is_file():
+        with np.load(path) as z:
+            if int(z["cases"]) == cases:
+                bounds = np.cumsum(z["states"])[:-1]
+                return list(np.split(z["distances"], bounds)), [int(c) for c in z["collision"]]
+    from snce_nav.eval.runner import run_episodes
+    from snce_nav.sim.config import SimConfig, phase_seeds
+
+    parts, collided = episode_distances(run_episodes(_final_checkpoint_policy(run_dir), SimConfig(),
+                                                     phase_seeds("test", cases), phase="test"))
+    kept.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(path, cases=cases, states=np.array([p.size for p in parts], np.int64),
+                        distances=np.concatenate(parts), collision=np.array(collided, np.int8))
+    return parts, collided
 
 
 def _final_checkpoint_policy(run_dir: Path):
