@@ -85,10 +85,11 @@ def test_covariate_shift_pools_the_final_checkpoints_of_the_ours_tables_seeds(tm
     shutil.rmtree(runs / "v1")
     again = json.loads(covariate_shift(results, policies=("bc-vanilla", "bc-snce"), cases=4, runs=runs).read_text())
     assert again["seeds_pooled"] == data["seeds_pooled"]
+    # one run neither there nor kept: it is named, and the distances of the others are kept on the way
+    # (here for other cases than before, so computed again from the directory)
     (kept / "v1.npz").unlink()
     with pytest.raises(FileNotFoundError, match="v1: no finished run of bc-table-ours.json"):
         covariate_shift(results, policies=("bc-vanilla",), cases=2, runs=runs)
-    # kept for other cases than asked: computed again from the directory
-    assert len(_run_distances(runs / "v0", kept, 2)[0]) == 2
     with np.load(kept / "v0.npz") as z:
-        assert int(z["cases"]) == 2
+        assert int(z["cases"]) == 2 and len(z["states"]) == 2
+    assert len(_run_distances(runs / "v0", kept, 2)[0]) == 2

@@ -145,7 +145,7 @@ def covariate_shift(results: Path, policies: Sequence[str] = POLICIES, cases: in
     seeds = phase_seeds("test", cases)
     table = results / TABLE
     kept = results / RUN_DISTANCES
-    pooled_runs = _table_runs(table, runs, kept) if runs is not None and table.is_file() else {}
+    pooled_runs = _table_runs(table, runs, kept, cases) if runs is not None and table.is_file() else {}
     per = {name: summary(run_episodes(make_policy(name), config, seeds, phase="test"), per_case=True)
            for name in policies}
     pooled = {}
@@ -182,24 +182,27 @@ def _plotted(data: dict) -> dict:
     return {**expert, **data["seeds_pooled"]}
 
 
-def _table_runs(table: Path, runs: Path, kept: Path) -> dict[tuple[str, str], list[Path]]:
-    """The run directories of the table's vanilla and Social-NCE rows, by (method, label); one that is
-    neither finished nor kept in ``kept`` is named."""
+def _table_runs(table: Path, runs: Path, kept: Path, cases: int) -> dict[tuple[str, str], list[Path]]:
+    """The run directories of the table's vanilla and Social-NCE rows, by (method, label). If one is neither
+    finished nor kept in ``kept``, the distances of those that are finished are kept, and the missing ones
+    are named."""
     from snce_nav.learn.reproduce import METHOD_LABEL
 
     rows = json.loads(table.read_text())["rows"]
     out = {}
     for row in rows:
         method = row["spec"]["method"]
-        if method not in POOLED:
-            continue
-        dirs = [runs / name for name in row["runs"]]
-        for d in dirs:
-            if not (d / "run.json").is_file() and not (kept / f"{d.name}.npz").is_file():
-                raise FileNotFoundError(f"{d}: no finished run of {table.name} (its seeds' final checkpoints are "
-                                        "pooled); run `snce-nav reproduce bc-table --preset ours` first, or point "
-                                        "--runs at its runs")
-        out[method, f"{METHOD_LABEL[method]} (ours, {len(dirs)} seeds, final checkpoints)"] = dirs
+        if method in POOLED:
+            dirs = [runs / name for name in row["runs"]]
+            out[method, f"{METHOD_LABEL[method]} (ours, {len(dirs)} seeds, final checkpoints)"] = dirs
+    missing = [d for dirs in out.values() for d in dirs
+               if not (d / "run.json").is_file() and not (kept / f"{d.name}.npz").is_file()]
+    if missing:
+        for d in (d for dirs in out.values() for d in dirs if d not in missing):
+            _run_distances(d, kept, cases)
+        raise FileNotFoundError(f"{missing[0]}: no finished run of {table.name} (its seeds' final checkpoints are "
+                                f"pooled; {len(missing)} missing, the distances of the others kept in {kept}); run "
+                                "`snce-nav reproduce bc-table --preset ours` first, or point --runs at its runs")
     return out
 
 
