@@ -164,6 +164,7 @@ def test_evaluate_from_gives_the_evaluation_of_a_run_trained_for_it(demo_bag, tm
     assert derived.cases != source.cases  # other cases
     run = json.loads((tmp_path / "derived" / "run.json").read_text())
     assert run["trained_in"] == str(tmp_path / "test") and run["losses"] == source.losses
+    assert set(run["machine"]) == {"cpu", "torch", "torch_cpu_capability", "torch_threads"}  # the training's
     assert not any((tmp_path / "derived").glob("epoch_*.pt"))
     # a run of another training, or one not finished, is refused naming it and what differs
     with pytest.raises(RunDirError, match=r"test: trained with another configuration \(seed = 3 there, 4 here\)"):
@@ -259,3 +260,19 @@ def test_each_ablation_row_of_social_nce_is_paired_with_vanilla_of_the_same_step
     assert all("vs_vanilla_diff" not in r for s, r in rows if s.method == "vanilla")
     assert describe(Spec("social", eval_phase="val", preset="official", steps=noise)) == \
         f"Social-NCE (official + {DEPARTURES[0].name} … noise)"
+
+
+def test_a_retrained_run_that_differs_from_its_kept_result_names_what_differs_in_the_machine():
+    from snce_nav.learn.reproduce import same_evaluation
+
+    ev = {"collision_mean": 0.1, "checkpoints": []}
+    box = {"cpu": "AMD EPYC", "torch": "2.13.0+cpu", "torch_cpu_capability": "AVX512", "torch_threads": 2}
+    assert same_evaluation({"cases": [1], "evaluation": ev, "machine": box},
+                           {"cases": [1], "evaluation": ev}).startswith("the same evaluation")
+    other = {**ev, "collision_mean": 0.09}
+    line = same_evaluation({"cases": [1], "evaluation": ev, "machine": box},
+                           {"cases": [1], "evaluation": other, "machine": {**box, "torch_cpu_capability": "AVX2"}})
+    assert line.startswith("NOT the evaluation") and "0.1000 against 0.0900" in line
+    assert "torch_cpu_capability 'AVX512' here, 'AVX2' then" in line and line.count(" here, ") == 1
+    assert "does not record its machine" in same_evaluation({"cases": [1], "evaluation": ev, "machine": box},
+                                                           {"cases": [1], "evaluation": other})

@@ -504,8 +504,27 @@ def _invocation(args: BCArgs) -> dict:
             "command": "snce-nav train-bc " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else ""}
 
 
+def machine() -> dict:
+    """What a run's floating-point results depend on besides its configuration: the CPU, the torch build and
+    the kernels it chose. A retrained run gives its kept result case for case on the same kind of machine;
+    on another CPU the kernels round differently and training drifts apart."""
+    import platform
+
+    import torch
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), cpu)
+    except OSError:
+        pass
+    return {"cpu": cpu, "torch": torch.__version__, "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
+            "torch_threads": torch.get_num_threads()}
+
+
 def write_run(args: BCArgs, result: BCResult, sim_config: SimConfig | None) -> None:
-    summary = {**_invocation(args), "sim_config": None if sim_config is None else sim_config.to_dict(),
+    summary = {**_invocation(args), "machine": machine(),
+               "sim_config": None if sim_config is None else sim_config.to_dict(),
                "samples": result.samples, "episodes": result.episodes, "epochs": len(result.epoch_seconds),
                "seconds_per_epoch": statistics.fmean(result.epoch_seconds),
                "seconds_per_epoch_per_10k_samples": result.seconds_per_10k_samples(),

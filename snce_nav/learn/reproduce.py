@@ -690,8 +690,14 @@ def same_evaluation(run: dict, kept: dict) -> str:
     if run.get("cases") == kept.get("cases") and run["evaluation"] == kept["evaluation"]:
         return "the same evaluation, case for case, as its kept result"
     a, b = run["evaluation"]["collision_mean"], kept["evaluation"]["collision_mean"]
-    return (f"NOT the evaluation of its kept result (collision {a:.4f} against {b:.4f}); the report keeps the kept "
-            "result")
+    here, there = run.get("machine"), kept.get("machine")
+    if here and there:
+        where = "".join(f"; {k} {here.get(k)!r} here, {there.get(k)!r} then" for k in sorted({*here, *there})
+                        if here.get(k) != there.get(k))
+    else:
+        where = "; the kept result does not record its machine" if here else ""
+    return (f"NOT the evaluation of its kept result (collision {a:.4f} against {b:.4f}{where}); the report keeps "
+            "the kept result")
 
 
 def read_result(path: Path) -> dict:
