@@ -130,8 +130,9 @@ def test_a_silent_far_side_ends_the_run_naming_the_seeds_not_evaluated():
     assert serve.endpoint in message and str(seeds[2:]) in message and "\n" not in message
 
 
-def test_a_serve_killed_and_started_again_mid_run_lets_the_run_finish_and_reports_the_seeds():
-    seeds = phase_seeds("test", 16)
+def _kill_serve_mid_run(seeds) -> tuple[list, set]:
+    """Evaluate ``seeds`` on 4 lanes, SIGKILL the serve after the 6th episode and start another on its endpoint;
+    check the run finished exactly, and return the seeds run again and those finished before the kill."""
     serve = ServeProcess.start(CONFIG, lanes=4, sim="batched", policy="orca")
     endpoint = serve.endpoint
     servers = [serve]
@@ -163,5 +164,16 @@ def test_a_serve_killed_and_started_again_mid_run_lets_the_run_finish_and_report
         finished.set()
     assert len(servers) == 2
     assert_equal_to_inprocess(records, "orca", seeds)
-    affected = stats.to_dict()["affected_seeds"]
-    assert 1 <= len(affected) <= 3 and not set(affected) & before  # one kill: at most one per other lane
+    return stats.to_dict()["affected_seeds"], before
+
+
+def test_a_serve_killed_and_started_again_mid_run_lets_the_run_finish_and_reports_the_seeds():
+    seeds = phase_seeds("test", 16)
+    # a loaded client may take the other lanes' episode ends with the 6th, so that the kill falls between
+    # episodes everywhere and nothing is run again: then the kill is tried again, up to 3 times
+    for _ in range(3):
+        affected, before = _kill_serve_mid_run(seeds)
+        assert len(affected) <= 3 and not set(affected) & before  # one kill: at most one per other lane
+        if affected:
+            break
+    assert affected, "3 kills, none of them mid-episode on any lane"
