@@ -145,7 +145,8 @@ def covariate_shift(results: Path, policies: Sequence[str] = POLICIES, cases: in
     seeds = phase_seeds("test", cases)
     table = results / TABLE
     kept = results / RUN_DISTANCES
-    pooled_runs = _table_runs(table, runs, kept, cases) if runs is not None and table.is_file() else {}
+    pooled_runs = _table_runs(table, runs) if runs is not None and table.is_file() else {}
+    _require_runs(pooled_runs, kept, cases, table)
     per = {name: summary(run_episodes(make_policy(name), config, seeds, phase="test"), per_case=True)
            for name in policies}
     pooled = {}
@@ -182,10 +183,8 @@ def _plotted(data: dict) -> dict:
     return {**expert, **data["seeds_pooled"]}
 
 
-def _table_runs(table: Path, runs: Path, kept: Path, cases: int) -> dict[tuple[str, str], list[Path]]:
-    """The run directories of the table's vanilla and Social-NCE rows, by (method, label). If one is neither
-    finished nor kept in ``kept``, the distances of those that are finished are kept, and the missing ones
-    are named."""
+def _table_runs(table: Path, runs: Path) -> dict[tuple[str, str], list[Path]]:
+    """The run directories of the table's vanilla and Social-NCE rows, by (method, label)."""
     from snce_nav.learn.reproduce import METHOD_LABEL
 
     rows = json.loads(table.read_text())["rows"]
@@ -195,26 +194,39 @@ def _table_runs(table: Path, runs: Path, kept: Path, cases: int) -> dict[tuple[s
         if method in POOLED:
             dirs = [runs / name for name in row["runs"]]
             out[method, f"{METHOD_LABEL[method]} (ours, {len(dirs)} seeds, final checkpoints)"] = dirs
-    missing = [d for dirs in out.values() for d in dirs
-               if not (d / "run.json").is_file() and not (kept / f"{d.name}.npz").is_file()]
+    return out
+
+
+def _require_runs(pooled_runs: dict[tuple[str, str], list[Path]], kept: Path, cases: int, table: Path) -> None:
+    """Every pooled run finished or its distances for ``cases`` kept; else the distances of the finished ones
+    are kept, and the first missing run is named."""
+    dirs = [d for ds in pooled_runs.values() for d in ds]
+    missing = [d for d in dirs if not (d / "run.json").is_file() and not _is_kept(kept / f"{d.name}.npz", cases)]
     if missing:
-        for d in (d for dirs in out.values() for d in dirs if d not in missing):
-            _run_distances(d, kept, cases)
+        for d in dirs:
+            if d not in missing:
+                _run_distances(d, kept, cases)
         raise FileNotFoundError(f"{missing[0]}: no finished run of {table.name} (its seeds' final checkpoints are "
                                 f"pooled; {len(missing)} missing, the distances of the others kept in {kept}); run "
                                 "`snce-nav reproduce bc-table --preset ours` first, or point --runs at its runs")
-    return out
+
+
+def _is_kept(path: Path, cases: int) -> bool:
+    """Whether ``path`` keeps a run's distances on the first ``cases`` test cases."""
+    if not path.is_file():
+        return False
+    with np.load(path) as z:
+        return int(z["cases"]) == cases
 
 
 def _run_distances(run_dir: Path, kept: Path, cases: int) -> tuple[list[np.ndarray], list[int]]:
     """``episode_distances`` of the run's final checkpoint on the first ``cases`` test cases: read from
     ``kept`` when it holds them for as many cases, else computed (the run directory must be there) and kept."""
     path = kept / f"{run_dir.name}.npz"
-    if path.is_file():
+    if _is_kept(path, cases):
         with np.load(path) as z:
-            if int(z["cases"]) == cases:
-                bounds = np.cumsum(z["states"])[:-1]
-                return list(np.split(z["distances"], bounds)), [int(c) for c in z["collision"]]
+            bounds = np.cumsum(z["states"])[:-1]
+            return list(np.split(z["distances"], bounds)), [int(c) for c in z["collision"]]
     from snce_nav.eval.runner import run_episodes
     from snce_nav.sim.config import SimConfig, phase_seeds
 
