@@ -79,10 +79,11 @@ class _Evaluator(GraphClient):
         self.policy_publishers: set[bytes] = set()  # endpoint GIDs of the cmd_vel publishers seen so far
         self.last_graph_check = 0.0
 
-    def new_policy_publishers(self) -> int:
-        """How many cmd_vel publishers appeared since the last call (checked at most every 0.2 s)."""
+    def new_policy_publishers(self, force: bool = False) -> int:
+        """How many cmd_vel publishers appeared since the last call (checked at most every 0.2 s, unless
+        ``force``)."""
         now = time.monotonic()
-        if now - self.last_graph_check < 0.2:
+        if not force and now - self.last_graph_check < 0.2:
             return 0
         self.last_graph_check = now
         gids = {bytes(i.endpoint_gid) for i in self.node.get_publishers_info_by_topic(
@@ -196,6 +197,19 @@ def evaluate_ros(
             from tqdm import tqdm
             bar = tqdm(total=len(seeds), unit="ep", desc=f"{policy} {phase} (ros)")
         records = []
+        restarted_in: list[int] = []  # seeds during which this run started policy_node again, not yet seen
+
+        def count_new_publishers(seed: int, force: bool = False) -> bool:
+            """Count new cmd_vel publishers, one this run started for the seed it was started in; whether all
+            those it started have been seen."""
+            for _ in range(ev.new_policy_publishers(force)):
+                at = restarted_in.pop(0) if restarted_in else seed
+                stats.policy_restarts += 1
+                stats.restart_seeds.append(at)
+                print(f"note: a new policy on {names.CMD_VEL} during seed {at} (restart "
+                      f"{stats.policy_restarts})", flush=True)
+            return not restarted_in
+
         t0 = time.monotonic()
         try:
             for seed in seeds:
@@ -217,12 +231,8 @@ def evaluate_ros(
                               f"{seed}; starting it again", flush=True)
                         policy_proc.stop()
                         policy_proc = graph.start("policy_node", policy_params, name=f"policy_node.{restarts}")
-                    new = ev.new_policy_publishers()
-                    if new:
-                        stats.policy_restarts += new
-                        stats.restart_seeds += [seed] * new
-                        print(f"note: a new policy on {names.CMD_VEL} during seed {seed} (restart "
-                              f"{stats.policy_restarts})", flush=True)
+                        restarted_in.append(seed)
+                    count_new_publishers(seed)
                     return episode_id in ev.done
 
                 ev.spin_until(finished, 3600.0, f"the end of seed {seed}", others)
@@ -236,6 +246,9 @@ def evaluate_ros(
                     on_episode(len(records) - 1, rec)
                 if bar is not None:
                     bar.update(1)
+            # a policy this run started again may have answered before the graph listed its publisher
+            ev.spin_until(lambda: count_new_publishers(seeds[-1], force=True), stall_timeout,
+                          "the restarted policy's cmd_vel publisher")
         finally:
             if bar is not None:
                 bar.close()
