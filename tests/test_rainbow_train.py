@@ -75,6 +75,7 @@ def test_a_killed_run_resumes_from_its_checkpoint_and_a_nan_loss_stops_it(tmp_pa
     assert card["data"]["episodes"] == 40 and [v["episode"] for v in card["validation"]] == [20, 40]
     assert card["chosen"]["checkpoint"] in {v["checkpoint"] for v in card["validation"]}
     assert set(card["metrics"]["test_4"]) >= {"success_rate", "reward_mean", "dense_reward_mean"}
+    assert {"cpu", "torch_cpu_capability", "threads", "cpu_count"} <= set(card["environment"])  # the machine it ran on
     assert (out / "model.pt").exists()
     # the recorded dataset: the killed session's copies of the rerun episodes give way to the rerun's
     sessions = sorted(bags.iterdir())

@@ -31,6 +31,7 @@ from snce_nav.errors import SnceNavError
 from snce_nav.learn.demos import DemoTensors, first_samples, load_demonstrations, official_split
 from snce_nav.learn.eval_runs import evaluate_with_cases
 from snce_nav.learn.fused_net import DirectStep, FlatAdam, flatten_parameters, supports_fused
+from snce_nav.machine import machine
 from snce_nav.policies.bc_policy import ImitationNetwork
 from snce_nav.sim.config import SimConfig
 from snce_nav.snce import Sampling, SocialNCE, SocialNCEConfig
@@ -502,24 +503,6 @@ def _invocation(args: BCArgs) -> dict:
     """run.json's record of how the run was made: every argument, and the command line."""
     return {"args": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(args).items()},
             "command": "snce-nav train-bc " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else ""}
-
-
-def machine() -> dict:
-    """What a run's floating-point results depend on besides its configuration: the CPU, the torch build and
-    the kernels it chose. A retrained run gives its kept result case for case on the same kind of machine;
-    on another CPU the kernels round differently and training drifts apart."""
-    import platform
-
-    import torch
-
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), cpu)
-    except OSError:
-        pass
-    return {"cpu": cpu, "torch": torch.__version__, "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
-            "torch_threads": torch.get_num_threads()}
 
 
 def write_run(args: BCArgs, result: BCResult, sim_config: SimConfig | None) -> None:

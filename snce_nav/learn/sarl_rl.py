@@ -26,7 +26,6 @@ import argparse
 import copy
 import dataclasses
 import json
-import platform
 import sys
 import time
 from dataclasses import dataclass
@@ -43,6 +42,7 @@ from snce_nav.eval.plot import plot_training_curves
 from snce_nav.eval.runner import run_episodes
 from snce_nav.flags import add_flags, flag, flag_name, flag_values
 from snce_nav.learn.replay import ReplayBuffer
+from snce_nav.machine import environment
 from snce_nav.policies.orca_policy import OrcaPolicy
 from snce_nav.policies.sarl import (DEFAULT_CHECKPOINT, JOINT_STATE_DIM, LookaheadMode, SarlPolicy,
                                     SarlValueNetwork, load_value_network, observation_state)
@@ -440,8 +440,7 @@ def train(args: Args, config: SimConfig | None = None, progress: bool = True) ->
             "ms_per_collection_step": 1e3 * t_collect / collect_steps if collect_steps else None,
             "parallel_envs": P,
         },
-        "environment": {"torch": torch.__version__, "threads": args.threads, "python": platform.python_version(),
-                        "machine": platform.machine(), "cpu_count": _cpu_count()},
+        "environment": environment(args.threads),
     }
     card_path = checkpoint.with_suffix(".json")
     card_path.write_text(json.dumps(card, indent=2) + "\n")
@@ -451,11 +450,6 @@ def train(args: Args, config: SimConfig | None = None, progress: bool = True) ->
     card["plot"] = str(plot_path)
     card["history"] = history
     return card
-
-
-def _cpu_count() -> int | None:
-    import os
-    return os.cpu_count()
 
 
 # ---------------------------------------------------------------------------------------- command line

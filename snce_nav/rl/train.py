@@ -26,7 +26,6 @@ import argparse
 import dataclasses
 import json
 import os
-import platform
 import shutil
 import sys
 import time
@@ -42,6 +41,7 @@ from snce_nav.data import BagWriter
 from snce_nav.eval.metrics import summarize
 from snce_nav.eval.runner import run_episodes
 from snce_nav.flags import add_flags, flag, flag_name, flag_values
+from snce_nav.machine import environment
 from snce_nav.policies.rainbow_policy import CHECKPOINT_DIR, SHIPPED, RainbowPolicy
 from snce_nav.policies.sarl import observation_state
 from snce_nav.rl.rainbow import RainbowConfig, RainbowNetwork, TrainingError, update, world_actions
@@ -456,8 +456,7 @@ def _finish(run: Run, config: SimConfig, elapsed: float, wall: dict[str, float])
         "validation": run.validations,
         "metrics": metrics,
         "speed": {"session_s": round(elapsed, 1), **{k: round(v, 1) for k, v in wall.items()}},
-        "environment": {"torch": torch.__version__, "threads": args.threads, "python": platform.python_version(),
-                        "machine": platform.machine(), "cpu_count": os.cpu_count()},
+        "environment": environment(args.threads),
     }
     (args.out / "run.json").write_text(json.dumps(card, indent=2) + "\n")
     return card
