@@ -90,6 +90,32 @@ def test_reproduce_bc_table_official_then_report_only(demo_bag, tmp_path, capsys
     assert social["runs"][0] in err and "no result of this run" in err
 
 
+
+@pytest.mark.parametrize("reuse", [False, True])
+def test_a_saved_result_is_never_replaced_by_its_run_trained_again(demo_bag, tmp_path, capsys, reuse):
+    results, runs = tmp_path / "results", tmp_path / "runs"
+    args = ["reproduce", "bc-table", "--preset", "official", "--data", str(demo_bag), "--demos", "30",
+            "--epochs", "1", "--seeds", "0", "--eval-episodes", "4", "--runs", str(runs), "--results", str(results),
+            "--index", str(results), "--methods", "vanilla"]
+    assert main(args) == 0
+    report = json.loads((results / "bc-table-official.json").read_text())
+    name = report["rows"][0]["runs"][0]
+    saved = (results / "runs" / f"{name}.json").read_bytes()
+    # the run directory now holds a run trained again elsewhere that evaluates otherwise
+    run = json.loads((runs / name / "run.json").read_text())
+    run["evaluation"]["collision_mean"] = 0.987
+    first = run["cases"]["outcome"][0]
+    run["cases"]["outcome"][0] = ("S" if first[0] == "C" else "C") + first[1:]  # one case's outcome, S/C/T
+    (runs / name / "run.json").write_text(json.dumps(run))
+    capsys.readouterr()
+    assert main([*args, "--reuse-results"] if reuse else args) == 0
+    out = capsys.readouterr().out
+    assert f"{name}: the run directory's result is NOT the evaluation of its kept result (collision 0.9870" in out
+    assert (results / "runs" / f"{name}.json").read_bytes() == saved
+    assert json.loads((results / "bc-table-official.json").read_text())["rows"] == report["rows"]
+    assert main([*args, "--report-only"]) == 0
+    assert json.loads((results / "bc-table-official.json").read_text())["rows"] == report["rows"]
+
 def test_reproduce_ablation_trains_its_rows_on_validation(demo_bag, tmp_path):
     results = tmp_path / "results"
     assert main(["reproduce", "bc-ablation", "--data", str(demo_bag), "--demos", "30", "--epochs", "1",

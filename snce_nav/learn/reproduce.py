@@ -725,16 +725,24 @@ def portable(value, root: Path | None = None):
     return relative(value)
 
 
-def save_run_result(run: dict, path: Path) -> None:
-    """Copy a run's run.json to the results (``<results>/runs/``), refusing to replace another configuration's."""
+def save_run_result(run: dict, path: Path, name: str | None = None) -> dict:
+    """Copy a run's run.json to the results (``<results>/runs/``) and return the result the report uses.
+
+    A result already there is never replaced: another configuration's is refused; this configuration's (a
+    committed result, say, of a run trained again here) is kept and returned, and where the run trained here
+    evaluates differently that is said, so that the report equals ``--report-only`` over the saved results."""
     run = portable(run)
     if path.is_file():
-        old = portable(read_result(path))
+        old = read_result(path)
         same = lambda args: {k: v for k, v in args.items() if k not in OUTPUT_FIELDS}  # noqa: E731
-        if same(old["args"]) != same(run["args"]):
+        if same(portable(old)["args"]) != same(run["args"]):
             raise RunDirError(f"{path}: holds the result of another configuration; it is not overwritten")
+        if run.get("cases") != old.get("cases") or run["evaluation"] != old["evaluation"]:
+            print(f"  {name or path.stem}: the run directory's result is {same_evaluation(run, old)}", flush=True)
+        return old
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(run) + "\n")
+    return run
 
 
 def with_intervals(rows: list[tuple[Spec, dict]], runs: dict[Spec, list[dict]], experiment: str) -> None:
@@ -863,16 +871,14 @@ def reproduce(ns: argparse.Namespace) -> int:
             if by_name[j.name] in kept:
                 print(f"  {j.name}: trained again, {same_evaluation(run, kept[by_name[j.name]])}", flush=True)
             else:
-                save_run_result(run, results / "runs" / f"{j.name}.json")
+                kept[by_name[j.name]] = save_run_result(run, results / "runs" / f"{j.name}.json", j.name)
 
         run_all([job(k) for k in order], ns.jobs, ns.ray, on_done=saved,
                 after={names[k]: runs_dir / names[shared[k]] for k in order if k in shared})
-        runs = {}
-        for spec in specs:
-            runs[spec] = [kept.get((spec, s)) or read_result(runs_dir / names[spec, s] / "run.json") for s in seeds]
-            for s, run in zip(seeds, runs[spec]):
-                if (spec, s) not in kept:
-                    save_run_result(run, results / "runs" / f"{names[spec, s]}.json")
+        runs = {spec: [kept.get((spec, s)) or save_run_result(read_result(runs_dir / names[spec, s] / "run.json"),
+                                                                results / "runs" / f"{names[spec, s]}.json",
+                                                                names[spec, s])
+                       for s in seeds] for spec in specs}
     rows = [(spec, pooled(runs[spec])) for spec in specs]
     with_intervals(rows, runs, ns.experiment)
     legacy = ns.preset is None and ns.experiment != "bc-ablation"
