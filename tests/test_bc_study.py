@@ -141,6 +141,32 @@ def test_reproduce_ablation_trains_its_rows_on_validation(demo_bag, tmp_path):
     assert sum(bool(v) for v in trained_in.values()) == 3  # the other rows train
 
 
+
+def test_reproduce_bc_weights_runs_ours_with_the_official_weights_on_validation(demo_bag, tmp_path, capsys):
+    results, runs = tmp_path / "results", tmp_path / "runs"
+    args = ["reproduce", "bc-weights", "--data", str(demo_bag), "--demos", "30", "--epochs", "1", "--seeds", "0",
+            "--eval-episodes", "3", "--runs", str(runs), "--results", str(results), "--index", str(results)]
+    assert main(args) == 0
+    report = json.loads((results / "bc-weights.json").read_text())
+    rows = report["rows"]
+    assert [(r["spec"]["method"], r["spec"]["eval_phase"], r["spec"]["preset"]) for r in rows] == [
+        ("vanilla", "val", "ours"), ("social", "val", "ours"), ("social", "val", "ours")]
+    ours, official = rows[1]["config"], rows[2]["config"]
+    assert (ours["weight"], ours["temperature"]) == (0.1, 0.1) and (official["weight"], official["temperature"]) == (
+        2.0, 0.2)
+    assert {k: v for k, v in official.items() if k not in ("weight", "temperature")} == {
+        k: v for k, v in ours.items() if k not in ("weight", "temperature")}  # nothing else differs
+    assert "_w2_t0.2_" in rows[2]["runs"][0] and "preset_weight" not in rows[1]["spec"]
+    assert rows[2]["collision_diff"]["vs"] == "Social-NCE (ours)"
+    assert rows[2]["vs_vanilla_diff"]["vs"] == rows[1]["vs_vanilla_diff"]["vs"] == "Vanilla (ours)"
+    md = (results / "bc-weights.md").read_text()
+    assert "Social-NCE (ours, λ 2, τ 0.2)" in md and "(the official code's)" in md
+    assert main([*args, "--report-only"]) == 0
+    assert json.loads((results / "bc-weights.json").read_text())["rows"] == rows
+    capsys.readouterr()
+    assert main([*args, "--weight", "0.5"]) == 2
+    assert "--weight does not go with the presets" in capsys.readouterr().err
+
 def test_reuse_results_goes_on_from_the_results_of_another_machine(demo_bag, tmp_path, capsys):
     results, runs = tmp_path / "results", tmp_path / "runs"
     args = ["reproduce", "bc-ablation", "--data", str(demo_bag), "--demos", "30", "--epochs", "1", "--seeds", "0",

@@ -8,6 +8,7 @@
     snce-nav reproduce bc-schedule   # constant / plateau (the official code's) / cosine learning rate, on val
     snce-nav reproduce bc-table --preset official   # the paper's table in the official code's configuration
     snce-nav reproduce bc-ablation   # official -> ours one departure at a time, on val; both ends on test
+    snce-nav reproduce bc-weights    # ours' Social-NCE with its λ, τ and with the official code's, on val
     snce-nav reproduce covariate-shift   # robot-human distances of the expert, bc-vanilla and bc-snce
 
 Each experiment: collect the SARL demonstration bag if it is missing (``snce-nav collect --policy sarl
@@ -33,7 +34,7 @@ test cases, reported as mean ± std over those checkpoints pooled over the seeds
 checkpoints are taken every E/40 epochs, so the last 10 always cover the last quarter of training (every
 5 epochs at E = 200). Reports of runs evaluated case by case (every run of this version) also give 95 %
 intervals, a bootstrap over seeds and cases (``snce_nav.eval.stats``), and each method's difference to
-vanilla (bc-table) or to the previous row (bc-ablation) as a paired interval.
+vanilla (bc-table) or to the previous row (bc-ablation, bc-weights) as a paired interval.
 """
 from __future__ import annotations
 
@@ -61,6 +62,7 @@ PAPER = {  # Social-NCE paper (ICCV 2021), imitation learning on 5k demonstratio
     "horizon_collision": {"1": 11.24, "2": 9.13, "3": 5.83, "4": 6.09, "1-4": 3.40},
 }
 METHOD_LABEL = {"vanilla": "Vanilla", "random": "Random", "social": "Social-NCE"}
+STEPWISE = ("bc-ablation", "bc-weights")  # each row against the row before of its method, and against vanilla
 
 
 @dataclass(frozen=True)
@@ -78,13 +80,23 @@ class Spec:
     preset: str | None = None  # official | ours: the preset's values instead of the fields above
     steps: int | None = None  # with preset official: the first `steps` departures of presets.DEPARTURES applied
     preset_demos: int | None = None  # with a preset: fewer demonstrations than it sets (quick checks)
+    preset_weight: float | None = None  # with a preset: this λ and τ instead of its own (bc-weights)
+    preset_temperature: float | None = None
+
+    def to_dict(self) -> dict:
+        """The fields as a report's JSON stores them (the two weight fields only where they are set, so that
+        reports written before they existed are drawn again byte for byte)."""
+        return {k: v for k, v in self.__dict__.items()
+                if not (k in ("preset_weight", "preset_temperature") and v is None)}
 
     def name(self, epochs: int, seed: int) -> str:
         """The run's readable stem (``run_name`` adds the hash of its whole configuration)."""
         if self.preset is not None:
             steps = "" if self.steps is None else f"_a{self.steps}"
             demos = "" if self.preset_demos is None else f"_d{self.preset_demos}"
-            return f"{self.method}_{self.preset}{steps}{demos}_e{epochs}_{self.eval_phase}_s{seed}"
+            weights = ("" if self.preset_weight is None
+                       else f"_w{self.preset_weight:g}_t{self.preset_temperature:g}")
+            return f"{self.method}_{self.preset}{steps}{demos}{weights}_e{epochs}_{self.eval_phase}_s{seed}"
         parts = [self.method, f"d{self.demos}"]
         if self.encoder != "sarl":
             parts.append(f"enc-{self.encoder}")
@@ -108,6 +120,8 @@ class Spec:
             values = ablation_values(self.steps, self.method) if self.steps is not None else self.preset_base()
             if self.preset_demos is not None:
                 values = {**values, "demos": self.preset_demos}
+            if self.preset_weight is not None:
+                values = {**values, "weight": self.preset_weight, "temperature": self.preset_temperature}
             return BCArgs(**{**values, **run})
         legacy = {"demos": self.demos, "horizon": self.horizon, "encoder": self.encoder, "lr_schedule": self.schedule}
         if self.method != "vanilla":
@@ -144,13 +158,25 @@ def _ablation_spec(method: str, steps: int, phase: str) -> Spec:
     return Spec(method, eval_phase=phase, preset="official", steps=steps)
 
 
+def weights_specs() -> list[Spec]:
+    """bc-weights's rows, on the validation cases: ours for vanilla and Social-NCE, then Social-NCE of ours with
+    the official code's λ and τ (the one change of ours that makes the official network worse)."""
+    official = preset_values("official", "social")
+    return [Spec("vanilla", eval_phase="val", preset="ours"), Spec("social", eval_phase="val", preset="ours"),
+            Spec("social", eval_phase="val", preset="ours", preset_weight=official["weight"],
+                 preset_temperature=official["temperature"])]
+
+
 def experiment_specs(experiment: str, weight: float, temperature: float, preset: str | None = None) -> list[Spec]:
     if preset is not None:
         if experiment != "bc-table":
-            raise ValueError(f"--preset goes with bc-table (bc-ablation runs both presets); not with {experiment}")
+            raise ValueError(f"--preset goes with bc-table (bc-ablation and bc-weights set their presets); not with "
+                             f"{experiment}")
         return [Spec(m, preset=preset) for m in ("vanilla", "random", "social")]
     if experiment == "bc-ablation":
         return ablation_specs()
+    if experiment == "bc-weights":
+        return weights_specs()
     soc = lambda **kw: Spec("social", weight=weight, temperature=temperature, **kw)  # noqa: E731
     if experiment == "bc-table":
         return [Spec("vanilla"), Spec("random", weight=weight, temperature=temperature), soc()]
@@ -254,7 +280,9 @@ def describe(spec: Spec) -> str:
         # an ablation row: official and the steps of DEPARTURES up to the one named, in order
         step = ("" if spec.steps is None else f" + {DEPARTURES[0].name}" if spec.steps == 1
                 else f" + {DEPARTURES[0].name} … {DEPARTURES[spec.steps - 1].name}")
-        return f"{METHOD_LABEL[spec.method]} ({spec.preset}{step})"
+        weights = ("" if spec.preset_weight is None
+                   else f", λ {spec.preset_weight:g}, τ {spec.preset_temperature:g}")
+        return f"{METHOD_LABEL[spec.method]} ({spec.preset}{step}{weights})"
     details = [] if spec.method == "vanilla" else [
         f"h {spec.horizon}", f"λ {spec.weight:g}", f"τ {spec.temperature:g}"]
     if spec.encoder != "sarl":
@@ -297,28 +325,33 @@ def interval_table(experiment: str, rows: list[tuple[Spec, dict]]) -> list[str]:
     """The table of a report whose rows have bootstrap intervals: mean [lo, hi] (95 %) of collision and
     reward, the paired difference of collision, the protocol's mean ± std over checkpoints beside them."""
     r0 = rows[0][1]
-    ablation = experiment == "bc-ablation"
+    ablation = experiment in STEPWISE
     per_seed = checkpoints_per_seed(rows)
     checkpoints = f"{per_seed} checkpoints" + (" (the row's protocol)" if " or " in per_seed else "")
     lines = [f"Each row: {r0['seeds']} training seeds x {checkpoints} x {r0['cases']} cases (phase in the row). Figures: mean [95 % interval], a bootstrap over the "
              "seeds and the cases (`snce_nav/eval/stats.py`); Δ is the paired difference of collision to the row "
              "named (seeds and cases drawn together). The protocol's mean ± std over checkpoints is beside them. "
              "Collision in %."]
-    if ablation:
+    if experiment == "bc-weights":
+        lines[0] += " The last Δ is Social-NCE's difference to vanilla of the same preset."
+    if experiment == "bc-ablation":
         lines[0] += (" A row \"official + A … B\" is the official configuration with every step of "
                      "`presets.DEPARTURES` from A to B applied, in order (a step that leaves a method's configuration "
                      "as it is makes no row of it); the last Δ is Social-NCE's difference to vanilla with the same "
                      "steps.")
     head = ["configuration", "what changed", "phase", "episodes / samples", "collision (%)", "Δ collision (points)",
             "reward", "collision ± std over checkpoints"]
-    head += ["Δ collision vs vanilla, same steps (points)"] if ablation else ["paper collision"]
+    head += (["Δ collision vs vanilla, same steps (points)"] if experiment == "bc-ablation"
+             else ["Δ collision vs vanilla (points)"] if ablation else ["paper collision"])
     lines += ["", "| " + " | ".join(head) + " |", "| " + " | ".join("---" for _ in head) + " |"]
     for spec, r in rows:
         changed = "-"
         if spec.steps is not None:
             step = DEPARTURES[spec.steps - 1]
             changed = f"+ {step.name}: {step.why}"
-        elif spec.preset == "ours" and ablation:
+        elif spec.preset_weight is not None:
+            changed = f"+ weights: λ {spec.preset_weight:g}, τ {spec.preset_temperature:g} (the official code's)"
+        elif spec.preset == "ours" and experiment == "bc-ablation":
             changed = (f"+ {DEPARTURES[-1].name}: {DEPARTURES[-1].why} (= ours)" if spec.eval_phase == "val"
                        else f"every step (= ours), against official on {spec.eval_phase}")
         diff = r.get("collision_diff")
@@ -396,6 +429,8 @@ def plot(experiment: str, rows: list[tuple[Spec, dict]], out_dir: Path, name: st
     def label(s: Spec) -> str:
         if s.preset is not None:
             step = s.preset if s.steps is None else f"+{s.steps} {DEPARTURES[s.steps - 1].name}"
+            if s.preset_weight is not None:
+                step += f"\nλ{s.preset_weight:g} τ{s.preset_temperature:g}"
             return f"{METHOD_LABEL[s.method]}\n{step}" + (f"\n{s.eval_phase}" if experiment == "bc-ablation" else "")
         if experiment == "bc-horizon":
             return s.horizon
@@ -558,7 +593,7 @@ def write_index(root: Path, shown_as: str | None = None) -> Path:
 
 # ---------------------------------------------------------------------------------------- command line
 EXPERIMENTS = ("bc-table", "bc-low-data", "bc-horizon", "bc-sweep", "bc-encoder", "bc-schedule", "bc-ablation",
-               "covariate-shift")
+               "bc-weights", "covariate-shift")
 
 
 @dataclass
@@ -610,7 +645,7 @@ def _inside(path: Path, root: Path) -> bool:
 def _check_options(ns: argparse.Namespace, specs: list[Spec]) -> list[Spec]:
     """The options that change every spec of a legacy experiment, refused where they cannot apply."""
     changes = {"lr_schedule": ns.lr_schedule, "encoder": ns.encoder}
-    if ns.preset is not None or ns.experiment == "bc-ablation":
+    if ns.preset is not None or ns.experiment in STEPWISE:
         given = [k for k, v in changes.items() if v is not None]
         given += [k for k in ("weight", "temperature") if getattr(ns, k) != getattr(BCArgs, k)]
         if given:
@@ -757,7 +792,7 @@ def with_intervals(rows: list[tuple[Spec, dict]], runs: dict[Spec, list[dict]], 
     for spec, row in rows:
         row["collision_ci"] = bootstrap_interval(collision[spec]).to_dict()
         row["reward_ci"] = bootstrap_interval(case_values(runs[spec], "reward")).to_dict()
-        if experiment == "bc-ablation":
+        if experiment in STEPWISE:
             other = before.get((spec.method, spec.eval_phase))
             before[(spec.method, spec.eval_phase)] = spec
         else:
@@ -765,7 +800,7 @@ def with_intervals(rows: list[tuple[Spec, dict]], runs: dict[Spec, list[dict]], 
         if other is not None and other != spec:
             diff = paired_difference(collision[spec], collision[other])
             row["collision_diff"] = {**diff.to_dict(), "vs": describe(other)}
-        if experiment == "bc-ablation" and spec.method != "vanilla":
+        if experiment in STEPWISE and spec.method != "vanilla":
             # vanilla with the same steps: its last row at or before this one's step (the loss's steps make none)
             same = [s for s, _ in rows if s.method == "vanilla" and s.eval_phase == spec.eval_phase
                     and _step_count(s) <= _step_count(spec)]
@@ -881,7 +916,7 @@ def reproduce(ns: argparse.Namespace) -> int:
                        for s in seeds] for spec in specs}
     rows = [(spec, pooled(runs[spec])) for spec in specs]
     with_intervals(rows, runs, ns.experiment)
-    legacy = ns.preset is None and ns.experiment != "bc-ablation"
+    legacy = ns.preset is None and ns.experiment not in STEPWISE
     command = (f"snce-nav reproduce {ns.experiment} --epochs {ns.epochs} --seeds {' '.join(map(str, seeds))}"
                + (f" --preset {ns.preset}" if ns.preset is not None else "")
                + ("" if ns.experiment == "bc-sweep" or not legacy
@@ -895,7 +930,7 @@ def reproduce(ns: argparse.Namespace) -> int:
     md = write_report(ns.experiment, rows, command, results, name=report)
     (results / f"{report}.json").write_text(json.dumps(
         {"command": command, "data": str(data),
-         "rows": [{"spec": spec.__dict__, "config": shared_config(runs[spec]), "runs": [names[spec, s] for s in seeds],
+         "rows": [{"spec": spec.to_dict(), "config": shared_config(runs[spec]), "runs": [names[spec, s] for s in seeds],
                    **r} for spec, r in rows]},
         indent=2) + "\n")
     print(md.read_text())
