@@ -90,7 +90,6 @@ def test_reproduce_bc_table_official_then_report_only(demo_bag, tmp_path, capsys
     assert social["runs"][0] in err and "no result of this run" in err
 
 
-
 @pytest.mark.parametrize("reuse", [False, True])
 def test_a_saved_result_is_never_replaced_by_its_run_trained_again(demo_bag, tmp_path, capsys, reuse):
     results, runs = tmp_path / "results", tmp_path / "runs"
@@ -115,6 +114,7 @@ def test_a_saved_result_is_never_replaced_by_its_run_trained_again(demo_bag, tmp
     assert json.loads((results / "bc-table-official.json").read_text())["rows"] == report["rows"]
     assert main([*args, "--report-only"]) == 0
     assert json.loads((results / "bc-table-official.json").read_text())["rows"] == report["rows"]
+
 
 def test_reproduce_ablation_trains_its_rows_on_validation(demo_bag, tmp_path):
     results = tmp_path / "results"
@@ -141,7 +141,6 @@ def test_reproduce_ablation_trains_its_rows_on_validation(demo_bag, tmp_path):
     assert sum(bool(v) for v in trained_in.values()) == 3  # the other rows train
 
 
-
 def test_reproduce_bc_weights_runs_ours_with_the_official_weights_on_validation(demo_bag, tmp_path, capsys):
     results, runs = tmp_path / "results", tmp_path / "runs"
     args = ["reproduce", "bc-weights", "--data", str(demo_bag), "--demos", "30", "--epochs", "1", "--seeds", "0",
@@ -166,6 +165,7 @@ def test_reproduce_bc_weights_runs_ours_with_the_official_weights_on_validation(
     capsys.readouterr()
     assert main([*args, "--weight", "0.5"]) == 2
     assert "--weight does not go with the presets" in capsys.readouterr().err
+
 
 def test_reuse_results_goes_on_from_the_results_of_another_machine(demo_bag, tmp_path, capsys):
     results, runs = tmp_path / "results", tmp_path / "runs"

@@ -325,7 +325,7 @@ def interval_table(experiment: str, rows: list[tuple[Spec, dict]]) -> list[str]:
     """The table of a report whose rows have bootstrap intervals: mean [lo, hi] (95 %) of collision and
     reward, the paired difference of collision, the protocol's mean ± std over checkpoints beside them."""
     r0 = rows[0][1]
-    ablation = experiment in STEPWISE
+    stepwise = experiment in STEPWISE
     per_seed = checkpoints_per_seed(rows)
     checkpoints = f"{per_seed} checkpoints" + (" (the row's protocol)" if " or " in per_seed else "")
     lines = [f"Each row: {r0['seeds']} training seeds x {checkpoints} x {r0['cases']} cases (phase in the row). Figures: mean [95 % interval], a bootstrap over the "
@@ -342,7 +342,7 @@ def interval_table(experiment: str, rows: list[tuple[Spec, dict]]) -> list[str]:
     head = ["configuration", "what changed", "phase", "episodes / samples", "collision (%)", "Δ collision (points)",
             "reward", "collision ± std over checkpoints"]
     head += (["Δ collision vs vanilla, same steps (points)"] if experiment == "bc-ablation"
-             else ["Δ collision vs vanilla (points)"] if ablation else ["paper collision"])
+             else ["Δ collision vs vanilla (points)"] if stepwise else ["paper collision"])
     lines += ["", "| " + " | ".join(head) + " |", "| " + " | ".join("---" for _ in head) + " |"]
     for spec, r in rows:
         changed = "-"
@@ -350,13 +350,16 @@ def interval_table(experiment: str, rows: list[tuple[Spec, dict]]) -> list[str]:
             step = DEPARTURES[spec.steps - 1]
             changed = f"+ {step.name}: {step.why}"
         elif spec.preset_weight is not None:
-            changed = f"+ weights: λ {spec.preset_weight:g}, τ {spec.preset_temperature:g} (the official code's)"
+            official = preset_values("official", spec.method)
+            whose = (" (the official code's)" if (spec.preset_weight, spec.preset_temperature)
+                     == (official.get("weight"), official.get("temperature")) else "")
+            changed = f"+ weights: λ {spec.preset_weight:g}, τ {spec.preset_temperature:g}{whose}"
         elif spec.preset == "ours" and experiment == "bc-ablation":
             changed = (f"+ {DEPARTURES[-1].name}: {DEPARTURES[-1].why} (= ours)" if spec.eval_phase == "val"
                        else f"every step (= ours), against official on {spec.eval_phase}")
         diff = r.get("collision_diff")
         delta = "-" if diff is None else f"{_interval_text(diff, 100, 2)} vs {diff['vs']}"
-        if ablation:
+        if stepwise:
             gap = r.get("vs_vanilla_diff")
             last = "-" if gap is None else _interval_text(gap, 100, 2)
         else:
@@ -720,9 +723,14 @@ def kept_results(names: dict[tuple[Spec, int], str], args: dict[tuple[Spec, int]
     return kept
 
 
+def evaluates_alike(run: dict, kept: dict) -> bool:
+    """Whether two results of one configuration have the same evaluation, case for case."""
+    return run.get("cases") == kept.get("cases") and run["evaluation"] == kept["evaluation"]
+
+
 def same_evaluation(run: dict, kept: dict) -> str:
     """Whether a run trained again evaluates as its kept result did, in words."""
-    if run.get("cases") == kept.get("cases") and run["evaluation"] == kept["evaluation"]:
+    if evaluates_alike(run, kept):
         return "the same evaluation, case for case, as its kept result"
     a, b = run["evaluation"]["collision_mean"], kept["evaluation"]["collision_mean"]
     here, there = run.get("machine"), kept.get("machine")
@@ -772,7 +780,7 @@ def save_run_result(run: dict, path: Path, name: str | None = None) -> dict:
         same = lambda args: {k: v for k, v in args.items() if k not in OUTPUT_FIELDS}  # noqa: E731
         if same(portable(old)["args"]) != same(run["args"]):
             raise RunDirError(f"{path}: holds the result of another configuration; it is not overwritten")
-        if run.get("cases") != old.get("cases") or run["evaluation"] != old["evaluation"]:
+        if not evaluates_alike(run, old):
             print(f"  {name or path.stem}: the run directory's result is {same_evaluation(run, old)}", flush=True)
         return old
     path.parent.mkdir(parents=True, exist_ok=True)
