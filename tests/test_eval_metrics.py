@@ -234,8 +234,13 @@ def test_study_plots_write_pngs_of_the_study_size_and_reject_ragged_data(tmp_pat
                          tmp_path / "curves.png", "demonstrations", "collision (%)", "t", log_x=True,
                          xticks=([1000, 5000], ["1k", "5k"]))
     assert mpimg.imread(curves).shape[:2] == size
+    interval = plot_bars(["Vanilla", "Social-NCE"], [3.1, 2.5], [(1.0, 1.1), (0.9, 1.1)], tmp_path / "ci.png",
+                         "collision (%), 95 % interval", "t")
+    assert mpimg.imread(interval).shape[:2] == size
     with pytest.raises(ValueError, match="as many labels, values and errors"):
         plot_bars(["a", "b"], [1.0], [0.1], tmp_path / "bad.png", "y", "t")
+    with pytest.raises(ValueError, match=r"a \(below, above\) pair per error; got shape \(2, 3\)"):
+        plot_bars(["a", "b"], [1.0, 2.0], [(0.1, 0.2, 0.3)] * 2, tmp_path / "bad.png", "y", "t")
     with pytest.raises(ValueError, match="curve 'short' has 2 xs, 1 values"):
         plot_curves({"short": ([1, 2], [1.0], [0.1])}, tmp_path / "bad.png", "x", "y", "t")
     from snce_nav.eval.plot import plot_interval_rows

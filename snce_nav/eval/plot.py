@@ -126,16 +126,22 @@ def _save(fig, out_png: str | Path, dpi: float | None = None) -> Path:
     return out_png
 
 
-def plot_bars(labels: Sequence[str], values: Sequence[float], errors: Sequence[float], out_png: str | Path,
-              ylabel: str, title: str, xlabel: str = "", rotation: float = 0) -> Path:
-    """One bar per label with its ± error (a study of snce-nav reproduce: collision % per configuration)."""
+def plot_bars(labels: Sequence[str], values: Sequence[float], errors: Sequence[float] | Sequence[Sequence[float]],
+              out_png: str | Path, ylabel: str, title: str, xlabel: str = "", rotation: float = 0) -> Path:
+    """One bar per label with its error bar (a study of snce-nav reproduce: collision % per configuration).
+    An error is one number (± it) or a pair (below, above) for an interval that is not symmetric."""
     if not (len(labels) == len(values) == len(errors)) or not labels:
         raise ValueError(f"plot_bars() needs as many labels, values and errors, at least one; got "
                          f"{len(labels)}, {len(values)}, {len(errors)}")
+    yerr = np.asarray(errors, dtype=float)
+    if yerr.ndim == 2 and yerr.shape[1] == 2:
+        yerr = yerr.T  # matplotlib's layout: a row of lengths below, a row above
+    elif yerr.ndim != 1:
+        raise ValueError(f"plot_bars() needs one number or a (below, above) pair per error; got shape {yerr.shape}")
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=STUDY_FIGSIZE)
     try:
-        ax.bar(range(len(values)), values, yerr=errors, capsize=3, color="tab:blue")
+        ax.bar(range(len(values)), values, yerr=yerr, capsize=3, color="tab:blue")
         ax.set_xticks(range(len(values)), labels, rotation=rotation)
         if xlabel:
             ax.set_xlabel(xlabel)

@@ -399,9 +399,22 @@ def write_report(experiment: str, rows: list[tuple[Spec, dict]], command: str, o
     return md
 
 
+def collision_bounds(rows: list[tuple[Spec, dict]]) -> tuple[list[tuple[float, float, float]], str]:
+    """Each row's collision % as (mean, low, high) and what the bounds are: the 95 % bootstrap interval
+    where every row has one, else ± the std over checkpoints (results of older versions)."""
+    if all("collision_ci" in r for _, r in rows):
+        return [tuple(100 * r["collision_ci"][k] for k in ("mean", "lo", "hi")) for _, r in rows], "95 % interval"
+    values = []
+    for _, r in rows:
+        m, sd = 100 * r["collision"], 100 * r["collision_std"]
+        values.append((m, m - sd, m + sd))
+    return values, "± std over checkpoints"
+
+
 def plot(experiment: str, rows: list[tuple[Spec, dict]], out_dir: Path, name: str | None = None) -> Path:
-    """The experiment's collision rates (%, ± std over checkpoints): curves over the number of
-    demonstrations for bc-low-data, one bar per configuration otherwise; ``<name>.png``."""
+    """The experiment's collision rates (%): curves over the number of demonstrations for bc-low-data
+    (± std over checkpoints), one bar per configuration otherwise (its 95 % interval where the results
+    have one); ``<name>.png``."""
     from snce_nav.eval.plot import plot_bars, plot_curves, plot_interval_rows
 
     path = out_dir / f"{name or experiment}.png"
@@ -412,29 +425,22 @@ def plot(experiment: str, rows: list[tuple[Spec, dict]], out_dir: Path, name: st
             pts = sorted((s.demos, r) for s, r in rows if s.method == method)
             curves[METHOD_LABEL[method]] = ([d for d, _ in pts], [100 * r["collision"] for _, r in pts],
                                             [100 * r["collision_std"] for _, r in pts])
-        return plot_curves(curves, path, "demonstrations (episodes)", ylabel, experiment, log_x=True,
-                           xticks=([1000, 2000, 5000, 10000], ["1k", "2k", "5k", "10k"]))
+        return plot_curves(curves, path, "demonstrations (episodes)", f"{ylabel}, ± std over checkpoints", experiment,
+                           log_x=True, xticks=([1000, 2000, 5000, 10000], ["1k", "2k", "5k", "10k"]))
 
-    if experiment == "bc-ablation":  # 22 rows of long names: horizontal bars, the intervals where there are any
-        def bounds(r: dict) -> tuple[float, float, float]:
-            if "collision_ci" in r:
-                return tuple(100 * r["collision_ci"][k] for k in ("mean", "lo", "hi"))
-            m, sd = 100 * r["collision"], 100 * r["collision_std"]
-            return m, m - sd, m + sd
-
-        values = [bounds(r) for _, r in rows]
-        interval = "95 % interval" if "collision_ci" in rows[0][1] else "± std over checkpoints"
+    values, spread = collision_bounds(rows)
+    if experiment == "bc-ablation":  # 22 rows of long names: horizontal bars
         return plot_interval_rows(
             [f"{describe(s)}, {s.eval_phase}" for s, _ in rows], [v[0] for v in values], [v[1] for v in values],
             [v[2] for v in values], [f"{METHOD_LABEL[s.method]}, {s.eval_phase}" for s, _ in rows], path,
-            f"collision rate (%), {interval}", experiment)
+            f"collision rate (%), {spread}", experiment)
 
     def label(s: Spec) -> str:
         if s.preset is not None:
             step = s.preset if s.steps is None else f"+{s.steps} {DEPARTURES[s.steps - 1].name}"
             if s.preset_weight is not None:
                 step += f"\nλ{s.preset_weight:g} τ{s.preset_temperature:g}"
-            return f"{METHOD_LABEL[s.method]}\n{step}" + (f"\n{s.eval_phase}" if experiment == "bc-ablation" else "")
+            return f"{METHOD_LABEL[s.method]}\n{step}"
         if experiment == "bc-horizon":
             return s.horizon
         if experiment == "bc-table":
@@ -444,10 +450,10 @@ def plot(experiment: str, rows: list[tuple[Spec, dict]], out_dir: Path, name: st
         if experiment == "bc-schedule":
             return f"{METHOD_LABEL[s.method]}\n{s.schedule}"
         return "vanilla" if s.method == "vanilla" else f"λ{s.weight:g} τ{s.temperature:g}"
-    return plot_bars([label(s) for s, _ in rows], [100 * r["collision"] for _, r in rows],
-                     [100 * r["collision_std"] for _, r in rows], path, ylabel, experiment,
+    return plot_bars([label(s) for s, _ in rows], [m for m, _, _ in values], [(m - lo, hi - m) for m, lo, hi in values],
+                     path, f"{ylabel}, {spread}", experiment,
                      xlabel="Social-NCE horizon (steps)" if experiment == "bc-horizon" else "",
-                     rotation=30 if experiment in ("bc-sweep", "bc-ablation") else 0)
+                     rotation=30 if experiment == "bc-sweep" else 0)
 
 
 SHIP_NAMES = {"vanilla": "bc-vanilla", "random": "bc-random", "social": "bc-snce"}
