@@ -72,6 +72,22 @@ def test_the_official_split_keeps_35_percent_of_the_leading_samples(demo_bag):
         first_samples(data, len(data) + 1)
 
 
+def test_the_sample_filter_benchmark_computes_the_official_step_values():
+    import sys
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from official_sample_filter import step_values
+
+    rng = np.random.default_rng(3)
+    rewards = np.concatenate([rng.uniform(-0.02, 0.0, 30), [1.0]])
+    gamma, dt, v_pref = 0.9, 0.25, 1.0
+    # the official update_memory's expression, term by term
+    expected = [sum(gamma ** (max(t - i, 0) * dt * v_pref) * r * (1 if t >= i else 0) for t, r in enumerate(rewards))
+                for i in range(len(rewards))]
+    np.testing.assert_allclose(step_values(rewards, gamma, dt, v_pref), expected, rtol=1e-12, atol=1e-15)
+    assert (step_values(np.array([-0.01, -0.01, -0.25]), gamma, dt, v_pref) < 0).all()
+
+
 def test_world_inputs_world_keys_and_the_official_validity(demo_bag):
     episodes = read_bag(demo_bag)
     ours = demonstrations_from_episodes(episodes)

@@ -99,9 +99,10 @@ def load_demonstrations(
 ) -> DemoTensors:
     """Read a demonstration bag and turn its first ``max_episodes`` episodes into tensors.
 
-    ``successful_only`` then drops the episodes that did not reach the goal (the reference keeps only
-    samples of positive value, which amounts to the same up to the rare samples of a successful
-    episode whose discounted return is not positive: a bag does not store per-step rewards).
+    ``successful_only`` then drops the episodes that did not reach the goal (the reference keeps the
+    samples of positive value, which a bag cannot tell as it stores no per-step rewards; on the
+    demonstrations of ``snce-nav collect --policy sarl --noise 0.2`` the two keep the same samples,
+    ``benchmarks/official_sample_filter.py``).
     ``options``: ``inputs``, ``key_frame``, ``key_validity`` of ``episode_samples``.
     """
     episodes = read_bag(bag, allow_partial=allow_partial)
