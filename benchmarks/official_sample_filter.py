@@ -9,7 +9,7 @@ demonstration collection again in process (the same policy, seeds, exploration n
 that bag on the same machine), computes every step's value from the simulator's rewards, and counts
 where the two filters differ, over all demonstrations and within the official split's training samples.
 
-    python benchmarks/official_sample_filter.py                  # the 10,000 demonstrations (a few minutes)
+    python benchmarks/official_sample_filter.py                  # the 10,000 demonstrations (15 min, 2 cores)
     python benchmarks/official_sample_filter.py --episodes 1000
 
 It prints the counts, with no threshold of its own: the figures say how close the two filters are.
@@ -73,16 +73,13 @@ def main() -> None:
     print(f"  other episodes' samples of value > 0 (official keeps, the preset drops): "
           f"{int((official_kept & ~ours_kept).sum())}")
     # the official split over each filter's samples: its training set is the first n of the kept ones
+    train = {}
     for name, kept in (("official", official_kept), ("preset", ours_kept)):
         n = official_split(int(kept.sum()), args.holdout_fraction, args.sample_fraction)
-        steps = np.flatnonzero(kept)[:n]
-        print(f"{name} filter: trains on {n} samples (steps 0..{steps[-1]} of the collection)")
-    n_off = official_split(int(official_kept.sum()), args.holdout_fraction, args.sample_fraction)
-    n_ours = official_split(int(ours_kept.sum()), args.holdout_fraction, args.sample_fraction)
-    train_off = set(np.flatnonzero(official_kept)[:n_off].tolist())
-    train_ours = set(np.flatnonzero(ours_kept)[:n_ours].tolist())
-    print(f"training samples in one split and not the other: {len(train_ours - train_off)} only in the preset's, "
-          f"{len(train_off - train_ours)} only in the official's (of {n_off})")
+        train[name] = set(np.flatnonzero(kept)[:n].tolist())
+        print(f"{name} filter: trains on {n} samples (steps 0..{max(train[name])} of the collection)")
+    print(f"training samples in one split and not the other: {len(train['preset'] - train['official'])} only in "
+          f"the preset's, {len(train['official'] - train['preset'])} only in the official's")
 
 
 if __name__ == "__main__":
