@@ -23,6 +23,7 @@ import numpy as np
 
 from snce_nav.eval.runner import iter_episodes
 from snce_nav.learn.demos import official_split
+from snce_nav.learn.sarl_rl import discounted_returns
 from snce_nav.policies.registry import make_policy
 from snce_nav.sim.config import SimConfig, phase_seeds
 from snce_nav.sim.episode import Outcome
@@ -32,13 +33,7 @@ GAMMA = 0.9  # the official policy.config's rl gamma (CrowdNav's)
 
 def step_values(rewards: np.ndarray, gamma: float, dt: float, v_pref: float) -> np.ndarray:
     """Each step's discounted value of the rewards from that step on, as the official update_memory."""
-    factor = gamma ** (dt * v_pref)
-    values = np.empty(len(rewards))
-    acc = 0.0
-    for t in range(len(rewards) - 1, -1, -1):
-        acc = rewards[t] + factor * acc
-        values[t] = acc
-    return values
+    return discounted_returns(rewards, gamma ** (dt * v_pref))
 
 
 def main() -> None:
