@@ -28,9 +28,6 @@ from snce_nav.policies.registry import make_policy
 from snce_nav.sim.config import SimConfig, phase_seeds
 from snce_nav.sim.episode import Outcome
 
-GAMMA = 0.9  # the official policy.config's rl gamma (CrowdNav's)
-
-
 def step_values(rewards: np.ndarray, gamma: float, dt: float, v_pref: float) -> np.ndarray:
     """Each step's discounted value of the rewards from that step on, as the official update_memory."""
     return discounted_returns(rewards, gamma ** (dt * v_pref))
@@ -45,14 +42,14 @@ def main() -> None:
     ap.add_argument("--sample-fraction", type=float, default=0.5)
     args = ap.parse_args()
 
-    config = SimConfig()
+    config = SimConfig()  # its gamma, 0.9, is the official policy.config's rl gamma (CrowdNav's)
     t0 = time.perf_counter()
     official = []  # per sample, in collection order: kept by the value filter
     ours = []  # kept by the success filter
     outcomes = {o.label: 0 for o in (Outcome.SUCCESS, Outcome.COLLISION, Outcome.TIMEOUT)}
     for record in iter_episodes(make_policy("sarl"), config, phase_seeds("train", args.episodes), noise=args.noise,
                                 noise_seed=args.noise_seed, phase="train"):
-        values = step_values(np.asarray(record.rewards, dtype=float), GAMMA, record.dt, record.v_pref)
+        values = step_values(np.asarray(record.rewards, dtype=float), config.gamma, record.dt, record.v_pref)
         official.append(values > 0)
         ours.append(np.full(len(values), record.outcome == Outcome.SUCCESS))
         outcomes[record.outcome.label] += 1
