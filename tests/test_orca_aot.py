@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from snce_nav.eval.runner import run_batch
+from snce_nav.eval.rollout import run_batch
 from snce_nav.policies.orca_policy import OrcaPolicy
-from snce_nav.sim import orca, orca_aot
+from snce_nav.sim import kernel_build, orca, orca_aot
 from snce_nav.sim.config import SimConfig, phase_seeds
 
 
@@ -29,8 +29,8 @@ def built(tmp_path_factory) -> Path:
         return orca_aot.cache_dir()
     directory = tmp_path_factory.mktemp("kernel_cache")
     try:
-        orca_aot.build(directory)
-    except orca_aot.KernelBuildError as exc:  # pragma: no cover - the venv has gcc and numba.pycc
+        kernel_build.build(directory)
+    except kernel_build.KernelBuildError as exc:  # pragma: no cover - the venv has gcc and numba.pycc
         pytest.fail(f"the ahead-of-time build failed: {exc}")
     return directory
 
@@ -185,12 +185,12 @@ def test_evaluate_on_the_compiled_kernels_imports_neither_numba_nor_torch_and_th
 
 def test_without_a_compiler_the_build_fails_in_one_line_and_leaves_nothing(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("CC", str(tmp_path / "no-such-compiler"))
-    with pytest.raises(orca_aot.KernelBuildError) as info:
-        orca_aot.build(tmp_path)
+    with pytest.raises(kernel_build.KernelBuildError) as info:
+        kernel_build.build(tmp_path)
     assert "\n" not in str(info.value) and str(info.value)
     assert list(tmp_path.iterdir()) == []  # no partial module, no temporary directory
-    assert orca_aot.build_kernels(tmp_path, optional=True) == 0
-    assert orca_aot.build_kernels(tmp_path) == 1
+    assert kernel_build.build_kernels(tmp_path, optional=True) == 0
+    assert kernel_build.build_kernels(tmp_path) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and all("numba's JIT is used" in line for line in err)
 

@@ -235,3 +235,16 @@ def test_reset_episodes_restarts_only_the_chosen_episodes():
     assert sim.time[0] == 0 and sim.time[1] == 0.75
     np.testing.assert_array_equal(sim.robot_pos[1], kept)
     np.testing.assert_allclose(sim.human_pos[0], generate_scenario(sim.config, 1005).human_start)
+
+
+def test_a_crowd_that_does_not_fit_is_refused_not_hung(monkeypatch):
+    """CrowdNav redraws a human's start forever; a crowd that cannot fit the circle is refused after the
+    bound with one line naming the human, the count and the circle (the bound lowered to keep it quick)."""
+    from snce_nav.sim import scenarios
+    from snce_nav.sim.errors import ScenarioError
+
+    monkeypatch.setattr(scenarios, "MAX_PLACEMENT_DRAWS", 2000)
+    with pytest.raises(ScenarioError, match=r"human_num=30 .*circle_radius=1.0.*case seed 7"):
+        CrowdSim(SimConfig(human_num=30, circle_radius=1.0)).reset([7])
+    # the default crowd is placed within the bound, so nothing about it changes
+    assert CrowdSim(SimConfig()).reset([7]) is not None

@@ -1,12 +1,14 @@
 """Simulator settings: CrowdNav's env.config defaults, validated."""
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import asdict, dataclass, fields
 from enum import Enum
+from pathlib import Path
 from typing import Any
 
-from snce_nav.sim.errors import ConfigError
+from snce_nav.sim.errors import ConfigError, ConfigFileError
 
 
 class Scenario(str, Enum):
@@ -129,6 +131,40 @@ class SimConfig:
         if unknown:
             raise ConfigError(unknown[0], d[unknown[0]], f"unknown field; known fields: {sorted(known)}")
         return cls(**d)
+
+    @classmethod
+    def from_file(cls, path: Path) -> "SimConfig":
+        """The SimConfig of a YAML (.yaml/.yml) or JSON file of SimConfig fields; every error
+        (ConfigFileError) names the file."""
+        path = Path(path)
+        try:
+            text = path.read_text()
+        except OSError as exc:
+            raise ConfigFileError(f"{path}: cannot be read: {exc.strerror or exc}") from None
+        if path.suffix in (".yaml", ".yml"):
+            import yaml
+
+            try:
+                fields_ = yaml.safe_load(text)
+            except yaml.YAMLError as exc:
+                mark = getattr(exc, "problem_mark", None)
+                where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+                raise ConfigFileError(f"{path}: not valid YAML: {getattr(exc, 'problem', None) or exc}{where}") from None
+        else:
+            try:
+                fields_ = json.loads(text)
+            except json.JSONDecodeError as exc:
+                raise ConfigFileError(f"{path}: not valid JSON: {exc}") from None
+        if fields_ is None:
+            fields_ = {}
+        if not isinstance(fields_, dict):
+            raise ConfigFileError(f"{path}: expected a mapping of SimConfig fields, got {type(fields_).__name__}")
+        try:
+            return cls.from_dict(fields_)
+        except ConfigError as exc:
+            raise ConfigFileError(f"{path}: {exc}") from None
+        except TypeError as exc:  # SimConfig(**fields) with keys that are not strings
+            raise ConfigFileError(f"{path}: {exc}") from None
 
 
 def phase_seeds(phase: Phase | str, episodes: int, seed_offset: int | None = None) -> list[int]:

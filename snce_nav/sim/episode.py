@@ -59,7 +59,7 @@ class EpisodeRecord:
     """Everything known about one episode, however it was run or stored.
 
     T is the number of steps taken, N the number of humans; positions and velocities are world-frame
-    (`map`). Written by the in-process runner (``snce_nav.eval.runner``), the ROS episode assembler
+    (`map`). Written by the in-process runner (``snce_nav.eval.rollout``), the ROS episode assembler
     (``snce_nav.ros.episodes``) and the bag reader (``snce_nav.data.read_bag``); read by the metrics and
     the bag writer. Fields a source cannot know are None: a bag stores neither the per-step rewards nor
     the per-step distances, only the episode's return and minimum separation.

@@ -17,5 +17,13 @@ class ConfigError(SimError, ValueError):
         super().__init__(f"invalid sim config field '{field}' = {value!r}: {why}")
 
 
+class ConfigFileError(SimError):
+    """A simulator configuration file that cannot be read or parsed, or holds invalid fields; names the file."""
+
+
+class ScenarioError(SimError, ValueError):
+    """A case whose humans cannot be placed (the crowd does not fit the scenario); names the count and size."""
+
+
 class ActionError(SimError, ValueError):
     """An action that cannot be executed (wrong shape, NaN or inf); names the episodes."""

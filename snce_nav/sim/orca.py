@@ -320,6 +320,12 @@ def use_jit(cache: bool = True) -> None:
     KERNEL = "python" if _JIT[cache]["_crowd_kernel"] is _KERNELS["_crowd_kernel"] else "jit"
 
 
+def active_kernels() -> tuple:
+    """(crowd kernel, single-agent kernel) this process runs now: what the ahead-of-time build compiles and
+    checks against."""
+    return _crowd_kernel, _orca_kernel
+
+
 def use_aot(module) -> None:
     """Run the ahead-of-time compiled kernels of ``module`` (an extension module orca_aot built)."""
     global KERNEL, _orca_kernel, _crowd_kernel

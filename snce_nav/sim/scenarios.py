@@ -11,6 +11,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from snce_nav.sim.config import Scenario, SimConfig
+from snce_nav.sim.errors import ScenarioError
+
+# Draws allowed for one human's start (or goal) before the case is refused with ScenarioError. CrowdNav's
+# generator redraws forever, so a crowd that does not fit its circle hangs it. Measured with
+# benchmarks/placement_draws.py (300 seeds each): on the radius-4 circle the most draws one human needed were
+# 10 at 5 humans (the default), 59 at 10 and 485 at 15, all far below the bound, so those cases are unchanged;
+# at 20 humans 1 case in 300 needs more and is refused, at 25 most are (about 6 s per refused case).
+MAX_PLACEMENT_DRAWS = 1_000_000
 
 
 @dataclass
@@ -52,6 +60,16 @@ class _UniformStream:
 _RS = np.random.RandomState()
 
 
+def placement_draws(config: SimConfig, seed: int, human: int):
+    """The draw counter of one placement loop: yields until the loop breaks, raises past the bound."""
+    yield from range(MAX_PLACEMENT_DRAWS)
+    size = (f"circle_radius={config.circle_radius}" if config.scenario is Scenario.CIRCLE_CROSSING
+            else f"square_width={config.square_width}")
+    raise ScenarioError(f"cannot place human {human + 1} of human_num={config.human_num} in scenario "
+                        f"{config.scenario.value} ({size}, case seed {seed}) after {MAX_PLACEMENT_DRAWS} draws: "
+                        "the crowd does not fit; use fewer humans or a larger circle/square")
+
+
 def generate_scenario(config: SimConfig, seed: int) -> EpisodeInit:
     """Robot at (0, -R) heading pi/2 towards (0, R); humans placed as the reference places them."""
     stream = _UniformStream(seed, _RS)
@@ -65,7 +83,7 @@ def generate_scenario(config: SimConfig, seed: int) -> EpisodeInit:
             v_pref = 0.5 + (1.5 - 0.5) * float(stream.take(1)[0])
             radius = 0.3 + (0.5 - 0.3) * float(stream.take(1)[0])
         if config.scenario is Scenario.CIRCLE_CROSSING:
-            while True:
+            for _draw in placement_draws(config, seed, len(starts)):
                 u = stream.take(3)
                 angle = float(u[0]) * np.pi * 2
                 px_noise = (float(u[1]) - 0.5) * v_pref
@@ -84,13 +102,13 @@ def generate_scenario(config: SimConfig, seed: int) -> EpisodeInit:
         else:
             sign = -1 if stream.take(1)[0] > 0.5 else 1
             W = config.square_width
-            while True:
+            for _draw in placement_draws(config, seed, len(starts)):
                 u = stream.take(2)
                 px = float(u[0]) * W * 0.5 * sign
                 py = (float(u[1]) - 0.5) * W
                 if all(_norm(px - a[0], py - a[1]) >= radius + a[4] + config.discomfort_dist for a in placed):
                     break
-            while True:
+            for _draw in placement_draws(config, seed, len(starts)):
                 u = stream.take(2)
                 gx = float(u[0]) * W * 0.5 * -sign
                 gy = (float(u[1]) - 0.5) * W
