@@ -31,7 +31,8 @@ setup(
     license="Apache-2.0",
     python_requires=">=3.10",
     packages=find_packages(include=["snce_nav", "snce_nav.*", "sim_node", "sim_node.*",
-                                    "policy_node", "policy_node.*"]),
+                                    "policy_node", "policy_node.*", "recorder_node", "recorder_node.*",
+                                    "zenoh_bridge", "zenoh_bridge.*"]),
     package_data={"snce_nav": ["checkpoints/*.pt", "checkpoints/*.json"]},
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
@@ -48,9 +49,9 @@ setup(
             # the ROS 2 nodes (`ros2 run snce_nav <name>` after colcon build) and the graph launcher for pip users
             "sim_node = sim_node.node:main",
             "policy_node = policy_node.node:main",
-            "recorder_node = snce_nav.ros.recorder_node:main",
-            "zenoh_bridge = snce_nav.ros.zenoh_bridge:main",
-            "snce-nav-graph = snce_nav.ros.graph:main",
+            "recorder_node = recorder_node.node:main",
+            "zenoh_bridge = zenoh_bridge.node:main",
+            "snce-nav-graph = snce_nav.cli.graph:main",
         ],
     },
 )

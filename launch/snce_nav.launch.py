@@ -2,7 +2,7 @@
 
     ros2 launch snce_nav snce_nav.launch.py policy:=orca mode:=lockstep bag:=bags/demo record:=true
 
-pip installs have no ros2 launch; ``snce-nav-graph`` starts the same graph (snce_nav/ros/graph.py).
+pip installs have no ros2 launch; ``snce-nav-graph`` starts the same graph (snce_nav/cli/graph.py).
 
 launch_ros writes each Node's dict below into a ``/**:`` parameters file passed after ``params_file``. rcl alone
 would let the YAML's ``/**/<node>:`` sections win over it; the nodes resolve the precedence themselves (a later

@@ -41,6 +41,7 @@ from snce_nav.ros.errors import MalformedMessageError, ParameterError
 from snce_nav.ros.latency import LatencyStats
 from snce_nav.ros.params import POLICY_NODE_DEFAULTS, check_unknown, declare_parameters, declare_sim_config
 from snce_nav.ros.policy_guard import Bounds, SimTime, Watchdog, check_state, clamp_speed
+from snce_nav.ros.spin import node_main
 
 __all__ = ["PolicyNode", "check_state", "main"]
 
@@ -252,10 +253,7 @@ class PolicyNode(LifecycleNode):
             Path(self.p["stats_file"]).write_text(json.dumps(self.figures(), indent=1) + "\n", encoding="utf-8")
 
 
-def main(args: list[str] | None = None) -> None:
-    from snce_nav.ros.spin import run_node
-
-    run_node(PolicyNode, args)
+main = node_main(PolicyNode)
 
 
 if __name__ == "__main__":

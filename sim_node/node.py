@@ -46,6 +46,7 @@ from snce_nav.ros.lockstep import LockstepProtocol
 from snce_nav.ros.markers import MarkerThrottle, scene_markers
 from snce_nav.ros.params import SIM_NODE_DEFAULTS, check_unknown, declare_parameters, declare_sim_config
 from snce_nav.ros.policy_guard import clamp_speed
+from snce_nav.ros.spin import node_main
 from snce_nav.sim.config import SEED_OFFSETS, Phase
 from snce_nav.sim.crowd_sim import CrowdSim
 from snce_nav.sim.episode import Outcome
@@ -324,10 +325,7 @@ class SimNode(Node):
                                    (c * vx + s * vy, -s * vx + c * vy, 0.0), (0.0, 0.0, self.yaw_rate))
 
 
-def main(args: list[str] | None = None) -> None:
-    from snce_nav.ros.spin import run_node
-
-    run_node(SimNode, args)
+main = node_main(SimNode)
 
 
 if __name__ == "__main__":

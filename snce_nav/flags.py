@@ -29,7 +29,10 @@ import argparse
 import dataclasses
 from enum import Enum
 from pathlib import Path
-from typing import Any, Iterable, Mapping
+from typing import Any, Callable, Iterable, Mapping, Sequence
+
+from snce_nav.sim.config import SimConfig
+from snce_nav.sim.errors import ConfigFileError
 
 _PASSED_ON = ("type", "choices", "nargs", "metavar")
 
@@ -120,3 +123,47 @@ def flag_values(cls: type, ns: argparse.Namespace, *, only: Iterable[str] | None
 
 
 __all__ = ["add_flags", "flag", "flag_name", "flag_values"]
+
+
+# ---------------------------------------------------------------------------- the simulator's flags
+SIM_FLAGS = ("human_num", "scenario", "robot_visible", "kinematics", "randomize_attributes")
+SIM_HELP = {"human_num": "number of humans", "scenario": "where starts and goals lie",
+            "robot_visible": "humans react to the robot", "kinematics": "the robot's action space",
+            "randomize_attributes": "humans' v_pref ~ U[0.5, 1.5] and radius ~ U[0.3, 0.5]"}
+
+
+def add_sim_arguments(p: argparse.ArgumentParser) -> None:
+    """Simulator options shared by every command that runs episodes, made from SimConfig's fields. A flag
+    given overrides --sim-config's value; a flag not given leaves the file's (or SimConfig's default)."""
+    g = p.add_argument_group("simulator")
+    add_flags(g, SimConfig, only=SIM_FLAGS, helps=SIM_HELP, given_only=True)
+    g.add_argument("--sim-config", type=Path, default=None,
+                   help="YAML/JSON file of SimConfig fields (the options above, when given, override it)")
+
+
+def read_sim_config_file(path: Path) -> SimConfig:
+    """``SimConfig.from_file`` for the command line: the error names the flag and the file."""
+    try:
+        return SimConfig.from_file(path)
+    except ConfigFileError as exc:
+        raise ConfigFileError(f"--sim-config {exc}") from None
+
+
+def sim_config_from_args(args: argparse.Namespace) -> SimConfig:
+    """--sim-config's file sets the configuration (SimConfig's defaults without one); the simulator flags
+    given on the command line override it."""
+    config = SimConfig() if args.sim_config is None else read_sim_config_file(args.sim_config)
+    overrides = flag_values(SimConfig, args, only=SIM_FLAGS)
+    return dataclasses.replace(config, **overrides) if overrides else config
+
+
+def run_command(register: Callable[[Any], Any], command: str, prog: str,
+                argv: Sequence[str] | None = None) -> int:
+    """Run one subcommand as its own program (``python -m <module> [flags]``): a parser holding only
+    ``command``, registered by the same ``register`` the ``snce-nav`` CLI uses, so both read the same flags."""
+    import sys
+
+    parser = argparse.ArgumentParser(prog=prog)
+    register(parser.add_subparsers(dest="command", required=True))
+    ns = parser.parse_args([command, *(sys.argv[1:] if argv is None else argv)])
+    return int(ns.func(ns))

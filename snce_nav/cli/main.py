@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import importlib
 import json
 import sys
@@ -10,11 +9,10 @@ from pathlib import Path
 from typing import Sequence
 
 from snce_nav.errors import SnceNavError
-from snce_nav.flags import add_flags, flag_values
+from snce_nav.flags import add_sim_arguments, sim_config_from_args
 from snce_nav.jobs.evaluate import BACKENDS
-from snce_nav.jobs.runner import add_ray_argument
-from snce_nav.sim.config import Phase, SimConfig
-from snce_nav.sim.errors import ConfigError
+from snce_nav.jobs.sweep import add_ray_argument
+from snce_nav.sim.config import Phase
 
 DEFAULT_POLICY = "orca"
 # What a user's mistake raises (a bad file, field, name, or a graph that does not answer): printed as one line
@@ -23,65 +21,10 @@ DEFAULT_POLICY = "orca"
 USER_ERRORS = (SnceNavError, ValueError, OSError)
 # Subcommands that live with their algorithm (learn/*.py), each module exposing register(subparsers).
 # They import torch, so they are imported only when asked for (or for the full --help).
-PLUGIN_COMMANDS = {"train-sarl": "snce_nav.learn.sarl_rl", "train-bc": "snce_nav.learn.bc",
-                   "reproduce": "snce_nav.learn.reproduce", "eval-checkpoints": "snce_nav.learn.eval_runs",
-                   "train-rainbow": "snce_nav.rl.train", "serve": "snce_nav.zenoh.serve",
+PLUGIN_COMMANDS = {"train-sarl": "snce_nav.rl.sarl", "train-bc": "snce_nav.learn.bc",
+                   "reproduce": "snce_nav.studies.cli", "eval-checkpoints": "snce_nav.studies.eval_checkpoints",
+                   "train-rainbow": "snce_nav.rl.train", "serve": "snce_nav.cli.serve",
                    "export-minari": "snce_nav.rl.minari_export", "train-rainbow-offline": "snce_nav.rl.offline"}
-
-
-SIM_FLAGS = ("human_num", "scenario", "robot_visible", "kinematics", "randomize_attributes")
-SIM_HELP = {"human_num": "number of humans", "scenario": "where starts and goals lie",
-            "robot_visible": "humans react to the robot", "kinematics": "the robot's action space",
-            "randomize_attributes": "humans' v_pref ~ U[0.5, 1.5] and radius ~ U[0.3, 0.5]"}
-
-
-def add_sim_arguments(p: argparse.ArgumentParser) -> None:
-    """Simulator options shared by every command that runs episodes, made from SimConfig's fields. A flag
-    given overrides --sim-config's value; a flag not given leaves the file's (or SimConfig's default)."""
-    g = p.add_argument_group("simulator")
-    add_flags(g, SimConfig, only=SIM_FLAGS, helps=SIM_HELP, given_only=True)
-    g.add_argument("--sim-config", type=Path, default=None,
-                   help="YAML/JSON file of SimConfig fields (the options above, when given, override it)")
-
-
-def read_sim_config_file(path: Path) -> SimConfig:
-    """The SimConfig of a YAML (.yaml/.yml) or JSON file of SimConfig fields; every error names the file."""
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise SnceNavError(f"--sim-config {path}: cannot be read: {exc.strerror or exc}") from None
-    if path.suffix in (".yaml", ".yml"):
-        import yaml
-
-        try:
-            fields = yaml.safe_load(text)
-        except yaml.YAMLError as exc:
-            mark = getattr(exc, "problem_mark", None)
-            where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
-            raise SnceNavError(f"--sim-config {path}: not valid YAML: {getattr(exc, 'problem', None) or exc}{where}") from None
-    else:
-        try:
-            fields = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise SnceNavError(f"--sim-config {path}: not valid JSON: {exc}") from None
-    if fields is None:
-        fields = {}
-    if not isinstance(fields, dict):
-        raise SnceNavError(f"--sim-config {path}: expected a mapping of SimConfig fields, got {type(fields).__name__}")
-    try:
-        return SimConfig.from_dict(fields)
-    except ConfigError as exc:
-        raise SnceNavError(f"--sim-config {path}: {exc}") from None
-    except TypeError as exc:  # SimConfig(**fields) with keys that are not strings
-        raise SnceNavError(f"--sim-config {path}: {exc}") from None
-
-
-def sim_config_from_args(args: argparse.Namespace) -> SimConfig:
-    """--sim-config's file sets the configuration (SimConfig's defaults without one); the simulator flags
-    given on the command line override it."""
-    config = SimConfig() if args.sim_config is None else read_sim_config_file(args.sim_config)
-    overrides = flag_values(SimConfig, args, only=SIM_FLAGS)
-    return dataclasses.replace(config, **overrides) if overrides else config
 
 
 def add_episode_arguments(p: argparse.ArgumentParser, episodes: int, phase: str) -> None:
@@ -96,14 +39,23 @@ def add_episode_arguments(p: argparse.ArgumentParser, episodes: int, phase: str)
 
 
 # ---------------------------------------------------------------------------------------- jobs
+def backend_from_args(args: argparse.Namespace):
+    """The evaluation backend that --backend names, with its own flags."""
+    from snce_nav.jobs.evaluate import InProcess, RosBackend, ZenohBackend
+
+    if args.backend == "ros":
+        return RosBackend(attach=args.ros_attach)
+    if args.backend == "zenoh":
+        return ZenohBackend(connect=args.connect, remote_policy=args.remote_policy, lanes=args.lanes)
+    return InProcess(batch_size=args.batch_size)
+
+
 def cmd_evaluate(args: argparse.Namespace) -> int:
     from snce_nav.jobs.evaluate import evaluate
 
     evaluate(policy=args.policy, config=sim_config_from_args(args), episodes=args.episodes, phase=args.phase,
-             seed_offset=args.seed_offset, checkpoint=args.checkpoint, backend=args.backend,
-             batch_size=args.batch_size, progress=not args.no_progress, ros_attach=args.ros_attach,
-             connect=args.connect, remote_policy=args.remote_policy, lanes=args.lanes, record=args.record,
-             json_path=args.json, plot_path=args.plot)
+             seed_offset=args.seed_offset, checkpoint=args.checkpoint, backend=backend_from_args(args),
+             progress=not args.no_progress, record=args.record, json_path=args.json, plot_path=args.plot)
     return 0
 
 
@@ -137,7 +89,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def cmd_build_kernels(args: argparse.Namespace) -> int:
-    from snce_nav.sim.orca_aot import build_kernels
+    from snce_nav.sim.kernel_build import build_kernels
 
     return build_kernels(force=args.force, optional=args.optional)
 

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Iterable, Sequence
 
 from snce_nav.sim.config import SimConfig, phase_seeds
+from snce_nav.sim.episode import Outcome
 
 EPISODES = 500  # cases per checkpoint: the paper's 500 test cases (and as many val cases for the sweeps)
 PHASE = "test"
@@ -22,6 +23,9 @@ METRICS = ("reward", "nav_time", "collision", "success", "timeout")
 # the name of each metric in a `summarize()` result
 _SUMMARY_KEYS = {"reward": "reward_mean", "nav_time": "nav_time", "collision": "collision_rate",
                  "success": "success_rate", "timeout": "timeout_rate"}
+# one letter per case in a run.json's ``cases``
+OUTCOME_CODES = {Outcome.SUCCESS: "S", Outcome.COLLISION: "C", Outcome.TIMEOUT: "T", Outcome.ABORTED: "A",
+                 Outcome.RUNNING: "R"}
 
 
 def mean_std(values: Iterable[float | None]) -> tuple[float | None, float | None]:
@@ -39,23 +43,33 @@ def mean_std(values: Iterable[float | None]) -> tuple[float | None, float | None
 
 
 def evaluate_checkpoints(paths: Sequence[Path], config: SimConfig, episodes: int = EPISODES,
-                         phase: str = PHASE) -> dict:
+                         phase: str = PHASE, cases: bool = False) -> dict:
     """Each imitation checkpoint on the first ``episodes`` cases of ``phase`` under ``config`` (the
     simulator settings of the training bag); every metric's mean and std over the checkpoints.
 
     Returns {"checkpoints": [{"checkpoint": name, "reward", "nav_time", "collision", "success",
-    "timeout"}, ...], "episodes", "phase", "<metric>_mean", "<metric>_std" for each metric}.
+    "timeout"}, ...], "episodes", "phase", "<metric>_mean", "<metric>_std" for each metric}. With ``cases``
+    also every case of every checkpoint under the key ``cases``: {"seeds": [...], "outcome": ["SSC...", ...]
+    (one letter per case, ``OUTCOME_CODES``), "reward": [[return per case], ...]}, one entry per checkpoint,
+    so that the intervals of ``snce_nav.eval.stats`` can resample the cases (paired across methods by their
+    seed); train-bc writes it to run.json beside the protocol's ``evaluation``.
     """
     from snce_nav.eval.metrics import summarize
-    from snce_nav.eval.runner import run_episodes
+    from snce_nav.eval.rollout import run_episodes
     from snce_nav.policies.bc_policy import ImitationPolicy, load_imitation_network
 
     seeds = phase_seeds(phase, episodes)
-    per = []
+    per, outcomes, rewards = [], [], []
     for p in paths:
-        s = summarize(run_episodes(ImitationPolicy(load_imitation_network(p)), config, seeds, phase=phase))
+        records = run_episodes(ImitationPolicy(load_imitation_network(p)), config, seeds, phase=phase)
+        s = summarize(records)
         per.append({"checkpoint": Path(p).name, **{key: s[_SUMMARY_KEYS[key]] for key in METRICS}})
+        if cases:
+            outcomes.append("".join(OUTCOME_CODES[r.outcome] for r in records))
+            rewards.append([round(float(r.ret), 6) for r in records])
     out = {"checkpoints": per, "episodes": episodes, "phase": phase}
+    if cases:
+        out["cases"] = {"seeds": [int(x) for x in seeds], "outcome": outcomes, "reward": rewards}
     for key in METRICS:
         out[f"{key}_mean"], out[f"{key}_std"] = mean_std(c[key] for c in per)
     return out
@@ -71,4 +85,4 @@ def pool(evaluations: Sequence[dict]) -> dict:
     return out
 
 
-__all__ = ["EPISODES", "METRICS", "PHASE", "evaluate_checkpoints", "mean_std", "pool"]
+__all__ = ["EPISODES", "METRICS", "OUTCOME_CODES", "PHASE", "evaluate_checkpoints", "mean_std", "pool"]

@@ -17,9 +17,13 @@ positively correlated across methods (``tests/test_stats.py``).
 With few seeds (5), the seed part of the bootstrap under-covers somewhat (the resampled spread of 5
 values is on average 4/5 of their variance); the intervals are the honest spread of what was measured,
 not a guarantee.
+
+The RL studies' intervals over seeds are here too: ``mean_interval`` (Student-t) and ``welch_interval``
+(a difference of two means).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -157,7 +161,7 @@ def paired_ratio_difference(a_num, a_den, b_num, b_den, replicates: int = REPLIC
 
 def case_values(runs: Sequence[dict], metric: str) -> np.ndarray:
     """(S, K, C) values of ``metric`` ("collision", "success", "timeout" or "reward") from the ``cases``
-    of train-bc run.json files (one per seed; ``eval_runs.evaluate_with_cases``)."""
+    of train-bc run.json files (one per seed; ``protocol.evaluate_checkpoints`` with ``cases=True``)."""
     out = []
     for run in runs:
         cases = run.get("cases")
@@ -180,5 +184,47 @@ def case_values(runs: Sequence[dict], metric: str) -> np.ndarray:
     return np.asarray(out, dtype=np.float64)
 
 
-__all__ = ["LEVEL", "REPLICATES", "Interval", "StatsError", "bootstrap_interval", "case_values",
+# ---------------------------------------------------------------------------------------- over seeds
+def student_t_quantile(p: float, df: int) -> float:
+    """The p-quantile (p > 0.5) of Student's t with ``df`` degrees of freedom, by bisection on its CDF
+    (Simpson's rule on the density; exact to ~1e-9 for the levels used here)."""
+    log_c = math.lgamma((df + 1) / 2) - math.lgamma(df / 2) - 0.5 * math.log(df * math.pi)
+
+    def cdf(x: float) -> float:
+        n = 2000
+        xs = np.linspace(0.0, x, n + 1)
+        f = np.exp(log_c - (df + 1) / 2 * np.log1p(xs * xs / df))
+        return 0.5 + (x / n / 3) * (f[0] + f[-1] + 4 * f[1:-1:2].sum() + 2 * f[2:-1:2].sum())
+
+    lo, hi = 0.0, 1000.0
+    for _ in range(100):
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if cdf(mid) < p else (lo, mid)
+    return (lo + hi) / 2
+
+
+def mean_interval(values: np.ndarray, level: float = 0.95) -> tuple[np.ndarray, np.ndarray]:
+    """Mean over the first axis (seeds) and the half-width of its Student-t interval (0 for one seed)."""
+    values = np.asarray(values, dtype=float)
+    n = values.shape[0]
+    mean = values.mean(0)
+    if n < 2:
+        return mean, np.zeros_like(mean)
+    half = student_t_quantile(0.5 + level / 2, n - 1) * values.std(0, ddof=1) / math.sqrt(n)
+    return mean, half
+
+
+def welch_interval(a: np.ndarray, b: np.ndarray, level: float = 0.95) -> tuple[float, float, float]:
+    """Difference of means a - b and its Welch interval (Welch-Satterthwaite degrees of freedom)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    va, vb = a.var(ddof=1) / len(a), b.var(ddof=1) / len(b)
+    diff = float(a.mean() - b.mean())
+    if va + vb == 0:
+        return diff, diff, diff
+    df = (va + vb) ** 2 / (va ** 2 / (len(a) - 1) + vb ** 2 / (len(b) - 1))
+    half = student_t_quantile(0.5 + level / 2, max(1, int(round(df)))) * math.sqrt(va + vb)
+    return diff, diff - half, diff + half
+
+
+__all__ = ["mean_interval", "student_t_quantile", "welch_interval", "LEVEL", "REPLICATES", "Interval", "StatsError", "bootstrap_interval", "case_values",
            "paired_difference", "paired_ratio_difference", "per_seed_case", "ratio_interval"]

@@ -14,7 +14,7 @@ import time
 import tracemalloc
 from pathlib import Path
 
-from snce_nav.eval.runner import run_batch, run_episodes
+from snce_nav.eval.rollout import run_batch, run_episodes
 from snce_nav.policies.orca_policy import OrcaPolicy
 from snce_nav.sim.config import SimConfig, phase_seeds
 

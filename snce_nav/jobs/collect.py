@@ -1,7 +1,7 @@
 """The ``snce-nav collect`` job: the fast in-process demonstration collector, writing rosbag2 (MCAP) bags.
 
 ``collect --shards N`` splits a large collection into N bags, ``DIR/shard_000`` ..., each one run of the
-sweep runner (``snce_nav.jobs.runner``: the local pool, or Ray tasks with ``--ray``), after writing the
+sweep runner (``snce_nav.jobs.sweep``: the local pool, or Ray tasks with ``--ray``), after writing the
 plan ``DIR/shards.json``. Shards split the episodes on batch boundaries and give each batch the noise
 stream it has in the unsharded collection, so the shards hold, episode for episode, the bag the same
 command without ``--shards`` writes. A shard is done when its bag is finished (metadata.yaml); an
@@ -23,7 +23,7 @@ import numpy as np
 from snce_nav.data.reader import read_bag, read_metadata
 from snce_nav.data.writer import BagWriter
 from snce_nav.errors import SnceNavError
-from snce_nav.eval.runner import iter_episodes, run_batch
+from snce_nav.eval.rollout import iter_episodes, run_batch
 from snce_nav.policies.registry import make_policy
 from snce_nav.sim.config import SimConfig, phase_seeds
 from snce_nav.sim.episode import EpisodeRecord
@@ -124,7 +124,7 @@ def collect_sharded(*, shards: int, out_dir: Path, parallel: int = 2, ray: str |
                     **settings: Any) -> dict:
     """``collect(**settings)`` as ``shards`` bags under ``out_dir``, each a job of the runner (``parallel``
     here at a time, or Ray tasks at ``ray``); resumes a collection of the same settings. A summary."""
-    from snce_nav.jobs.runner import Job, run_jobs
+    from snce_nav.jobs.sweep import Job, run_jobs
 
     config: SimConfig = settings.pop("config")
     checkpoint = settings.get("checkpoint")

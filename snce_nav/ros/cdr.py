@@ -91,8 +91,9 @@ def agent_row(pos, vel, radius: float, v_pref: float, theta: float, goal) -> np.
                     dtype=np.float64)
 
 
-class _Layout:
-    """Builds a struct format while tracking CDR alignment (offsets relative to the payload start)."""
+class Layout:
+    """Builds a struct format while tracking CDR alignment (offsets relative to the payload start); the Zenoh
+    side's codecs (``snce_nav.zenoh.wire``) build theirs with it too."""
 
     def __init__(self) -> None:
         self.fmt = ["<"]
@@ -118,7 +119,7 @@ class _Layout:
         return struct.Struct("".join(self.fmt))
 
 
-def _header(layout: _Layout, frame_len: int) -> None:
+def _header(layout: Layout, frame_len: int) -> None:
     layout.add("i", 4)  # stamp.sec
     layout.add("I", 4)  # stamp.nanosec
     layout.add_string(frame_len)
@@ -127,7 +128,7 @@ def _header(layout: _Layout, frame_len: int) -> None:
 @lru_cache(maxsize=64)
 def _crowd_struct(frame_len: int, n_humans: int) -> tuple[struct.Struct, int]:
     """The struct of a CrowdState whose frame_id takes ``frame_len`` bytes (with NUL) and with N humans."""
-    lay = _Layout()
+    lay = Layout()
     _header(lay, frame_len)
     lay.add("I", 4)  # episode_id
     lay.add("I", 4)  # step
@@ -224,7 +225,7 @@ def decode_twist(data: bytes) -> np.ndarray:
 
 @lru_cache(maxsize=16)
 def _twist_stamped_struct(frame_len: int) -> struct.Struct:
-    lay = _Layout()
+    lay = Layout()
     _header(lay, frame_len)
     lay.add("d", 8, 6)
     return lay.struct()
@@ -264,7 +265,7 @@ def encode_clock(stamp_ns: int) -> bytes:
 
 @lru_cache(maxsize=16)
 def _odometry_struct(frame_len: int, child_len: int) -> struct.Struct:
-    lay = _Layout()
+    lay = Layout()
     _header(lay, frame_len)
     lay.add_string(child_len)
     lay.add("d", 8, 7 + 36 + 6 + 36)  # pose (position, orientation), covariance, twist, covariance

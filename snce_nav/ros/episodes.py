@@ -11,12 +11,13 @@ seed and actions.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from snce_nav.data.conventions import outcome_from_status
+from snce_nav.data.episodes import PendingEpisode
 from snce_nav.ros.cdr import CrowdStateData
 from snce_nav.ros.convert import episode_time, executed_action
 from snce_nav.ros.errors import EpisodeAssemblyError
@@ -55,16 +56,11 @@ class StatusData:
                    steps=int(msg.steps))
 
 
-@dataclass
-class _Pending:
-    episode_id: int
-    seed: int
-    states: dict[int, CrowdStateData] = field(default_factory=dict)
-    status: Any = None
-
-
 class EpisodeAssembler:
     """Collects states and statuses; ``add_*`` return the EpisodeRecords they complete (often none).
+
+    Live messages arrive out of order, so several episodes (``PendingEpisode``, states by step) can be
+    open at once; one is built as soon as its final status and all its states are in.
 
     ``keep`` bounds how many unfinished episodes are kept: an episode that is ``keep`` episode ids behind
     the newest and still incomplete lost messages (or began before the subscriber joined) and is dropped,
@@ -74,7 +70,7 @@ class EpisodeAssembler:
     def __init__(self, config: SimConfig, *, keep: int = 4) -> None:
         self.config = config
         self.keep = int(keep)
-        self.pending: dict[int, _Pending] = {}
+        self.pending: dict[int, PendingEpisode] = {}
         self.dropped = 0
         self.duplicates = 0
         self.problems: list[str] = []
@@ -113,12 +109,12 @@ class EpisodeAssembler:
             self._drop(ep, "unfinished when the stream ended")
 
     # -------------------------------------------------------------------------------- internals
-    def _episode(self, episode_id: int, seed: int) -> _Pending | None:
+    def _episode(self, episode_id: int, seed: int) -> PendingEpisode | None:
         ep = self.pending.get(episode_id)
         if ep is None:
             if episode_id <= self.newest - self.keep:
                 return None  # a late message of an episode already given up
-            ep = self.pending[episode_id] = _Pending(episode_id, seed)
+            ep = self.pending[episode_id] = PendingEpisode(episode_id, seed)
             self.newest = max(self.newest, episode_id)
             for old in [e for e in self.pending.values() if e.episode_id <= self.newest - self.keep]:
                 self._drop(old, "incomplete (messages lost, or recording began mid-episode)")
@@ -126,18 +122,15 @@ class EpisodeAssembler:
             raise EpisodeAssemblyError(f"episode {episode_id}: seed {seed} in one message, {ep.seed} in another")
         return ep
 
-    def _drop(self, ep: _Pending, why: str) -> None:
+    def _drop(self, ep: PendingEpisode, why: str) -> None:
         self.pending.pop(ep.episode_id, None)
         self.dropped += 1
         have = sorted(ep.states)
         self.problems.append(f"episode {ep.episode_id} (seed {ep.seed}): {why}; had {len(have)} states"
                              + ("" if ep.status is None else f" of {int(ep.status.steps) + 1}"))
 
-    def _try_finish(self, ep: _Pending) -> list[EpisodeRecord]:
-        if ep.status is None or len(ep.states) < int(ep.status.steps) + 1:
-            return []
-        steps = int(ep.status.steps)
-        if any(t not in ep.states for t in range(steps + 1)):
+    def _try_finish(self, ep: PendingEpisode) -> list[EpisodeRecord]:
+        if not ep.complete():
             return []
         del self.pending[ep.episode_id]
         return [self.build(ep.states, ep.status)]

@@ -17,8 +17,8 @@ from typing import IO, Any, Mapping, Sequence
 from snce_nav.ros.params import write_params_file
 
 # module run by ``python -m`` for each node executable (the console scripts of setup.py run the same mains)
-NODE_MODULES = {"sim_node": "sim_node", "policy_node": "policy_node", "recorder_node": "snce_nav.ros.recorder_node",
-                "zenoh_bridge": "snce_nav.ros.zenoh_bridge"}
+NODE_MODULES = {"sim_node": "sim_node", "policy_node": "policy_node", "recorder_node": "recorder_node",
+                "zenoh_bridge": "zenoh_bridge"}
 DISCOVERY_RANGE = "ROS_AUTOMATIC_DISCOVERY_RANGE"
 # Fast DDS uses UDP ports 7400 + 250 * domain + ...; above 101 they may collide with Linux's ephemeral range.
 MAX_DOMAIN_ID = 101

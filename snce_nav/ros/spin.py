@@ -1,4 +1,5 @@
-"""Spinning the nodes: ``run_node`` (every node's ``main``) and ``FastSpinner``, a fast path for hot topics.
+"""Spinning the nodes: ``run_node`` (behind every node's ``main``, made by ``node_main``) and ``FastSpinner``,
+a fast path for hot topics.
 
 rclpy's executors rebuild a wait set and wrap every callback in a task on each turn, which costs about
 0.2 ms per message here, twice per lockstep step. ``FastSpinner`` keeps one wait set, takes messages of
@@ -166,3 +167,12 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> None
                 re.sub(r"(?<!^)(?=[A-Z])", "_", getattr(factory, "__name__", "node")).lower()  # SimNode: sim_node
             print(f"[FATAL] [{name}]: {failed}", file=sys.stderr, flush=True)
             raise SystemExit(2)
+
+
+def node_main(factory: Callable[[], Node]) -> Callable[[list[str] | None], None]:
+    """The ``main(args=None)`` of a node executable: ``run_node(factory, args)``."""
+    def main(args: list[str] | None = None) -> None:
+        run_node(factory, args)
+
+    main.__doc__ = f"Run {getattr(factory, '__name__', 'the node')} until SIGINT/SIGTERM (``run_node``)."
+    return main

@@ -2,13 +2,13 @@
 
 One round trip per step caps a single lane; K independent lanes keep the link busy. Lane k is episode k of
 one ``CrowdSim`` (B = K) and speaks exactly what sim_node speaks behind the bridge, in the namespace
-``/lane<k>`` (``snce_nav.zenoh.client.lane_namespace``): ``crowd/state`` and ``episode/status`` out (with
+``/lane<k>`` (``snce_nav.zenoh.wire.lane_namespace``): ``crowd/state`` and ``episode/status`` out (with
 rmw_zenoh's attachment), ``cmd_vel`` in, ``crowd/reset`` as a queryable, and liveliness tokens for a node
 ``sim_node`` and each endpoint, so a stock rmw_zenoh peer lists the lanes like any ROS graph.
 
 Each lane is driven by its own ``snce_nav.ros.lockstep.LockstepProtocol`` (start-up, reset handshake,
 re-publish, abort): this module is only its transport. Commands wait in Zenoh's channels and reset queries
-in a queue (``snce_nav.zenoh.client.Inbox``); one thread (``LaneServer.run``) takes them, decodes, drives
+in a queue (``snce_nav.zenoh.endpoints.Inbox``); one thread (``LaneServer.run``) takes them, decodes, drives
 the protocols, steps the simulator and puts what the lanes publish back to back, so nothing here needs a
 lock. The replies that arrived together are delivered as one round, and every lane whose reply steps its
 episode steps in one batched ``CrowdSim.step`` (``LaneServer.deliver``); lanes without a step in that round
@@ -49,9 +49,10 @@ from snce_nav.sim.episode import Outcome
 from snce_nav.sim.errors import SimError
 from snce_nav.sim.rules import discounted_return
 from snce_nav.zenoh import dialect as dl
-from snce_nav.zenoh.client import (RESET_TYPE, STATE_TYPE, STATUS_TYPE, TWIST_TYPE, Dropped, Inbox, LaneKeys,
-                                   Publisher, ResetResponse, decode_reset_request, encode_episode_status,
-                                   encode_reset_response, lane_namespace, stats_key)
+from snce_nav.zenoh.endpoints import Dropped, Inbox, Publisher
+from snce_nav.zenoh.wire import (RESET_TYPE, STATE_TYPE, STATUS_TYPE, TWIST_TYPE, LaneKeys, ResetResponse,
+                                 decode_reset_request, encode_episode_status, encode_reset_response, lane_namespace,
+                                 stats_key)
 
 NODE_NAME = "sim_node"
 

@@ -3,7 +3,7 @@
 The far side is ``snce-nav serve`` (a lanes server, or sim_node behind the bridge) reached over one Zenoh
 session; without an endpoint the evaluator starts its own serve on a free loopback port, as the ros
 backend starts its own graph. No rclpy here, and none needed: the client decodes with the CDR codecs.
-One thread takes what came (``snce_nav.zenoh.client.Inbox``: states and statuses from Zenoh's channels,
+One thread takes what came (``snce_nav.zenoh.endpoints.Inbox``: states and statuses from Zenoh's channels,
 query replies and liveliness from callbacks) and does everything else.
 
 Two placements of the policy:
@@ -45,8 +45,9 @@ from snce_nav.sim.config import SimConfig
 from snce_nav.sim.crowd_sim import CrowdObservation
 from snce_nav.sim.episode import EpisodeRecord, Outcome
 from snce_nav.zenoh import dialect as dl
-from snce_nav.zenoh.client import (Dropped, Inbox, LaneKeys, Publisher, decode_episode_status,
-                                   decode_reset_response, encode_reset_request, lane_namespace, ready_key)
+from snce_nav.zenoh.endpoints import Dropped, Inbox, Publisher
+from snce_nav.zenoh.wire import (LaneKeys, decode_episode_status, decode_reset_response, encode_reset_request,
+                                 lane_namespace, ready_key)
 from snce_nav.zenoh.errors import SessionError, ZenohLayerError
 from snce_nav.zenoh.session import open_session, session_config
 
@@ -367,7 +368,7 @@ def evaluate_zenoh(
     placement b (this process runs ``policy``); else the serve started here runs it (placement a) — an
     attached serve must have been started with ``--policy`` for placement a, without it for b.
     """
-    from snce_nav.zenoh.serve import ServeProcess
+    from snce_nav.zenoh.serve_process import ServeProcess
 
     seeds = [int(s) for s in seeds]
     if lanes < 1:

@@ -1,9 +1,10 @@
-"""One lane's ROS 2 endpoints on a Zenoh session, without rclpy: keys, codecs, publishers with attachments.
+"""One lane's ROS 2 wire format on Zenoh, without rclpy: the keys and codecs both ends use.
 
 A *lane* is one simulator episode stream: ``crowd/state`` and ``episode/status`` out, ``cmd_vel`` in, the
 ``crowd/reset`` service; lane k of K lives in the namespace ``/lane<k>`` (K = 1: the root namespace, where
 sim_node and the bridge put it). Both ends of the link use this module: the lanes server
-(``snce_nav.zenoh.lanes``) and the remote evaluator (``snce_nav.zenoh.remote``). The keys and attachments
+(``snce_nav.zenoh.lanes``) and the remote evaluator (``snce_nav.zenoh.remote``); their publishers and
+inbox are ``snce_nav.zenoh.endpoints``. The keys and attachments
 are the dialect's (``snce_nav.zenoh.dialect``), so a stock rmw_zenoh peer, or the bridge, is the far side
 just as well.
 
@@ -12,23 +13,17 @@ response are here (the same CDR rules; tests compare them with rclpy's serialize
 """
 from __future__ import annotations
 
-import math
-import os
-import queue
 import struct
-import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import lru_cache
-
-import zenoh
 
 from snce_nav.data.conventions import FRAME_ID
 from snce_nav.ros import names
-from snce_nav.ros.cdr import CDR_LE, _Layout
+from snce_nav.ros.cdr import CDR_LE, Layout
 from snce_nav.ros.episodes import StatusData
 from snce_nav.ros.errors import MalformedMessageError
 from snce_nav.sim.episode import Outcome
-from snce_nav.zenoh.dialect import GID_SIZE, Attachment, Dialect, service_key, topic_key
+from snce_nav.zenoh.dialect import Dialect, service_key, topic_key
 
 STATE_TYPE = "snce_nav_msgs/msg/CrowdState"
 STATUS_TYPE = "snce_nav_msgs/msg/EpisodeStatus"
@@ -89,9 +84,9 @@ def _string_length(data: bytes, offset: int, what: str, field_name: str) -> int:
     return n
 
 
-def _status_layout(frame_len: int) -> _Layout:
+def _status_layout(frame_len: int) -> Layout:
     """EpisodeStatus up to its phase string: header, episode_id, seed."""
-    lay = _Layout()
+    lay = Layout()
     lay.add("i", 4)  # header.stamp.sec
     lay.add("I", 4)  # header.stamp.nanosec
     lay.add_string(frame_len)
@@ -140,7 +135,7 @@ def decode_episode_status(data: bytes) -> StatusData:
 
 @lru_cache(maxsize=16)
 def _request_struct(phase_len: int) -> struct.Struct:
-    lay = _Layout()
+    lay = Layout()
     lay.add_string(phase_len)
     lay.add("q", 8)
     return lay.struct()
@@ -172,7 +167,7 @@ class ResetResponse:
 
 @lru_cache(maxsize=64)
 def _response_struct(message_len: int) -> struct.Struct:
-    lay = _Layout()
+    lay = Layout()
     lay.add("?", 1)
     lay.add_string(message_len)
     lay.add("I", 4)
@@ -194,112 +189,3 @@ def decode_reset_response(data: bytes) -> ResetResponse:
     except struct.error as err:
         raise MalformedMessageError(f"ResetEpisode response: does not decode: {err}") from err
     return ResetResponse(bool(ok), raw.rstrip(b"\x00").decode(errors="replace"), episode_id, seed)
-
-
-# ------------------------------------------------------------------------------------------ endpoints
-class Publisher:
-    """A Zenoh publisher that puts every sample with rmw_zenoh's attachment (sequence number, wall-clock
-    source timestamp, this publisher's gid). Reliable and blocking on congestion: lockstep loses nothing."""
-
-    def __init__(self, session: zenoh.Session, key: str) -> None:
-        self.key = key
-        self.gid = os.urandom(GID_SIZE)
-        self.sequence = 0
-        self.publisher = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
-                                                   reliability=zenoh.Reliability.RELIABLE)
-
-    def put(self, payload: bytes) -> None:
-        self.sequence += 1
-        self.publisher.put(payload, attachment=Attachment(self.sequence, time.time_ns(), self.gid).encode())
-
-    def matching(self) -> bool:
-        """Whether a subscriber listens on the key."""
-        return bool(self.publisher.matching_status.matching)
-
-    def undeclare(self) -> None:
-        self.publisher.undeclare()
-
-
-class Inbox:
-    """What one thread receives: samples from FIFO subscribers it polls, and events that callbacks queue.
-
-    A sample waits in Zenoh's own channel, filled by Zenoh's network thread without Python or the GIL, until
-    the loop takes it. A Python callback per sample (Zenoh's default) runs on a thread of its own that needs
-    the GIL, and holds up the loop thread meanwhile: a put took until the far side's answer came
-    (``benchmarks/zenoh_lanes.py --profile``). A full channel holds Zenoh's network thread up, so lockstep
-    loses nothing. Rare events (query replies, liveliness, reset queries) still come through callbacks into
-    ``events``. ``wait`` spins (yielding the CPU) until ``spin`` seconds after the last thing came, since in
-    lockstep the next one usually comes within a fraction of a millisecond, then naps, from ``nap`` seconds
-    growing to ``max_nap`` (an idle loop wakes some 500 times a second and spins not at all).
-    """
-
-    def __init__(self, capacity: int = 4096, spin: float = 0.002, nap: float = 0.0002,
-                 max_nap: float = 0.002) -> None:
-        self.events: queue.SimpleQueue = queue.SimpleQueue()
-        self.capacity, self.spin, self.nap, self.max_nap = capacity, spin, nap, max_nap
-        self._subscribers: list[tuple[str, int, zenoh.Subscriber]] = []
-        self._last_got, self._nap = -math.inf, nap  # when something last came; the next nap
-
-    def subscribe(self, session: zenoh.Session, key: str, kind: str, lane: int) -> zenoh.Subscriber:
-        """Samples on ``key`` arrive from ``take`` as ``(kind, lane, payload bytes)``."""
-        subscriber = session.declare_subscriber(key, zenoh.handlers.FifoChannel(self.capacity))
-        self._subscribers.append((kind, lane, subscriber))
-        return subscriber
-
-    def take(self) -> list[tuple]:
-        """Everything that came, without waiting: the samples first, then the queued events (an event's
-        samples that came before it are in their channels by the time it is queued)."""
-        events = []
-        while True:
-            try:
-                events.append(self.events.get_nowait())
-            except queue.Empty:
-                break
-        samples = []
-        for kind, lane, subscriber in self._subscribers:
-            sample = subscriber.try_recv()
-            while sample is not None:
-                samples.append((kind, lane, sample.payload.to_bytes()))
-                sample = subscriber.try_recv()
-        return samples + events
-
-    def wait(self, timeout: float) -> list[tuple]:
-        """What ``take`` returns, once something came or ``timeout`` seconds passed (then maybe nothing)."""
-        got = self.take()
-        now = time.monotonic()
-        deadline = now + timeout
-        while not got and now < deadline:
-            if now < self._last_got + self.spin:
-                os.sched_yield()
-            else:
-                time.sleep(min(self._nap, deadline - now))
-                self._nap = min(self._nap * 1.5, self.max_nap)
-            got = self.take()
-            now = time.monotonic()
-        if got:
-            self._last_got, self._nap = now, self.nap
-        return got
-
-    def close(self) -> None:
-        for *_, subscriber in self._subscribers:
-            subscriber.undeclare()
-        self._subscribers.clear()
-
-
-@dataclass
-class Dropped:
-    """Payloads that did not decode, per key, and the last reason (figures for the JSON and the logs)."""
-
-    counts: dict[str, int] = field(default_factory=dict)
-    last: str = ""
-
-    def add(self, key: str, err: Exception) -> None:
-        self.counts[key] = self.counts.get(key, 0) + 1
-        self.last = f"{key}: {err}"
-
-    @property
-    def total(self) -> int:
-        return sum(self.counts.values())
-
-    def to_dict(self) -> dict:
-        return {"total": self.total, "per_key": dict(self.counts), "last": self.last}

@@ -13,33 +13,25 @@ SIGINT or SIGTERM stops everything it started. The endpoint defaults to ``tcp/12
 loopback is refused unless ``--allow-remote`` (then protect it: docs/zenoh.md, TLS or user/password in the
 ``--zenoh-config`` file).
 
-``ServeProcess`` starts this command as a child process (the zenoh evaluation backend without an endpoint).
+``snce_nav.zenoh.serve_process.ServeProcess`` starts this command as a child process (the zenoh evaluation
+backend without an endpoint).
 """
 from __future__ import annotations
 
 import argparse
 import json
 import signal
-import sys
 import tempfile
 import threading
-from dataclasses import dataclass
 from pathlib import Path
 
 from snce_nav.errors import SnceNavError
-from snce_nav.ros.processes import NodeProcess, graph_environment
 from snce_nav.sim.config import Phase, SimConfig
-
-SIMS = ("ros", "batched")
-DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
-
-
-def default_sim(lanes: int) -> str:
-    return "ros" if lanes == 1 else "batched"
+from snce_nav.zenoh.serve_process import DEFAULT_LISTEN, SIMS, default_sim
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from snce_nav.cli.main import add_sim_arguments
+    from snce_nav.flags import add_sim_arguments
 
     p = subparsers.add_parser("serve", help="serve the simulator (and optionally the policy) over Zenoh, headless")
     p.add_argument("--listen", default=DEFAULT_LISTEN, help="Zenoh endpoint to listen on (loopback unless "
@@ -75,7 +67,7 @@ class _Stop:
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
-    from snce_nav.cli.main import sim_config_from_args
+    from snce_nav.flags import sim_config_from_args
 
     if args.lanes < 1:
         raise ValueError(f"--lanes must be >= 1, got {args.lanes}")
@@ -117,7 +109,7 @@ def serve_batched(args: argparse.Namespace, config: SimConfig, stop: threading.E
 def serve_ros(args: argparse.Namespace, config: SimConfig, stop: threading.Event) -> int:
     from snce_nav.ros.params import sim_config_to_values
     from snce_nav.ros.processes import NodeGraph, random_domain_id
-    from snce_nav.zenoh.client import lane_namespace
+    from snce_nav.zenoh.wire import lane_namespace
 
     with tempfile.TemporaryDirectory(prefix="snce_nav_serve_") as tmp:
         graph = NodeGraph(tmp, random_domain_id(), log_dir=args.log_dir or tmp)
@@ -153,58 +145,3 @@ def serve_ros(args: argparse.Namespace, config: SimConfig, stop: threading.Event
         finally:
             graph.close()
     return 0
-
-
-@dataclass
-class ServeProcess:
-    """``snce-nav serve`` as a child process on a free loopback port (ended with its parent, too)."""
-
-    process: NodeProcess
-    endpoint: str
-    workdir: tempfile.TemporaryDirectory
-    final_log: str | None = None  # its output, kept when ``stop`` removes the working directory
-
-    @classmethod
-    def start(cls, config: SimConfig, *, lanes: int = 1, sim: str | None = None, phase: str = "test",
-              dialect: str = "rmw_zenoh", domain_id: int = 0, policy: str | None = None,
-              checkpoint: Path | str | None = None, log_dir: Path | None = None, listen: str | None = None,
-              extra: tuple[str, ...] = (), wrap: tuple[str, ...] = ()) -> "ServeProcess":
-        """Start it on ``listen`` (default: a free loopback port); ``extra``: more serve arguments; ``wrap``:
-        interpreter arguments before the module (the benchmark's ``-m cProfile -o FILE``)."""
-        from snce_nav.zenoh.session import free_loopback_port
-
-        work = tempfile.TemporaryDirectory(prefix="snce_nav_serve_")
-        sim_file = Path(work.name) / "sim_config.json"
-        sim_file.write_text(json.dumps(config.to_dict()), encoding="utf-8")
-        endpoint = listen or f"tcp/127.0.0.1:{free_loopback_port()}"
-        dialect = str(getattr(dialect, "value", dialect))
-        cmd = [sys.executable, *wrap, "-m", "snce_nav.cli.main", "serve", "--listen", endpoint, "--lanes", str(lanes),
-               "--sim", sim or default_sim(lanes), "--phase", phase, "--dialect", dialect,
-               "--domain-id", str(domain_id), "--sim-config", str(sim_file), *extra]
-        if policy is not None:
-            cmd += ["--policy", policy]
-            if checkpoint is not None:
-                cmd += ["--checkpoint", str(checkpoint)]
-        log = Path(log_dir or work.name) / "serve.log"
-        log.parent.mkdir(parents=True, exist_ok=True)
-        return cls(NodeProcess("serve", cmd, graph_environment(), log), endpoint, work)
-
-    def problem(self) -> str | None:
-        """None while it runs; else a line saying how it ended."""
-        if self.process.alive():
-            return None
-        lines = self.process.log_text().strip().splitlines()
-        return f"snce-nav serve on {self.endpoint} exited with code {self.process.proc.returncode}: " \
-               f"{lines[-1] if lines else '(no output)'}"
-
-    def stop(self, grace: float = 10.0) -> int:
-        """SIGTERM (a clean stop), SIGKILL after ``grace`` seconds; returns the exit code."""
-        try:
-            return self.process.stop(grace=grace, sig=signal.SIGTERM)
-        finally:
-            if self.final_log is None:
-                self.final_log = self.process.log_text()
-            self.workdir.cleanup()
-
-    def log_text(self) -> str:
-        return self.process.log_text() if self.final_log is None else self.final_log

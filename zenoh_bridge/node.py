@@ -29,7 +29,6 @@ from __future__ import annotations
 import json
 import threading
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import zenoh
@@ -45,8 +44,10 @@ from visualization_msgs.msg import MarkerArray
 from snce_nav.ros import cdr, names, qos
 from snce_nav.ros.errors import MalformedMessageError, ParameterError
 from snce_nav.ros.params import check_unknown, declare_parameters, node_overrides
+from snce_nav.ros.spin import node_main
 from snce_nav.zenoh import dialect as zd
 from snce_nav.zenoh.errors import MalformedPayloadError
+from snce_nav.zenoh.forwarding import Counters, ZenohOut
 from snce_nav.zenoh.session import TlsFiles, configured_endpoints, open_session, session_config
 
 NODE_NAME = "zenoh_bridge"
@@ -82,45 +83,6 @@ DDS_TO_ZENOH = {names.CROWD_STATE: CrowdState, names.EPISODE_STATUS: EpisodeStat
 
 def _split(text: str) -> list[str]:
     return [part.strip() for part in text.split(",") if part.strip()]
-
-
-@dataclass
-class Counters:
-    """What the bridge forwarded and dropped, per fully qualified name (read and written under ``lock``)."""
-
-    forwarded: dict[str, int] = field(default_factory=dict)
-    dropped: dict[str, int] = field(default_factory=dict)
-    last_error: dict[str, str] = field(default_factory=dict)
-    lock: threading.Lock = field(default_factory=threading.Lock)
-
-    def drop(self, name: str, why: str) -> None:
-        with self.lock:
-            self.dropped[name] = self.dropped.get(name, 0) + 1
-            self.last_error[name] = why
-
-    def as_json(self) -> str:
-        with self.lock:
-            return json.dumps({"forwarded": dict(self.forwarded), "dropped": dict(self.dropped),
-                               "last_error": dict(self.last_error)}, sort_keys=True)
-
-
-class ZenohOut:
-    """One DDS -> Zenoh topic: its Zenoh publisher, the attachment's sequence and gid."""
-
-    def __init__(self, session: zenoh.Session, key: str, gid: bytes, fq_name: str, counters: Counters,
-                 express: bool) -> None:
-        self.publisher = session.declare_publisher(key, express=express,
-                                                   congestion_control=zenoh.CongestionControl.BLOCK)
-        self.gid = gid
-        self.fq_name = fq_name
-        self.sequence = 0
-        self.counters = counters
-        counters.forwarded[fq_name] = 0
-
-    def __call__(self, data: bytes) -> None:
-        self.sequence += 1
-        self.publisher.put(data, attachment=zd.Attachment(self.sequence, time.time_ns(), self.gid).encode())
-        self.counters.forwarded[self.fq_name] += 1  # only this (the spinning) thread writes it
 
 
 class ZenohBridge(Node):
@@ -331,10 +293,7 @@ class ZenohBridge(Node):
         self.get_logger().info(f"bridge figures: {self.counters.as_json()}")
 
 
-def main(args: list[str] | None = None) -> None:
-    from snce_nav.ros.spin import run_node
-
-    run_node(ZenohBridge, args)
+main = node_main(ZenohBridge)
 
 
 if __name__ == "__main__":

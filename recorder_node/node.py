@@ -24,6 +24,7 @@ from snce_nav.ros import cdr, names, qos
 from snce_nav.ros.episodes import EpisodeAssembler
 from snce_nav.ros.errors import EpisodeAssemblyError, MalformedMessageError
 from snce_nav.ros.params import RECORDER_NODE_DEFAULTS, check_unknown, declare_parameters, declare_sim_config
+from snce_nav.ros.spin import node_main
 
 
 class RecorderNode(Node):
@@ -83,10 +84,7 @@ class RecorderNode(Node):
             self.get_logger().info(f"not written: {problem}")
 
 
-def main(args: list[str] | None = None) -> None:
-    from snce_nav.ros.spin import run_node
-
-    run_node(RecorderNode, args)
+main = node_main(RecorderNode)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,3 @@
+from recorder_node.node import main
+
+main()

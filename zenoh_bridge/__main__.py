@@ -1,0 +1,3 @@
+from zenoh_bridge.node import main
+
+main()
