@@ -6,7 +6,7 @@ simulator settings the demonstration bag was recorded with.
 
     L = MSE(v_pred, v_expert) + lambda * L_SocialNCE(h)        (paper, eq. 8)
 
-``--preset official`` / ``--preset ours`` set many fields at once (``snce_nav.learn.presets``); flags
+``--preset official`` / ``--preset ours`` set many fields at once (``snce_nav.learn.presets``; the fields themselves: ``snce_nav.learn.bc_config``); flags
 given on the command line override the preset's values. A run directory holds the whole configuration
 (``config.json``, written first): a directory trained with another configuration is refused, never
 overwritten.
@@ -14,7 +14,6 @@ overwritten.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import statistics
 import sys
@@ -25,99 +24,16 @@ from pathlib import Path
 import torch
 from torch.nn import functional as F
 
-from snce_nav.eval.protocol import EPISODES, PHASE
-from snce_nav.flags import add_flags, flag, flag_values
+from snce_nav.eval.protocol import evaluate_checkpoints
+from snce_nav.flags import add_flags, flag_values
 from snce_nav.errors import SnceNavError
-from snce_nav.learn.demos import DemoTensors, first_samples, load_demonstrations, official_split
-from snce_nav.learn.eval_runs import evaluate_with_cases
-from snce_nav.learn.fused_net import DirectStep, FlatAdam, flatten_parameters, supports_fused
+from snce_nav.learn.bc_config import SCHEDULES, BCArgs, training_part
+from snce_nav.learn.demos import DemoTensors, bag_sim_config, first_samples, load_demonstrations, official_split
+from snce_nav.learn.bc_net import DirectStep, FlatAdam, flatten_parameters, supports_fused
 from snce_nav.machine import machine
 from snce_nav.policies.bc_policy import ImitationNetwork
 from snce_nav.sim.config import SimConfig
 from snce_nav.snce import Sampling, SocialNCE, SocialNCEConfig
-
-
-OUTPUT_FIELDS = ("out", "progress", "resume", "evaluate_from")  # where and how a run is made, not what it is
-EVAL_FIELDS = ("eval_last", "eval_episodes", "eval_phase")  # what is evaluated after training, not what is trained
-
-
-@dataclass
-class BCArgs:
-    data: Path = flag(Path("data/demos"), "demonstration bag (snce-nav collect --policy sarl --noise 0.2)")
-    method: str = flag("social", "vanilla | random | social")
-    demos: int = flag(5000, "number of demonstration episodes used (the first ones of the bag)")
-    successful_only: bool = flag(True, "learn only from the demonstrations that reached the goal")
-    encoder: str = flag("sarl", "sarl | absolute (the official code's input structure in the goal frame) | world "
-                                "(the official network on world-frame inputs)", choices=["sarl", "absolute", "world"])
-    head: str = flag("mlp", "mlp: h -> 64 -> 2 | linear: one Linear(h, 2), the official planner (query = its input)",
-                     choices=["mlp", "linear"])
-    speed_clip: bool = flag(True, "deploy with the speed clipped to v_pref (--no-speed-clip: as the official code)")
-    holdout_fraction: float = flag(0.0, "official split: the last fraction of the samples is held out (0.3)")
-    sample_fraction: float = flag(1.0, "official split: train on this leading fraction of the rest (0.5)")
-    key_frame: str = flag("goal", "Social-NCE keys in the goal frame | world axes (official); both relative to "
-                                  "the robot", choices=["goal", "world"])
-    key_validity: str = flag("ours", "ours: each horizon's keys while it lies in the episode | official: a sample "
-                                     "keeps its keys only if its longest horizon does", choices=["ours", "official"])
-    noise_distribution: str = flag("gaussian", "noise of the keys: gaussian N(0, 0.05^2) | uniform U(-0.025, 0.025) "
-                                               "(official)", choices=["gaussian", "uniform"])
-    event_encoder: str = flag("joint", "joint: one first layer on [x, y] + horizon term | official: separate "
-                                       "time and space layers (a spatial encoder for one horizon)",
-                              choices=["joint", "official"])
-    event_hidden: int = flag(16, "event encoder's hidden width (official 8)")
-    projection_hidden: int = flag(32, "projection head's hidden width (official 16)")
-    random_noise: bool = flag(False, "random baseline: noise on its negatives too (the official local sampling)")
-    horizon: str = flag("1-4", "1 | 2 | 3 | 4 | 1-4 (steps ahead of the Social-NCE keys)")
-    weight: float = flag(0.1, "lambda, Social-NCE weight")
-    temperature: float = flag(0.1, "tau")
-    across_horizons: bool = flag(True, "pair each horizon's positive with the negatives of all horizons")
-    epochs: int = flag(200, "passes over the demonstration samples")
-    lr: float = flag(1e-3, "Adam's learning rate")
-    lr_schedule: str = flag("cosine", "cosine (decay to 0) | constant | plateau (the official code's); see "
-                                      "lr_scheduler()")
-    batch_size: int = flag(128, "samples per Adam step")
-    checkpoint_every: int = flag(5, "epochs between checkpoints (and the last epoch)")
-    seed: int = flag(0, "seed of torch: initial weights, sample order, Social-NCE's noise")
-    out: Path = flag(Path("runs/bc"), "run directory: checkpoints epoch_NNNN.pt and run.json")
-    eval_last: int = flag(10, "evaluate the last K checkpoints on the cases of --eval-phase (0: skip)")
-    eval_episodes: int = flag(EPISODES, "cases per checkpoint evaluation")
-    eval_phase: str = flag(PHASE, "test for results; val for choosing hyper-parameters (the sweep)")
-    threads: int = flag(1, "torch's threads and the Social-NCE key kernel's")
-    fused: bool = flag(True, "hand-written network backward, flat Adam, compiled key kernel; --no-fused: autograd")
-    progress: bool = flag(True, "progress bar")
-    resume: bool = flag(True, "go on from the run directory's resume point (resume.pt, written with every "
-                              "checkpoint) when a killed run left one; --no-resume starts over")
-    evaluate_from: Path | None = flag(None, "train nothing: evaluate the checkpoints of this finished run, trained "
-                                            "with the same configuration but for the --eval-* flags (its "
-                                            "config.json says so), and write run.json to --out", type=Path)
-
-    def config(self) -> dict:
-        """Every field that shapes the run's results: all but where and how it is run (``OUTPUT_FIELDS``), and
-        for vanilla the fields only the Social-NCE loss reads (``presets.SNCE_FIELDS``), for social the
-        random baseline's ``random_noise``, so that runs which train the same model share one configuration."""
-        from snce_nav.learn.presets import SNCE_FIELDS
-
-        unused = set(OUTPUT_FIELDS) | (set(SNCE_FIELDS) if self.method == "vanilla" else set())
-        if self.method == "social":
-            unused.add("random_noise")
-        return {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(self).items() if k not in unused}
-
-    def training_config(self) -> dict:
-        """``config()`` without the fields of the evaluation after training: runs with equal training
-        configurations train the same checkpoints."""
-        return training_part(self.config())
-
-    def config_hash(self) -> str:
-        """A short digest of ``config()``: equal configurations, equal hash."""
-        text = json.dumps(self.config(), sort_keys=True)
-        return hashlib.sha256(text.encode()).hexdigest()[:10]
-
-    def horizons(self) -> tuple[int, ...]:
-        if self.horizon == "1-4":
-            return (1, 2, 3, 4)
-        h = int(self.horizon)
-        if h not in (1, 2, 3, 4):
-            raise ValueError(f"--horizon must be 1, 2, 3, 4 or 1-4, got {self.horizon!r}")
-        return (h,)
 
 
 @dataclass
@@ -128,7 +44,7 @@ class BCResult:
     samples: int
     episodes: int = 0
     evaluation: dict = field(default_factory=dict)  # the protocol's (``protocol.evaluate_checkpoints``)
-    cases: dict = field(default_factory=dict)  # every case of every evaluated checkpoint (``evaluate_with_cases``)
+    cases: dict = field(default_factory=dict)  # every case of every evaluated checkpoint (``protocol.evaluate_checkpoints``)
 
     def seconds_per_10k_samples(self) -> float:
         """Mean epoch time scaled to 10,000 samples (the speed figure of docs/snce.md). The first epoch is
@@ -142,7 +58,7 @@ def build(args: BCArgs):
     """The imitation network, the Social-NCE module (None for vanilla) and their Adam optimizer.
 
     With ``args.fused`` (default) the network's parameters live in one flat buffer and the Social-NCE
-    module's in a second (``fused_net.flatten_parameters``; the optimizer's params are [network, snce]),
+    module's in a second (``bc_net.flatten_parameters``; the optimizer's params are [network, snce]),
     and Adam is one fused pass over both; the update is the same, element by element.
     """
     if args.method not in ("vanilla", "random", "social"):
@@ -185,11 +101,6 @@ def first_difference(there: dict, here: dict) -> str:
     the sentence with "now" or "here")."""
     key = next(k for k in sorted(set(there) | set(here)) if there.get(k, "(none)") != here.get(k, "(none)"))
     return f"{key} = {there.get(key, '(none)')!r} there, {here.get(key, '(none)')!r}"
-
-
-def training_part(config: dict) -> dict:
-    """A run configuration (``BCArgs.config()``, a config.json) without the evaluation fields (``EVAL_FIELDS``)."""
-    return {k: v for k, v in config.items() if k not in EVAL_FIELDS}
 
 
 CONFIG_FILE = "config.json"  # in a run directory: BCArgs.config() of the run it holds, written first
@@ -237,9 +148,6 @@ def check_args(args: BCArgs) -> None:
     for name in ("epochs", "batch_size", "checkpoint_every"):
         if getattr(args, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(args, name)}")
-
-
-SCHEDULES = ("constant", "plateau", "cosine")
 
 
 def lr_scheduler(optimizer, args: BCArgs):
@@ -382,8 +290,8 @@ def train(args: BCArgs) -> BCResult:
     if bar is not None:
         bar.close()
     if args.eval_last > 0:
-        result.evaluation = evaluate_with_cases(result.checkpoints[-args.eval_last:], sim_config,
-                                                args.eval_episodes, args.eval_phase)
+        result.evaluation = evaluate_checkpoints(result.checkpoints[-args.eval_last:], sim_config,
+                                                 args.eval_episodes, args.eval_phase, cases=True)
         result.cases = result.evaluation.pop("cases")
     write_run(args, result, sim_config)
     (args.out / RESUME_FILE).unlink(missing_ok=True)  # the run is complete: run.json stands for it
@@ -421,7 +329,8 @@ def evaluate_trained(args: BCArgs) -> BCResult:
         raise ValueError(f"{args.data}: the bag's metadata records no sim_config, so checkpoints cannot be "
                          "evaluated on its settings")
     claim_run_dir(args)
-    evaluation = evaluate_with_cases(checkpoints[-args.eval_last:], sim_config, args.eval_episodes, args.eval_phase)
+    evaluation = evaluate_checkpoints(checkpoints[-args.eval_last:], sim_config, args.eval_episodes, args.eval_phase,
+                                      cases=True)
     cases = evaluation.pop("cases")
     summary = {**source, **_invocation(args), "trained_in": str(src), "evaluation": evaluation, "cases": cases}
     (args.out / "run.json").write_text(json.dumps(summary, indent=2) + "\n")
@@ -489,16 +398,6 @@ def load_resume(args: BCArgs, model, snce, optimizer, scheduler, gen: torch.Gene
     return epoch
 
 
-def bag_sim_config(bag: Path | str) -> SimConfig | None:
-    """The simulator settings a demonstration bag was recorded with (``sim_config`` of its metadata, which
-    ``snce-nav collect``, ``evaluate --record`` and the recorder write): the settings its policies are
-    evaluated on. None when the bag does not record them."""
-    from snce_nav.data import read_metadata
-
-    meta = read_metadata(bag).get("sim_config")
-    return None if meta is None else SimConfig.from_dict(meta)
-
-
 def _invocation(args: BCArgs) -> dict:
     """run.json's record of how the run was made: every argument, and the command line."""
     return {"args": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(args).items()},
@@ -546,5 +445,5 @@ def _run(ns: argparse.Namespace) -> int:
     return 0
 
 
-__all__ = ["CONFIG_FILE", "EVAL_FIELDS", "OUTPUT_FIELDS", "RESUME_FILE", "BCArgs", "RunDirError", "bag_sim_config", "build",
+__all__ = ["CONFIG_FILE", "RESUME_FILE", "RunDirError", "build",
            "claim_run_dir", "evaluate_trained", "load_resume", "read_config", "register", "run_epoch", "save_resume", "train"]

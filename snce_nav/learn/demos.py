@@ -20,9 +20,10 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from snce_nav.data import read_bag
+from snce_nav.data import read_bag, read_metadata
 from snce_nav.policies.bc_policy import world_joint_state
 from snce_nav.policies.sarl import goal_frame, rotate_joint_state, to_goal_frame
+from snce_nav.sim.config import SimConfig
 from snce_nav.sim.episode import EpisodeRecord, Outcome
 
 
@@ -148,3 +149,11 @@ def first_samples(data: DemoTensors, count: int) -> DemoTensors:
                        robot_future=data.robot_future[cut], human_future=data.human_future[cut],
                        future_mask=data.future_mask[cut], episode=episode, horizons=data.horizons,
                        episodes=int(episode[-1]) + 1)
+
+
+def bag_sim_config(bag: Path | str) -> SimConfig | None:
+    """The simulator settings a demonstration bag was recorded with (``sim_config`` of its metadata, which
+    ``snce-nav collect``, ``evaluate --record`` and the recorder write): the settings its policies are
+    evaluated on. None when the bag does not record them."""
+    meta = read_metadata(bag).get("sim_config")
+    return None if meta is None else SimConfig.from_dict(meta)

@@ -13,11 +13,10 @@ from __future__ import annotations
 from dataclasses import dataclass, fields
 from typing import Any, Mapping
 
+from snce_nav.learn.bc_config import BCArgs
+
 PRESETS = ("official", "ours")
 METHODS = ("vanilla", "random", "social")
-# fields that only the Social-NCE loss reads: a vanilla run's configuration leaves them out
-SNCE_FIELDS = ("horizon", "weight", "temperature", "across_horizons", "key_frame", "key_validity",
-               "noise_distribution", "event_encoder", "event_hidden", "projection_hidden", "random_noise")
 
 
 @dataclass(frozen=True)
@@ -117,8 +116,6 @@ DEPARTURES: tuple[Departure, ...] = (
 
 
 def _defaults() -> dict[str, Any]:
-    from snce_nav.learn.bc import BCArgs
-
     return {f.name: getattr(BCArgs, f.name) for f in fields(BCArgs)}
 
 
@@ -149,8 +146,6 @@ def ablation_values(steps: int, method: str) -> dict[str, Any]:
 
 def resolve(preset: str | None, given: Mapping[str, Any]):
     """The BCArgs of a run: the preset's values for its method, then the flags given over them."""
-    from snce_nav.learn.bc import BCArgs
-
     method = given.get("method", BCArgs.method)
     return BCArgs(**{**preset_values(preset, method), **given})
 
@@ -163,5 +158,5 @@ def source(field: str, method: str) -> str:
     return setting.source
 
 
-__all__ = ["DEPARTURES", "METHODS", "OFFICIAL", "OFFICIAL_BY_METHOD", "PRESETS", "SNCE_FIELDS", "Departure",
+__all__ = ["DEPARTURES", "METHODS", "OFFICIAL", "OFFICIAL_BY_METHOD", "PRESETS", "Departure",
            "Setting", "ablation_values", "preset_values", "resolve", "source"]

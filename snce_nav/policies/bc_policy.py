@@ -13,15 +13,13 @@ import numpy as np
 import torch
 from torch import nn
 
-import snce_nav
 from snce_nav.policies.layers import load_checked_state_dict, mlp
-from snce_nav.policies.registry import register_policy
+from snce_nav.policies.registry import CHECKPOINT_DIR, register_policy
 from snce_nav.policies.sarl import (JOINT_STATE_DIM, SELF_STATE_DIM, from_goal_frame, goal_frame,
                                     rotate_joint_state)
 from snce_nav.sim.config import Kinematics, SimConfig
 from snce_nav.sim.crowd_sim import CrowdObservation
 
-CHECKPOINT_DIR = Path(snce_nav.__file__).parent / "checkpoints"
 SHIPPED = ("bc-vanilla", "bc-random", "bc-snce")
 
 

@@ -12,16 +12,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
-import snce_nav
 from snce_nav.errors import SnceNavError
 from snce_nav.policies.layers import load_checked_state_dict
-from snce_nav.policies.registry import register_policy
+from snce_nav.policies.registry import CHECKPOINT_DIR, register_policy
 from snce_nav.policies.sarl import observation_state
-from snce_nav.rl.rainbow import RainbowNetwork, world_actions
+from snce_nav.policies.rainbow_net import RainbowNetwork, world_actions
 from snce_nav.sim.config import Kinematics, SimConfig
 from snce_nav.sim.crowd_sim import CrowdObservation
 
-CHECKPOINT_DIR = Path(snce_nav.__file__).parent / "checkpoints"
 SHIPPED = {"rainbow": "rainbow.pt", "rainbow-snce": "rainbow-snce.pt"}
 
 

@@ -12,6 +12,9 @@ from typing import TYPE_CHECKING, Callable
 if TYPE_CHECKING:
     from snce_nav.policies.base import Policy
 
+# The checkpoints the project ships, one <name>.pt (state_dict) and <name>.json (model card) per policy.
+CHECKPOINT_DIR = Path(__file__).resolve().parent.parent / "checkpoints"
+
 
 def _orca(persistent_simulator: bool) -> Callable[[Path | None], "Policy"]:
     def make(checkpoint: Path | None) -> "Policy":

@@ -18,9 +18,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-import snce_nav
 from snce_nav.policies.layers import load_checked_state_dict, mlp
-from snce_nav.policies.registry import register_policy
+from snce_nav.policies.registry import CHECKPOINT_DIR, register_policy
 from snce_nav.sim import rules
 from snce_nav.sim.config import Kinematics, SimConfig
 from snce_nav.sim.crowd_sim import CrowdObservation
@@ -30,7 +29,7 @@ SELF_STATE_DIM = 6  # the robot's part: the first 6 entries
 SPEED_SAMPLES = 5
 ROTATION_SAMPLES = 16
 NUM_ACTIONS = 1 + SPEED_SAMPLES * ROTATION_SAMPLES  # stop + speeds x headings = 81
-DEFAULT_CHECKPOINT = Path(snce_nav.__file__).parent / "checkpoints" / "sarl.pt"
+DEFAULT_CHECKPOINT = CHECKPOINT_DIR / "sarl.pt"
 _LOOKAHEAD_CHUNK = 16384  # candidate states per value-network call (bounds memory at large B)
 
 

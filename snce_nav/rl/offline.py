@@ -42,10 +42,10 @@ from snce_nav.errors import SnceNavError
 from snce_nav.flags import add_flags, flag, flag_values
 from snce_nav.policies.sarl import goal_frame, holonomic_actions, rotate_joint_state, to_goal_frame
 from snce_nav.rl.minari_export import episode_arrays
-from snce_nav.rl.rainbow import RainbowConfig, RainbowNetwork
+from snce_nav.policies.rainbow_net import RainbowConfig, RainbowNetwork
 from snce_nav.rl.replay import episode_transitions
-from snce_nav.rl.train import (SNCE_CHOICES, RainbowArgs, Run, _args_dict, _update, _validate, choose_candidate,
-                               evaluate_network, step_discount, train_config)
+from snce_nav.rl.run import (SNCE_CHOICES, RainbowArgs, Run, args_dict, choose_candidate, evaluate_network,
+                             step_discount, train_config, update_step, validate)
 from snce_nav.sim.config import Phase, SimConfig, phase_seeds
 from snce_nav.sim.episode import FINISHED, EpisodeRecord, Outcome
 
@@ -233,9 +233,9 @@ def train_offline(args: OfflineArgs) -> dict[str, Any]:
             print(f"resumed {run.state_path} at update {run.updates} of {args.updates}", flush=True)
     val_seeds = phase_seeds(Phase.VAL, args.val_episodes)
     while run.updates < args.updates:
-        _update(run, rargs, run.updates / args.updates)
+        update_step(run, rargs, run.updates / args.updates)
         if run.updates % args.val_every == 0 or run.updates == args.updates:
-            _validate(run, config, val_seeds, unit="update")
+            validate(run, config, val_seeds, unit="update")
             if run.updates < args.updates:
                 run.save(replay_data=False, extra=setting)
     chosen = choose_candidate(run.validations)
@@ -248,7 +248,7 @@ def train_offline(args: OfflineArgs) -> dict[str, Any]:
                                                                                             args.test_episodes), "test")
     card = {"name": "rainbow-offline" + ("" if args.snce == "none" else f"-snce-{args.snce}"),
             "config": _config_dict(args),
-            "rainbow": _args_dict(rargs), "network": dataclasses.asdict(RainbowConfig()),
+            "rainbow": args_dict(rargs), "network": dataclasses.asdict(RainbowConfig()),
             "data": {"bags": list(args.data), "episodes": episodes, "transitions": size,
                      "parts": [read_metadata(b).get("part", read_metadata(b).get("checkpoint")) for b in args.data]},
             "selection": f"best validation dense return among candidates every {args.val_every} updates",
@@ -282,11 +282,9 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m snce_nav.rl.offline")
-    sub = parser.add_subparsers(dest="command", required=True)
-    register(sub)
-    ns = parser.parse_args(["train-rainbow-offline", *(sys.argv[1:] if argv is None else argv)])
-    return int(ns.func(ns))
+    from snce_nav.flags import run_command
+
+    return run_command(register, "train-rainbow-offline", "python -m snce_nav.rl.offline", argv)
 
 
 if __name__ == "__main__":

@@ -5,7 +5,7 @@
 - ``episode_transitions``: a finished episode's n-step transitions (R^(n), the state n steps on, the
   discount to bootstrap with) and, for every step, the robot's and the humans' positions 1..H steps on
   (goal frame of the step, relative to the robot), the positives and negatives of Social-NCE.
-- ``PrioritizedReplay``: the project's ring buffer (``snce_nav.learn.replay.ReplayBuffer``) for the
+- ``PrioritizedReplay``: the project's ring buffer (``snce_nav.rl.buffer.ReplayBuffer``) for the
   fields plus a sum tree over its slots (Schaul et al., 2016: p = (loss + eps)^omega, new entries at
   the largest priority seen, importance weights (size * P(i))^-beta / max).
 """
@@ -16,7 +16,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from snce_nav.learn.replay import ReplayBuffer, ReplayError
+from snce_nav.rl.buffer import ReplayBuffer, ReplayError
 from snce_nav.policies.sarl import JOINT_STATE_DIM, goal_frame, to_goal_frame
 
 

@@ -7,7 +7,7 @@ from enum import Enum
 import torch
 from torch import nn
 
-from snce_nav.snce.fused import fused_info_nce
+from snce_nav.snce.key_loss import fused_info_nce
 from snce_nav.snce.heads import EventEncoder, OfficialEventEncoder, ProjectionHead
 from snce_nav.snce.sampling import positive_samples, random_negatives, social_negatives
 
@@ -60,7 +60,7 @@ class SocialNCEConfig:
     embed_dim: int = 8  # dimension of queries and keys
     hidden_dim: int = 32  # projection head's hidden layer
     event_hidden_dim: int = 16  # event encoder's hidden layer: it embeds ~160 keys per sample, keep it small
-    fused: bool = True  # CPU: compute the key side with the compiled kernel of snce/fused.py (same numbers)
+    fused: bool = True  # CPU: compute the key side with the compiled kernel of snce/key_kernel.py (same numbers)
     noise_distribution: str = "gaussian"  # of eps: gaussian N(0, noise^2) | uniform U(-noise/2, noise/2) (official)
     event_encoder: str = "joint"  # joint: EventEncoder | official: OfficialEventEncoder (heads.py)
     random_noise: bool = False  # random baseline: eps on the negatives too (the official `local` sampling)

@@ -39,13 +39,13 @@ from tqdm import tqdm
 
 from snce_nav.eval.metrics import summarize
 from snce_nav.eval.plot import plot_training_curves
-from snce_nav.eval.runner import run_episodes
+from snce_nav.eval.rollout import run_episodes
 from snce_nav.flags import add_flags, flag, flag_name, flag_values
-from snce_nav.learn.replay import ReplayBuffer
 from snce_nav.machine import environment
 from snce_nav.policies.orca_policy import OrcaPolicy
 from snce_nav.policies.sarl import (DEFAULT_CHECKPOINT, JOINT_STATE_DIM, LookaheadMode, SarlPolicy,
                                     SarlValueNetwork, load_value_network, observation_state)
+from snce_nav.rl.buffer import ReplayBuffer
 from snce_nav.sim.config import Phase, SimConfig, phase_seeds
 from snce_nav.sim.crowd_sim import CrowdSim
 from snce_nav.sim.episode import Outcome
@@ -479,11 +479,9 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m snce_nav.learn.sarl_rl")
-    sub = parser.add_subparsers(dest="command", required=True)
-    register(sub)
-    ns = parser.parse_args(["train-sarl", *(sys.argv[1:] if argv is None else argv)])
-    return int(ns.func(ns))
+    from snce_nav.flags import run_command
+
+    return run_command(register, "train-sarl", "python -m snce_nav.rl.sarl", argv)
 
 
 if __name__ == "__main__":

@@ -8,9 +8,9 @@ parameter) and the optimizer's per-call overhead cost about as much as the arith
 and writes the analytic gradient of every parameter straight into its ``.grad`` (views of the flat
 buffer of ``flatten_parameters``), with in-place activations. The attention layer's e-part and mlp2
 read the same input and are one matrix product. The official code's network (``WorldStateEncoder``
-with the linear head, ``--preset official``) has one too (``_WorldNet``: its Linear + ReLU chains
+with the linear head, ``--preset official``) has one too (``WorldNet``: its Linear + ReLU chains
 forward and back, the masked attention's softmax, the pooling). ``FlatAdam`` makes torch's fused Adam
-update, bit for bit. ``tests/test_fused_net.py`` checks outputs and every gradient of both networks
+update, bit for bit. ``tests/test_bc_net.py`` checks outputs and every gradient of both networks
 against autograd (masked humans, a sample with none, other crowd sizes) and FlatAdam against
 torch.optim.Adam. The checkpoints are the
 module's own state_dict; nothing about the model changes, only how its gradients are computed.
@@ -137,7 +137,7 @@ def _chain_backward(acts, layers, g, out, need_input: bool = True):
     return g
 
 
-class _WorldNet:
+class WorldNet:
     """``WorldStateEncoder`` with the linear head (the official network): forward without a graph and
     the analytic backward, in the module's own operations (``bc_policy.py``)."""
 
@@ -219,7 +219,7 @@ class DirectStep:
         if not supports_fused(model):
             raise ValueError("DirectStep: only the default SARL-style imitation network and the official network "
                              "(world encoder, linear head) have a hand-written backward")
-        self._world = _WorldNet(model) if isinstance(model.encoder, WorldStateEncoder) else None
+        self._world = WorldNet(model) if isinstance(model.encoder, WorldStateEncoder) else None
         self.params = _parameters(model) if self._world is None else self._world.grad_order
         if any(p.grad is None for p in self.params):
             raise ValueError("DirectStep: every parameter needs a .grad to write into (see flatten_parameters)")
@@ -299,7 +299,7 @@ class FlatAdam(torch.optim.Adam):
     lists) costs about 0.1 ms per call, several times the update itself for these small networks. This
     keeps the parameters' state in Adam's own layout (``exp_avg``, ``exp_avg_sq``, ``step``), so
     state_dict and the learning-rate schedulers work unchanged, and makes exactly the same update
-    (``tests/test_fused_net.py`` compares them bit for bit). Plain Adam only: no weight decay, amsgrad,
+    (``tests/test_bc_net.py`` compares them bit for bit). Plain Adam only: no weight decay, amsgrad,
     maximize, or closures; the learning rate is read from the param group at every step.
     """
 
