@@ -20,10 +20,7 @@ written when the bag opens.
 from __future__ import annotations
 
 import json
-import struct
-import zlib
 from collections.abc import Iterable, Mapping
-from importlib.metadata import version
 from dataclasses import asdict, is_dataclass
 from enum import Enum
 from pathlib import Path
@@ -31,22 +28,6 @@ from types import TracebackType
 from typing import Any
 
 import numpy as np
-from mcap.data_stream import RecordBuilder
-from mcap.opcode import Opcode
-from mcap.writer import MCAP0_MAGIC
-from mcap.records import (
-    Channel,
-    Chunk,
-    ChunkIndex,
-    DataEnd,
-    Header,
-    Metadata,
-    MessageIndex,
-    MetadataIndex,
-    Schema,
-    Statistics,
-    SummaryOffset,
-)
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
 
@@ -65,6 +46,7 @@ from snce_nav.data.conventions import (
     outcome_to_status,
 )
 from snce_nav.data.errors import BagWriteError
+from snce_nav.data.mcap_file import McapStorage
 from snce_nav.sim.episode import EpisodeRecord, Outcome
 
 BAG_FORMAT = "snce_nav_crowd/1"
@@ -92,148 +74,10 @@ def offered_qos(topic: str) -> list[Qos]:
     )]
 
 
-_MESSAGE_PREFIX = struct.Struct("<BQHIQQ")  # opcode, length, channel id, sequence, log time, publish time
-_MESSAGE_OPCODE = int(Opcode.MESSAGE)
-
-
-def _records(*records: Any) -> bytes:
-    """The bytes of mcap records (serialized by the mcap package's record classes)."""
-    builder = RecordBuilder()
-    for record in records:
-        record.write(builder)
-    return builder.end()
-
-
-class _McapStorage:
-    """rosbags' storage interface for one MCAP file, with every CRC the format has.
-
-    rosbags' own MCAP storage leaves the CRC fields 0 ("not computed"). This one writes the same records
-    a rosbag2 MCAP file holds (profile "ros2", one schema per message type, one channel per topic with
-    its `offered_qos_profiles`, the "rosbag2" metadata record with metadata.yaml's text, message indexes,
-    chunk indexes, statistics, summary offsets) and fills in the CRC of each chunk's records, of the data
-    section and of the summary. Message records, the hot path, are packed here; every other record is
-    serialized by the `mcap` package. One chunk per `seal()`, uncompressed.
-    """
-
-    def __init__(self, path: Path, compression: object) -> None:
-        _ = compression  # the bag is written uncompressed
-        self.path = path / f"{path.name}.mcap"
-        self._file = self.path.open("xb")
-        self._offset = 0  # bytes written so far
-        self._data_crc = 0  # CRC of the data section so far
-        self._schemas: list[Schema] = []
-        self._schema_ids: dict[str, int] = {}
-        self._channels: list[Channel] = []
-        self._counts: dict[int, int] = {}
-        self._chunk_indexes: list[ChunkIndex] = []
-        self._metadata_indexes: list[MetadataIndex] = []
-        self._start, self._end = 2**64 - 1, 0
-        self._new_chunk()
-        self._put(MCAP0_MAGIC + _records(Header(profile="ros2", library=f"snce_nav (mcap {version('mcap')})")))
-
-    def _new_chunk(self) -> None:
-        self._chunk = bytearray()
-        self._chunk_index: dict[int, list[tuple[int, int]]] = {}
-        self._chunk_start, self._chunk_end = 2**64 - 1, 0
-
-    def _put(self, data: bytes, data_section: bool = True) -> None:
-        self._file.write(data)
-        self._offset += len(data)
-        if data_section:
-            self._data_crc = zlib.crc32(data, self._data_crc)
-
-    def add_msgtype(self, connection: Any) -> None:
-        encoding = "ros2idl" if connection.msgdef.format.name == "IDL" else "ros2msg"
-        schema = Schema(id=len(self._schemas) + 1, name=connection.msgtype, encoding=encoding,
-                        data=connection.msgdef.data.encode())
-        self._schemas.append(schema)
-        self._schema_ids[connection.msgtype] = schema.id
-        self._chunk += _records(schema)
-
-    def add_connection(self, connection: Any, offered_qos_profiles: str) -> None:
-        channel = Channel(id=connection.id, schema_id=self._schema_ids[connection.msgtype], topic=connection.topic,
-                          message_encoding=connection.ext.serialization_format,
-                          metadata={"offered_qos_profiles": offered_qos_profiles})
-        self._channels.append(channel)
-        self._counts[channel.id] = 0
-        self._chunk += _records(channel)
-
-    def write(self, connection: Any, timestamp: int, data: bytes | memoryview) -> None:
-        cid = connection.id
-        self._chunk_index.setdefault(cid, []).append((timestamp, len(self._chunk)))
-        self._chunk += _MESSAGE_PREFIX.pack(_MESSAGE_OPCODE, 22 + len(data), cid, 0, timestamp, timestamp)
-        self._chunk += data
-        self._counts[cid] += 1
-        self._chunk_start, self._chunk_end = min(self._chunk_start, timestamp), max(self._chunk_end, timestamp)
-
-    def seal(self) -> None:
-        """Write the pending chunk (with its CRC) and its message indexes, and flush the file."""
-        if self._chunk:  # messages, or the first schemas and channels of a bag without messages
-            records = bytes(self._chunk)
-            start, end = (self._chunk_start, self._chunk_end) if self._chunk_index else (0, 0)
-            chunk = Chunk(compression="", data=records, message_start_time=start,
-                          message_end_time=end, uncompressed_crc=zlib.crc32(records),
-                          uncompressed_size=len(records))
-            chunk_bytes = _records(chunk)
-            chunk_offset = self._offset
-            self._put(chunk_bytes)
-            index_offsets, indexes = {}, bytearray()
-            for cid, entries in self._chunk_index.items():
-                index_offsets[cid] = self._offset + len(indexes)
-                indexes += _records(MessageIndex(channel_id=cid, records=entries))
-            self._put(bytes(indexes))
-            self._chunk_indexes.append(ChunkIndex(
-                message_start_time=chunk.message_start_time, message_end_time=chunk.message_end_time,
-                chunk_start_offset=chunk_offset, chunk_length=len(chunk_bytes), message_index_offsets=index_offsets,
-                message_index_length=len(indexes), compression="", compressed_size=len(records),
-                uncompressed_size=len(records)))
-            if self._chunk_index:
-                self._start, self._end = min(self._start, start), max(self._end, end)
-            self._new_chunk()
-        self._file.flush()
-
-    def close(self, version: int, metadata: str) -> None:
-        _ = version
-        self.seal()
-        meta = _records(Metadata(name="rosbag2", metadata={"serialized_metadata": metadata}))
-        self._metadata_indexes.append(MetadataIndex(offset=self._offset, length=len(meta), name="rosbag2"))
-        self._put(meta)
-        self._put(_records(DataEnd(data_section_crc=self._data_crc)), data_section=False)
-
-        summary_start = self._offset
-        groups: list[tuple[int, bytes]] = [
-            (Opcode.SCHEMA, _records(*self._schemas)),
-            (Opcode.CHANNEL, _records(*self._channels)),
-            (Opcode.STATISTICS, _records(Statistics(
-                message_count=sum(self._counts.values()), schema_count=len(self._schemas),
-                channel_count=len(self._channels), attachment_count=0, metadata_count=len(self._metadata_indexes),
-                chunk_count=len(self._chunk_indexes),
-                message_start_time=self._start if self._start < 2**64 - 1 else 0,
-                message_end_time=self._end, channel_message_counts=dict(self._counts)))),
-            (Opcode.CHUNK_INDEX, _records(*self._chunk_indexes)),
-            (Opcode.METADATA_INDEX, _records(*self._metadata_indexes)),
-        ]
-        summary, offsets = bytearray(), []
-        for opcode, group in groups:
-            if group:
-                offsets.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + len(summary),
-                                             group_length=len(group)))
-                summary += group
-        summary_offset_start = summary_start + len(summary)
-        summary += _records(*offsets)
-        footer = struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, summary_offset_start)
-        summary_crc = zlib.crc32(footer, zlib.crc32(summary))
-        self._put(bytes(summary) + footer + struct.pack("<I", summary_crc) + MCAP0_MAGIC, data_section=False)
-        self._file.close()
-
-    def abort(self) -> None:
-        self._file.close()
-
-
 class _RosbagWriter(Writer):
     """rosbags' rosbag2 writer (metadata.yaml, connections, counts) over the CRC-writing MCAP storage."""
 
-    STORAGE_PLUGINS = {StoragePlugin.MCAP: _McapStorage}  # type: ignore[dict-item]
+    STORAGE_PLUGINS = {StoragePlugin.MCAP: McapStorage}  # type: ignore[dict-item]
 
 
 def validate_record(record: EpisodeRecord) -> None:
@@ -515,7 +359,7 @@ class BagWriter:
     def _seal_chunk(self) -> None:
         """End the episode's MCAP chunk and flush it, so the finished episode survives a crash."""
         storage = self._writer.storage if self._writer is not None else None
-        if isinstance(storage, _McapStorage):
+        if isinstance(storage, McapStorage):
             try:
                 storage.seal()
             except OSError as err:

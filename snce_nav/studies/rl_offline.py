@@ -1,0 +1,275 @@
+"""``snce-nav reproduce rl-offline``: the paper's offline dataset (an online vanilla
+run of ``--rl-episodes`` recorded with ``--record-bag``, and ``--rl-explore-episodes`` free-exploration
+episodes, ``rainbow-explore``, of its checkpoints at 5, 10, 30 and 50 % of the run: 500 / 1k / 3k / 5k of
+10k), offline Rainbow (``train-rainbow-offline``, lambda 0.1) on 100 / 50 / 25 / 10 % of its episodes per
+variant and seed, and the normalized score 100 (score - random) / (online best - random) of the test dense
+returns next to the paper's, with intervals over seeds, Welch differences to vanilla and the paper's claims
+tested (``rl-offline.md``, ``.json``, ``.png``). Each run's ``run.json`` (and the online run's, and the random
+actions' test metrics) is copied to ``<results>/runs/rl-offline/``; ``--report-only`` recomputes the report
+from those files alone.
+"""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from snce_nav.eval.stats import mean_interval, welch_interval
+from snce_nav.studies.args import ReproduceArgs
+from snce_nav.studies.index import write_index
+from snce_nav.studies.results import inside, run_all, save_result, saved_results
+from snce_nav.studies.rl_online import LABEL, VARIANTS
+
+FRACTIONS = (1.0, 0.5, 0.25, 0.1)  # share of the dataset's experiences (paper: 100 / 50 / 25 / 10 %)
+CHECKPOINT_SHARES = (0.05, 0.1, 0.3, 0.5)  # the exploring checkpoints, as shares of the online run (500 ... 5000 of 10k)
+PAPER_OFFLINE = {"none": (80.1, 75.2, 53.2, 14.4), "random": (81.3, 71.5, 51.7, 7.0),
+                 "social": (91.6, 84.6, 79.2, 69.0)}  # normalized score at 100 / 50 / 25 / 10 % (paper)
+
+
+class RandomActions:
+    """A uniformly random one of the 81 actions at every step (the normalized score's 0)."""
+
+    name = "random-actions"
+    privileged = False
+
+    def __init__(self, seed: int = 0) -> None:
+        self.rng = np.random.default_rng(seed)
+
+    def reset(self, config, batch_size: int) -> None:
+        pass
+
+    def act(self, obs) -> np.ndarray:
+        from snce_nav.policies.sarl import NUM_ACTIONS
+        from snce_nav.policies.rainbow_net import world_actions
+
+        index = self.rng.integers(NUM_ACTIONS, size=obs.batch_size)
+        return np.where(obs.active[:, None], world_actions(index, obs.robot_pos, obs.robot_goal, obs.robot_v_pref), 0.0)
+
+
+def normalized(score: float, random: float, best: float) -> float:
+    """100 (score - random) / (online best - random)."""
+    return 100.0 * (score - random) / (best - random)
+
+
+def _cli() -> list[str]:
+    return [sys.executable, "-m", "snce_nav.cli.main"]
+
+
+def reproduce_rl_offline(args: ReproduceArgs, ray: str | None = None) -> int:
+    """The rl-offline experiment: the dataset (an online vanilla run recorded, then free exploration of
+    four of its checkpoints), offline Rainbow on shares of it, normalized scores against the paper's."""
+    from snce_nav.eval.metrics import summarize
+    from snce_nav.eval.rollout import run_episodes
+    from snce_nav.jobs.sweep import Job, run_jobs
+    from snce_nav.sim.config import Phase, SimConfig, phase_seeds
+
+    online_episodes, explore, updates = int(args.rl_episodes), int(args.rl_explore_episodes), int(args.rl_updates)
+    seeds, variants = list(args.seeds), list(args.rl_variants or VARIANTS)
+    sim_flags = ["--sim-config", args.rl_sim_config] if args.rl_sim_config else []
+    root = Path(args.runs) / "rl-offline"
+    data = root / f"data_e{online_episodes}_x{explore}"
+    every = max(1, online_episodes // 20)
+    online = root / f"online_e{online_episodes}"
+    evals = ["--val-episodes", str(min(100, args.eval_episodes)), "--test-episodes", str(args.eval_episodes)]
+    # the exploring checkpoints (episodes), each once (tiny runs round several shares to the same one)
+    ks = sorted({max(every, int(round(share * online_episodes / every)) * every) for share in CHECKPOINT_SHARES})
+    # seed by seed, so a sweep cut short still has whole tables over its first seeds
+    names = {(v, f, s): f"{v}_n{int(f * 100)}_s{s}_u{updates}" for s in seeds for f in FRACTIONS for v in variants}
+    random_name = f"random_actions_test{args.eval_episodes}"
+    if args.report_only:
+        return _offline_report(args, names, online.name, random_name, ks)
+    run_all([(online.name, _cli() + ["train-rainbow", "--snce", "none", "--seed", "0", "--episodes",
+                                     str(online_episodes), "--out", str(online), "--record-bag", str(data / "online"),
+                                     "--val-every", str(every), "--no-progress", *evals, *sim_flags], online)],
+            1, ray)
+    bags = sorted((data / "online").iterdir())
+    collects = [Job(f"explore_{k:05d}", _cli() + [
+        "collect", "--policy", "rainbow-explore", "--checkpoint", str(online / "candidates" / f"episode_{k:05d}.pt"),
+        "--episodes", str(explore), "--phase", "train", "--seed-offset", str(2000 + online_episodes + i * explore),
+        "--out", str(data / f"explore_{k:05d}"), "--no-progress", *sim_flags], data / f"explore_{k:05d}",
+        done="metadata.yaml", log_name="collect.log", fresh=True) for i, k in enumerate(ks)]
+    run_jobs(collects, args.jobs, ray)
+    bags += [c.out for c in collects]
+    jobs = [(n, _cli() + ["train-rainbow-offline", "--data", *map(str, bags), "--snce", v, "--fraction", str(f),
+                          "--seed", str(s), "--updates", str(updates), "--val-every", str(max(1, updates // 10)),
+                          "--out", str(root / n), "--cache", str(data / "cache"), "--no-progress", *evals], root / n)
+            for (v, f, s), n in names.items()]
+    run_all(jobs, args.jobs, ray)
+    saved = Path(args.results) / "runs" / "rl-offline"
+    for n in [online.name, *names.values()]:
+        save_result(root / n / "run.json", saved / f"{n}.json")
+    config = SimConfig() if not args.rl_sim_config else _sim_config(Path(args.rl_sim_config))
+    random_metrics = summarize(run_episodes(RandomActions(), config, phase_seeds(Phase.TEST, args.eval_episodes)))
+    random_metrics.pop("per_episode", None)
+    save_result(None, saved / f"{random_name}.json", {"name": random_name, "policy": RandomActions.name,
+                                                          "seed": 0, "metrics": {"test": random_metrics}})
+    return _offline_report(args, names, online.name, random_name, ks)
+
+
+def _test_metrics(result: dict) -> dict:
+    """The test metrics of a saved result (one test phase per run)."""
+    return next(v for k, v in result["metrics"].items() if k.startswith("test"))
+
+
+OFFLINE_KEYS = ("success_rate", "collision_rate", "nav_time", "dense_reward_mean")
+SHARES = tuple(str(int(f * 100)) for f in FRACTIONS)  # the report's keys of FRACTIONS: "100", "50", "25", "10"
+
+
+def _offline_report(args: ReproduceArgs, names: dict, online_name: str, random_name: str, ks: list[int]) -> int:
+    """rl-offline.{md,json,png} from the saved results alone (``<results>/runs/rl-offline/``)."""
+    results = Path(args.results)
+    loaded = saved_results(results / "runs" / "rl-offline", [online_name, random_name, *names.values()])
+    seeds = sorted({s for _, _, s in names})
+    variants = list(dict.fromkeys(v for v, _, _ in names))
+    random_score = _test_metrics(loaded[random_name])["dense_reward_mean"]
+    online = _test_metrics(loaded[online_name])
+    best = online["dense_reward_mean"]
+    result: dict[str, Any] = {"random_score": random_score, "online_best_score": best,
+                              "online_best": {k: online[k] for k in OFFLINE_KEYS}, "seeds": seeds,
+                              "variants": {}, "differences": [], "claims": []}
+    for v in variants:
+        row = {}
+        for f, key in zip(FRACTIONS, SHARES):
+            cards = [loaded[names[v, f, s]] for s in seeds]
+            tests = [_test_metrics(c) for c in cards]
+            scores = np.array([normalized(t["dense_reward_mean"], random_score, best) for t in tests])
+            mean, half = mean_interval(scores[:, None])
+            raw = {k: np.array([t[k] for t in tests], dtype=float) for k in OFFLINE_KEYS}
+            row[key] = {
+                "validation": {  # what choosing on validation did: the chosen candidate against the last one
+                    "chosen_update": [c["chosen"]["update"] for c in cards],
+                    "chosen_dense_return": [c["chosen"]["dense_reward_mean"] for c in cards],
+                    "last_dense_return": [c["validation"][-1]["dense_reward_mean"] for c in cards]},
+                "runs": [names[v, f, s] for s in seeds], "scores": scores.tolist(), "mean": float(mean[0]),
+                "ci95": float(half[0]), "test": {k: float(x.mean()) for k, x in raw.items()},
+                "test_ci95": {k: float(mean_interval(x[:, None])[1][0]) for k, x in raw.items()},
+                "test_per_seed": {k: x.tolist() for k, x in raw.items()}}
+        result["variants"][v] = row
+    if "none" in variants and len(seeds) > 1:
+        for v in (x for x in variants if x != "none"):
+            for i, key in enumerate(SHARES):
+                diff, lo, hi = welch_interval(np.array(result["variants"][v][key]["scores"]),
+                                              np.array(result["variants"]["none"][key]["scores"]))
+                paper = PAPER_OFFLINE[v][i] - PAPER_OFFLINE["none"][i]
+                result["differences"].append({"variant": v, "data": key, "difference": diff, "ci95": [lo, hi],
+                                              "paper": round(paper, 1)})
+        by = {(d["variant"], d["data"]): d for d in result["differences"]}
+        if "social" in variants:
+            above = [k for k in SHARES if by["social", k]["ci95"][0] > 0]
+            result["claims"].append({"claim": "Social-NCE scores above vanilla at every share of the data",
+                                     "holds": len(above) == 4, "measured": {"significant_at": above}})
+            gaps = [by["social", k]["difference"] for k in SHARES]
+            result["claims"].append({"claim": "Social-NCE's lead over vanilla is larger with 10 % of the data than "
+                                              "with all of it (paper: +54.6 against +11.5 points)",
+                                     "holds": bool(gaps[3] > gaps[0]), "measured": {"differences": gaps}})
+        if "random" in variants:
+            gain = [k for k in SHARES if by["random", k]["ci95"][0] > 0]
+            result["claims"].append({"claim": "random negatives bring no significant gain over vanilla",
+                                     "holds": not gain, "measured": {"significant_at": gain}})
+    command = (f"snce-nav reproduce rl-offline --rl-episodes {args.rl_episodes} --rl-explore-episodes "
+               f"{args.rl_explore_episodes} --rl-updates {args.rl_updates} --seeds {' '.join(map(str, seeds))}"
+               + (f" --rl-variants {' '.join(variants)}" if args.rl_variants else "")
+               + (f" --rl-sim-config {args.rl_sim_config}" if args.rl_sim_config else "")
+               + (f" --eval-episodes {args.eval_episodes}" if args.eval_episodes != 500 else "")
+               + (f" --results {args.results}" if args.results != "docs/results" else ""))
+    md = _write_offline_report(result, command, ks, results)
+    print(md.read_text())
+    if inside(results, Path(args.index)):
+        print(f"wrote {write_index(Path(args.index), args.index)}", flush=True)
+    return 0
+
+
+def _write_offline_report(result: dict[str, Any], command: str, ks: list[int], results: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    shares = SHARES
+    n = len(result["seeds"])
+    pm = (lambda m, h, d: f"{m:.{d}f} ± {h:.{d}f}") if n > 1 else (lambda m, h, d: f"{m:.{d}f}")
+    lines = ["# Offline RL: Rainbow from a fixed dataset", "", f"Made by `{command}` (`--report-only` "
+             "recomputes it from the run results in `runs/rl-offline/`).", "",
+             "Dataset: the episodes of an online vanilla run (recorded as it trained) and free-exploration episodes "
+             f"of each of its checkpoints after {', '.join(map(str, ks))} episodes. Each run trains on a random share "
+             "of the dataset's episodes and is scored by the test dense return of its agent chosen on validation. "
+             "Normalized score = 100 (score - random) / (online best - random), with random = uniformly random "
+             f"actions ({result['random_score']:.3f}) and online best = the online run's chosen agent "
+             f"({result['online_best_score']:.3f}; success {result['online_best']['success_rate']:.3f}, collision "
+             f"{result['online_best']['collision_rate']:.3f}). Mean" + (" ± 95 % Student-t half-width" if n > 1
+                                                                          else "")
+             + f" over {n} seed{'s' if n != 1 else ''}, the paper's in brackets:", "",
+             "| variant | " + " | ".join(f"{s} %" for s in shares) + " |", "|---|" + "---|" * len(shares)]
+    for v, row in result["variants"].items():
+        lines.append(f"| {LABEL[v]} | " + " | ".join(
+            f"{pm(row[s]['mean'], row[s]['ci95'], 1)} ({p})" for s, p in zip(shares, PAPER_OFFLINE[v]))
+            + " |")
+    if result["differences"]:
+        lines += ["", "Against vanilla, normalized points (difference of the means over seeds, Welch 95 % interval; "
+                  "the paper's difference in brackets):", "",
+                  "| variant | " + " | ".join(f"{s} %" for s in shares) + " |", "|---|" + "---|" * len(shares)]
+        for v in (x for x in result["variants"] if x != "none"):
+            ds = {d["data"]: d for d in result["differences"] if d["variant"] == v}
+            lines.append(f"| {LABEL[v]} | " + " | ".join(
+                f"{ds[s]['difference']:+.1f} [{ds[s]['ci95'][0]:+.1f}, {ds[s]['ci95'][1]:+.1f}] "
+                f"({ds[s]['paper']:+.1f})" for s in shares) + " |")
+    if result["claims"]:
+        lines += ["", "Claims of the paper, tested:", ""]
+        for c in result["claims"]:
+            m = c["measured"]
+            said = (f"significant at {', '.join(k + ' %' for k in m['significant_at']) or 'no share'}"
+                    if "significant_at" in m else "differences " + ", ".join(f"{x:+.1f}" for x in m["differences"]))
+            lines.append(f"- {c['claim']}: **{'holds' if c['holds'] else 'does not hold'}** ({said})")
+    lines += ["", "The chosen agents on the test cases, mean" + (" ± 95 % half-width" if n > 1 else "")
+              + " over seeds:", "", "| variant | data | success | collision | nav time (s) | dense return |",
+              "|---|---|---|---|---|---|"]
+    for v, row in result["variants"].items():
+        for s in shares:
+            r = row[s]
+            lines.append(f"| {LABEL[v]} | {s} % | " + " | ".join(
+                pm(r["test"][k], r["test_ci95"][k], 3) for k in OFFLINE_KEYS) + " |")
+    lines += ["", "What choosing on validation did: dense return on the validation cases of the chosen candidate "
+              "and of the last one (the end of training), mean over seeds, and the updates of the chosen ones:", "",
+              "| variant | " + " | ".join(f"{s} %" for s in shares) + " |", "|---|" + "---|" * len(shares)]
+    for v, row in result["variants"].items():
+        cells = []
+        for s in shares:
+            val = row[s]["validation"]
+            cells.append(f"{np.mean(val['chosen_dense_return']):.3f} / {np.mean(val['last_dense_return']):.3f} "
+                         f"({', '.join(f'{u // 1000}k' for u in val['chosen_update'])})")
+        lines.append(f"| {LABEL[v]} | " + " | ".join(cells) + " |")
+    fig, ax = plt.subplots(figsize=(6, 4))
+    x = np.array([int(s) for s in shares])
+    for i, (v, row) in enumerate(result["variants"].items()):
+        mean = [row[s]["mean"] for s in shares]
+        half = [row[s]["ci95"] for s in shares]
+        line = ax.errorbar(x * (1 + 0.03 * (i - 1)), mean, yerr=half, marker="o", capsize=3,
+                           label=f"{LABEL[v]} ({n} seed{'s' if n != 1 else ''})")
+        ax.plot(x, PAPER_OFFLINE[v], ls=":", marker="x", color=line[0].get_color(), label=f"{LABEL[v]}, paper")
+    ax.set_xscale("log")
+    ax.set_xticks(x, [f"{s} %" for s in shares])
+    ax.set_xlabel("share of the dataset")
+    ax.set_ylabel("normalized score")
+    ax.set_title("Offline Rainbow: mean and 95 % interval over seeds")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    results.mkdir(parents=True, exist_ok=True)
+    fig.savefig(results / "rl-offline.png", dpi=120)
+    plt.close(fig)
+    md = results / "rl-offline.md"
+    md.write_text("\n".join(lines) + "\n")
+    (results / "rl-offline.json").write_text(json.dumps({"command": command, **result}, indent=2) + "\n")
+    return md
+
+
+def _sim_config(path: Path):
+    from snce_nav.flags import read_sim_config_file
+
+    return read_sim_config_file(path)
+
+
+__all__ = ["CHECKPOINT_SHARES", "FRACTIONS", "OFFLINE_KEYS", "PAPER_OFFLINE", "SHARES", "RandomActions", "normalized",
+           "reproduce_rl_offline"]
