@@ -22,7 +22,8 @@ from pathlib import Path
 
 import torch
 
-from snce_nav.learn.bc import BCArgs, build, run_epoch
+from snce_nav.learn.bc import build, run_epoch
+from snce_nav.learn.bc_config import BCArgs
 from snce_nav.learn.demos import DemoTensors, load_demonstrations
 
 REFERENCE = {"vanilla": 0.5, "random": None, "social": 1.2}

@@ -21,9 +21,9 @@ import time
 
 import numpy as np
 
-from snce_nav.eval.runner import iter_episodes
+from snce_nav.eval.rollout import iter_episodes
 from snce_nav.learn.demos import official_split
-from snce_nav.learn.sarl_rl import discounted_returns
+from snce_nav.rl.sarl import discounted_returns
 from snce_nav.policies.registry import make_policy
 from snce_nav.sim.config import SimConfig, phase_seeds
 from snce_nav.sim.episode import Outcome

@@ -22,9 +22,10 @@ import numpy as np
 import torch
 
 from snce_nav.jobs.collect import collect
+from snce_nav.policies.rainbow_net import RainbowNetwork
+from snce_nav.policies.sarl import NUM_ACTIONS
 from snce_nav.rl.offline import bag_transitions
-from snce_nav.rl.rainbow import NUM_ACTIONS, RainbowNetwork
-from snce_nav.rl.train import RainbowArgs, Run, _update, train_config
+from snce_nav.rl.run import RainbowArgs, Run, train_config, update_step
 from snce_nav.sim.config import SimConfig
 
 
@@ -59,8 +60,8 @@ def main() -> None:
             run = Run(args, config)
             run.replay.add(transitions)
             for _ in range(5):  # warm-up (the key kernel's compilation, allocator)
-                _update(run, args, 0.0)
-            ms = best_ms(lambda: _update(run, args, 0.0), ns.repeats, ns.updates)
+                update_step(run, args, 0.0)
+            ms = best_ms(lambda: update_step(run, args, 0.0), ns.repeats, ns.updates)
             print(f"update, --snce {snce}: {ms:.1f} ms ({len(transitions['action'])} transitions in the replay)")
     net = RainbowNetwork()
     net.reset_noise(torch.Generator().manual_seed(0))

@@ -1,4 +1,4 @@
-"""What the Ray path of the sweep runner (snce_nav/jobs/runner.py) costs against the local pool, and what
+"""What the Ray path of the sweep runner (snce_nav/jobs/sweep.py) costs against the local pool, and what
 a sweep would take on N machines.
 
     python benchmarks/ray_overhead.py                 # 4 tiny train-bc runs and 8 empty runs, both runners
@@ -39,8 +39,8 @@ os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # no usage report from th
 sys.path.insert(0, str(ROOT))
 
 from snce_nav.jobs.collect import collect  # noqa: E402
-from snce_nav.jobs.runner import POLL_S, Job, connect, run_jobs  # noqa: E402
-from snce_nav.learn.reproduce import Spec, train_command  # noqa: E402
+from snce_nav.jobs.sweep import POLL_S, Job, connect, run_jobs  # noqa: E402
+from snce_nav.studies.specs import Spec, train_command  # noqa: E402
 from snce_nav.sim.config import SimConfig  # noqa: E402
 
 MACHINES = (1, 2, 4, 8, 16, 32)

@@ -18,9 +18,9 @@ import numpy as np
 
 def main(argv=None) -> int:
     from snce_nav.eval.metrics import summarize
-    from snce_nav.eval.runner import run_episodes
+    from snce_nav.eval.rollout import run_episodes
     from snce_nav.policies.registry import make_policy
-    from snce_nav.ros.evaluate import evaluate_ros
+    from snce_nav.ros.backend import evaluate_ros
     from snce_nav.sim.config import SimConfig, phase_seeds
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)

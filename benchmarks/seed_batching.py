@@ -21,7 +21,7 @@ import time
 import torch
 
 from snce_nav.learn.bc import build
-from snce_nav.learn.fused_net import _WorldNet
+from snce_nav.learn.bc_net import WorldNet
 from snce_nav.learn.presets import resolve
 
 PER_HUMAN = ("human_encoder", "human_head", "joint_embedding", "pairwise", "attention")
@@ -67,7 +67,7 @@ def main() -> int:
     args = ap.parse_args()
     torch.set_num_threads(1)
     model, _, _ = build(resolve("official", {"method": "social"}))
-    chains = _WorldNet(model).chains
+    chains = WorldNet(model).chains
     print(f"{args.seeds} seeds, batch {args.batch}, {args.humans} humans, 1 thread; microseconds per seed")
     print("| layer | rows | out x in | separate | batched | ratio |")
     print("| --- | --- | --- | --- | --- | --- |")

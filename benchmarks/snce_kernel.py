@@ -1,4 +1,4 @@
-"""The key side of Social-NCE alone: the compiled kernel (snce_nav/snce/fused.py) against plain autograd.
+"""The key side of Social-NCE alone: the compiled kernel (snce_nav/snce/key_kernel.py) against plain autograd.
 
 Times forward + backward of the loss for one batch of 128 samples with 4 horizons and 40 social
 negatives each (164 keys per sample), given the queries: the event encoder, normalization,
@@ -10,8 +10,8 @@ of the keys is done once, outside the timing.
 The kernel runs the batch in 8 pieces on numba's threads (all cores unless NUMBA_NUM_THREADS or
 --kernel-threads say otherwise); torch (autograd) uses 1 thread.
 
-To compare with an earlier kernel, run it on that commit's fused.py (git stash / git checkout REV --
-snce_nav/snce/fused.py). Run it on a quiet machine.
+To compare with an earlier kernel, run it on that commit's kernel (git stash / git checkout REV --
+snce_nav/snce/key_kernel.py). Run it on a quiet machine.
 """
 from __future__ import annotations
 
@@ -21,7 +21,7 @@ import time
 import torch
 
 from snce_nav.snce import SocialNCE, SocialNCEConfig
-from snce_nav.snce.fused import fused_info_nce
+from snce_nav.snce.key_loss import fused_info_nce
 from snce_nav.snce.loss import info_nce
 from snce_nav.snce.sampling import positive_samples, social_negatives
 

@@ -80,7 +80,7 @@ def main(argv=None) -> int:
     env = graph_environment(domain)
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = env["ROS_AUTOMATIC_DISCOVERY_RANGE"]  # this process's rclpy too
     workdir = Path(tempfile.mkdtemp(prefix="zenoh_bridge_latency_"))
-    bridge = NodeProcess("zenoh_bridge", [sys.executable, "-m", "snce_nav.ros.zenoh_bridge", "--ros-args",
+    bridge = NodeProcess("zenoh_bridge", [sys.executable, "-m", "zenoh_bridge", "--ros-args",
                                           "-p", f"listen:=tcp/127.0.0.1:{port}",
                                           "-p", f"express:={'true' if args.express else 'false'}"],
                          env, workdir / "bridge.log")

@@ -31,11 +31,11 @@ ROWS = [("batched", 1, "a"), ("batched", 1, "b"), ("batched", 8, "a"), ("batched
 
 
 def run_row(policy: str, episodes: int, sim: str, lanes: int, placement: str, wrap: tuple[str, ...] = ()) -> dict:
-    from snce_nav.eval.runner import run_episodes
+    from snce_nav.eval.rollout import run_episodes
     from snce_nav.policies.registry import make_policy
     from snce_nav.sim.config import SimConfig, phase_seeds
     from snce_nav.zenoh.remote import evaluate_zenoh
-    from snce_nav.zenoh.serve import ServeProcess
+    from snce_nav.zenoh.serve_process import ServeProcess
 
     config = SimConfig()
     seeds = phase_seeds("test", episodes)
@@ -63,9 +63,9 @@ def run_row(policy: str, episodes: int, sim: str, lanes: int, placement: str, wr
 
 GROUPS = {  # (what, how a profile entry is recognised), cumulative time of the first match
     "zenoh put": lambda f, name: name == "<method 'put' of 'builtins.Publisher' objects>",
-    "waiting for the other end": lambda f, name: f.endswith("zenoh/client.py") and name == "wait",
+    "waiting for the other end": lambda f, name: f.endswith("zenoh/endpoints.py") and name == "wait",
     "cdr coding": lambda f, name: (f.endswith("ros/cdr.py") and "code_" in name)
-    or (f.endswith("zenoh/client.py") and "code_" in name),
+    or (f.endswith("zenoh/wire.py") and "code_" in name),
     "simulator step": lambda f, name: f.endswith("sim/crowd_sim.py") and name == "step",
     "policy": lambda f, name: name == "act" and "policies" in f,
 }

@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Iterator, Sequence
 import numpy as np
 
 from snce_nav.data.conventions import FRAME_ID, outcome_to_status
-from snce_nav.eval.runner import run_episodes
+from snce_nav.eval.rollout import run_episodes
 from snce_nav.policies.registry import make_policy
 from snce_nav.ros.cdr import CrowdStateData, agent_row, encode_crowd_state
 from snce_nav.ros.episodes import StatusData

@@ -7,7 +7,8 @@ import torch
 
 from snce_nav.data import read_bag
 from snce_nav.jobs.collect import collect
-from snce_nav.learn.bc import BCArgs, train
+from snce_nav.learn.bc import train
+from snce_nav.learn.bc_config import BCArgs
 from snce_nav.learn.demos import demonstrations_from_episodes
 from snce_nav.policies.sarl import from_goal_frame, goal_frame, to_goal_frame
 from snce_nav.policies.bc_policy import (ImitationCheckpointError, ImitationNetwork, ImitationPolicy,
@@ -105,7 +106,9 @@ def test_only_successful_demonstrations_are_kept_by_default(demo_bag):
 
 
 def test_reproduce_trains_in_subprocesses_and_writes_the_report(demo_bag, tmp_path):
-    from snce_nav.learn.reproduce import Spec, pooled, run_all, train_command, write_report
+    from snce_nav.studies.bc_report import write_report
+    from snce_nav.studies.results import pooled, run_all
+    from snce_nav.studies.specs import Spec, train_command
     specs = [Spec("vanilla", demos=40), Spec("social", demos=40, weight=0.5, temperature=0.2)]
     jobs = [(s.name(2, 0), train_command(s, demo_bag, 2, 0, tmp_path / s.name(2, 0), eval_episodes=20),
              tmp_path / s.name(2, 0)) for s in specs]
@@ -145,7 +148,7 @@ def test_shipped_imitation_checkpoints_have_cards_and_drive(name):
 def test_the_shipped_social_nce_card_reproduces_on_the_test_cases():
     # the model card's metrics are what `snce-nav evaluate --policy bc-snce` gives (deterministic)
     from snce_nav.eval.metrics import summarize
-    from snce_nav.eval.runner import run_episodes
+    from snce_nav.eval.rollout import run_episodes
     from snce_nav.policies.registry import make_policy
     card = shipped_card("bc-snce")["metrics"]["test_500"]
     s = summarize(run_episodes(make_policy("bc-snce"), SimConfig(), phase_seeds("test", 500)))
@@ -207,7 +210,7 @@ def _save(path, net):
 
 
 def test_encoder_ablation_specs_name_their_runs_and_pass_the_encoder(tmp_path):
-    from snce_nav.learn.reproduce import Spec, experiment_specs, train_command
+    from snce_nav.studies.specs import Spec, experiment_specs, train_command
     specs = experiment_specs("bc-encoder", 0.5, 0.1)
     assert [(s.method, s.encoder) for s in specs] == [("vanilla", "sarl"), ("social", "sarl"),
                                                       ("vanilla", "absolute"), ("social", "absolute")]
@@ -223,7 +226,7 @@ def test_reproduce_encoder_override_names_the_runs_and_is_refused_where_it_canno
     from dataclasses import replace
 
     from snce_nav.cli.main import main
-    from snce_nav.learn.reproduce import experiment_specs
+    from snce_nav.studies.specs import experiment_specs
     # bc-table with the official code's inputs: every run carries the encoder in its name (never shared
     # with the SARL-encoder runs of the same method)
     specs = [replace(s, encoder="absolute", demos=3500) for s in experiment_specs("bc-table", 2.0, 0.2)]
@@ -297,7 +300,7 @@ def test_an_unknown_schedule_is_refused_before_the_bag_is_read(tmp_path):
 
 def test_schedule_specs_name_their_runs_and_pass_the_schedule(tmp_path, capsys):
     from snce_nav.cli.main import main
-    from snce_nav.learn.reproduce import Spec, experiment_specs, train_command
+    from snce_nav.studies.specs import Spec, experiment_specs, train_command
     specs = experiment_specs("bc-schedule", 0.5, 0.1)
     assert [(s.method, s.schedule, s.eval_phase) for s in specs][:2] == [("vanilla", "constant", "val"),
                                                                         ("social", "constant", "val")]

@@ -4,6 +4,7 @@ import torch
 
 from snce_nav.learn import bc
 from snce_nav.learn.bc import RESUME_FILE, RunDirError, train
+from snce_nav.learn.bc_config import BCArgs
 from snce_nav.learn.presets import resolve
 
 torch.set_num_threads(1)
@@ -80,6 +81,6 @@ def test_a_resume_point_whose_checkpoints_are_gone_is_refused(demo_bag, tmp_path
 
 
 def test_output_fields_do_not_change_a_runs_configuration(tmp_path):
-    a = bc.BCArgs(out=tmp_path / "a", resume=True, progress=True)
-    b = bc.BCArgs(out=tmp_path / "b", resume=False, progress=False)
+    a = BCArgs(out=tmp_path / "a", resume=True, progress=True)
+    b = BCArgs(out=tmp_path / "b", resume=False, progress=False)
     assert a.config() == b.config() and a.config_hash() == b.config_hash()

@@ -1,6 +1,7 @@
 """snce-nav reproduce for the presets: bc-table --preset official, bc-ablation, run names that encode the
 whole configuration, the per-run results, and --report-only recomputing every table from them."""
 import json
+import re
 import shutil
 
 import pytest
@@ -8,7 +9,7 @@ import pytest
 from snce_nav.cli.main import main
 from snce_nav.learn.bc import RunDirError, train
 from snce_nav.learn.presets import DEPARTURES, resolve
-from snce_nav.learn.reproduce import Spec, ablation_specs, experiment_specs, train_command
+from snce_nav.studies.specs import Spec, ablation_specs, experiment_specs, train_command
 
 
 @pytest.fixture(scope="module")
@@ -79,10 +80,13 @@ def test_reproduce_bc_table_official_then_report_only(demo_bag, tmp_path, capsys
         for f in d.iterdir():
             f.unlink()
         d.rmdir()
+    # a report made on another day: rebuilt from the same results, it keeps its day, byte for byte
+    md = re.sub(r" on \d{4}-\d{2}-\d{2};", " on 2020-01-02;", md, count=1)
+    (results / "bc-table-official.md").write_text(md)
     capsys.readouterr()
     assert main([*args, "--report-only"]) == 0
     assert json.loads((results / "bc-table-official.json").read_text())["rows"] == report["rows"]
-    assert (results / "bc-table-official.md").read_text() == md
+    assert (results / "bc-table-official.md").read_text() == md and " on 2020-01-02;" in md
     (results / "runs" / f"{social['runs'][0]}.json").unlink()
     capsys.readouterr()
     assert main([*args, "--report-only"]) == 2
@@ -272,7 +276,7 @@ def test_reproduce_ours_ships_seed_0_final_checkpoint_with_a_card_that_retrains_
 
 def test_a_finished_run_directory_of_another_configuration_is_refused_naming_the_field(tmp_path):
     from snce_nav.learn.bc import CONFIG_FILE
-    from snce_nav.learn.reproduce import check_run
+    from snce_nav.studies.results import check_run
 
     args = _small(tmp_path / "bag", tmp_path / "run")
     (tmp_path / "run").mkdir()
@@ -288,7 +292,8 @@ def test_a_finished_run_directory_of_another_configuration_is_refused_naming_the
 def test_each_ablation_row_of_social_nce_is_paired_with_vanilla_of_the_same_steps():
     import numpy as np
 
-    from snce_nav.learn.reproduce import describe, with_intervals
+    from snce_nav.studies.bc_report import with_intervals
+    from snce_nav.studies.specs import describe
 
     specs = ablation_specs(("vanilla", "social"))
     rng = np.random.default_rng(0)
@@ -315,7 +320,7 @@ def test_each_ablation_row_of_social_nce_is_paired_with_vanilla_of_the_same_step
 
 
 def test_a_retrained_run_that_differs_from_its_kept_result_names_what_differs_in_the_machine():
-    from snce_nav.learn.reproduce import same_evaluation
+    from snce_nav.studies.results import same_evaluation
 
     ev = {"collision_mean": 0.1, "checkpoints": []}
     box = {"cpu": "AMD EPYC", "torch": "2.13.0+cpu", "torch_cpu_capability": "AVX512", "torch_threads": 2}

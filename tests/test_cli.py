@@ -11,7 +11,8 @@ import yaml
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
-from snce_nav.cli.main import build_parser, main, sim_config_from_args
+from snce_nav.cli.main import build_parser, main
+from snce_nav.flags import sim_config_from_args
 from snce_nav.data import read_bag, read_metadata
 
 

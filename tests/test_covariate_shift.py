@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from snce_nav.cli.main import main
-from snce_nav.learn.covariate_shift import _run_distances, covariate_shift, histogram, nearest_human_distances
+from snce_nav.studies.covariate_shift import _run_distances, covariate_shift, histogram, nearest_human_distances
 from snce_nav.sim.episode import EpisodeRecord, Outcome
 
 

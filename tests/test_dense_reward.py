@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from snce_nav.eval.metrics import dense_return, summarize
-from snce_nav.eval.runner import run_episodes
+from snce_nav.eval.rollout import run_episodes
 from snce_nav.policies.orca_policy import OrcaPolicy
 from snce_nav.sim.config import Reward, SimConfig
 from snce_nav.sim.episode import Outcome

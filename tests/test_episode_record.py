@@ -11,7 +11,7 @@ import pytest
 from snce_nav.data import read_bag, write_episodes
 from snce_nav.data.conventions import outcome_from_status, outcome_to_status
 from snce_nav.data.messages import EPISODE_STATUS, typestore
-from snce_nav.eval.runner import run_episodes
+from snce_nav.eval.rollout import run_episodes
 from snce_nav.policies.orca_policy import OrcaPolicy
 from snce_nav.sim.config import SimConfig, phase_seeds
 from snce_nav.sim.episode import EpisodeRecord, Outcome

@@ -30,7 +30,7 @@ OLD_TRAIN_BC_DEFAULTS = {
 def test_train_bc_keeps_its_flags_and_defaults():
     """train-bc's flags are "given only" (a --preset fills what is not given); with neither, a run is what it
     always was: every old flag still exists and resolves to its old default."""
-    from snce_nav.learn.bc import BCArgs
+    from snce_nav.learn.bc_config import BCArgs
     from snce_nav.learn.presets import resolve
 
     flags = flags_of("train-bc")

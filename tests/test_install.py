@@ -13,9 +13,10 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-# what setup.py reads: the sources of the three Python packages and the files it installs beside them
+# what setup.py reads: the sources of the Python packages (snce_nav and the node folders) and the files it
+# installs beside them
 SOURCES = ("setup.py", "setup.cfg", "package.xml", "resource", "launch", "config", "msg_defs/msg", "msg_defs/srv",
-           "snce_nav", "sim_node", "policy_node")
+           "snce_nav", "sim_node", "policy_node", "recorder_node", "zenoh_bridge")
 
 
 @pytest.fixture(scope="module")
@@ -49,7 +50,7 @@ def test_the_wheel_holds_every_console_scripts_module_and_the_package_data(wheel
     with zipfile.ZipFile(wheel) as zf:
         names = zf.namelist()
         scripts = _console_scripts(names, zf)
-    assert {"snce-nav", "sim_node", "policy_node", "recorder_node", "snce-nav-graph"} <= set(scripts)
+    assert {"snce-nav", "sim_node", "policy_node", "recorder_node", "zenoh_bridge", "snce-nav-graph"} <= set(scripts)
     for script, module in scripts.items():
         parts = module.split(".")
         assert "/".join(parts) + ".py" in names, f"console script {script}: {module} is not in {wheel.name}"

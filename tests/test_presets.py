@@ -9,7 +9,8 @@ import torch
 
 from snce_nav.cli.main import main
 from snce_nav.data import read_bag
-from snce_nav.learn.bc import BCArgs, RunDirError, claim_run_dir
+from snce_nav.learn.bc import RunDirError, claim_run_dir
+from snce_nav.learn.bc_config import BCArgs
 from snce_nav.learn.demos import demonstrations_from_episodes, first_samples, official_split
 from snce_nav.learn.presets import (DEPARTURES, METHODS, OFFICIAL, OFFICIAL_BY_METHOD, ablation_values,
                                     preset_values, resolve, source)

@@ -10,10 +10,12 @@ import torch
 from snce_nav.data import write_episodes
 from snce_nav.eval.metrics import summarize
 from snce_nav.eval.protocol import evaluate_checkpoints, mean_std, pool
-from snce_nav.eval.runner import run_episodes
+from snce_nav.eval.rollout import run_episodes
 from snce_nav.jobs.collect import collect
-from snce_nav.learn.bc import BCArgs, bag_sim_config, train
-from snce_nav.learn.eval_runs import evaluate_runs
+from snce_nav.learn.bc import train
+from snce_nav.learn.bc_config import BCArgs
+from snce_nav.learn.demos import bag_sim_config
+from snce_nav.studies.eval_checkpoints import evaluate_runs
 from snce_nav.policies.bc_policy import CHECKPOINT_DIR, ImitationPolicy, load_imitation_network
 from snce_nav.policies.orca_policy import OrcaPolicy
 from snce_nav.sim.config import SimConfig, phase_seeds

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 import torch
 
-from snce_nav.learn.replay import ReplayError
+from snce_nav.rl.buffer import ReplayError
+from snce_nav.policies.rainbow_net import NoisyLinear, RainbowNetwork, world_actions
 from snce_nav.policies.sarl import holonomic_actions
-from snce_nav.rl.rainbow import (NoisyLinear, RainbowNetwork, TrainingError, categorical_targets,
-                                 project_distribution, update, world_actions)
+from snce_nav.rl.rainbow import TrainingError, categorical_targets, project_distribution, update
 from snce_nav.rl.replay import PrioritizedReplay, SumTree, episode_transitions
 
 

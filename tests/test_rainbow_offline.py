@@ -16,7 +16,8 @@ from snce_nav.data import read_bag
 from snce_nav.jobs.collect import collect
 from snce_nav.rl import offline
 from snce_nav.rl.offline import OfflineArgs, OfflineDataError, action_indices, bag_transitions, train_offline
-from snce_nav.rl.rainbow import TrainingError, world_actions
+from snce_nav.policies.rainbow_net import world_actions
+from snce_nav.rl.rainbow import TrainingError
 from snce_nav.sim.config import SimConfig
 
 
@@ -68,7 +69,8 @@ def _triples(values: list[int]) -> list[tuple[int, int, int]]:
 
 def test_online_training_records_its_episodes_as_the_online_part(tmp_path):
     from snce_nav.data import read_metadata
-    from snce_nav.rl.train import RainbowArgs, train
+    from snce_nav.rl.run import RainbowArgs
+    from snce_nav.rl.train import train
 
     args = RainbowArgs(snce="none", episodes=10, parallel_envs=4, val_every=10, val_episodes=2, test_episodes=0,
                        checkpoint_every=10, learn_start=32, batch_size=16, capacity=2000, out=tmp_path / "run",
@@ -104,14 +106,14 @@ def test_the_transition_cache_gives_what_the_bags_give(bags, tmp_path):
 
 def _killed_at_update(monkeypatch, update):
     """Make the update loop stop (as a kill would) when it is about to make update ``update``."""
-    real = offline._update
+    real = offline.update_step
 
-    def _update(run, args, progress):
+    def killed(run, args, progress):
         if run.updates + 1 == update:
             raise KeyboardInterrupt
         return real(run, args, progress)
 
-    monkeypatch.setattr(offline, "_update", _update)
+    monkeypatch.setattr(offline, "update_step", killed)
 
 
 def test_a_killed_offline_run_resumes_to_the_run_never_stopped(bags, tmp_path, monkeypatch):

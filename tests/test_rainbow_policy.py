@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 import torch
 
-from snce_nav.eval.runner import run_episodes
+from snce_nav.eval.rollout import run_episodes
 from snce_nav.policies.rainbow_policy import CHECKPOINT_DIR, SHIPPED, RainbowCheckpointError, load_rainbow_network
 from snce_nav.policies.registry import make_policy
-from snce_nav.rl.rainbow import RainbowConfig
+from snce_nav.policies.rainbow_net import RainbowConfig
 from snce_nav.sim.config import SimConfig, phase_seeds
 
 

@@ -11,8 +11,8 @@ import sys
 import numpy as np
 import pytest
 
-from snce_nav.learn.reproduce import portable
-from snce_nav.rl.study import mean_interval, student_t_quantile, welch_interval
+from snce_nav.eval.stats import mean_interval, student_t_quantile, welch_interval
+from snce_nav.studies.results import portable
 
 
 def test_student_t_quantiles_and_intervals():

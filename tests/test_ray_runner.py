@@ -1,4 +1,4 @@
-"""The sweep runner (snce_nav/jobs/runner.py) on a real Ray cluster that this module starts on loopback
+"""The sweep runner (snce_nav/jobs/sweep.py) on a real Ray cluster that this module starts on loopback
 (``ray start --head --node-ip-address 127.0.0.1``, a free port, dashboard off, a token of its own, its own
 temp directory) and ends whatever happens: a tiny ``reproduce bc-table`` sweep gives the same results on
 the local pool and on Ray while the Ray worker running one of its runs is killed mid-run (the run is run
@@ -26,7 +26,7 @@ import pytest
 from snce_nav.cli.main import main
 from snce_nav.data import read_bag, write_episodes
 from snce_nav.jobs.collect import ShardError, collect, read_sharded
-from snce_nav.jobs.runner import Job, _header, _land, _ray_run
+from snce_nav.jobs.sweep import Job, _header, _land, _ray_run
 from snce_nav.sim.config import SimConfig
 
 ray = pytest.importorskip("ray")

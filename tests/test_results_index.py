@@ -8,7 +8,9 @@ import pytest
 
 from snce_nav.cli.main import main
 from snce_nav.eval.protocol import METRICS, mean_std, pool
-from snce_nav.learn.reproduce import Spec, index_markdown, write_report
+from snce_nav.studies.bc_report import write_report
+from snce_nav.studies.index import index_markdown
+from snce_nav.studies.specs import Spec
 
 RESULTS = Path(__file__).resolve().parents[1] / "docs" / "results"
 

@@ -11,7 +11,7 @@ import pytest
 from crowdnav_reference import Agent, ReferenceOrcaRobot, run_orca_robot_episodes
 
 from snce_nav.cli.main import main
-from snce_nav.eval.runner import run_episodes
+from snce_nav.eval.rollout import run_episodes
 from snce_nav.policies.orca_policy import OrcaPolicy
 from snce_nav.policies.registry import available_policies, make_policy
 from snce_nav.sim.config import SimConfig, phase_seeds

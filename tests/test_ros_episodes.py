@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from snce_nav.eval.metrics import summarize
-from snce_nav.eval.runner import run_episodes
+from snce_nav.eval.rollout import run_episodes
 from snce_nav.policies.registry import make_policy
 from snce_nav.ros.convert import episode_time, executed_action, human_next_velocities, observation_from_state, state_from_sim
 from snce_nav.ros.episodes import EpisodeAssembler

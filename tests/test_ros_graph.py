@@ -15,10 +15,10 @@ from snce_nav_msgs.msg import CrowdState, EpisodeStatus  # noqa: E402
 from snce_nav_msgs.srv import ResetEpisode  # noqa: E402
 
 from snce_nav.eval.metrics import summarize  # noqa: E402
-from snce_nav.eval.runner import run_episodes  # noqa: E402
+from snce_nav.eval.rollout import run_episodes  # noqa: E402
 from snce_nav.policies.registry import make_policy  # noqa: E402
 from snce_nav.ros import cdr, names, qos  # noqa: E402
-from snce_nav.ros.evaluate import evaluate_ros  # noqa: E402
+from snce_nav.ros.backend import evaluate_ros  # noqa: E402
 from ros_support import ros_graph  # noqa: E402
 from snce_nav.sim.config import SimConfig, phase_seeds  # noqa: E402
 

@@ -20,11 +20,11 @@ import pytest
 pytest.importorskip("snce_nav_msgs")
 from snce_nav_msgs.msg import CrowdState, EpisodeStatus  # noqa: E402
 
-from snce_nav.eval.runner import run_episodes  # noqa: E402
+from snce_nav.eval.rollout import run_episodes  # noqa: E402
 from snce_nav.policies.registry import make_policy  # noqa: E402
 from snce_nav.ros import cdr, names, qos  # noqa: E402
 from snce_nav.ros.params import SIM_NODE_DEFAULTS  # noqa: E402
-from snce_nav.ros.evaluate import evaluate_ros  # noqa: E402
+from snce_nav.ros.backend import evaluate_ros  # noqa: E402
 from snce_nav.sim.config import SimConfig, phase_seeds  # noqa: E402
 from snce_nav.sim.episode import Outcome  # noqa: E402
 

@@ -15,7 +15,7 @@ from mcap_ros2.decoder import DecoderFactory  # noqa: E402
 from snce_nav_msgs.msg import EpisodeStatus  # noqa: E402
 
 from snce_nav.data import BagReadError, read_bag, write_episodes  # noqa: E402
-from snce_nav.eval.runner import run_episodes  # noqa: E402
+from snce_nav.eval.rollout import run_episodes  # noqa: E402
 from snce_nav.policies.registry import make_policy  # noqa: E402
 from snce_nav.ros import names, qos  # noqa: E402
 from snce_nav.sim.config import SimConfig, phase_seeds  # noqa: E402

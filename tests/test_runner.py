@@ -1,4 +1,4 @@
-"""The local pool of the sweep runner (snce_nav/jobs/runner.py): a job that reads another job's results starts
+"""The local pool of the sweep runner (snce_nav/jobs/sweep.py): a job that reads another job's results starts
 only once that one has finished, a job whose input failed is not started and is named, and each finished job
 is handed on at once (a sweep stopped part-way keeps what it did)."""
 from __future__ import annotations
@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from snce_nav.jobs.runner import Job, run_jobs
+from snce_nav.jobs.sweep import Job, run_jobs
 
 
 def _writer(out, text: str, fail: bool = False) -> list[str]:

@@ -11,8 +11,8 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from snce_nav.learn.replay import ReplayBuffer, ReplayError
-from snce_nav.learn.sarl_rl import (Args, args_from_namespace, command_line, discounted_returns, new_memory,
+from snce_nav.rl.buffer import ReplayBuffer, ReplayError
+from snce_nav.rl.sarl import (Args, args_from_namespace, command_line, discounted_returns, new_memory,
                                     register, sampled_targets, store_episode, td_targets, train)
 from snce_nav.policies.registry import make_policy
 from snce_nav.policies.sarl import (DEFAULT_CHECKPOINT, NUM_ACTIONS, SELF_STATE_DIM, LookaheadMode,
@@ -199,7 +199,7 @@ SHIPPED_CASES = {
 
 @pytest.mark.parametrize("name", sorted(SHIPPED_CASES))
 def test_shipped_checkpoint_repeats_its_model_cards_episodes(name):
-    from snce_nav.eval.runner import run_episodes
+    from snce_nav.eval.rollout import run_episodes
 
     card = json.loads((DEFAULT_CHECKPOINT.parent / "sarl.json").read_text())
     config = SimConfig.from_dict(card["sim_config"])

@@ -52,7 +52,7 @@ CACHE_PROBE = """
 import json
 import numpy as np
 from snce_nav.sim import orca
-from snce_nav.snce import fused
+from snce_nav.snce import key_kernel, key_loss
 
 E, M = 2, 3
 rng = np.random.default_rng(0)
@@ -63,14 +63,14 @@ orca.crowd_orca_velocities(pos, np.zeros((E, M, 2)), -pos, np.full((E, M), 0.3),
 B, H, K, HID, D = 4, 2, 3, 8, 4
 f32 = lambda *shape: rng.standard_normal(shape).astype(np.float32)
 keys = [f32(B, D), f32(B, H, 2), f32(B, H, K, 2), np.ones((B, H), bool), np.ones((B, H, K), bool)]
-for kernel, weights in ((fused._compiled, [f32(HID, 2), f32(H, HID), f32(D, HID), f32(D)]),
-                        (fused._compiled_deep, [f32(HID, 2), f32(HID), f32(HID, HID), f32(H, HID), f32(D, HID),
-                                                f32(D)])):
-    fused._chunked(kernel, *keys, weights, np.float32(10.0), True, np.zeros((B, D), np.float32),
-                   [np.zeros(w.shape, np.float32) for w in weights])
+for kernel, weights in ((key_kernel.compiled_kernel, [f32(HID, 2), f32(H, HID), f32(D, HID), f32(D)]),
+                        (key_kernel.compiled_deep_kernel, [f32(HID, 2), f32(HID), f32(HID, HID), f32(H, HID),
+                                                           f32(D, HID), f32(D)])):
+    key_loss._chunked(kernel, *keys, weights, np.float32(10.0), True, np.zeros((B, D), np.float32),
+                      [np.zeros(w.shape, np.float32) for w in weights])
 print(json.dumps({name: [sum(d.stats.cache_hits.values()), sum(d.stats.cache_misses.values())]
-                  for name, d in (("orca", orca._crowd_kernel), ("fused", fused._compiled),
-                                  ("fused_deep", fused._compiled_deep))}))
+                  for name, d in (("orca", orca._crowd_kernel), ("fused", key_kernel.compiled_kernel),
+                                  ("fused_deep", key_kernel.compiled_deep_kernel))}))
 """
 
 

@@ -134,7 +134,7 @@ def test_bridge_with_tls_and_password(tmp_path, pki):
     endpoint = f"tls/127.0.0.1:{port}"
     (tmp_path / "credentials.txt").write_text("robot:pa55\n")
     r = pki["router"]
-    cmd = [sys.executable, "-m", "snce_nav.ros.zenoh_bridge", "--ros-args", "-p", f"listen:={endpoint}",
+    cmd = [sys.executable, "-m", "zenoh_bridge", "--ros-args", "-p", f"listen:={endpoint}",
            "-p", f"credentials_file:={tmp_path / 'credentials.txt'}", "-p", f"tls_root_ca:={r.root_ca}",
            "-p", f"tls_cert:={r.cert}", "-p", f"tls_key:={r.key}"]
     bridge = NodeProcess("bridge", cmd, graph_environment(random_domain_id()), tmp_path / "bridge.log")
@@ -178,7 +178,7 @@ def test_bridge_with_tls_and_password(tmp_path, pki):
 def test_bridge_mistakes_are_one_line_and_exit_2(params, line):
     from snce_nav.ros.processes import graph_environment, random_domain_id
 
-    cmd = [sys.executable, "-m", "snce_nav.ros.zenoh_bridge", "--ros-args"]
+    cmd = [sys.executable, "-m", "zenoh_bridge", "--ros-args"]
     for param in params:
         cmd += ["-p", param]
     done = subprocess.run(cmd, env=graph_environment(random_domain_id()), capture_output=True, text=True, timeout=60)

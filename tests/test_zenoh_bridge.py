@@ -30,7 +30,7 @@ STARTUP_S = 40.0
 
 
 def bridge_command(**params) -> list[str]:
-    cmd = [sys.executable, "-m", "snce_nav.ros.zenoh_bridge", "--ros-args"]
+    cmd = [sys.executable, "-m", "zenoh_bridge", "--ros-args"]
     for key, value in params.items():
         text = ("true" if value else "false") if isinstance(value, bool) else str(value)
         cmd += ["-p", f"{key}:={text}"]

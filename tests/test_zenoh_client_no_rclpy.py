@@ -11,10 +11,10 @@ import sys
 import pytest
 
 from snce_nav.eval.metrics import summarize
-from snce_nav.eval.runner import run_episodes
+from snce_nav.eval.rollout import run_episodes
 from snce_nav.policies.registry import make_policy
 from snce_nav.sim.config import SimConfig, phase_seeds
-from snce_nav.zenoh.serve import ServeProcess
+from snce_nav.zenoh.serve_process import ServeProcess
 
 EPISODES = 6
 

@@ -17,13 +17,13 @@ import numpy as np
 import pytest
 import zenoh
 
-from snce_nav.eval.runner import run_episodes
+from snce_nav.eval.rollout import run_episodes
 from snce_nav.policies.registry import make_policy
 from snce_nav.ros.cdr import CDR_LE
 from snce_nav.sim.config import SimConfig, phase_seeds
-from snce_nav.zenoh.client import LaneKeys, lane_namespace
+from snce_nav.zenoh.wire import LaneKeys, lane_namespace
 from snce_nav.zenoh.remote import ZenohEvaluationError, evaluate_zenoh
-from snce_nav.zenoh.serve import ServeProcess
+from snce_nav.zenoh.serve_process import ServeProcess
 from snce_nav.zenoh.session import open_session, session_config
 
 CONFIG = SimConfig()

@@ -13,16 +13,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from snce_nav.eval.runner import run_episodes
+from snce_nav.eval.rollout import run_episodes
 from snce_nav.policies.registry import make_policy
 from snce_nav.ros.episodes import StatusData
 from snce_nav.sim.config import SimConfig, phase_seeds
 from snce_nav.sim.episode import Outcome
-from snce_nav.zenoh.client import (ResetResponse, decode_episode_status, decode_reset_request,
-                                   decode_reset_response, encode_episode_status, encode_reset_request,
-                                   encode_reset_response)
+from snce_nav.zenoh.wire import (ResetResponse, decode_episode_status, decode_reset_request,
+                                 decode_reset_response, encode_episode_status, encode_reset_request,
+                                 encode_reset_response)
 from snce_nav.zenoh.remote import evaluate_zenoh
-from snce_nav.zenoh.serve import ServeProcess
+from snce_nav.zenoh.serve_process import ServeProcess
 from test_zenoh_bridge import sdk_messages  # noqa: F401  (the .msg files zenoh-ros2-sdk reads)
 
 CONFIG = SimConfig()

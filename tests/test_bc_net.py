@@ -1,9 +1,9 @@
-"""The imitation network's hand-written backward and the flat parameter buffer (snce_nav/learn/fused_net.py)."""
+"""The imitation network's hand-written backward and the flat parameter buffer (snce_nav/learn/bc_net.py)."""
 import pytest
 import torch
 from torch.nn import functional as F
 
-from snce_nav.learn.fused_net import DirectStep, FlatAdam, flatten_parameters, supports_fused
+from snce_nav.learn.bc_net import DirectStep, FlatAdam, flatten_parameters, supports_fused
 from snce_nav.policies.bc_policy import ImitationNetwork
 
 torch.set_num_threads(1)
