@@ -52,6 +52,12 @@
     base_frame: base_link
     state_qos_depth: 1000             # crowd/state: reliable, KEEP_LAST 1000
     markers_rate: 10.0                # Hz: crowd/markers (visualization_msgs/MarkerArray); 0: none
+    interface: crowd_state            # crowd_state | standard (people on PoseArray, body-frame cmd_vel)
+    global_frame: odom                # frame of odom's pose, goal_pose, people
+    people_noise: 0.0                 # m: Gaussian noise on published people positions
+    people_range: 0.0                 # m: people beyond this are not published (0: no limit)
+    people_dropout: 0.0               # probability a person is left out of one message
+    people_seed: 0
 
 /**/policy_node:
   ros__parameters:
@@ -67,6 +73,21 @@
     max_v_pref: 10.0                  # m/s; states with a larger v_pref are refused
     max_position: 1000.0              # m; states with a coordinate beyond +-this are refused
     max_radius: 10.0                  # m; states with a larger radius are refused
+    interface: crowd_state            # crowd_state (sim_node's CrowdState) | standard (odom, goal_pose, people)
+    global_frame: odom                # odom / goal_pose / plan / people must be in this frame
+    base_frame: base_link             # frame_id of TwistStamped commands
+    control_rate: 10.0                # Hz (standard); 0: one command per odom message
+    people_type: pose_array           # pose_array | people (people_msgs/People)
+    person_radius: 0.3                # m
+    people_velocity_alpha: 1.0        # PoseArray velocity filter weight (1: the last displacement)
+    people_gate: 1.0                  # m: tracking gate of the velocity filter
+    plan_lookahead: 2.0               # m along plan to the policy's goal
+    goal_tolerance: 0.3               # m: zero command within this of the goal
+    input_timeout: 0.5                # s: stale inputs give a zero command
+    max_linear_speed: 0.0             # m/s (0: v_pref)
+    max_angular_speed: 0.0            # rad/s (0: rotation_limit / dt, unicycle)
+    max_linear_accel: 0.0             # m/s^2 (0: none)
+    max_angular_accel: 0.0            # rad/s^2 (0: none)
 
 /**/recorder_node:
   ros__parameters:

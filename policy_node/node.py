@@ -65,6 +65,7 @@ class PolicyNode(LifecycleNode):
         self.policy = None
         self.pub_cmd = None
         self.state_sub = None
+        self.standard = None  # policy_node.standard.StandardIO with interface standard
         self.active = False
         self.hot_subscriptions: list = []
         self.hot_services: list = []  # parameter and lifecycle services: served on the spinner's slow turn
@@ -105,6 +106,21 @@ class PolicyNode(LifecycleNode):
             return TransitionCallbackReturn.FAILURE
         cmd_type = TwistStamped if self.stamped else Twist
         self.pub_cmd = self.create_publisher(cmd_type, names.CMD_VEL, qos.reliable(qos.COMMAND_DEPTH))
+        if p["interface"] == "standard":
+            from policy_node.standard import StandardIO
+
+            try:
+                self.standard = StandardIO(self)
+            except SnceNavError as err:
+                self._failure = str(err)
+                if not self.p["autostart"]:
+                    self.get_logger().error(f"configure failed: {err}")
+                self._release()
+                return TransitionCallbackReturn.FAILURE
+            rate = f"{p['control_rate']:g} Hz" if p["control_rate"] > 0 else "one command per odom (lockstep)"
+            self.get_logger().info(f"configured: policy '{p['policy']}', standard interface (odom, goal_pose, "
+                                   f"plan, people in '{p['global_frame']}'; body-frame cmd_vel), {rate}")
+            return TransitionCallbackReturn.SUCCESS
         self.state_sub = self.create_subscription(CrowdState, names.CROWD_STATE, self.on_state,
                                                   qos.reliable(qos.COMMAND_DEPTH), raw=True)
         # served by snce_nav.ros.spin.FastSpinner; with use_sim_time, so is rclpy's /clock subscription
@@ -124,7 +140,7 @@ class PolicyNode(LifecycleNode):
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self.active = False
-        self.publish(np.zeros(2), None)  # the robot stops
+        self.stop()  # the robot stops
         self.watchdog_state.fired = True
         self.get_logger().info("inactive: zero velocity sent, states are no longer answered")
         return TransitionCallbackReturn.SUCCESS
@@ -137,11 +153,21 @@ class PolicyNode(LifecycleNode):
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
         if self.active:
             self.active = False
-            self.publish(np.zeros(2), None)
+            self.stop()
         self._release()
         return TransitionCallbackReturn.SUCCESS
 
+    def stop(self) -> None:
+        """One zero command on cmd_vel."""
+        if self.standard is not None:
+            self.publish_body(np.zeros(3), None)
+        else:
+            self.publish(np.zeros(2), None)
+
     def _release(self) -> None:
+        if self.standard is not None:
+            self.standard.close()
+            self.standard = None
         self.hot_subscriptions = []
         if self.state_sub is not None:
             self.destroy_subscription(self.state_sub)
@@ -204,7 +230,7 @@ class PolicyNode(LifecycleNode):
         now = time.monotonic()
         if now - self._warned.get(kind, -math.inf) >= period:
             self._warned[kind] = now
-            self.get_logger().warn(text)
+            self.get_logger().warning(text)
 
     def decide(self, state: cdr.CrowdStateData) -> np.ndarray:
         if state.episode_id != self.episode_id or state.step == 0:
@@ -229,8 +255,21 @@ class PolicyNode(LifecycleNode):
         else:
             self.pub_cmd.publish(cdr.encode_twist(lx, ly, az))
 
+    def publish_body(self, twist: np.ndarray, stamp_ns: int | None) -> None:
+        """A body-frame command (REP-103): TwistStamped in ``base_frame``, or Twist."""
+        if self.pub_cmd is None:
+            return
+        lx, ly, az = (float(v) for v in twist)
+        if self.stamped:
+            stamp = self.get_clock().now().nanoseconds if stamp_ns is None else stamp_ns
+            self.pub_cmd.publish(cdr.encode_twist_stamped(stamp, self.p["base_frame"], lx, ly, az))
+        else:
+            self.pub_cmd.publish(cdr.encode_twist(lx, ly, az))
+
     # ------------------------------------------------------------------------ watchdog and figures
     def watchdog(self) -> None:
+        if self.standard is not None:  # the standard interface watches its own inputs
+            return
         if self.active and self.watchdog_state.due(time.monotonic()):
             self.sim_time.reset()  # the simulator went away; a restarted one starts its clock again
             self.warn("no state", f"no fresh {names.CROWD_STATE} for {self.stale_ns / 1e9:g}s of wall time: "

@@ -93,7 +93,8 @@ def test_reset_service_and_a_reset_that_waits_for_the_reply_to_the_last_state(tm
         assert running()[:2] == [(0, 1000, "test"), (1, 5, "val")]
         assert got["goal"] and got["clock"] and got["odom"]
         odom = got["odom"][-1]
-        assert odom.header.frame_id == "map" and odom.child_frame_id == "base_link"
+        assert odom.header.frame_id == "odom" and odom.child_frame_id == "base_link"
+        assert got["goal"][-1].header.frame_id == "odom"  # REP-105: global_frame, default odom
 
 
 def test_realtime_mode_steps_on_a_timer_and_zeroes_stale_commands(tmp_path):

@@ -17,7 +17,7 @@ from snce_nav.rl.sarl import (Args, args_from_namespace, command_line, discounte
 from snce_nav.policies.registry import make_policy
 from snce_nav.policies.sarl import (DEFAULT_CHECKPOINT, NUM_ACTIONS, SELF_STATE_DIM, LookaheadMode,
                                     SarlCheckpointError, SarlPolicy, SarlValueNetwork, holonomic_actions,
-                                    load_sarl, observation_state, rotate_joint_state)
+                                    load_sarl, observation_state, rotate_joint_state, unicycle_actions)
 from snce_nav.sim.config import SimConfig, phase_seeds
 from snce_nav.sim.crowd_sim import CrowdObservation, CrowdSim
 
@@ -334,8 +334,67 @@ def test_epsilon_one_explores_and_finished_episodes_get_zero():
 
 
 def test_policy_rejects_unicycle_robots():
-    with pytest.raises(ValueError, match="holonomic"):
+    with pytest.raises(ValueError, match="holonomic actions only.*use sarl-unicycle"):
         SarlPolicy(SarlValueNetwork()).reset(SimConfig(kinematics="unicycle"), 1)
+    with pytest.raises(ValueError, match="unicycle actions only.*use sarl"):
+        SarlPolicy(SarlValueNetwork(), kinematics="unicycle").reset(SimConfig(), 1)
+
+
+UNICYCLE = SimConfig(kinematics="unicycle")
+
+
+def test_unicycle_action_set_is_stop_plus_five_speeds_times_sixteen_turns_within_the_limit():
+    a = unicycle_actions(np.array([1.0]), UNICYCLE.rotation_limit)[0]
+    assert a.shape == (NUM_ACTIONS, 2) and np.array_equal(a[0], [0.0, 0.0])
+    turns = a[1:, 1].reshape(16, 5)
+    np.testing.assert_allclose(turns[:, 0], np.linspace(-math.pi / 4, math.pi / 4, 16))  # ends included
+    assert (turns == turns[:, :1]).all()  # rotation-major, as CrowdNav's itertools.product(rotations, speeds)
+    np.testing.assert_allclose(a[1:6, 0], holonomic_actions(1.0)[1:6, 0])  # the same five speeds
+
+
+def test_unicycle_lookahead_feeds_the_value_network_the_simulators_next_state():
+    """With the oracle lookahead, the state the value network sees for the executed action is the state
+    the simulator shows after it: heading, turn and move exactly as CrowdSim.step does them."""
+    seen = []
+
+    def value(h):
+        return 0.01 * h[:, 0]
+
+    class Recording(HandValue):
+        def forward(self, state, mask=None):
+            seen.append(state.clone())
+            return super().forward(state, mask)
+
+    sim = CrowdSim(UNICYCLE)
+    obs = sim.reset(phase_seeds("test", 3))
+    obs.robot_theta[:] = [0.3, 2.0, -1.0]  # headings other than the goal's, so the turn matters
+    sim.robot_theta[:] = obs.robot_theta
+    policy = SarlPolicy(Recording(value), kinematics="unicycle")
+    policy.reset(UNICYCLE, 3)
+    zero = SarlPolicy(HandValue(lambda h: 0 * h[:, 0]), kinematics="unicycle")
+    zero.reset(UNICYCLE, 3)
+    for _ in range(4):
+        seen.clear()
+        act = policy.act(obs)
+        states = torch.cat(seen).reshape(3, NUM_ACTIONS, *seen[0].shape[1:]).numpy()
+        rewards, acts = zero.action_values(obs)
+        chosen = np.all(np.isclose(acts, act[:, None]), axis=2).argmax(1)
+        obs, info = sim.step(act)
+        np.testing.assert_allclose(states[np.arange(3), chosen], observation_state(obs, unicycle=True)[0], atol=1e-5)
+        np.testing.assert_allclose(rewards[np.arange(3), chosen], info.reward)
+
+
+def test_unicycle_command_inverts_the_unicycle_velocity():
+    from snce_nav.sim.rules import robot_velocity, unicycle_command
+
+    rng = np.random.default_rng(0)
+    theta = rng.uniform(-math.pi, math.pi, 200)
+    action = np.stack([rng.uniform(0.05, 1.0, 200), rng.uniform(-math.pi / 4, math.pi / 4, 200)], axis=1)
+    vel = robot_velocity(action, theta, holonomic=False)
+    np.testing.assert_allclose(unicycle_command(vel, theta, math.pi / 4), action, atol=1e-12)
+    # out of reach: turn clipped, speed scaled by the cosine left (facing away: stop and turn)
+    back = unicycle_command(np.array([[-1.0, 0.0]]), np.zeros(1), math.pi / 4)[0]
+    assert back[0] == 0.0 and abs(back[1]) == pytest.approx(math.pi / 4)
 
 
 # ---------------------------------------------------------------------------------------- learning pieces

@@ -43,8 +43,15 @@ def backend_from_args(args: argparse.Namespace):
     """The evaluation backend that --backend names, with its own flags."""
     from snce_nav.jobs.evaluate import InProcess, RosBackend, ZenohBackend
 
+    if args.backend != "ros" and args.interface != "crowd_state":
+        raise ValueError("--interface standard goes with --backend ros (the ROS graph's nodes)")
     if args.backend == "ros":
-        return RosBackend(attach=args.ros_attach)
+        sensor = {"people_noise": args.people_noise, "people_range": args.people_range,
+                  "people_dropout": args.people_dropout}
+        if args.interface != "standard" and any(sensor.values()):
+            raise ValueError("--people-noise/--people-range/--people-dropout need --interface standard")
+        return RosBackend(attach=args.ros_attach, interface=args.interface,
+                          sensor=sensor if args.interface == "standard" else None)
     if args.backend == "zenoh":
         return ZenohBackend(connect=args.connect, remote_policy=args.remote_policy, lanes=args.lanes)
     return InProcess(batch_size=args.batch_size)
@@ -114,6 +121,15 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--ros-attach", action="store_true",
                    help="ros backend: use the sim_node/policy_node already running in this ROS environment")
+    p.add_argument("--interface", default="crowd_state", choices=["crowd_state", "standard"],
+                   help="ros backend: what policy_node reads: sim_node's CrowdState, or the standard robot topics "
+                        "(odom, goal_pose, people; body-frame cmd_vel)")
+    p.add_argument("--people-noise", type=float, default=0.0,
+                   help="ros backend, standard interface: std (m) of the noise on the people positions published")
+    p.add_argument("--people-range", type=float, default=0.0,
+                   help="ros backend, standard interface: people beyond this distance (m) are not seen (0: all)")
+    p.add_argument("--people-dropout", type=float, default=0.0,
+                   help="ros backend, standard interface: probability a person is missing from a people message")
     p.add_argument("--connect", default=None, metavar="ENDPOINT",
                    help="zenoh backend: the `snce-nav serve` to use, e.g. tcp/HOST:7447 (default: start one here)")
     p.add_argument("--remote-policy", action="store_true",

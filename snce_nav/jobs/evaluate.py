@@ -54,13 +54,16 @@ class RosBackend:
     reset service; ``record`` starts recorder_node too."""
 
     attach: bool = False
+    interface: str = "crowd_state"  # or "standard": odom, goal_pose, people in, body-frame cmd_vel out
+    sensor: dict | None = None  # standard: sim_node's people_noise, people_range, people_dropout, people_seed
     name: ClassVar[str] = "ros"
 
     def run(self, policy, config, seeds, *, phase, checkpoint, progress, record, echo):
         from snce_nav.ros.backend import evaluate_ros
 
         records, ros_stats = evaluate_ros(policy, config, seeds, phase=phase, checkpoint=checkpoint,
-                                          attach=self.attach, progress=progress, record=record)
+                                          attach=self.attach, progress=progress, record=record,
+                                          interface=self.interface, sensor=self.sensor)
         figures = ros_stats.to_dict()
         echo(f"ros: {figures['env_steps_per_s']:.0f} env-steps/s in lockstep; policy decision latency "
              f"p50 {figures['policy_node'].get('latency_p50_ms') or float('nan'):.3f} ms, "

@@ -23,7 +23,8 @@ import torch
 from snce_nav.data import read_bag, read_metadata
 from snce_nav.policies.bc_policy import world_joint_state
 from snce_nav.policies.sarl import goal_frame, rotate_joint_state, to_goal_frame
-from snce_nav.sim.config import SimConfig
+from snce_nav.sim.config import Kinematics, SimConfig
+from snce_nav.sim.rules import robot_velocity
 from snce_nav.sim.episode import EpisodeRecord, Outcome
 
 
@@ -51,8 +52,13 @@ KEY_VALIDITY = ("ours", "official")
 
 
 def episode_samples(ep: EpisodeRecord, horizons: Sequence[int], inputs: str = "rotated", key_frame: str = "goal",
-                    key_validity: str = "ours") -> dict[str, np.ndarray]:
-    """The samples of one episode (T of them) as numpy arrays (the options: the module's docstring)."""
+                    key_validity: str = "ours", kinematics: str = "holonomic") -> dict[str, np.ndarray]:
+    """The samples of one episode (T of them) as numpy arrays (the options: the module's docstring).
+
+    A unicycle robot's labels (v, rotation) become the world velocity they move the robot with (turn, then
+    drive: ``rules.robot_velocity``), so the network learns the same target as for a holonomic robot; its
+    rotated state carries the robot's heading in the goal frame (CrowdNav's theta), so it knows which
+    velocities it can reach, and the policy turns a prediction back into (v, rotation)."""
     if ep.labels is None:
         raise ValueError(f"episode seed={ep.seed} has no expert labels (/expert/cmd_vel); collect with --noise")
     for name, value, allowed in (("inputs", inputs, INPUTS), ("key_frame", key_frame, KEY_FRAMES),
@@ -63,13 +69,21 @@ def episode_samples(ep: EpisodeRecord, horizons: Sequence[int], inputs: str = "r
     rp, rv = ep.robot_path[:T], ep.robot_vel[:T]
     goal = np.broadcast_to(ep.robot_goal, rp.shape)
     cos, sin = goal_frame(rp, goal)
+    unicycle = Kinematics(kinematics) is Kinematics.UNICYCLE
+    labels = np.asarray(ep.labels, dtype=np.float64)
+    if unicycle:
+        if inputs == "world" or ep.robot_theta is None:
+            raise ValueError(f"episode seed={ep.seed}: a unicycle robot's demonstrations need the rotated inputs "
+                             "(--encoder sarl) and the robot's heading in the bag")
+        labels = robot_velocity(labels, ep.robot_theta[:T], holonomic=False)
     if inputs == "world":
         state = world_joint_state(rp, rv, goal, ep.human_paths[:T], ep.human_vel[:T])
-        label = np.asarray(ep.labels, dtype=np.float64)
+        label = labels
     else:
         state = rotate_joint_state(rp, rv, goal, np.full(T, ep.robot_radius), np.full(T, ep.v_pref),
-                                   ep.human_paths[:T], ep.human_vel[:T], np.broadcast_to(ep.human_radius, (T, N)))
-        label = to_goal_frame(ep.labels, cos, sin)
+                                   ep.human_paths[:T], ep.human_vel[:T], np.broadcast_to(ep.human_radius, (T, N)),
+                                   robot_theta=ep.robot_theta[:T] if unicycle else None)
+        label = to_goal_frame(labels, cos, sin)
     if key_frame == "world":  # world axes: the identity rotation
         cos, sin = np.ones(T), np.zeros(T)
     H = len(horizons)
@@ -104,8 +118,11 @@ def load_demonstrations(
     samples of positive value, which a bag cannot tell as it stores no per-step rewards; on the
     demonstrations of ``snce-nav collect --policy sarl --noise 0.2`` the two keep the same samples,
     ``benchmarks/official_sample_filter.py``).
-    ``options``: ``inputs``, ``key_frame``, ``key_validity`` of ``episode_samples``.
+    ``options``: ``inputs``, ``key_frame``, ``key_validity`` of ``episode_samples``; the robot's kinematics
+    is the bag's (its recorded simulator settings; holonomic when it records none).
     """
+    config = bag_sim_config(bag)
+    options.setdefault("kinematics", (config or SimConfig()).kinematics.value)
     episodes = read_bag(bag, allow_partial=allow_partial)
     if max_episodes is not None:
         if max_episodes > len(episodes):

@@ -13,14 +13,16 @@ import numpy as np
 import torch
 from torch import nn
 
+from snce_nav.policies.base import decide_with_crowd
 from snce_nav.policies.layers import load_checked_state_dict, mlp
 from snce_nav.policies.registry import CHECKPOINT_DIR, register_policy
 from snce_nav.policies.sarl import (JOINT_STATE_DIM, SELF_STATE_DIM, from_goal_frame, goal_frame,
                                     rotate_joint_state)
+from snce_nav.sim import rules
 from snce_nav.sim.config import Kinematics, SimConfig
 from snce_nav.sim.crowd_sim import CrowdObservation
 
-SHIPPED = ("bc-vanilla", "bc-random", "bc-snce")
+SHIPPED = ("bc-vanilla", "bc-random", "bc-snce", "bc-snce-unicycle")  # *-unicycle: a differential-drive robot
 
 
 class SocialAttentionEncoder(nn.Module):
@@ -225,16 +227,32 @@ class ImitationPolicy:
 
     privileged = False
 
-    def __init__(self, model: ImitationNetwork, name: str = "bc") -> None:
+    def __init__(self, model: ImitationNetwork, name: str = "bc", kinematics: Kinematics | None = None) -> None:
         self.model = model.eval()
         self.name = name
+        self.kinematics = kinematics  # what it was trained for (None: take the configuration's, for "bc")
+        self.config: SimConfig | None = None
 
     def reset(self, config: SimConfig, batch_size: int) -> None:
-        if config.kinematics is not Kinematics.HOLONOMIC:
-            raise ValueError(f"policy {self.name} was trained for a holonomic robot")
+        if self.kinematics is not None and config.kinematics is not self.kinematics:
+            raise ValueError(f"policy {self.name} was trained for a {self.kinematics.value} robot "
+                             f"(kinematics='{self.kinematics.value}')")
+        if config.kinematics is Kinematics.UNICYCLE and self.model.encoder_kind == "world":
+            raise ValueError(f"policy {self.name}: a unicycle robot needs its heading as an input, which the "
+                             "world encoder has not (train it with --encoder sarl)")
+        self.config = config
+
+    def act(self, obs: CrowdObservation) -> np.ndarray:
+        """World-frame (vx, vy) per episode (B, 2), or the unicycle's (v, rotation) that moves the robot with
+        the predicted velocity; finished episodes get (0, 0), an episode with nobody in view the straight
+        path to the goal."""
+        if self.config is None:
+            raise RuntimeError(f"{self.name}: act called before reset(config, batch_size)")
+        return decide_with_crowd(obs, self.config, self._decide)
 
     @torch.no_grad()
-    def act(self, obs: CrowdObservation) -> np.ndarray:
+    def _decide(self, obs: CrowdObservation) -> np.ndarray:
+        unicycle = self.config.kinematics is Kinematics.UNICYCLE
         if self.model.encoder_kind == "world":
             state = world_joint_state(obs.robot_pos, obs.robot_vel, obs.robot_goal, obs.human_pos, obs.human_vel)
             v, _ = self.model(torch.as_tensor(state), torch.as_tensor(obs.human_mask))
@@ -242,14 +260,15 @@ class ImitationPolicy:
         else:
             state = rotate_joint_state(obs.robot_pos, obs.robot_vel, obs.robot_goal, obs.robot_radius,
                                        obs.robot_v_pref, obs.human_pos, obs.human_vel, obs.human_radius,
-                                       obs.human_mask)
+                                       obs.human_mask, robot_theta=obs.robot_theta if unicycle else None)
             v, _ = self.model(torch.as_tensor(state), torch.as_tensor(obs.human_mask))
             world = from_goal_frame(v.numpy().astype(np.float64), *goal_frame(obs.robot_pos, obs.robot_goal))
-        if not self.model.clip_speed:
-            return np.where(obs.active[:, None], world, 0.0)
-        speed = np.hypot(world[:, 0], world[:, 1])
-        scale = np.minimum(1.0, obs.robot_v_pref / np.maximum(speed, 1e-12))
-        return np.where(obs.active[:, None], world * scale[:, None], 0.0)
+        if self.model.clip_speed:
+            speed = np.hypot(world[:, 0], world[:, 1])
+            world = world * np.minimum(1.0, obs.robot_v_pref / np.maximum(speed, 1e-12))[:, None]
+        if unicycle:
+            world = rules.unicycle_command(world, obs.robot_theta, self.config.rotation_limit)
+        return np.where(obs.active[:, None], world, 0.0)
 
 
 class ImitationCheckpointError(ValueError):
@@ -277,7 +296,8 @@ def load_imitation_policy(checkpoint: Path | str | None, name: str) -> Imitation
     if checkpoint is None and name not in SHIPPED:
         raise ImitationCheckpointError(f"policy '{name}' needs --checkpoint PATH (an epoch_*.pt of snce-nav train-bc)")
     path = Path(checkpoint) if checkpoint is not None else CHECKPOINT_DIR / f"{name}.pt"
-    return ImitationPolicy(load_imitation_network(path), name=name)
+    kinematics = None if name == "bc" else (Kinematics.UNICYCLE if name.endswith("-unicycle") else Kinematics.HOLONOMIC)
+    return ImitationPolicy(load_imitation_network(path), name=name, kinematics=kinematics)
 
 
 # "bc" takes any imitation checkpoint (--checkpoint); the shipped names only once their state_dict exists.

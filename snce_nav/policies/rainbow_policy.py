@@ -13,6 +13,7 @@ import numpy as np
 import torch
 
 from snce_nav.errors import SnceNavError
+from snce_nav.policies.base import decide_with_crowd
 from snce_nav.policies.layers import load_checked_state_dict
 from snce_nav.policies.registry import CHECKPOINT_DIR, register_policy
 from snce_nav.policies.sarl import observation_state
@@ -41,13 +42,21 @@ class RainbowPolicy:
         self.name = name
         self.explore = explore
         self.generator = torch.Generator().manual_seed(seed)
+        self.config: SimConfig | None = None
 
     def reset(self, config: SimConfig, batch_size: int) -> None:
         if config.kinematics is not Kinematics.HOLONOMIC:
             raise ValueError(f"the {self.name} policy has holonomic actions only (kinematics='holonomic')")
+        self.config = config
 
     def act(self, obs: CrowdObservation) -> np.ndarray:
-        """World-frame (vx, vy) per episode (B, 2); finished episodes get (0, 0)."""
+        """World-frame (vx, vy) per episode (B, 2); finished episodes get (0, 0), an episode with nobody in
+        view the straight path to the goal."""
+        if self.config is None:
+            raise RuntimeError(f"{self.name}: act called before reset(config, batch_size)")
+        return decide_with_crowd(obs, self.config, self._decide)
+
+    def _decide(self, obs: CrowdObservation) -> np.ndarray:
         out = np.zeros((obs.batch_size, 2))
         active = np.flatnonzero(obs.active)
         if len(active):

@@ -32,8 +32,8 @@ _FACTORIES: dict[str, Callable[[Path | None], "Policy"]] = {
 # Modules that register learned policies when imported, with the names they register: making one of those
 # names imports that module only (a name not listed here imports them all before it is refused).
 _PLUGIN_MODULES = {
-    "snce_nav.policies.sarl": ("sarl", "sarl-cv"),
-    "snce_nav.policies.bc_policy": ("bc", "bc-vanilla", "bc-random", "bc-snce"),
+    "snce_nav.policies.sarl": ("sarl", "sarl-cv", "sarl-unicycle", "sarl-unicycle-oracle"),
+    "snce_nav.policies.bc_policy": ("bc", "bc-vanilla", "bc-random", "bc-snce", "bc-snce-unicycle"),
     "snce_nav.policies.rainbow_policy": ("rainbow", "rainbow-snce", "rainbow-explore"),
 }
 

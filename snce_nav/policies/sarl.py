@@ -1,5 +1,6 @@
 """SARL (Chen et al., ICRA 2019, as in CrowdNav): a value network over robot-centric joint states with
-social attention, and a one-step lookahead policy batched over episodes and the 81 holonomic actions.
+social attention, and a one-step lookahead policy batched over episodes and 81 actions: CrowdNav's holonomic set,
+or its unicycle set for a differential-drive robot (``sarl-unicycle``).
 
 Two lookahead modes differ only in the next human states fed to the value network:
 - ``oracle``: the humans' true next states (``obs.human_next_vel``, privileged; CrowdNav's default,
@@ -18,6 +19,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from snce_nav.policies.base import decide_with_crowd
 from snce_nav.policies.layers import load_checked_state_dict, mlp
 from snce_nav.policies.registry import CHECKPOINT_DIR, register_policy
 from snce_nav.sim import rules
@@ -30,6 +32,7 @@ SPEED_SAMPLES = 5
 ROTATION_SAMPLES = 16
 NUM_ACTIONS = 1 + SPEED_SAMPLES * ROTATION_SAMPLES  # stop + speeds x headings = 81
 DEFAULT_CHECKPOINT = CHECKPOINT_DIR / "sarl.pt"
+UNICYCLE_CHECKPOINT = CHECKPOINT_DIR / "sarl-unicycle.pt"
 _LOOKAHEAD_CHUNK = 16384  # candidate states per value-network call (bounds memory at large B)
 
 
@@ -72,12 +75,15 @@ def rotate_joint_state(
     human_vel: np.ndarray,
     human_radius: np.ndarray,
     human_mask: np.ndarray | None = None,
+    robot_theta: np.ndarray | None = None,
 ) -> np.ndarray:
     """CrowdNav's rotated joint state, one 13-d row per human, in the frame whose x-axis points to the goal.
 
     robot_pos, robot_vel, robot_goal: (..., 2); robot_radius, robot_v_pref: (...,);
     human_pos, human_vel: (..., N, 2); human_radius, human_mask: (..., N) -> (..., N, 13) float32.
-    Holonomic robot, so theta = 0. Rows of absent humans (mask False) keep the robot part and zeros.
+    theta is the robot's heading in the goal frame for a unicycle robot (``robot_theta`` given: (...,)), 0 for
+    a holonomic one (None), as CrowdNav's rotate. Rows of absent humans (mask False) keep the robot part and
+    zeros.
     """
     to_goal = robot_goal - robot_pos
     rot = np.arctan2(to_goal[..., 1], to_goal[..., 0])
@@ -97,17 +103,19 @@ def rotate_joint_state(
     human = np.stack([px1, py1, vx1, vy1, r1, da, radius[..., None] + r1], axis=-1)
     if human_mask is not None:
         human = np.where(human_mask[..., None], human, 0.0)
-    robot = np.stack([dg, v_pref, np.zeros_like(dg), radius], axis=-1)  # (..., 4)
+    theta = np.zeros_like(dg) if robot_theta is None else np.broadcast_to(robot_theta, dg.shape) - rot
+    robot = np.stack([dg, v_pref, theta, radius], axis=-1)  # (..., 4)
     robot = np.concatenate([np.broadcast_to(robot[..., None, :], shape + (4,)),
                             np.broadcast_to(vx[..., None], shape + (1,)),
                             np.broadcast_to(vy[..., None], shape + (1,))], axis=-1)
     return np.concatenate([robot, human], axis=-1).astype(np.float32)
 
 
-def observation_state(obs: CrowdObservation) -> tuple[np.ndarray, np.ndarray]:
+def observation_state(obs: CrowdObservation, unicycle: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """The rotated joint state of the current observation: (B, N, 13) float32 and the mask (B, N)."""
     state = rotate_joint_state(obs.robot_pos, obs.robot_vel, obs.robot_goal, obs.robot_radius, obs.robot_v_pref,
-                               obs.human_pos, obs.human_vel, obs.human_radius, obs.human_mask)
+                               obs.human_pos, obs.human_vel, obs.human_radius, obs.human_mask,
+                               robot_theta=obs.robot_theta if unicycle else None)
     return state, obs.human_mask.copy()
 
 
@@ -120,6 +128,25 @@ def holonomic_actions(v_pref: np.ndarray | float) -> np.ndarray:
     unit = np.stack([np.outer(np.cos(headings), speeds), np.outer(np.sin(headings), speeds)], axis=-1)
     unit = np.concatenate([np.zeros((1, 2)), unit.reshape(-1, 2)], axis=0)  # heading-major, as itertools.product
     return unit * v_pref[..., None, None]
+
+
+def unicycle_actions(v_pref: np.ndarray | float, rotation_limit: float) -> np.ndarray:
+    """CrowdNav's 81 unicycle actions (v, rotation): stop, then for each of 16 rotations evenly from
+    -rotation_limit to +rotation_limit (ends included) the 5 speeds of ``holonomic_actions``.
+    v_pref: (...,) -> (..., 81, 2)."""
+    v_pref = np.asarray(v_pref, dtype=np.float64)
+    speeds = (np.exp((np.arange(SPEED_SAMPLES) + 1) / SPEED_SAMPLES) - 1) / (np.e - 1)
+    rotations = np.linspace(-rotation_limit, rotation_limit, ROTATION_SAMPLES)
+    speed = np.concatenate([[0.0], np.tile(speeds, ROTATION_SAMPLES)]) * v_pref[..., None]  # rotation-major
+    rotation = np.broadcast_to(np.concatenate([[0.0], np.repeat(rotations, SPEED_SAMPLES)]), speed.shape)
+    return np.stack([speed, rotation], axis=-1)
+
+
+def policy_actions(config: SimConfig, v_pref: np.ndarray | float) -> np.ndarray:
+    """The 81 actions of the robot's kinematics (the sim's action form): (..., 81, 2)."""
+    if config.kinematics is Kinematics.UNICYCLE:
+        return unicycle_actions(v_pref, config.rotation_limit)
+    return holonomic_actions(v_pref)
 
 
 # ---------------------------------------------------------------------------------------- network
@@ -174,18 +201,25 @@ class SarlPolicy:
     """
 
     def __init__(self, model: SarlValueNetwork, mode: LookaheadMode | str = LookaheadMode.ORACLE,
-                 epsilon: float | np.ndarray = 0.0, rng: np.random.Generator | None = None) -> None:
+                 epsilon: float | np.ndarray = 0.0, rng: np.random.Generator | None = None,
+                 kinematics: Kinematics | str = Kinematics.HOLONOMIC, name: str | None = None) -> None:
         self.model = model
         self.mode = LookaheadMode(mode)
-        self.name = "sarl" if self.mode is LookaheadMode.ORACLE else "sarl-cv"
+        self.kinematics = Kinematics(kinematics)
+        default = "sarl" if self.mode is LookaheadMode.ORACLE else "sarl-cv"
+        if self.kinematics is Kinematics.UNICYCLE:
+            default = "sarl-unicycle" if self.mode is LookaheadMode.CONSTANT_VELOCITY else "sarl-unicycle-oracle"
+        self.name = name or default
         self.privileged = self.mode is LookaheadMode.ORACLE
         self.epsilon = epsilon
         self.rng = rng if rng is not None else np.random.default_rng(0)
         self.config: SimConfig | None = None
 
     def reset(self, config: SimConfig, batch_size: int) -> None:
-        if config.kinematics is not Kinematics.HOLONOMIC:
-            raise ValueError("the sarl policy has holonomic actions only (kinematics='holonomic')")
+        if config.kinematics is not self.kinematics:
+            other = "sarl-unicycle" if self.kinematics is Kinematics.HOLONOMIC else "sarl"
+            raise ValueError(f"the {self.name} policy has {self.kinematics.value} actions only "
+                             f"(kinematics='{self.kinematics.value}'; for {config.kinematics.value} use {other})")
         self.config = config
 
     def _require_config(self) -> SimConfig:
@@ -205,19 +239,25 @@ class SarlPolicy:
         return obs.human_pos + vel * dt, vel
 
     def action_values(self, obs: CrowdObservation) -> tuple[np.ndarray, np.ndarray]:
-        """Lookahead value of every action of every episode: (values (B, 81), actions (B, 81, 2))."""
+        """Lookahead value of every action of every episode: (values (B, 81), actions (B, 81, 2)), the actions
+        in the sim's form of the robot's kinematics (holonomic: world (vx, vy); unicycle: (v, rotation))."""
         c = self._require_config()
-        actions = holonomic_actions(obs.robot_v_pref)  # (B, 81, 2)
+        actions = policy_actions(c, obs.robot_v_pref)  # (B, 81, 2)
+        unicycle = self.kinematics is Kinematics.UNICYCLE
         reward, _, _ = rules.step_outcome(
             c, obs.time[:, None], obs.robot_pos[:, None], obs.robot_goal[:, None], obs.robot_theta[:, None],
             obs.robot_radius[:, None], actions, obs.human_pos[:, None], obs.human_vel[:, None],
             obs.human_radius[:, None], obs.human_mask[:, None])  # (B, 81)
         next_pos, next_vel = self.next_human_states(obs)
         B, A, N = actions.shape[0], actions.shape[1], obs.human_pos.shape[1]
+        # the robot after each action, as CrowdSim.step moves it (unicycle: turn by r, then move along it)
+        theta = obs.robot_theta[:, None]
+        vel = rules.robot_velocity(actions, theta, not unicycle)  # (B, 81, 2)
+        next_theta = (theta + actions[..., 1]) % (2 * np.pi) if unicycle else None
         next_state = rotate_joint_state(
-            obs.robot_pos[:, None] + actions * c.dt, actions, obs.robot_goal[:, None], obs.robot_radius[:, None],
+            obs.robot_pos[:, None] + vel * c.dt, vel, obs.robot_goal[:, None], obs.robot_radius[:, None],
             obs.robot_v_pref[:, None], next_pos[:, None], next_vel[:, None], obs.human_radius[:, None],
-            obs.human_mask[:, None])  # (B, 81, N, 13)
+            obs.human_mask[:, None], robot_theta=next_theta)  # (B, 81, N, 13)
         states = torch.from_numpy(next_state.reshape(B * A, N, JOINT_STATE_DIM))
         masks = torch.from_numpy(np.repeat(obs.human_mask, A, axis=0))
         with torch.inference_mode():
@@ -227,8 +267,11 @@ class SarlPolicy:
         return reward + discount * next_value.double().numpy().reshape(B, A), actions
 
     def act(self, obs: CrowdObservation) -> np.ndarray:
-        """World-frame (vx, vy) per episode (B, 2); finished episodes get (0, 0)."""
-        self._require_config()
+        """The chosen action per episode (B, 2): world (vx, vy), or (v, rotation) for a unicycle robot;
+        finished episodes get (0, 0), an episode with nobody in view the straight path to the goal."""
+        return decide_with_crowd(obs, self._require_config(), self._decide)
+
+    def _decide(self, obs: CrowdObservation) -> np.ndarray:
         B = obs.batch_size
         out = np.zeros((B, 2))
         active = np.asarray(obs.active, dtype=bool)
@@ -241,7 +284,7 @@ class SarlPolicy:
         if explore.any():
             idx = np.flatnonzero(explore)
             choice = self.rng.integers(NUM_ACTIONS, size=len(idx))
-            out[idx] = holonomic_actions(obs.robot_v_pref[idx])[np.arange(len(idx)), choice]
+            out[idx] = policy_actions(self.config, obs.robot_v_pref[idx])[np.arange(len(idx)), choice]
         return out
 
 
@@ -254,10 +297,21 @@ def load_value_network(checkpoint: Path | str | None = None) -> SarlValueNetwork
     return model.eval()
 
 
-def load_sarl(checkpoint: Path | str | None = None, mode: LookaheadMode | str = LookaheadMode.ORACLE) -> SarlPolicy:
-    """The SARL lookahead policy with the value network at ``checkpoint`` (default: the shipped one)."""
-    return SarlPolicy(load_value_network(checkpoint), mode=mode)
+def load_sarl(checkpoint: Path | str | None = None, mode: LookaheadMode | str = LookaheadMode.ORACLE,
+              kinematics: Kinematics | str = Kinematics.HOLONOMIC) -> SarlPolicy:
+    """The SARL lookahead policy with the value network at ``checkpoint`` (default: the shipped one of the
+    kinematics: sarl.pt, or sarl-unicycle.pt for the differential-drive robot)."""
+    kinematics = Kinematics(kinematics)
+    if checkpoint is None and kinematics is Kinematics.UNICYCLE:
+        checkpoint = UNICYCLE_CHECKPOINT
+    return SarlPolicy(load_value_network(checkpoint), mode=mode, kinematics=kinematics)
 
 
 register_policy("sarl", lambda checkpoint: load_sarl(checkpoint, LookaheadMode.ORACLE))
 register_policy("sarl-cv", lambda checkpoint: load_sarl(checkpoint, LookaheadMode.CONSTANT_VELOCITY))
+# the differential-drive robot (kinematics unicycle): constant-velocity lookahead, so it runs on a real robot;
+# -oracle: the privileged lookahead of "sarl", the demonstrator of its imitation policy
+register_policy("sarl-unicycle", lambda checkpoint: load_sarl(checkpoint, LookaheadMode.CONSTANT_VELOCITY,
+                                                              Kinematics.UNICYCLE))
+register_policy("sarl-unicycle-oracle", lambda checkpoint: load_sarl(checkpoint, LookaheadMode.ORACLE,
+                                                                     Kinematics.UNICYCLE))

@@ -43,10 +43,10 @@ from snce_nav.eval.rollout import run_episodes
 from snce_nav.flags import add_flags, flag, flag_name, flag_values
 from snce_nav.machine import environment
 from snce_nav.policies.orca_policy import OrcaPolicy
-from snce_nav.policies.sarl import (DEFAULT_CHECKPOINT, JOINT_STATE_DIM, LookaheadMode, SarlPolicy,
-                                    SarlValueNetwork, load_value_network, observation_state)
+from snce_nav.policies.sarl import (DEFAULT_CHECKPOINT, JOINT_STATE_DIM, UNICYCLE_CHECKPOINT, LookaheadMode,
+                                    SarlPolicy, SarlValueNetwork, load_value_network, observation_state)
 from snce_nav.rl.buffer import ReplayBuffer
-from snce_nav.sim.config import Phase, SimConfig, phase_seeds
+from snce_nav.sim.config import Kinematics, Phase, SimConfig, phase_seeds
 from snce_nav.sim.crowd_sim import CrowdSim
 from snce_nav.sim.episode import Outcome
 
@@ -88,6 +88,9 @@ class Args:
     test_episodes: int = flag(500, "test cases of the final evaluation in both lookahead modes (0: skip)")
     parallel_envs: int = flag(50, "RL episodes simulated at once (auto-reset)")
     lookahead: str = flag("oracle", "lookahead mode while training: oracle | constant-velocity")
+    kinematics: str = flag("holonomic", "the robot's: holonomic | unicycle (CrowdNav's unicycle actions; the "
+                                        "imitation demonstrations stay holonomic ORCA, as in CrowdNav, and the "
+                                        "checkpoint default becomes sarl-unicycle.pt)")
     quick: bool = flag(False, "toy sizes for a smoke test (seconds): overrides the sizes above")
 
     def resolved(self) -> "Args":
@@ -106,6 +109,8 @@ class Args:
         if args.targets not in ("push", "sample"):
             raise ValueError(f"--targets must be push or sample, got {args.targets!r}")
         LookaheadMode(args.lookahead)
+        if Kinematics(args.kinematics) is Kinematics.UNICYCLE and args.checkpoint == str(DEFAULT_CHECKPOINT):
+            args = dataclasses.replace(args, checkpoint=str(UNICYCLE_CHECKPOINT))
         for name in ("il_episodes", "rl_episodes", "il_epochs", "batches_per_episode", "val_episodes",
                      "test_episodes"):
             if getattr(args, name) < 0:
@@ -244,7 +249,7 @@ def update(model: SarlValueNetwork, optimizer: torch.optim.Optimizer, batch: dic
 def evaluate(model: SarlValueNetwork, config: SimConfig, seeds: Sequence[int], mode: LookaheadMode | str,
              batch_size: int = 500, progress: bool = False, phase: str = "test") -> dict[str, Any]:
     """Greedy lookahead episodes on ``seeds``; the `snce-nav evaluate` summary without per-episode rows."""
-    policy = SarlPolicy(model, mode=mode)
+    policy = SarlPolicy(model, mode=mode, kinematics=config.kinematics)
     records = run_episodes(policy, config, seeds, batch_size=batch_size, phase=phase, progress=progress)
     summary = summarize(records, discomfort_dist=config.discomfort_dist)
     summary.pop("per_episode")
@@ -265,7 +270,10 @@ def train(args: Args, config: SimConfig | None = None, progress: bool = True) ->
     Returns the model card (also written as JSON next to the checkpoint).
     """
     args = args.resolved()
-    config = config or SimConfig()
+    config = dataclasses.replace(config or SimConfig(), kinematics=Kinematics(args.kinematics))
+    unicycle = config.kinematics is Kinematics.UNICYCLE
+    # CrowdNav's robot takes its kinematics from its policy: the ORCA demonstrator drives a holonomic robot
+    il_config = dataclasses.replace(config, kinematics=Kinematics.HOLONOMIC)
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
     rng = np.random.default_rng(args.seed)
@@ -286,7 +294,7 @@ def train(args: Args, config: SimConfig | None = None, progress: bool = True) ->
     # ---- 1. imitation warm start on ORCA demonstrations
     t0 = time.perf_counter()
     il_seeds = phase_seeds(Phase.TRAIN, args.il_episodes)
-    demo = collect_orca_demonstrations(config, il_seeds, memory, args.orca_safety_space)
+    demo = collect_orca_demonstrations(il_config, il_seeds, memory, args.orca_safety_space)
     wall["il_collect_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     if args.il_checkpoint:
@@ -335,7 +343,7 @@ def train(args: Args, config: SimConfig | None = None, progress: bool = True) ->
         obs = sim.reset([SEED0 + i for i in range(P)])
         env_epsilon = np.array([epsilon_at(args, i) for i in range(P)])
         started = P
-        policy = SarlPolicy(model, mode=args.lookahead, epsilon=env_epsilon, rng=rng)
+        policy = SarlPolicy(model, mode=args.lookahead, epsilon=env_epsilon, rng=rng, kinematics=config.kinematics)
         policy.reset(config, P)
         traj_state = np.zeros((P, T_max, N, JOINT_STATE_DIM), dtype=np.float32)
         traj_mask = np.zeros((P, T_max, N), dtype=bool)
@@ -346,7 +354,7 @@ def train(args: Args, config: SimConfig | None = None, progress: bool = True) ->
             tc = time.perf_counter()
             active = np.flatnonzero(obs.active)
             steps = sim.steps.copy()
-            state, mask = observation_state(obs)
+            state, mask = observation_state(obs, unicycle)
             traj_state[active, steps[active]] = state[active]
             traj_mask[active, steps[active]] = mask[active]
             obs, info = sim.step(policy.act(obs))
@@ -418,8 +426,10 @@ def train(args: Args, config: SimConfig | None = None, progress: bool = True) ->
         metrics["val_curve"] = history["val"]
     rl_outcomes = [e["outcome"] for e in history["train_episodes"]]
     card = {
-        "name": "sarl",
-        "description": "SARL value network (CrowdNav architecture) for one-step lookahead over 81 holonomic actions",
+        "name": "sarl-unicycle" if unicycle else "sarl",
+        "description": "SARL value network (CrowdNav architecture) for one-step lookahead over 81 "
+                       + ("unicycle actions (CrowdNav's rotations within rotation_limit)" if unicycle
+                          else "holonomic actions"),
         "checkpoint": checkpoint.name,
         "command": command_line(args),
         "outputs": {"checkpoint": str(checkpoint), "plot": str(plot_path), "imitation_weights": args.save_il},

@@ -116,11 +116,16 @@ class _Evaluator(GraphClient):
         return sim_config_from_values(values)
 
 
-def _wait_for_graph(ev: _Evaluator, processes: Sequence[NodeProcess], timeout: float) -> None:
+def _wait_for_graph(ev: _Evaluator, processes: Sequence[NodeProcess], timeout: float,
+                    interface: str = "crowd_state") -> None:
     ev.spin_until(ev.reset_client.service_is_ready, timeout, f"the {names.RESET_SERVICE} service", processes)
-    # the policy publishes commands and listens to states (the evaluator is the other state subscriber)
-    ev.spin_until(lambda: ev.node.count_publishers(names.CMD_VEL) >= 1
-                  and ev.node.count_subscribers(names.CROWD_STATE) >= 2,
+    # the policy publishes commands and listens to states (the evaluator is the other state subscriber), or,
+    # with the standard interface, to odom
+    if interface == "standard":
+        listening = lambda: ev.node.count_subscribers(names.ODOM) >= 1  # noqa: E731
+    else:
+        listening = lambda: ev.node.count_subscribers(names.CROWD_STATE) >= 2  # noqa: E731
+    ev.spin_until(lambda: ev.node.count_publishers(names.CMD_VEL) >= 1 and listening(),
                   timeout, f"a policy on {names.CMD_VEL}", processes)
     # discovery is two-sided; give the last match a moment to complete on the other end
     end = time.monotonic() + 0.3
@@ -143,8 +148,15 @@ def evaluate_ros(
     log_dir: Path | None = None,
     record: Path | None = None,
     on_episode: Callable[[int, EpisodeRecord], None] | None = None,
+    interface: str = "crowd_state",
+    sensor: dict | None = None,
 ) -> tuple[list[EpisodeRecord], RosRunStats]:
     """Run one episode per seed through the graph; records in seed order and the run's figures.
+
+    ``interface``: ``crowd_state`` (the policy reads sim_node's CrowdState, commands in the world frame) or
+    ``standard`` (it reads odom, goal_pose and people and commands in the body frame, one command per odom:
+    ``snce_nav.ros.standard``); ``sensor``: sim_node's people_noise / people_range / people_dropout /
+    people_seed for the standard interface. The episodes are rebuilt from crowd/state either way.
 
     ``record``: also start recorder_node, which records the episodes to this bag directory (closed cleanly
     with SIGINT at the end, as the graph launcher does).
@@ -167,19 +179,24 @@ def evaluate_ros(
         if not attach:
             graph = NodeGraph(work, domain_id, log_dir=work if log_dir is None else log_dir)
             sim_values = sim_config_to_values(config)
-            # A lean graph: nobody listens to /clock or odom here, and in lockstep a state cannot go stale.
+            standard = interface == "standard"
+            stamped = stamped or standard  # a standard-interface reply names the odom stamp it answers
+            # A lean graph: nobody listens to /clock (or, with crowd_state, odom), and in lockstep a state
+            # cannot go stale.
             graph.start("sim_node", {**sim_values, "mode": "lockstep", "auto_reset": False, "phase": phase,
-                                     "publish_clock": False, "publish_odom": False,
-                                     "min_subscribers": 2 if record is None else 3,
+                                     "publish_clock": False, "publish_odom": standard, "interface": interface,
+                                     **(sensor or {}),
+                                     "min_subscribers": (1 if standard else 2) + (record is not None),
                                      "enable_stamped_cmd_vel": stamped})
             policy_params = {**sim_values, "policy": policy, "checkpoint": str(checkpoint or ""),
-                             "stale_after": -1.0, "stats_file": str(stats_file), "enable_stamped_cmd_vel": stamped}
+                             "stale_after": -1.0, "stats_file": str(stats_file), "enable_stamped_cmd_vel": stamped,
+                             "interface": interface, **({"control_rate": 0.0} if standard else {})}
             graph.start("policy_node", policy_params)
             if record is not None:
                 graph.start("recorder_node", {**sim_values, "bag": str(record), "policy": policy})
             processes = list(graph.processes.values())
         ev = _Evaluator(config, domain_id)
-        _wait_for_graph(ev, processes, startup_timeout)
+        _wait_for_graph(ev, processes, startup_timeout, interface)
         ev.new_policy_publishers()
         ev.last_graph_check = 0.0
         policy_proc = graph.processes["policy_node"] if graph is not None else None

@@ -10,6 +10,7 @@ EPISODE_STATUS = TOPIC_EPISODE_STATUS.lstrip("/")  # snce_nav_msgs/msg/EpisodeSt
 CMD_VEL = TOPIC_CMD_VEL.lstrip("/")  # geometry_msgs/msg/Twist (or TwistStamped)
 ODOM = "odom"  # nav_msgs/msg/Odometry, every step
 MARKERS = "crowd/markers"  # visualization_msgs/msg/MarkerArray, throttled (markers_rate)
+PEOPLE = "people"  # geometry_msgs/msg/PoseArray, every step (sim_node with interface standard)
 GOAL_POSE = "goal_pose"  # geometry_msgs/msg/PoseStamped, once per episode (latched)
 CLOCK = "/clock"  # rosgraph_msgs/msg/Clock, every step (absolute: rclpy's time source listens there)
 RESET_SERVICE = "crowd/reset"  # snce_nav_msgs/srv/ResetEpisode

@@ -112,13 +112,22 @@ SIM_NODE_DEFAULTS: dict[str, Any] = {
     # this long for the reply to the last state
     "abort_after": 10.0,  # s (lockstep): no step for this long ends the episode ABORTED (<= 0: never)
     "wait_for_policy": True,  # lockstep: the first state goes out once the cmd_vel publisher's node has a
-    # matched crowd/state subscription
-    "min_subscribers": 1,  # start an episode only once crowd/state has this many subscriptions (e.g. + recorder)
+    # matched crowd/state subscription (odom, people and goal_pose with interface standard)
+    "min_subscribers": 1,  # start an episode only once crowd/state (plus odom with interface standard) has this
+    # many subscriptions (e.g. + recorder)
     "publish_odom": True,  # nav_msgs/Odometry on odom and geometry_msgs/PoseStamped on goal_pose
     "publish_clock": True,  # rosgraph_msgs/Clock on /clock (the graph's sim time)
     "base_frame": "base_link",
     "state_qos_depth": 1000,  # KEEP_LAST depth of crowd/state (reliable): 1 s of history at 1 kHz
     "markers_rate": 10.0,  # Hz of wall time: visualization_msgs/MarkerArray on crowd/markers (0: none)
+    # the robot-facing topics (snce_nav.ros.standard): standard also publishes people (PoseArray) and reads
+    # body-frame (REP-103) commands; crowd_state reads world-frame commands (the simulator's actions)
+    "interface": "crowd_state",  # crowd_state | standard
+    "global_frame": "odom",  # frame of odom's pose, goal_pose and people (REP-105)
+    "people_noise": 0.0,  # m: std of Gaussian noise on each published person position (standard)
+    "people_range": 0.0,  # m: people farther than this from the robot are not published (0: no limit)
+    "people_dropout": 0.0,  # probability that a person is left out of one people message
+    "people_seed": 0,  # seed of the noise and dropout draws
 }
 POLICY_NODE_DEFAULTS: dict[str, Any] = {
     "policy": "bc-snce",  # a name of snce_nav.policies.registry (default: the shipped Social-NCE policy)
@@ -133,6 +142,22 @@ POLICY_NODE_DEFAULTS: dict[str, Any] = {
     "max_v_pref": 10.0,  # m/s: a state with a larger robot or human v_pref is refused
     "max_position": 1000.0,  # m: a state with a position or goal coordinate beyond +-this is refused
     "max_radius": 10.0,  # m: a state with a larger robot or human radius is refused
+    # the standard robot interface (interface: standard; docs/ros.md, "Run it on your robot")
+    "interface": "crowd_state",  # crowd_state (snce_nav_msgs/CrowdState from sim_node) | standard
+    "global_frame": "odom",  # frame of odom's pose, goal_pose, plan and people; others are refused
+    "base_frame": "base_link",  # frame_id of the TwistStamped commands (the body frame)
+    "control_rate": 10.0,  # Hz of wall time between commands (0: one command per odom message, lockstep)
+    "people_type": "pose_array",  # pose_array (geometry_msgs/PoseArray) | people (people_msgs/People)
+    "person_radius": 0.3,  # m, every person's radius (CrowdNav's)
+    "people_velocity_alpha": 1.0,  # PoseArray velocity filter: weight of the newest displacement (1: none)
+    "people_gate": 1.0,  # m: a detection farther than this from every track starts a new one
+    "plan_lookahead": 2.0,  # m along plan (nav_msgs/Path) to the goal given to the policy
+    "goal_tolerance": 0.3,  # m: within this of the goal the command is zero
+    "input_timeout": 0.5,  # s of wall time: older odom or people (or none yet) give a zero command
+    "max_linear_speed": 0.0,  # m/s (0: the robot's v_pref)
+    "max_angular_speed": 0.0,  # rad/s (0: rotation_limit / dt for a unicycle, 0 rad/s for a holonomic robot)
+    "max_linear_accel": 0.0,  # m/s^2 (0: no limit)
+    "max_angular_accel": 0.0,  # rad/s^2 (0: no limit)
 }
 RECORDER_NODE_DEFAULTS: dict[str, Any] = {
     "bag": "",  # bag directory to create ("" = bags/crowd_<date>_<time>)
@@ -175,6 +200,22 @@ RANGES: dict[str, tuple[Callable[[Any], bool], str]] = {
     "max_position": _above(0),
     "max_radius": _above(0),
     "qos_depth": _at_least(1),
+    "interface": _one_of("crowd_state", "standard"),
+    "people_noise": _at_least(0),
+    "people_range": _at_least(0),
+    "people_dropout": ((lambda v: 0 <= v < 1), "must be in [0, 1)"),
+    "control_rate": _at_least(0),
+    "people_type": _one_of("pose_array", "people"),
+    "person_radius": _above(0),
+    "people_velocity_alpha": ((lambda v: 0 < v <= 1), "must be in (0, 1]"),
+    "people_gate": _above(0),
+    "plan_lookahead": _above(0),
+    "goal_tolerance": _at_least(0),
+    "input_timeout": _above(0),
+    "max_linear_speed": _at_least(0),
+    "max_angular_speed": _at_least(0),
+    "max_linear_accel": _at_least(0),
+    "max_angular_accel": _at_least(0),
 }
 
 

@@ -46,6 +46,17 @@ def robot_velocity(action: np.ndarray, theta: np.ndarray, holonomic: bool) -> np
     return np.stack([action[..., 0] * np.cos(heading), action[..., 0] * np.sin(heading)], axis=-1)
 
 
+def unicycle_command(vel: np.ndarray, theta: np.ndarray, rotation_limit: float) -> np.ndarray:
+    """The unicycle action (v, rotation) whose velocity (``robot_velocity``) is the world velocity ``vel``:
+    exact when the turn is within ``rotation_limit``; beyond it the turn is clipped and the speed scaled by
+    the cosine of the heading error left (0 when the robot would still face away). (..., 2) -> (..., 2)."""
+    speed = np.hypot(vel[..., 0], vel[..., 1])
+    want = np.arctan2(vel[..., 1], vel[..., 0]) - theta
+    want = (want + np.pi) % (2 * np.pi) - np.pi
+    turn = np.where(speed > 0, np.clip(want, -rotation_limit, rotation_limit), 0.0)
+    return np.stack([speed * np.maximum(np.cos(want - turn), 0.0), turn], axis=-1)
+
+
 def step_outcome(
     config: SimConfig,
     time: np.ndarray,

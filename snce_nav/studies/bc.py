@@ -39,19 +39,29 @@ def ship(rows: list[tuple[Spec, dict]], run_dirs: dict[Spec, Path], epochs: int,
     config = bag_sim_config(data)
     if config is None:
         raise ValueError(f"{data}: the bag's metadata records no sim_config; the cards' test metrics need it")
+    from snce_nav.sim.config import Kinematics
+
+    unicycle = config.kinematics is Kinematics.UNICYCLE  # a differential-drive robot's policies: <name>-unicycle
+    seeds = meta.get("seeds") or {}
+    collect = (f"snce-nav collect --policy {meta.get('policy')} --episodes {seeds.get('count', 10000)} --noise "
+               f"{meta.get('noise')} --phase {meta.get('phase', 'train')}"
+               + (" --kinematics unicycle" if unicycle else ""))
     for spec, pooled_row in rows:
-        name = SHIP_NAMES[spec.method]
+        name = SHIP_NAMES[spec.method] + ("-unicycle" if unicycle else "")
         run_dir = run_dirs[spec]
         run = read_result(run_dir / "run.json")
         src = run_dir / run["checkpoints"][-1]
         dst = CHECKPOINT_DIR / f"{name}.pt"
         shutil.copyfile(src, dst)
-        test = summarize(run_episodes(ImitationPolicy(load_imitation_network(dst), name=name), config,
+        test = summarize(run_episodes(ImitationPolicy(load_imitation_network(dst), name=name,
+                                                      kinematics=config.kinematics), config,
                                       phase_seeds("test", 500)))
         card = {
             "name": name,
             "description": f"{describe(spec)} imitation policy: SARL-style attention encoder + velocity head "
-                           "(snce_nav/policies/bc_policy.py), trained by behavioral cloning on SARL demonstrations",
+                           "(snce_nav/policies/bc_policy.py), trained by behavioral cloning on SARL demonstrations"
+                           + (" of a differential-drive (unicycle) robot; the predicted velocity becomes (v, "
+                              "rotation)" if unicycle else ""),
             "checkpoint": f"{name}.pt",
             "command": "snce-nav train-bc " + " ".join(train_command(spec, Path("DATA"), epochs, seed, Path("OUT"),
                                                                  eval_episodes)[4:]),
@@ -61,7 +71,7 @@ def ship(rows: list[tuple[Spec, dict]], run_dirs: dict[Spec, Path], epochs: int,
             "data": {"bag": str(data), "generator": meta.get("generator"), "policy": meta.get("policy"),
                      "noise": meta.get("noise"), "phase": meta.get("phase"), "seeds": meta.get("seeds"),
                      "episodes_used": run.get("episodes"), "samples": run["samples"],
-                     "collect_command": "snce-nav collect --policy sarl --episodes 10000 --noise 0.2 --phase train"},
+                     "collect_command": collect},
             "metrics": {"test_500": {k: test[k] for k in ("success_rate", "collision_rate", "timeout_rate",
                                                            "nav_time", "reward_mean") if k in test},
                         "last_10_checkpoints_all_seeds": {k: pooled_row[k] for k in
