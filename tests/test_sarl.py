@@ -194,6 +194,9 @@ SHIPPED_CASES = {
              (1374, "collision", 5.0, -0.16166634841234387)],
     "sarl-cv": [(1000, "success", 12.0, 0.28653831720785355), (1002, "success", 11.75, 0.28502239629469117),
                 (1004, "success", 11.25, 0.31381059609000006), (1374, "collision", 5.0, -0.1635176224713454)],
+    # snce-nav evaluate --policy sarl-unicycle --kinematics unicycle (docs/results/standard/inproc_sarl-unicycle_test500.json)
+    "sarl-unicycle": [(1000, "success", 11.0, 0.32089081317511003), (1001, "success", 9.5, 0.37734900772792057),
+                      (1002, "success", 11.0, 0.32218623105067123), (1158, "collision", 6.0, -0.14981799750232908)],
 }
 
 
@@ -201,7 +204,7 @@ SHIPPED_CASES = {
 def test_shipped_checkpoint_repeats_its_model_cards_episodes(name):
     from snce_nav.eval.rollout import run_episodes
 
-    card = json.loads((DEFAULT_CHECKPOINT.parent / "sarl.json").read_text())
+    card = json.loads((DEFAULT_CHECKPOINT.parent / f"{name.removesuffix('-cv')}.json").read_text())
     config = SimConfig.from_dict(card["sim_config"])
     cases = SHIPPED_CASES[name]
     records = run_episodes(make_policy(name), config, [seed for seed, *_ in cases])

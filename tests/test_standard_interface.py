@@ -94,3 +94,35 @@ def test_the_controllers_observation_is_the_simulators():
     assert not c.people_vel.any() and c.new_episode
     assert "frame_id 'map'" in c.on_people(0.75, "map", obs.human_pos[0], None, now=0.0)
     assert "not finite" in c.on_odom(0.75, "odom", float("nan"), 0.0, 0.0, 0.0, 0.0, now=0.0)
+
+
+@pytest.mark.parametrize("topic, call, needle", [
+    ("goal_pose", lambda c: c.on_goal(0.0, "odom", float("inf"), 0.0, now=0.0), "goal_pose: position is not finite"),
+    ("goal_pose", lambda c: c.on_goal(0.0, "map", 0.0, 4.0, now=0.0), "goal_pose: frame_id 'map'"),
+    ("plan", lambda c: c.on_plan("odom", [[0.0, 0.0], [float("nan"), 1.0]], now=0.0), "plan: position is not finite"),
+    ("plan", lambda c: c.on_plan("odom", [[0.0, 0.0], [5e3, 1.0]], now=0.0), "beyond max_position"),
+    ("people", lambda c: c.on_people(0.0, "odom", [[1.0, 1.0]], [[50.0, 0.0]], now=0.0), "faster than max_speed"),
+    ("people", lambda c: c.on_people(0.0, "odom", [[float("nan"), 1.0]], None, now=0.0), "people: position is not"),
+    ("odom", lambda c: c.on_odom(0.0, "odom", 0.0, 0.0, 0.0, 1e3, 0.0, now=0.0), "odom: twist_linear"),
+    ("odom", lambda c: c.on_odom(0.0, "base_link", 0.0, 0.0, 0.0, 0.0, 0.0, now=0.0), "odom: frame_id 'base_link'"),
+])
+def test_every_input_refuses_insane_values_naming_topic_and_field(topic, call, needle):
+    c = StandardController(SimConfig(), StandardSettings())
+    why = call(c)
+    assert why is not None and needle in why and why.startswith(topic)
+    assert c.zero_reason(0.0) is not None  # nothing accepted: the command stays zero
+
+
+def test_zero_command_reasons_in_order():
+    c = StandardController(SimConfig(), StandardSettings(input_timeout=0.5))
+    assert c.zero_reason(0.0) == "no odom yet"
+    c.on_odom(0.0, "odom", 0.0, -4.0, math.pi / 2, 0.0, 0.0, now=0.0)
+    assert c.zero_reason(0.0) == "no people yet"
+    c.on_people(0.0, "odom", [], None, now=0.0)
+    assert c.zero_reason(0.1) == "no goal_pose yet"
+    c.on_goal(0.0, "odom", 0.0, 4.0, now=0.0)
+    assert c.zero_reason(0.1) is None
+    assert "odom is 0.60 s old" in c.zero_reason(0.6)
+    c.on_odom(1.0, "odom", 0.0, 3.8, math.pi / 2, 0.0, 0.0, now=1.0)
+    c.on_people(1.0, "odom", [], None, now=1.0)
+    assert c.zero_reason(1.0) == "goal reached"
