@@ -104,8 +104,8 @@ class StandardIO:
 
     # ------------------------------------------------------------------------ inputs
     def refused(self, topic: str, why: str | None) -> None:
-        if why is not None:
-            self.node.warn(f"input {topic}", f"{why}; input ignored (zero command until a valid one comes)")
+        if why is not None:  # throttled per topic and kind of problem (its first words: "odom: position is")
+            self.node.warn(" ".join(why.split()[:3]), f"{why}; input ignored (zero command until a valid one comes)")
 
     def on_odom(self, msg: Odometry) -> None:
         q, t = msg.pose.pose.orientation, msg.twist.twist.linear

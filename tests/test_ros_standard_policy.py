@@ -11,7 +11,7 @@ import pytest
 pytest.importorskip("snce_nav_msgs")
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from geometry_msgs.msg import Pose, PoseArray, PoseStamped, Twist, TwistStamped  # noqa: E402
-from nav_msgs.msg import Odometry  # noqa: E402
+from nav_msgs.msg import Odometry, Path  # noqa: E402
 
 from ros_support import ros_graph  # noqa: E402
 from snce_nav.policies.registry import make_policy  # noqa: E402
@@ -195,3 +195,89 @@ def test_closed_loop_through_standard_messages_equals_in_process(name):
     for got, want in zip(records, expected):
         np.testing.assert_allclose(got.robot_path, want.robot_path, atol=1e-5)
     assert stats.policy.get("decisions", 0) >= sum(r.steps for r in records)
+
+
+def test_a_nav2_plan_steers_the_goal_along_it(tmp_path):
+    """With a plan (nav_msgs/Path) the policy's goal is the plan's point plan_lookahead metres ahead: a plan
+    that first goes east makes the robot (facing north, nobody around) drive east, i.e. to its right."""
+    with ros_graph(tmp_path) as (graph, probe):
+        robot = Robot(graph, probe, {**LOCKSTEP, "policy": "bc-snce", "plan_lookahead": 2.0})
+        plan_pub = probe.node.create_publisher(Path, "plan", qos.reliable(1))
+        probe.spin_until(lambda: plan_pub.get_subscription_count() >= 1, 30, "the plan subscription")
+        robot.goal.publish(goal_msg(0.0, 0.0, 4.0))
+        probe.spin_for(0.1)
+        plan = Path()
+        _stamp(plan.header, 0.0, "odom")
+        for x, y in [(0.0, -4.0), (3.0, -4.0), (3.0, 4.0), (0.0, 4.0)]:
+            pose = PoseStamped()
+            _stamp(pose.header, 0.0, "odom")
+            pose.pose.position.x, pose.pose.position.y = x, y
+            plan.poses.append(pose)
+        plan_pub.publish(plan)
+        probe.spin_for(0.2)
+        cmd = robot.step(0.0, odom_msg(0.0, 0.0, -4.0, math.pi / 2), people_msg(0.0, []))
+        np.testing.assert_allclose(cmd, [0.0, -1.0, 0.0], atol=1e-9)  # east = the robot's right
+
+
+FOREIGN = r"""
+import math, sys, time
+import rclpy
+from geometry_msgs.msg import Pose, PoseArray, PoseStamped, Twist
+from nav_msgs.msg import Odometry
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+assert not any(m.startswith("snce_nav") for m in sys.modules)
+rclpy.init()
+node = rclpy.create_node("foreign_robot")
+q = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+odom, goal, people = (node.create_publisher(Odometry, "odom", q), node.create_publisher(PoseStamped, "goal_pose", q),
+                      node.create_publisher(PoseArray, "people", q))
+got = []
+node.create_subscription(Twist, "cmd_vel", lambda m: got.append((m.linear.x, m.linear.y, m.angular.z)), q)
+def spin(s):
+    end = time.monotonic() + s
+    while time.monotonic() < end:
+        rclpy.spin_once(node, timeout_sec=0.01)
+while odom.get_subscription_count() < 1 or people.get_subscription_count() < 1 or goal.get_subscription_count() < 1:
+    spin(0.05)
+spin(0.3)
+def send(t, x, pos, frame="odom", nan=False):
+    g = PoseStamped(); g.header.frame_id = "odom"; g.pose.position.y = 4.0; g.pose.orientation.w = 1.0
+    goal.publish(g)
+    p = PoseArray(); p.header.frame_id = frame; p.header.stamp.sec = t
+    for px, py in pos:
+        pose = Pose(); pose.position.x, pose.position.y = px, py; pose.orientation.w = 1.0; p.poses.append(pose)
+    people.publish(p)
+    o = Odometry(); o.header.frame_id = "odom"; o.header.stamp.sec = t; o.child_frame_id = "base_link"
+    o.pose.pose.position.x, o.pose.pose.position.y = (float("nan") if nan else x), -4.0
+    o.pose.pose.orientation.z, o.pose.pose.orientation.w = math.sin(math.pi / 4), math.cos(math.pi / 4)
+    odom.publish(o)
+    spin(0.4)
+send(1, 0.0, [(2.0, 0.0)])
+send(2, 0.0, [(2.0, 0.0)], nan=True)
+send(3, 0.0, [(float("inf"), 0.0)])
+send(4, 0.0, [(2.0, 0.0)], frame="base_link")
+spin(0.7)
+print("COMMANDS", got)
+"""
+
+
+def test_a_foreign_robot_stack_gets_commands_and_its_bad_messages_zero(tmp_path):
+    """A process that imports rclpy and the standard messages only (no snce_nav) plays the robot: a good
+    state gets a forward command; NaN odom, an infinite person and people in the wrong frame give warnings
+    naming topic and field/frame, the command drops to zero, the node lives."""
+    import subprocess
+    import sys
+
+    with ros_graph(tmp_path) as (graph, probe):
+        proc = graph.start("policy_node", {**LOCKSTEP, "policy": "bc-snce"})
+        script = tmp_path / "foreign.py"
+        script.write_text(FOREIGN)
+        out = subprocess.run([sys.executable, str(script)], env=graph.env, capture_output=True, text=True, timeout=90)
+        assert out.returncode == 0, out.stderr[-2000:]
+        commands = eval(out.stdout.split("COMMANDS", 1)[1].strip())
+        assert any(c[0] > 0.3 and c[2] == 0.0 for c in commands)  # forward: it faces the goal
+        assert commands[-1] == (0.0, 0.0, 0.0)
+        log = proc.log_text()
+        assert "odom: position is not finite" in log and "people: position is not finite" in log
+        assert "people: frame_id 'base_link' is not global_frame 'odom'" in log
+        assert proc.alive()

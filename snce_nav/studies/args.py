@@ -47,7 +47,7 @@ class ReproduceArgs:
                                       "goes on across machines; a kept run whose checkpoints another run needs "
                                       "trains again")
     jobs: int = flag(2, "train-bc processes at a time (one torch thread each)")
-    rl_episodes: int = flag(5000, "rl-online: training episodes of every run (snce_nav/rl/study.py)")
+    rl_episodes: int = flag(5000, "rl-online: training episodes of every run (snce_nav/studies/rl_online.py)")
     rl_variants: list[str] | None = flag(None, "rl-online: only these train-rainbow --snce variants (default: all)",
                                          nargs="+", choices=["none", "random", "social"])
     rl_sim_config: str | None = flag(None, "rl-online: train-rainbow --sim-config of every run (quick checks)")

@@ -18,6 +18,7 @@ from snce_nav.studies.results import (check_run, inside, kept_results, pooled, r
                                       same_evaluation, save_run_result, shared_config)
 from snce_nav.studies.specs import STEPWISE, Spec, describe, experiment_specs, shared_trainings, train_command
 
+DEFAULT_DATA = ReproduceArgs.__dataclass_fields__["data"].default  # the bag the commands need not name
 SHIP_NAMES = {"vanilla": "bc-vanilla", "random": "bc-random", "social": "bc-snce"}
 
 
@@ -203,6 +204,7 @@ def reproduce_bc(experiment: str, args: ReproduceArgs, ray: str | None = None) -
                + (f" --lr-schedule {args.lr_schedule}" if args.lr_schedule is not None else "")
                + (f" --encoder {args.encoder}" if args.encoder is not None else "")
                + (f" --eval-episodes {args.eval_episodes}" if args.eval_episodes != EPISODES else "")
+               + (f" --data {args.data}" if args.data != DEFAULT_DATA else "")
                + (f" --results {args.results}" if args.results != "docs/results" else ""))
     md = write_report(experiment, rows, command, results, name=report, keep_date=args.report_only)
     (results / f"{report}.json").write_text(json.dumps(
