@@ -61,7 +61,7 @@ class RecorderNode(Node):
             self._write(self.assembler.add_state(cdr.decode_crowd_state(data)))
         except (MalformedMessageError, EpisodeAssemblyError) as err:
             self.rejected += 1
-            self.get_logger().warn(f"{self.p['state_topic']}: {err}", throttle_duration_sec=1.0)
+            self.get_logger().warning(f"{self.p['state_topic']}: {err}", throttle_duration_sec=1.0)
 
     def on_status(self, msg: EpisodeStatus) -> None:
         self.received["status"] += 1
@@ -69,7 +69,7 @@ class RecorderNode(Node):
             self._write(self.assembler.add_status(msg))
         except EpisodeAssemblyError as err:
             self.rejected += 1
-            self.get_logger().warn(f"{self.p['status_topic']}: {err}", throttle_duration_sec=1.0)
+            self.get_logger().warning(f"{self.p['status_topic']}: {err}", throttle_duration_sec=1.0)
 
     def figures(self) -> dict:
         return {"bag": str(self.bag), "episodes_written": len(self.writer.episode_seeds),

@@ -244,7 +244,7 @@ class SimNode(Node):
         now = time.monotonic()
         if self.policy_seen_at is None:
             self.policy_seen_at = now
-        if self.standard and (self.pub_people.get_subscription_count() < 1 or self.pub_goal.get_subscription_count() < 1):
+        if self.standard and min(self.pub_people.get_subscription_count(), self.pub_goal.get_subscription_count()) < 1:
             return now - self.policy_seen_at >= MATCH_GRACE_S  # its people / goal_pose subscriptions too
         return matched >= len(subs) or now - self.policy_seen_at >= MATCH_GRACE_S
 

@@ -56,6 +56,7 @@ def test_train_sarl_keeps_its_flags_and_defaults():
         ("--epsilon-decay-episodes",): 4000, ("--target-update-episodes",): 50, ("--val-every",): 1000,
         ("--val-episodes",): 100, ("--test-episodes",): 500, ("--parallel-envs",): 50, ("--lookahead",): "oracle",
         ("--quick",): False, ("--no-progress",): False,
+        ("--kinematics",): "holonomic",  # added with sarl-unicycle; every earlier flag and default kept
     }
 
 

@@ -126,3 +126,13 @@ def test_zero_command_reasons_in_order():
     c.on_odom(1.0, "odom", 0.0, 3.8, math.pi / 2, 0.0, 0.0, now=1.0)
     c.on_people(1.0, "odom", [], None, now=1.0)
     assert c.zero_reason(1.0) == "goal reached"
+
+
+def test_a_message_stamped_long_before_the_newest_is_stale():
+    c = StandardController(SimConfig(), StandardSettings(input_timeout=0.5))
+    assert c.on_odom(10.0, "odom", 0.0, -4.0, 0.0, 0.0, 0.0, now=0.0) is None
+    assert "stale" in c.on_odom(9.0, "odom", 0.0, -4.0, 0.0, 0.0, 0.0, now=0.1)
+    assert c.on_people(10.0, "odom", [[1.0, 1.0]], None, now=0.0) is None
+    assert "people: stamp 8.000 s is 2.000 s older" in c.on_people(8.0, "odom", [[1.0, 1.0]], None, now=0.1)
+    # the newest is input_timeout old: a restarted source's new timeline is taken
+    assert c.on_odom(0.0, "odom", 0.0, -4.0, 0.0, 0.0, 0.0, now=0.7) is None

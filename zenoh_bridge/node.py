@@ -274,7 +274,7 @@ class ZenohBridge(Node):
             total, last = sum(self.counters.dropped.values()), dict(self.counters.last_error)
         if total > self.reported_drops:
             self.reported_drops = total
-            self.get_logger().warn(f"dropped {total} malformed payloads from Zenoh so far; last: "
+            self.get_logger().warning(f"dropped {total} malformed payloads from Zenoh so far; last: "
                                    + "; ".join(f"{k}: {v}" for k, v in sorted(last.items())))
 
     def close(self) -> None:

@@ -265,10 +265,20 @@ class StandardController:
                 return f"{topic}: {name} = {v.tolist()} is faster than max_speed {self.s.max_speed:g} m/s"
         return None
 
+    def _stale(self, topic: str, stamp: float, got: "_Input | None", now: float) -> str | None:
+        """A message stamped more than input_timeout before the newest one of its topic, while that one is
+        recent (a replay, a lagging driver), is stale; once the newest is input_timeout old (wall clock), a
+        new timeline is taken (a restarted simulator or driver counts from zero again)."""
+        if got is not None and stamp < got.stamp - self.s.input_timeout and now - got.received <= self.s.input_timeout:
+            return (f"{topic}: stamp {stamp:.3f} s is {got.stamp - stamp:.3f} s older than the newest {topic} "
+                    f"(input_timeout {self.s.input_timeout:g} s): stale")
+        return None
+
     def on_odom(self, stamp: float, frame: str, x: float, y: float, yaw: float, body_vx: float, body_vy: float,
                 now: float) -> str | None:
         bad = self._frame("odom", frame) or self._finite("odom", position=[x, y], pose_yaw=[yaw],
-                                                         twist_linear=[body_vx, body_vy])
+                                                         twist_linear=[body_vx, body_vy]) \
+            or self._stale("odom", stamp, self.odom, now)
         if bad:
             return bad
         theta = yaw % (2 * math.pi)
@@ -314,7 +324,8 @@ class StandardController:
         fields = {"position": positions}
         if velocities is not None:
             fields["velocity"] = np.asarray(velocities, dtype=np.float64).reshape(-1, 2)
-        bad = self._frame("people", frame) or self._finite("people", **fields)
+        bad = self._frame("people", frame) or self._finite("people", **fields) \
+            or self._stale("people", stamp, self.people_in, now)
         if bad:
             return bad
         tracked = self.tracker.update(positions, stamp)
