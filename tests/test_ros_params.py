@@ -177,12 +177,19 @@ def test_launch_file_arguments_are_parameters_the_nodes_declare():
 
 BAD_ARGUMENTS = [
     ("policy_node", {"human_nun": 3}, "unknown parameter 'human_nun'"),
+    ("policy_node", {"mode": "lockstep"}, "'mode' for policy_node (set by -p mode:=lockstep); it is a parameter of "
+                                          "sim_node, not of policy_node"),
     ("recorder_node", {"human_num": 0}, "'human_num': 0 must be >= 1"),
     ("sim_node", {"episodes": -5}, "'episodes': -5 must be >= 0"),
     ("sim_node", {"seed_offset": -100}, "'seed_offset': -100 must be >= -1"),
     ("policy_node", {"latency_log_period": 0.0}, "'latency_log_period': 0.0 must be > 0"),
     ("policy_node", {"policy": "nope"}, "unknown policy 'nope'"),
     ("sim_node", {"episodes": "many"}, "'episodes': expected int"),
+    # a crowd that cannot be placed on the circle: refused after the bounded placement, never a hang
+    ("sim_node", {"human_num": 40}, "cannot place human 26 of human_num=40"),
+    ("sim_node", {"interface": "both"}, "'interface': 'both' must be one of crowd_state, standard"),
+    ("sim_node", {"people_dropout": 1.0}, "'people_dropout': 1.0 must be in [0, 1)"),
+    ("policy_node", {"people_velocity_alpha": 0.0}, "'people_velocity_alpha': 0.0 must be in (0, 1]"),
 ]
 
 

@@ -398,6 +398,10 @@ def node_overrides(node: Any) -> Resolved:
     return resolved
 
 
+NODE_DEFAULTS = {"sim_node": SIM_NODE_DEFAULTS, "policy_node": POLICY_NODE_DEFAULTS,
+                 "recorder_node": RECORDER_NODE_DEFAULTS}
+
+
 def check_unknown(node: Any) -> None:
     """ParameterError if the arguments set a parameter ``node`` never declared (a typo such as human_nun):
     names from -p or a section naming the node must be the node's own, names in ``/**`` some graph node's."""
@@ -409,8 +413,12 @@ def check_unknown(node: Any) -> None:
             continue
         known = declared if name in resolved.own else declared | graph
         if name not in known:
-            close = _close_names(name, declared | graph)
-            hint = f"; did you mean {close}?" if close else ""
+            owners = [n for n, defaults in NODE_DEFAULTS.items() if name in defaults]
+            if owners:  # a real parameter, of another node: say whose, not "did you mean" the same name
+                hint = f"; it is a parameter of {' and '.join(owners)}, not of {node.get_name()}"
+            else:
+                close = _close_names(name, declared)
+                hint = f"; did you mean {close}?" if close else ""
             raise ParameterError(f"unknown parameter '{name}' for {node.get_name()} "
                                  f"(set by {resolved.where[name]}){hint}")
 
