@@ -177,3 +177,11 @@ def test_a_serve_killed_and_started_again_mid_run_lets_the_run_finish_and_report
         if affected:
             break
     assert affected, "3 kills, none of them mid-episode on any lane"
+
+
+def test_the_seeds_an_error_names_fit_one_short_line():
+    from snce_nav.zenoh.remote import seed_ranges
+
+    assert seed_ranges([1003, 1001, 1002, 1007]) == "1001-1003, 1007"
+    text = seed_ranges(list(range(1000, 1500, 2)))
+    assert len(text) < 120 and text.endswith("and 242 more runs")

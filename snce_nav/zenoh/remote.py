@@ -294,7 +294,20 @@ class _Client:
             unevaluated = [int(s) for s in seeds if int(s) not in done]
             raise ZenohEvaluationError(
                 f"no answer from {self.endpoint} for {self.give_up_after:g}s; {len(unevaluated)} seeds not "
-                f"evaluated: {unevaluated}", [done[int(s)] for s in seeds if int(s) in done], unevaluated)
+                f"evaluated: {seed_ranges(unevaluated)}", [done[int(s)] for s in seeds if int(s) in done], unevaluated)
+
+
+def seed_ranges(seeds: Sequence[int], most: int = 8) -> str:
+    """Seeds as runs ("1012-1480, 1482-1499"), at most ``most`` runs and then how many more: one short line
+    however many seeds an error names."""
+    runs: list[list[int]] = []
+    for seed in sorted(int(s) for s in seeds):
+        if runs and seed == runs[-1][1] + 1:
+            runs[-1][1] = seed
+        else:
+            runs.append([seed, seed])
+    text = ", ".join(f"{a}" if a == b else f"{a}-{b}" for a, b in runs[:most])
+    return text + (f" and {len(runs) - most} more runs" if len(runs) > most else "")
 
 
 def far_side_figures(session: zenoh.Session, domain_id: int, timeout: float) -> dict:
