@@ -127,7 +127,8 @@ def test_a_silent_far_side_ends_the_run_naming_the_seeds_not_evaluated():
     assert err.value.unevaluated == seeds[2:]
     assert [r.seed for r in err.value.records] == seeds[:2]
     message = str(err.value)
-    assert serve.endpoint in message and str(seeds[2:]) in message and "\n" not in message
+    assert serve.endpoint in message and "\n" not in message
+    assert f"6 seeds not evaluated: {seeds[2]}-{seeds[-1]}" in message  # as a run of seeds
 
 
 def _kill_serve_mid_run(seeds) -> tuple[list, set]:
