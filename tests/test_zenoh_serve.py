@@ -163,3 +163,30 @@ def test_a_lane_of_the_batched_serve_is_driven_by_zenoh_ros2_sdk(sdk_messages):
     assert len(rows) == 10 and (rows[:, 0] == 1234).all(), serve.log_text()
     assert list(rows[:, 1]) == list(range(10))  # each Twist stepped the lane once
     np.testing.assert_allclose(rows[1:, 2:], np.tile([0.3, 0.0], (9, 1)), atol=1e-12)
+
+
+@pytest.mark.parametrize("sim", ["batched", "ros"])
+def test_serve_listens_where_its_zenoh_config_says_when_no_listen_is_given(tmp_path, sim):
+    """`serve --zenoh-config FILE` without --listen: the file's listen endpoint (here a plain tcp one on a
+    free port; a tls/ one in practice) is where it serves; the --listen default no longer replaces it."""
+    import subprocess
+    import sys
+
+    from snce_nav.zenoh.session import free_loopback_port
+
+    endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
+    conf = tmp_path / "zenoh.json5"
+    conf.write_text('{ listen: { endpoints: ["%s"] } }' % endpoint)
+    proc = subprocess.Popen([sys.executable, "-m", "snce_nav.cli.main", "serve", "--zenoh-config", str(conf),
+                             "--sim", sim], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        line = ""
+        deadline = time.monotonic() + 60
+        while "serving" not in line and time.monotonic() < deadline:
+            line = proc.stdout.readline()
+        assert f"the listen endpoints of {conf}" in line
+        records, _ = evaluate_zenoh("orca", CONFIG, [1000, 1001], connect=endpoint, remote_policy=True)
+        assert [r.seed for r in records] == [1000, 1001]
+    finally:
+        proc.send_signal(2)
+        proc.wait(timeout=30)

@@ -34,8 +34,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     from snce_nav.flags import add_sim_arguments
 
     p = subparsers.add_parser("serve", help="serve the simulator (and optionally the policy) over Zenoh, headless")
-    p.add_argument("--listen", default=DEFAULT_LISTEN, help="Zenoh endpoint to listen on (loopback unless "
-                                                            "--allow-remote)")
+    p.add_argument("--listen", default=None,
+                   help="Zenoh endpoint to listen on (loopback unless --allow-remote; default: the --zenoh-config "
+                        f"file's endpoints, else {DEFAULT_LISTEN})")
     p.add_argument("--policy", default=None, help="run this policy next to the simulator (placement a); "
                                                   "without it the client sends cmd_vel (placement b)")
     p.add_argument("--checkpoint", type=Path, default=None, help="checkpoint (state_dict) for --policy")
@@ -55,6 +56,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--log-dir", type=Path, default=None, help="--sim ros: write each node's log here")
     add_sim_arguments(p)
     p.set_defaults(func=cmd_serve)
+
+
+def listen_endpoints(args: argparse.Namespace) -> list[str] | None:
+    """--listen; without it, None when --zenoh-config is given (the file's listen endpoints, e.g. a tls/...
+    one, stand: a default must not replace them), else the default endpoint."""
+    if args.listen is not None:
+        return [args.listen]
+    return None if args.zenoh_config is not None else [DEFAULT_LISTEN]
+
+
+def listen_label(args: argparse.Namespace) -> str:
+    endpoints = listen_endpoints(args)
+    return ", ".join(endpoints) if endpoints else f"the listen endpoints of {args.zenoh_config}"
 
 
 class _Stop:
@@ -87,7 +101,7 @@ def serve_batched(args: argparse.Namespace, config: SimConfig, stop: threading.E
         from snce_nav.policies.registry import make_policy
 
         policy = make_policy(args.policy, args.checkpoint)
-    session = open_session(session_config(mode="router", listen=[args.listen], config_file=args.zenoh_config,
+    session = open_session(session_config(mode="router", listen=listen_endpoints(args), config_file=args.zenoh_config,
                                           allow_remote=args.allow_remote))
     server = None
     try:
@@ -95,7 +109,7 @@ def serve_batched(args: argparse.Namespace, config: SimConfig, stop: threading.E
                             domain_id=args.domain_id, phase=args.phase, reply_timeout=args.reply_timeout,
                             abort_after=args.abort_after, log=lambda text: print(text, flush=True))
         placement = f"policy '{args.policy}' here" if policy is not None else "policy on the client (cmd_vel)"
-        print(f"serving {args.lanes} lane(s) of the batched simulator on {args.listen} ({placement}); "
+        print(f"serving {args.lanes} lane(s) of the batched simulator on {listen_label(args)} ({placement}); "
               "SIGINT/SIGTERM stops", flush=True)
         server.run(stop)
         print(f"figures: {json.dumps(server.figures())}", flush=True)
@@ -128,14 +142,16 @@ def serve_ros(args: argparse.Namespace, config: SimConfig, stop: threading.Event
                     graph.start("policy_node", {**sim_values, "policy": args.policy,
                                                 "checkpoint": str(args.checkpoint or ""), "stale_after": -1.0},
                                 name=f"policy_node{k}", remaps=remaps)
-            bridge = {"listen": args.listen, "zenoh_mode": "router", "dialect": args.dialect,
+            bridge = {"zenoh_mode": "router", "dialect": args.dialect,
                       "domain_id": args.domain_id, "namespaces": ",".join(ns or "/" for ns in namespaces),
                       "allow_remote": args.allow_remote}
+            if listen_endpoints(args) is not None:  # else the bridge takes the --zenoh-config file's
+                bridge["listen"] = ",".join(listen_endpoints(args))
             if args.zenoh_config is not None:
                 bridge["zenoh_config"] = str(args.zenoh_config)
             graph.start("zenoh_bridge", bridge)
             print(f"serving {args.lanes} lane(s): sim_node{' + policy_node' if args.policy else ''} behind the "
-                  f"zenoh_bridge on {args.listen} (ROS_DOMAIN_ID {graph.domain_id}); SIGINT/SIGTERM stops",
+                  f"zenoh_bridge on {listen_label(args)} (ROS_DOMAIN_ID {graph.domain_id}); SIGINT/SIGTERM stops",
                   flush=True)
             while not stop.wait(0.1):
                 dead = graph.exited()
