@@ -248,21 +248,23 @@ class PolicyNode(LifecycleNode):
     def publish(self, action: np.ndarray, stamp_ns: int | None) -> None:
         if self.pub_cmd is None:
             return
-        lx, ly, az = actions_to_twists(action[None], self.config.kinematics, self.config.dt)[0]
-        if self.stamped:
-            stamp = self.get_clock().now().nanoseconds if stamp_ns is None else stamp_ns
-            self.pub_cmd.publish(cdr.encode_twist_stamped(stamp, FRAME_ID, lx, ly, az))
-        else:
-            self.pub_cmd.publish(cdr.encode_twist(lx, ly, az))
+        """A simulator action as the crowd_state interface's world-frame command (frame FRAME_ID)."""
+        self.publish_twist(actions_to_twists(action[None], self.config.kinematics, self.config.dt)[0], stamp_ns,
+                           FRAME_ID)
 
     def publish_body(self, twist: np.ndarray, stamp_ns: int | None) -> None:
         """A body-frame command (REP-103): TwistStamped in ``base_frame``, or Twist."""
+        self.publish_twist(twist, stamp_ns, self.p["base_frame"])
+
+    def publish_twist(self, twist: np.ndarray, stamp_ns: int | None, frame_id: str) -> None:
+        """(linear.x, linear.y, angular.z) on cmd_vel: TwistStamped in ``frame_id`` (stamped ``stamp_ns``, else
+        now), or Twist."""
         if self.pub_cmd is None:
             return
         lx, ly, az = (float(v) for v in twist)
         if self.stamped:
             stamp = self.get_clock().now().nanoseconds if stamp_ns is None else stamp_ns
-            self.pub_cmd.publish(cdr.encode_twist_stamped(stamp, self.p["base_frame"], lx, ly, az))
+            self.pub_cmd.publish(cdr.encode_twist_stamped(stamp, frame_id, lx, ly, az))
         else:
             self.pub_cmd.publish(cdr.encode_twist(lx, ly, az))
 

@@ -83,6 +83,8 @@ class StandardIO:
             self.timers.append(node.create_timer(self.period, self.on_control, clock=steady))
         else:  # lockstep: commands answer the inputs, and stale inputs still stop the robot once
             self.timers.append(node.create_timer(p["input_timeout"] / 2, self.on_watch, clock=steady))
+        self.odom_ns: int | None = None  # stamps of the last accepted odom and people (lockstep pairs them)
+        self.people_ns: int | None = None
         self.answered: int | None = None  # lockstep: the stamp last answered
         # lockstep: once goal_pose has come more than once with the same stamp, its sender (sim_node) repeats
         # it with every state, and a decision waits for the goal of its state as well
@@ -151,8 +153,8 @@ class StandardIO:
         c = self.controller
         if self.period or not self.node.active or c.odom is None or c.people_in is None:
             return
-        stamp = getattr(self, "odom_ns", None)
-        if stamp is None or stamp != getattr(self, "people_ns", None) or stamp == self.answered:
+        stamp = self.odom_ns
+        if stamp is None or stamp != self.people_ns or stamp == self.answered:
             return
         if c.goal is None or (self.goal_every_step and not self.goal_fresh):
             return  # no goal yet, or (sim_node sends the goal with every state) not this state's yet

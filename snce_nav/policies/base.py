@@ -5,6 +5,7 @@ from typing import Callable, Protocol, runtime_checkable
 
 import numpy as np
 
+from snce_nav.sim import rules
 from snce_nav.sim.config import Kinematics, SimConfig
 from snce_nav.sim.crowd_sim import CrowdObservation
 
@@ -27,18 +28,17 @@ class Policy(Protocol):
 
 def goal_action(obs: CrowdObservation, config: SimConfig) -> np.ndarray:
     """Straight to the goal at v_pref (slowing so as to stop on it), in the action form of the kinematics:
-    (B, 2) world (vx, vy), or (v, rotation) for a unicycle: the turn towards the goal clipped to
-    ``rotation_limit``, the speed scaled by how well the robot will face the goal after it."""
+    (B, 2) world (vx, vy), or for a unicycle the (v, rotation) of that velocity (``rules.unicycle_command``:
+    the turn towards the goal clipped to ``rotation_limit``, the speed scaled by how well the robot will face
+    the goal after it)."""
     to_goal = obs.robot_goal - obs.robot_pos
     dist = np.hypot(to_goal[:, 0], to_goal[:, 1])
     speed = np.minimum(obs.robot_v_pref, dist / config.dt)
     bearing = np.arctan2(to_goal[:, 1], to_goal[:, 0])
+    vel = np.stack([speed * np.cos(bearing), speed * np.sin(bearing)], axis=1)
     if config.kinematics is Kinematics.UNICYCLE:
-        turn = np.clip((bearing - obs.robot_theta + np.pi) % (2 * np.pi) - np.pi,
-                       -config.rotation_limit, config.rotation_limit)
-        left = (bearing - obs.robot_theta - turn + np.pi) % (2 * np.pi) - np.pi
-        return np.stack([speed * np.maximum(np.cos(left), 0.0), turn], axis=1)
-    return np.stack([speed * np.cos(bearing), speed * np.sin(bearing)], axis=1)
+        return rules.unicycle_command(vel, obs.robot_theta, config.rotation_limit)
+    return vel
 
 
 def decide_with_crowd(obs: CrowdObservation, config: SimConfig,

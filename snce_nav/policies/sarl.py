@@ -119,11 +119,16 @@ def observation_state(obs: CrowdObservation, unicycle: bool = False) -> tuple[np
     return state, obs.human_mask.copy()
 
 
+def _speeds() -> np.ndarray:
+    """CrowdNav's 5 speeds at v_pref 1: (e^((i+1)/5) - 1)/(e - 1)."""
+    return (np.exp((np.arange(SPEED_SAMPLES) + 1) / SPEED_SAMPLES) - 1) / (np.e - 1)
+
+
 def holonomic_actions(v_pref: np.ndarray | float) -> np.ndarray:
     """CrowdNav's 81 holonomic actions, world frame: stop, then for each heading k*2pi/16 the 5 speeds
     (e^((i+1)/5) - 1)/(e - 1) * v_pref. v_pref: (...,) -> (..., 81, 2)."""
     v_pref = np.asarray(v_pref, dtype=np.float64)
-    speeds = (np.exp((np.arange(SPEED_SAMPLES) + 1) / SPEED_SAMPLES) - 1) / (np.e - 1)  # (5,) at v_pref 1
+    speeds = _speeds()  # (5,) at v_pref 1
     headings = np.linspace(0, 2 * np.pi, ROTATION_SAMPLES, endpoint=False)  # (16,)
     unit = np.stack([np.outer(np.cos(headings), speeds), np.outer(np.sin(headings), speeds)], axis=-1)
     unit = np.concatenate([np.zeros((1, 2)), unit.reshape(-1, 2)], axis=0)  # heading-major, as itertools.product
@@ -135,7 +140,7 @@ def unicycle_actions(v_pref: np.ndarray | float, rotation_limit: float) -> np.nd
     -rotation_limit to +rotation_limit (ends included) the 5 speeds of ``holonomic_actions``.
     v_pref: (...,) -> (..., 81, 2)."""
     v_pref = np.asarray(v_pref, dtype=np.float64)
-    speeds = (np.exp((np.arange(SPEED_SAMPLES) + 1) / SPEED_SAMPLES) - 1) / (np.e - 1)
+    speeds = _speeds()
     rotations = np.linspace(-rotation_limit, rotation_limit, ROTATION_SAMPLES)
     speed = np.concatenate([[0.0], np.tile(speeds, ROTATION_SAMPLES)]) * v_pref[..., None]  # rotation-major
     rotation = np.broadcast_to(np.concatenate([[0.0], np.repeat(rotations, SPEED_SAMPLES)]), speed.shape)
