@@ -24,6 +24,7 @@ from snce_nav.ros import cdr
 from snce_nav.ros.processes import NodeGraph, NodeProcess, random_domain_id
 from snce_nav.zenoh import dialect as zd
 from snce_nav.zenoh.session import free_loopback_port, open_session, session_config
+from snce_nav.zenoh.wire import LANE_QOS
 
 DT = 0.25  # SimConfig's default dt
 STARTUP_S = 40.0
@@ -67,6 +68,18 @@ def wait_for(predicate, timeout_s: float, what: str) -> None:
         time.sleep(0.02)
 
 
+def reset_when_free(session: zenoh.Session, key: str, payload: bytes, attachment: bytes) -> list:
+    """The replies to a reset query, asked again while an earlier test's client still owns the simulators
+    (for the bridges' owner_timeout)."""
+    deadline = time.monotonic() + 10.0
+    while True:
+        replies = list(session.get(key, payload=payload, attachment=attachment, timeout=10.0))
+        if not (replies and replies[0].err is not None and replies[0].err.payload.to_bytes().startswith(b"lane in use")
+                and time.monotonic() < deadline):
+            return replies
+        time.sleep(0.2)
+
+
 class Graph:
     def __init__(self, workdir: Path) -> None:
         self.graph = NodeGraph(workdir, random_domain_id(), log_dir=workdir)
@@ -76,7 +89,8 @@ class Graph:
         self.graph.start("sim_node", {**sim, "phase": "val"}, "sim_node_lane1", remaps=["__ns:=/lane1"])
         for name, port, params in (("bridge_rmw", self.port_rmw, {"namespaces": "/,/lane1"}),
                                    ("bridge_dds", self.port_dds, {"dialect": "ros2dds", "cmd_vel_source": "dds"})):
-            cmd = bridge_command(listen=f"tcp/127.0.0.1:{port}", stats_period=0.5, **params)
+            # each test is another client: a short owner_timeout frees the simulators between them
+            cmd = bridge_command(listen=f"tcp/127.0.0.1:{port}", stats_period=0.5, owner_timeout=1.0, **params)
             self.graph.processes[name] = NodeProcess(name, cmd, self.graph.env, workdir / f"{name}.log")
 
     def logs(self) -> str:
@@ -160,7 +174,11 @@ def test_sdk_calls_the_reset_service(graph, sdk_messages):
     client = ROS2ServiceClient("/crowd/reset", "snce_nav_msgs/srv/ResetEpisode", domain_id=0,
                                router_ip="127.0.0.1", router_port=graph.port_rmw, timeout=10.0)
     try:
+        deadline = time.monotonic() + 10.0
         response = client.call(phase="test", seed=1234)
+        while response is None and time.monotonic() < deadline:  # an earlier test's client may own the lanes
+            time.sleep(0.2)
+            response = client.call(phase="test", seed=1234)
     finally:
         client.close()
     assert response is not None, graph.logs()
@@ -177,7 +195,7 @@ def test_ros2dds_dialect_with_plain_zenoh(graph):
     def on_state(sample: zenoh.Sample) -> None:
         data = sample.payload.to_bytes()
         states.append((data[:4], cdr.decode_crowd_state(data)))
-        cmd_pub.put(cdr.encode_twist(0.2, -0.1, 0.0))  # a plain client: no attachment (accepted)
+        cmd_pub.put(cdr.encode_twist(0.2, -0.1, 0.0), attachment=zd.Attachment(len(states), 0, b"p" * 16).encode())
 
     subs = [dds.declare_subscriber("crowd/state", on_state),
             dds.declare_subscriber("cmd_vel", lambda s: commands.append(cdr.decode_twist(s.payload.to_bytes())))]
@@ -206,9 +224,10 @@ def test_ros2dds_reset_and_a_second_namespace(graph):
         (reply,) = list(dds.get("crowd/reset", payload=request, timeout=10.0))
         assert reply.ok is not None, reply.err.payload.to_bytes()
         assert deserialize_message(reply.ok.payload.to_bytes(), ResetEpisode.Response).seed == 1010
-        (reply,) = list(rmw.get(zd.service_key("rmw_zenoh", "crowd/reset", "snce_nav_msgs/srv/ResetEpisode",
-                                               namespace="/lane1"), payload=serialize_message(
-            ResetEpisode.Request(phase="val", seed=3)), timeout=10.0))
+        (reply,) = reset_when_free(rmw, zd.service_key("rmw_zenoh", "crowd/reset", "snce_nav_msgs/srv/ResetEpisode",
+                                                       namespace="/lane1"),
+                                   serialize_message(ResetEpisode.Request(phase="val", seed=3)),
+                                   zd.Attachment(1, 0, b"r" * 16).encode())
         assert deserialize_message(reply.ok.payload.to_bytes(), ResetEpisode.Response).seed == 3
         lane1 = []
         cmd_key = zd.topic_key("rmw_zenoh", "cmd_vel", "geometry_msgs/msg/Twist", namespace="/lane1")
@@ -216,7 +235,7 @@ def test_ros2dds_reset_and_a_second_namespace(graph):
         def on_lane1(sample: zenoh.Sample) -> None:
             state = cdr.decode_crowd_state(sample.payload.to_bytes())
             lane1.append((state.seed, state.step, state.robot_vel.copy()))
-            rmw.put(cmd_key, cdr.encode_twist(-0.4, 0.0, 0.0))
+            rmw.put(cmd_key, cdr.encode_twist(-0.4, 0.0, 0.0), attachment=zd.Attachment(len(lane1), 0, b"q" * 16).encode())
 
         sub = rmw.declare_subscriber(zd.topic_key("rmw_zenoh", "crowd/state", "snce_nav_msgs/msg/CrowdState",
                                                   namespace="/lane1"), on_lane1)
@@ -244,7 +263,11 @@ def test_garbage_from_zenoh_is_dropped_counted_and_the_bridge_keeps_bridging(gra
         garbage = [(b"", None), (b"not cdr at all", None), (cdr.encode_twist(1.0, 0.0, 0.0)[:20], None),
                    (b"\x00\x00\x00\x00" + bytes(48), None),  # big-endian CDR: not what rmw writes here
                    (cdr.encode_twist(1.0, 0.0, 0.0), b"short"),  # a valid Twist with a malformed attachment
-                   (cdr.encode_twist(1.0, 0.0, 0.0), good_attachment[:-1])]
+                   (cdr.encode_twist(1.0, 0.0, 0.0), good_attachment[:-1]),
+                   (cdr.encode_twist(1.0, 0.0, 0.0), None),  # no attachment: rmw_zenoh drops it too
+                   (cdr.encode_twist(1.0, 0.0, 0.0) + bytes(8), good_attachment),  # not exactly a Twist
+                   (cdr.encode_crowd_state(cdr.CrowdStateData(0, "map", 0, 0, 0, 0, np.zeros(12), np.zeros(3, np.int32),
+                                                              np.zeros((3, 12)))), good_attachment)]
         for payload, attachment in garbage:
             session.put(cmd_key, payload, attachment=attachment)
         reset_key = zd.service_key("rmw_zenoh", "crowd/reset", "snce_nav_msgs/srv/ResetEpisode")
@@ -258,8 +281,7 @@ def test_garbage_from_zenoh_is_dropped_counted_and_the_bridge_keeps_bridging(gra
         assert "Twist" in after["last_error"]["/cmd_vel"] or "attachment" in after["last_error"]["/cmd_vel"]
         # still bridging: a well-formed reset and commands that drive the new episode
         request = serialize_message(ResetEpisode.Request(phase="test", seed=1007))
-        good = list(session.get(reset_key, payload=request, attachment=zd.Attachment(7, 1, b"g" * 16).encode(),
-                                timeout=10.0))
+        good = reset_when_free(session, reset_key, request, zd.Attachment(7, 1, b"g" * 16).encode())
         assert len(good) == 1 and good[0].ok is not None, good[0].err.payload.to_bytes() if good else None
         assert zd.Attachment.decode(good[0].ok.attachment.to_bytes()).sequence_number == 7
         assert zd.Attachment.decode(good[0].ok.attachment.to_bytes()).source_gid == b"g" * 16
@@ -303,8 +325,15 @@ def test_liveliness_tokens_list_the_bridged_graph(graph, sdk_messages):
         session.close()
     parsed = [zd.parse_token(k) for k in keys]
     assert None not in parsed, keys
-    bridge = [p for p in parsed if p["node_name"] == "zenoh_bridge"]
+    bridge = [p for p in parsed if p["zid"] == parsed[[q["node_name"] for q in parsed].index("zenoh_bridge")]["zid"]]
     endpoints = {(p["kind"].value, p["name"], p["ros_type"]) for p in bridge if p["kind"] is not zd.EntityKind.NODE}
+    # the endpoints are sim_node's, in its namespace, with the QoS the batched serve advertises too
+    assert {p["node_name"] for p in bridge if p["kind"] is not zd.EntityKind.NODE} == {"sim_node"}
+    assert {(p["node_name"], p["namespace"]) for p in bridge if p["kind"] is zd.EntityKind.NODE} == \
+        {("zenoh_bridge", "/"), ("sim_node", "/"), ("sim_node", "/lane1")}
+    assert all(p["namespace"] == ("/lane1" if p["name"].startswith("/lane1/") else "/") for p in bridge
+               if p["kind"] is not zd.EntityKind.NODE)
+    assert all(p["qos"] == LANE_QOS[p["name"].removeprefix("/lane1").lstrip("/")] for p in bridge if "qos" in p)
     root = {("MP", "/crowd/state", "snce_nav_msgs/msg/CrowdState"),
             ("MP", "/episode/status", "snce_nav_msgs/msg/EpisodeStatus"),
             ("MP", "/odom", "nav_msgs/msg/Odometry"),
@@ -312,7 +341,6 @@ def test_liveliness_tokens_list_the_bridged_graph(graph, sdk_messages):
             ("MS", "/cmd_vel", "geometry_msgs/msg/Twist"),
             ("SS", "/crowd/reset", "snce_nav_msgs/srv/ResetEpisode")}
     assert endpoints == root | {(kind, "/lane1" + name, ros_type) for kind, name, ros_type in root}
-    assert sum(p["kind"] is zd.EntityKind.NODE for p in bridge) == 1
     assert all(p["type_hash"] == zd.type_hash(p["ros_type"]) for p in bridge if "type_hash" in p)
 
 
@@ -335,7 +363,8 @@ def test_bridge_as_a_client_of_another_router(tmp_path):
             keys = [str(r.ok.key_expr) for r in session.liveliness().get("@ros2_lv/0/**", timeout=5.0)]
             # no simulator behind this bridge: a reset gets an error reply, not silence
             (reply,) = list(session.get(zd.service_key("rmw_zenoh", "crowd/reset", "snce_nav_msgs/srv/ResetEpisode"),
-                                        payload=serialize_message(ResetEpisode.Request(seed=-1)), timeout=10.0))
+                                        payload=serialize_message(ResetEpisode.Request(seed=-1)), timeout=10.0,
+                                        attachment=zd.Attachment(1, 0, b"c" * 16).encode()))
         finally:
             session.close()
         assert any(zd.parse_token(k)["node_name"] == "zenoh_bridge" for k in keys), keys

@@ -221,6 +221,22 @@ def test_parse_token_rejects_other_keys(key):
     assert zd.parse_token(key) is None
 
 
-def test_entity_gid_is_stable_and_16_bytes():
-    assert zd.entity_gid("a") == zd.entity_gid("a") != zd.entity_gid("b")
-    assert len(zd.entity_gid("a")) == zd.GID_SIZE
+def test_entity_gid_is_rmw_zenohs_xxh3_of_the_token():
+    """rmw_zenoh (liveliness_utils.cpp): XXH3-128 of the token key, memcpy'd as low64 then high64 on a
+    little-endian machine. Oracles: XXH3-128's published value for the empty input, and the xxhash
+    package's canonical (big-endian) digest rearranged by hand."""
+    import xxhash
+
+    canonical = bytes.fromhex("99aa06d3014798d86001c324468d497f")  # XXH3_128bits(""): high64, low64
+    assert zd.entity_gid("") == canonical[8:][::-1] + canonical[:8][::-1]
+    key = zd.publisher_token(domain_id=0, zid="1f2e3d4c5b6a79880123456789abcdef", node_id=1, entity_id=2,
+                             node_name="sim_node", name="crowd/state", ros_type="snce_nav_msgs/msg/CrowdState")
+    digest = xxhash.xxh3_128(key.encode()).digest()
+    assert zd.entity_gid(key) == digest[8:][::-1] + digest[:8][::-1]
+    assert len(zd.entity_gid(key)) == zd.GID_SIZE and zd.entity_gid(key) != zd.entity_gid(key + "x")
+
+
+@pytest.mark.parametrize("raw", [None, b"", b"\x00" * 5, b"\x00" * 32])
+def test_a_missing_or_short_attachment_is_refused(raw):
+    with pytest.raises(MalformedPayloadError):
+        zd.required_attachment(raw)

@@ -18,6 +18,18 @@ daemon; ``listen`` defaults to tcp/127.0.0.1:7447 and a listen endpoint beyond l
 (what this session presents), ``credentials_file`` (the user:password lines it accepts) and ``tls_root_ca``,
 ``tls_cert``, ``tls_key`` (mutual TLS).
 
+Tokens: the bridge's own node, and for each namespace a node ``sim_node`` whose endpoints are the bridged
+ones (the cmd_vel publisher of ``cmd_vel_source: dds`` belongs to ``policy_node``), with the node names and
+QoS that ``serve --sim batched`` advertises too (``snce_nav.zenoh.wire.LANE_NODE``, ``LANE_QOS``); every gid
+is rmw_zenoh's, the hash of its token.
+
+Ownership (``snce_nav.zenoh.ownership``), as the batched serve: the first client that resets a namespace's
+simulator owns it; another client's reset gets an error reply naming the owner, and only the owner's cmd_vel
+reaches DDS (the others are counted as foreign). A namespace nobody reset takes any well-formed command. An
+owner whose session's tokens are gone, or silent for ``owner_timeout`` seconds, frees it. As rmw_zenoh, a
+cmd_vel sample or reset query without its 33-byte attachment is dropped (the query gets an error reply) in the
+rmw_zenoh dialect.
+
 Hot path: the DDS subscriptions are raw and served by ``FastSpinner``; each message's bytes go out with one
 Zenoh put. Zenoh samples arrive on Zenoh's threads and are published there with the rclpy publisher, as bytes.
 Payloads from Zenoh that do not decode as the topic's type (or carry a malformed attachment) are dropped and
@@ -48,7 +60,10 @@ from snce_nav.ros.spin import node_main
 from snce_nav.zenoh import dialect as zd
 from snce_nav.zenoh.errors import MalformedPayloadError
 from snce_nav.zenoh.forwarding import Counters, ZenohOut
-from snce_nav.zenoh.session import TlsFiles, configured_endpoints, open_session, session_config
+from snce_nav.zenoh.ownership import Graph, Ownership
+from snce_nav.zenoh.wire import COMMAND_NODE, LANE_NODE, LANE_QOS, decode_twist, decode_twist_stamped
+from snce_nav.zenoh.session import (TlsFiles, configured_endpoints, exposure_warning, open_session, session_config,
+                                   unprotected_endpoints)
 
 NODE_NAME = "zenoh_bridge"
 ZENOH_BRIDGE_DEFAULTS: dict[str, object] = {
@@ -73,6 +88,7 @@ ZENOH_BRIDGE_DEFAULTS: dict[str, object] = {
     "open_timeout": 10.0,  # s to open the Zenoh session (and reach a connect endpoint)
     "service_timeout": 5.0,  # s a reset query waits for the DDS service
     "stats_period": 5.0,  # s between log lines about dropped payloads (only when the count grew)
+    "owner_timeout": 30.0,  # s without a reset or command from a namespace's owner before it is free again
 }
 MAX_DOMAIN_ID = 232  # rmw's largest ROS domain id
 CHOICES = {"dialect": tuple(d.value for d in zd.Dialect), "zenoh_mode": ("router", "peer", "client"),
@@ -95,7 +111,7 @@ class ZenohBridge(Node):
         for name, choices in CHOICES.items():
             if p[name] not in choices:
                 raise ParameterError(f"parameter '{name}': {p[name]!r} must be one of {', '.join(choices)}")
-        for name in ("open_timeout", "service_timeout", "stats_period"):
+        for name in ("open_timeout", "service_timeout", "stats_period", "owner_timeout"):
             if p[name] <= 0:
                 raise ParameterError(f"parameter '{name}': {p[name]!r} must be > 0")
         if not 0 <= p["domain_id"] <= MAX_DOMAIN_ID:
@@ -106,9 +122,12 @@ class ZenohBridge(Node):
         self.counters = Counters()
         stamped = p["enable_stamped_cmd_vel"]
         self.cmd_type = TwistStamped if stamped else Twist
-        self.check_cmd = cdr.decode_twist_stamped if stamped else cdr.decode_twist  # what a cmd_vel payload must be
+        self.check_cmd = decode_twist_stamped if stamped else decode_twist  # exactly what a cmd_vel payload must be
         self.cmd_ros_type = "geometry_msgs/msg/TwistStamped" if stamped else zd.TOPIC_TYPES[names.CMD_VEL]
         namespaces = _split(p["namespaces"]) or [self.get_namespace()]
+        self.graph = Graph()
+        self.owners = Ownership(len(namespaces), self.graph, float(p["owner_timeout"]))
+        self.nodes: dict[tuple[str, str], int] = {}  # (node name, namespace) -> node id of its token
         for ns in namespaces:  # every name checked before anything is opened
             for name in (*zd.TOPIC_TYPES, *zd.SERVICE_TYPES):
                 zd.fully_qualified_name(name, ns)
@@ -123,19 +142,28 @@ class ZenohBridge(Node):
         self.zenoh_subscribers: list = []
         self.queryables: list[tuple] = []
         self.closing = threading.Event()
+        open_to_all = unprotected_endpoints(config, mode)
+        if open_to_all:
+            drive = ", publish cmd_vel to the simulator" if p["cmd_vel_source"] == "zenoh" else ""
+            self.get_logger().warning(exposure_warning(open_to_all, (
+                f"read {', '.join(DDS_TO_ZENOH)} of {', '.join(namespaces)}{drive}, call crowd/reset, "
+                "and put, get or subscribe any other key through this Zenoh session")))
         self.session = open_session(config, p["open_timeout"])
         try:
             self.zid = str(self.session.zid())
             self._token(zd.node_token(domain_id=self.domain_id, zid=self.zid, node_id=0, node_name=NODE_NAME,
                                       namespace=self.get_namespace()))
-            for ns in namespaces:
-                self._bridge_namespace(ns)
+            for lane, ns in enumerate(namespaces):
+                self._bridge_namespace(lane, ns)
+            self.liveliness = self.session.liveliness().declare_subscriber(
+                f"{zd.ADMIN_SPACE}/{self.domain_id}/**", self._on_token, history=True)
         except BaseException:  # closing ends the reset workers' channel loops, which would break the exit
             self.closing.set()
             self.session.close()
             raise
         self.reported_drops = 0
         self.create_timer(p["stats_period"], self._log_drops, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.create_timer(1.0, self._expire_owners, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(
             f"{self.dialect.value} bridge, zenoh {mode} {self.zid} (listen {listen}, connect {connect}), "
             f"{len(self.hot_subscriptions)} topics to Zenoh, "
@@ -165,19 +193,24 @@ class ZenohBridge(Node):
             self.tokens.append(self.session.liveliness().declare_token(key))
         return key
 
-    def _endpoint(self, kind: str, fq_name: str, ros_type: str, qos_text: str) -> bytes:
-        """Declare the liveliness token of one bridged endpoint; its gid for the attachments."""
+    def _endpoint(self, kind: str, fq_name: str, ros_type: str, name: str, ns: str, node: str = LANE_NODE) -> bytes:
+        """Declare the liveliness token of one bridged endpoint (relative ``name`` in namespace ``ns``, of node
+        ``node`` there, with ``LANE_QOS``); its gid for the attachments."""
+        if (node, ns) not in self.nodes:
+            self.nodes[(node, ns)] = node_id = len(self.nodes) + 1
+            self._token(zd.node_token(domain_id=self.domain_id, zid=self.zid, node_id=node_id, node_name=node,
+                                      namespace=ns or "/"))
         self.entity_id += 1
         builder = {"MP": zd.publisher_token, "MS": zd.subscription_token, "SS": zd.service_token}[kind]
-        key = builder(domain_id=self.domain_id, zid=self.zid, node_id=0, entity_id=self.entity_id,
-                      node_name=NODE_NAME, name=fq_name, ros_type=ros_type, namespace=self.get_namespace(),
-                      qos=qos_text)
+        key = builder(domain_id=self.domain_id, zid=self.zid, node_id=self.nodes[(node, ns)],
+                      entity_id=self.entity_id, node_name=node, name=fq_name, ros_type=ros_type,
+                      namespace=ns or "/", qos=LANE_QOS[name])
         return zd.entity_gid(self._token(key))
 
     def _key(self, fq_name: str, ros_type: str) -> str:
         return zd.topic_key(self.dialect, fq_name, ros_type, domain_id=self.domain_id)
 
-    def _bridge_namespace(self, ns: str) -> None:
+    def _bridge_namespace(self, lane: int, ns: str) -> None:
         out_topics = dict(DDS_TO_ZENOH)
         if self.p["cmd_vel_source"] == "dds":
             out_topics[names.CMD_VEL] = self.cmd_type
@@ -185,59 +218,76 @@ class ZenohBridge(Node):
             fq = zd.fully_qualified_name(name, ns)
             ros_type = self.cmd_ros_type if name == names.CMD_VEL else zd.TOPIC_TYPES[name]
             depth = qos.STATUS_DEPTH if name == names.EPISODE_STATUS else qos.COMMAND_DEPTH
-            gid = self._endpoint("MP", fq, ros_type, zd.qos_token(depth=depth))
+            gid = self._endpoint("MP", fq, ros_type, name, ns, COMMAND_NODE if name == names.CMD_VEL else LANE_NODE)
             out = ZenohOut(self.session, self._key(fq, ros_type), gid, fq, self.counters, self.p["express"])
             self.hot_subscriptions.append(self.create_subscription(msg_type, fq, out, qos.reliable(depth), raw=True))
         if self.p["cmd_vel_source"] == "zenoh":
             fq = zd.fully_qualified_name(names.CMD_VEL, ns)
-            self._endpoint("MS", fq, self.cmd_ros_type, zd.qos_token(depth=qos.COMMAND_DEPTH))
+            self._endpoint("MS", fq, self.cmd_ros_type, names.CMD_VEL, ns)
             publisher = self.create_publisher(self.cmd_type, fq, qos.reliable(qos.COMMAND_DEPTH))
             self.counters.forwarded[fq] = 0
             self.zenoh_subscribers.append(self.session.declare_subscriber(
-                self._key(fq, self.cmd_ros_type), lambda sample, fq=fq, pub=publisher: self._to_dds(sample, fq, pub)))
+                self._key(fq, self.cmd_ros_type),
+                lambda sample, fq=fq, pub=publisher: self._to_dds(sample, fq, pub, lane)))
         for name, srv_type in zd.SERVICE_TYPES.items():
             fq = zd.fully_qualified_name(name, ns)
-            self._endpoint("SS", fq, srv_type, zd.qos_token(depth=qos.COMMAND_DEPTH))
+            self._endpoint("SS", fq, srv_type, name, ns)
             client = self.create_client(ResetEpisode, fq)
             key = zd.service_key(self.dialect, fq, srv_type, domain_id=self.domain_id)
             queryable = self.session.declare_queryable(key, zenoh.handlers.FifoChannel(64), complete=True)
-            worker = threading.Thread(target=self._serve_queries, args=(queryable, key, client, fq),
+            worker = threading.Thread(target=self._serve_queries, args=(queryable, key, client, fq, lane),
                                       name=f"reset {fq}", daemon=True)
             self.queryables.append((queryable, worker))
             worker.start()
 
     # ------------------------------------------------------------------------ Zenoh -> DDS
-    def _check_attachment(self, attachment: zenoh.ZBytes | None) -> zd.Attachment | None:
-        return None if attachment is None else zd.Attachment.decode(attachment.to_bytes())
+    def _check_attachment(self, attachment: zenoh.ZBytes | None) -> zd.Attachment:
+        """Required in the rmw_zenoh dialect (as rmw_zenoh); a ros2dds peer sends none (an anonymous gid)."""
+        if attachment is None and self.dialect is zd.Dialect.ROS2DDS:
+            return zd.Attachment(0, 0, bytes(zd.GID_SIZE))
+        return zd.required_attachment(attachment.to_bytes() if attachment is not None else None)
 
-    def _to_dds(self, sample: zenoh.Sample, fq: str, publisher) -> None:
-        """Zenoh's thread: publish the sample's bytes on DDS, or drop and count what does not decode."""
+    def _on_token(self, sample: zenoh.Sample) -> None:
+        gone = self.graph.on_sample(sample)
+        if gone is not None:
+            if self.owners.release(gone):
+                self.get_logger().info(f"the namespaces' owner {gone} left; they are free")
+
+    def _expire_owners(self) -> None:
+        if self.owners.expire():
+            self.get_logger().info(f"the namespaces' owner sent nothing for {self.owners.timeout:g} s; they are free")
+
+    def _to_dds(self, sample: zenoh.Sample, fq: str, publisher, lane: int) -> None:
+        """Zenoh's thread: publish the sample's bytes on DDS, or drop and count what does not decode and what
+        the namespace's owner did not send."""
         if self.closing.is_set():
             return
         data = sample.payload.to_bytes()
         try:
-            self._check_attachment(sample.attachment)
+            attachment = self._check_attachment(sample.attachment)
             self.check_cmd(data)
         except (MalformedMessageError, MalformedPayloadError) as err:
             self.counters.drop(fq, str(err))
+            return
+        if not self.owners.accepts(lane, attachment.source_gid):
             return
         publisher.publish(data)
         with self.counters.lock:
             self.counters.forwarded[fq] += 1
 
-    def _serve_queries(self, queryable, key: str, client, fq: str) -> None:
+    def _serve_queries(self, queryable, key: str, client, fq: str, lane: int) -> None:
         """One thread per reset service: each query becomes a call of the DDS service; the reply carries the
         response and rmw_zenoh's attachment (the request's sequence number and gid)."""
         for query in queryable:
             try:
-                self._answer(query, key, client, fq)
+                self._answer(query, key, client, fq, lane)
             except Exception as err:  # a query must never end the thread; the far side gets the reason
                 self.counters.drop(fq, f"{type(err).__name__}: {err}")
                 query.reply_err(f"{fq}: {err}".encode())
             finally:
                 query.drop()
 
-    def _answer(self, query: zenoh.Query, key: str, client, fq: str) -> None:
+    def _answer(self, query: zenoh.Query, key: str, client, fq: str, lane: int) -> None:
         payload = query.payload.to_bytes() if query.payload is not None else b""
         try:
             attachment = self._check_attachment(query.attachment)
@@ -247,6 +297,10 @@ class ZenohBridge(Node):
         except Exception as err:  # rclpy's deserializer raises its own errors on bytes that do not decode
             self.counters.drop(fq, f"malformed ResetEpisode request: {err}")
             query.reply_err(f"{fq}: malformed ResetEpisode request ({err})".encode())
+            return
+        refusal = self.owners.claim(lane, attachment.source_gid)
+        if refusal is not None:
+            query.reply_err(f"{refusal} ({fq})".encode())
             return
         timeout = self.p["service_timeout"]
         if not client.wait_for_service(timeout_sec=timeout):
@@ -259,15 +313,16 @@ class ZenohBridge(Node):
             client.remove_pending_request(future)
             query.reply_err(f"{fq}: the DDS service did not answer within {timeout:g} s".encode())
             return
-        reply = zd.Attachment(attachment.sequence_number if attachment else 0, time.time_ns(),
-                              attachment.source_gid if attachment else bytes(zd.GID_SIZE))
+        reply = zd.Attachment(attachment.sequence_number, time.time_ns(), attachment.source_gid)
         query.reply(key, serialize_message(future.result()), attachment=reply.encode())
         with self.counters.lock:
             self.counters.forwarded[fq] = self.counters.forwarded.get(fq, 0) + 1
 
     # ------------------------------------------------------------------------ figures and shutdown
     def _on_stats(self, query: zenoh.Query) -> None:
-        query.reply(zd.bridge_stats_key(self.domain_id), self.counters.as_json())
+        figures = json.loads(self.counters.as_json())
+        figures["ownership"] = self.owners.figures()
+        query.reply(zd.bridge_stats_key(self.domain_id), json.dumps(figures, sort_keys=True))
 
     def _log_drops(self) -> None:
         with self.counters.lock:
@@ -287,6 +342,7 @@ class ZenohBridge(Node):
         for _, worker in self.queryables:
             worker.join(timeout=self.p["service_timeout"] + 1.0)
         self.stats_queryable.undeclare()
+        self.liveliness.undeclare()
         for token in self.tokens:
             token.undeclare()
         self.session.close()

@@ -24,7 +24,8 @@ USER_ERRORS = (SnceNavError, ValueError, OSError)
 PLUGIN_COMMANDS = {"train-sarl": "snce_nav.rl.sarl", "train-bc": "snce_nav.learn.bc",
                    "reproduce": "snce_nav.studies.cli", "eval-checkpoints": "snce_nav.studies.eval_checkpoints",
                    "train-rainbow": "snce_nav.rl.train", "serve": "snce_nav.cli.serve",
-                   "export-minari": "snce_nav.rl.minari_export", "train-rainbow-offline": "snce_nav.rl.offline"}
+                   "export-minari": "snce_nav.rl.minari_export", "train-rainbow-offline": "snce_nav.rl.offline",
+                   "bag": "snce_nav.cli.bag"}
 
 
 def add_episode_arguments(p: argparse.ArgumentParser, episodes: int, phase: str) -> None:
@@ -45,6 +46,8 @@ def backend_from_args(args: argparse.Namespace):
 
     if args.backend != "ros" and args.interface != "crowd_state":
         raise ValueError("--interface standard goes with --backend ros (the ROS graph's nodes)")
+    if args.backend != "zenoh" and (args.zenoh_config is not None or args.domain_id != 0):
+        raise ValueError("--zenoh-config and --domain-id go with --backend zenoh")
     if args.backend == "ros":
         sensor = {"people_noise": args.people_noise, "people_range": args.people_range,
                   "people_dropout": args.people_dropout}
@@ -53,7 +56,8 @@ def backend_from_args(args: argparse.Namespace):
         return RosBackend(attach=args.ros_attach, interface=args.interface,
                           sensor=sensor if args.interface == "standard" else None)
     if args.backend == "zenoh":
-        return ZenohBackend(connect=args.connect, remote_policy=args.remote_policy, lanes=args.lanes)
+        return ZenohBackend(connect=args.connect, remote_policy=args.remote_policy, lanes=args.lanes,
+                            zenoh_config=args.zenoh_config, domain_id=args.domain_id)
     return InProcess(batch_size=args.batch_size)
 
 
@@ -135,6 +139,11 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     p.add_argument("--remote-policy", action="store_true",
                    help="zenoh backend: run the policy here and send cmd_vel (default: next to the simulator)")
     p.add_argument("--lanes", type=int, default=1, help="zenoh backend: episodes run at once (serve's lanes)")
+    p.add_argument("--zenoh-config", type=Path, default=None, metavar="FILE",
+                   help="zenoh backend: JSON5 Zenoh client config (TLS, user/password; its connect endpoints "
+                        "when --connect is not given)")
+    p.add_argument("--domain-id", type=int, default=0,
+                   help="zenoh backend: the ROS domain id of the rmw_zenoh keys (the serve's --domain-id)")
     p.add_argument("--record", type=Path, default=None,
                    help="also record the episodes to this rosbag2 directory (ros: recorder_node; inproc: the writer)")
     p.set_defaults(func=cmd_evaluate)

@@ -51,6 +51,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                                                                     "after this many seconds")
     p.add_argument("--abort-after", type=float, default=10.0, help="lockstep: end an episode ABORTED after this "
                                                                    "many seconds without a step (<= 0: never)")
+    p.add_argument("--owner-timeout", type=float, default=30.0,
+                   help="free a lane after this many seconds without a reset or command from the client that owns "
+                        "it (at once when that client's session goes)")
     p.add_argument("--allow-remote", action="store_true", help="allow a listen endpoint beyond loopback")
     p.add_argument("--zenoh-config", type=Path, default=None, help="JSON5 Zenoh config (TLS, user/password)")
     p.add_argument("--log-dir", type=Path, default=None, help="--sim ros: write each node's log here")
@@ -69,6 +72,26 @@ def listen_endpoints(args: argparse.Namespace) -> list[str] | None:
 def listen_label(args: argparse.Namespace) -> str:
     endpoints = listen_endpoints(args)
     return ", ".join(endpoints) if endpoints else f"the listen endpoints of {args.zenoh_config}"
+
+
+def exposed_text(args: argparse.Namespace, sim: str) -> str:
+    """What a stranger who reaches an unprotected endpoint of this serve can do."""
+    topics = "crowd/state and episode/status" + (", odom and crowd/markers" if sim == "ros" else "")
+    drive = "" if args.policy else ", publish cmd_vel that steps the episodes"
+    return (f"read every lane's {topics}, reset the lanes through crowd/reset{drive}, read the serve's stats, "
+            "and put, get or subscribe any other key through this Zenoh router")
+
+
+def warn_if_exposed(args: argparse.Namespace, sim: str, config=None) -> None:
+    """--allow-remote on an endpoint that neither mutual TLS nor user/password protects: say what is open."""
+    from snce_nav.zenoh.session import exposure_warning, session_config, unprotected_endpoints
+
+    if config is None:  # --sim ros: the bridge opens the session; the same config, checked here first
+        config = session_config(mode="router", listen=listen_endpoints(args), config_file=args.zenoh_config,
+                                allow_remote=args.allow_remote)
+    open_to_all = unprotected_endpoints(config, "router")
+    if open_to_all:
+        print(exposure_warning(open_to_all, exposed_text(args, sim)), flush=True)
 
 
 class _Stop:
@@ -101,13 +124,16 @@ def serve_batched(args: argparse.Namespace, config: SimConfig, stop: threading.E
         from snce_nav.policies.registry import make_policy
 
         policy = make_policy(args.policy, args.checkpoint)
-    session = open_session(session_config(mode="router", listen=listen_endpoints(args), config_file=args.zenoh_config,
-                                          allow_remote=args.allow_remote))
+    zenoh_config = session_config(mode="router", listen=listen_endpoints(args), config_file=args.zenoh_config,
+                                  allow_remote=args.allow_remote)
+    warn_if_exposed(args, "batched", zenoh_config)
+    session = open_session(zenoh_config)
     server = None
     try:
         server = LaneServer(session, config, args.lanes, policy=policy, dialect=args.dialect,
                             domain_id=args.domain_id, phase=args.phase, reply_timeout=args.reply_timeout,
-                            abort_after=args.abort_after, log=lambda text: print(text, flush=True))
+                            abort_after=args.abort_after, owner_timeout=args.owner_timeout,
+                            log=lambda text: print(text, flush=True))
         placement = f"policy '{args.policy}' here" if policy is not None else "policy on the client (cmd_vel)"
         print(f"serving {args.lanes} lane(s) of the batched simulator on {listen_label(args)} ({placement}); "
               "SIGINT/SIGTERM stops", flush=True)
@@ -125,6 +151,7 @@ def serve_ros(args: argparse.Namespace, config: SimConfig, stop: threading.Event
     from snce_nav.ros.processes import NodeGraph, random_domain_id
     from snce_nav.zenoh.wire import lane_namespace
 
+    warn_if_exposed(args, "ros")
     with tempfile.TemporaryDirectory(prefix="snce_nav_serve_") as tmp:
         graph = NodeGraph(tmp, random_domain_id(), log_dir=args.log_dir or tmp)
         try:
@@ -144,7 +171,7 @@ def serve_ros(args: argparse.Namespace, config: SimConfig, stop: threading.Event
                                 name=f"policy_node{k}", remaps=remaps)
             bridge = {"zenoh_mode": "router", "dialect": args.dialect,
                       "domain_id": args.domain_id, "namespaces": ",".join(ns or "/" for ns in namespaces),
-                      "allow_remote": args.allow_remote}
+                      "allow_remote": args.allow_remote, "owner_timeout": args.owner_timeout}
             if listen_endpoints(args) is not None:  # else the bridge takes the --zenoh-config file's
                 bridge["listen"] = ",".join(listen_endpoints(args))
             if args.zenoh_config is not None:

@@ -11,9 +11,31 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, ClassVar, Protocol, Sequence
 
+from snce_nav.errors import SnceNavError
 from snce_nav.sim.config import SimConfig, phase_seeds
 
 BACKENDS = ("inproc", "ros", "zenoh")  # where the episodes run
+
+
+class IncompleteEvaluation(SnceNavError):
+    """A backend that could not finish (or whose results may be contaminated) keeps what finished: ``records``
+    (seed order), its ``figures``, and the ``missing`` seeds; ``evaluate`` writes them as a partial JSON and
+    re-raises (one line, exit 2)."""
+
+    def __init__(self, message: str, records: list, figures: dict | None, missing: list[int]) -> None:
+        super().__init__(message)
+        self.records, self.figures, self.missing = records, figures, missing
+
+
+def seed_runs(seeds: Sequence[int]) -> list[list[int]]:
+    """Seeds as [first, last] runs of consecutive seeds: 2,600 missing seeds in a handful of pairs."""
+    runs: list[list[int]] = []
+    for seed in sorted(int(x) for x in seeds):
+        if runs and seed == runs[-1][1] + 1:
+            runs[-1][1] = seed
+        else:
+            runs.append([seed, seed])
+    return runs
 
 
 class Backend(Protocol):
@@ -79,21 +101,44 @@ class ZenohBackend:
     connect: str | None = None
     remote_policy: bool = False
     lanes: int = 1
+    zenoh_config: Path | None = None  # JSON5 client config: TLS, user/password, connect endpoints
+    domain_id: int = 0
+    stall_timeout: float = 10.0
+    give_up_after: float = 30.0
     name: ClassVar[str] = "zenoh"
 
     def run(self, policy, config, seeds, *, phase, checkpoint, progress, record, echo):
-        from snce_nav.zenoh.remote import evaluate_zenoh
+        from snce_nav.zenoh.remote import ZenohEvaluationError, evaluate_zenoh
 
         if record is not None:
             raise ValueError("--record is not available with --backend zenoh (record on the serve's side)")
-        records, zenoh_stats = evaluate_zenoh(policy, config, seeds, phase=phase, checkpoint=checkpoint,
-                                              connect=self.connect, remote_policy=self.remote_policy,
-                                              lanes=self.lanes, progress=progress)
+        try:
+            records, zenoh_stats = evaluate_zenoh(
+                policy, config, seeds, phase=phase, checkpoint=checkpoint, connect=self.connect,
+                remote_policy=self.remote_policy, lanes=self.lanes, progress=progress, zenoh_config=self.zenoh_config,
+                domain_id=self.domain_id, stall_timeout=self.stall_timeout, give_up_after=self.give_up_after)
+        except ZenohEvaluationError as err:
+            figures = err.stats.to_dict() if err.stats is not None else None
+            if figures is not None:
+                echo(self.counts(figures))
+            raise IncompleteEvaluation(str(err), err.records, figures, err.unevaluated) from None
         figures = zenoh_stats.to_dict()
-        echo(f"zenoh: {figures['env_steps_per_s']:.0f} env-steps/s over {figures['lanes']} lane(s), "
-             f"placement {figures['placement']}; {figures['dropped']['total']} malformed payloads "
-             f"dropped, seeds run again: {figures['affected_seeds']}")
+        echo(self.counts(figures))
         return records, figures
+
+    @staticmethod
+    def counts(figures: dict) -> str:
+        """One line: throughput and every count of what was dropped, on both sides."""
+        far = figures.get("far_side") or {}
+        owned = far.get("ownership", {}).get("per_lane", [])
+        far_dropped = far.get("dropped", {})
+        far_dropped = far_dropped.get("total", 0) if "total" in far_dropped else sum(far_dropped.values())
+        return (f"zenoh: {figures['env_steps_per_s']:.0f} env-steps/s over {figures['lanes']} lane(s), placement "
+                f"{figures['placement']}; dropped here: {figures['dropped']['total']} malformed, "
+                f"{figures['foreign']['total']} foreign, {figures['out_of_sequence']['total']} out of sequence; "
+                f"at the serve: {far_dropped} malformed, {sum(x['foreign_commands'] for x in owned)} foreign "
+                f"commands, {sum(x['refused_resets'] for x in owned)} resets refused; seeds run again: "
+                f"{len(figures['affected_seeds'])}")
 
 
 def evaluate(
@@ -124,11 +169,15 @@ def evaluate(
     seeds = phase_seeds(phase, episodes, seed_offset)
     if not seeds:
         raise ValueError(f"--episodes must be >= 1, got {episodes}")
-    records, figures = backend.run(policy, config, seeds, phase=phase, checkpoint=checkpoint, progress=progress,
-                                   record=record, echo=echo)
-    summary = summarize(records, discomfort_dist=config.discomfort_dist)
     meta = {"policy": policy, "phase": phase, "seeds": [seeds[0], seeds[-1]], "backend": backend.name,
             "sim_config": config.to_dict()}
+    try:
+        records, figures = backend.run(policy, config, seeds, phase=phase, checkpoint=checkpoint,
+                                       progress=progress, record=record, echo=echo)
+    except IncompleteEvaluation as err:
+        _write_partial(err, meta, config, json_path, echo)
+        raise
+    summary = summarize(records, discomfort_dist=config.discomfort_dist)
     if figures is not None:
         meta[backend.name] = figures
     title = f"{policy} on {len(records)} {phase} cases (seeds {seeds[0]}-{seeds[-1]})"
@@ -147,4 +196,23 @@ def evaluate(
     return result
 
 
-__all__ = ["BACKENDS", "Backend", "InProcess", "RosBackend", "ZenohBackend", "evaluate"]
+def _write_partial(err: IncompleteEvaluation, meta: dict, config: SimConfig, json_path: Path | None,
+                   echo: Callable[[str], None]) -> None:
+    """The JSON of what finished, marked incomplete: the reason, and the missing seeds as a count and runs."""
+    from snce_nav.eval.metrics import summarize
+    from snce_nav.eval.report import write_json
+
+    result = dict(meta)
+    if err.figures is not None:
+        result[meta["backend"]] = err.figures
+    result["incomplete"] = {"reason": str(err), "finished": len(err.records),
+                            "missing": {"count": len(err.missing), "runs": seed_runs(err.missing)}}
+    if err.records:
+        result.update(summarize(err.records, discomfort_dist=config.discomfort_dist))
+    if json_path is not None:
+        write_json(result, json_path)
+        echo(f"wrote {json_path} (incomplete: {len(err.records)} episodes finished, {len(err.missing)} missing)")
+
+
+__all__ = ["BACKENDS", "Backend", "IncompleteEvaluation", "InProcess", "RosBackend", "ZenohBackend", "evaluate",
+           "seed_runs"]

@@ -20,7 +20,6 @@ rmw produces on DDS, so the bridge forwards it untouched (``snce_nav.ros.cdr`` d
 from __future__ import annotations
 
 import enum
-import hashlib
 import json
 import os
 import re
@@ -29,6 +28,8 @@ import sys
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
+
+import xxhash
 
 from snce_nav.ros import names
 from snce_nav.zenoh.errors import InvalidNameError, MalformedPayloadError, TypeHashError
@@ -221,9 +222,18 @@ class Attachment:
 
 
 def entity_gid(token_key: str) -> bytes:
-    """A 16-byte gid for the entity behind liveliness token ``token_key`` (stable for the same key, as rmw_zenoh
-    derives its gids from the token)."""
-    return hashlib.blake2b(token_key.encode(), digest_size=GID_SIZE).digest()
+    """The 16-byte gid of the entity behind liveliness token ``token_key``, as rmw_zenoh computes it: the
+    XXH3-128 hash of the key, its low 64 bits then its high 64 bits, each little endian (the 128-bit value
+    little endian)."""
+    return xxhash.xxh3_128_intdigest(token_key.encode()).to_bytes(GID_SIZE, "little")
+
+
+def required_attachment(raw: bytes | None) -> Attachment:
+    """A sample's or query's attachment, which rmw_zenoh requires: ``MalformedPayloadError`` when it is
+    missing or is not exactly rmw_zenoh's 33 bytes (rmw_zenoh drops such samples and refuses such requests)."""
+    if raw is None:
+        raise MalformedPayloadError("no attachment (rmw_zenoh drops samples and requests without one)")
+    return Attachment.decode(raw)
 
 
 # --- liveliness tokens -------------------------------------------------------------------------------------

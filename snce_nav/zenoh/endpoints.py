@@ -19,9 +19,9 @@ class Publisher:
     """A Zenoh publisher that puts every sample with rmw_zenoh's attachment (sequence number, wall-clock
     source timestamp, this publisher's gid). Reliable and blocking on congestion: lockstep loses nothing."""
 
-    def __init__(self, session: zenoh.Session, key: str) -> None:
+    def __init__(self, session: zenoh.Session, key: str, gid: bytes | None = None) -> None:
         self.key = key
-        self.gid = os.urandom(GID_SIZE)
+        self.gid = bytes(gid) if gid is not None else os.urandom(GID_SIZE)  # rmw_zenoh's: its token's hash
         self.sequence = 0
         self.publisher = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
                                                    reliability=zenoh.Reliability.RELIABLE)
@@ -59,7 +59,8 @@ class Inbox:
         self._last_got, self._nap = -math.inf, nap  # when something last came; the next nap
 
     def subscribe(self, session: zenoh.Session, key: str, kind: str, lane: int) -> zenoh.Subscriber:
-        """Samples on ``key`` arrive from ``take`` as ``(kind, lane, payload bytes)``."""
+        """Samples on ``key`` arrive from ``take`` as ``(kind, lane, (payload bytes, attachment bytes or
+        None))``."""
         subscriber = session.declare_subscriber(key, zenoh.handlers.FifoChannel(self.capacity))
         self._subscribers.append((kind, lane, subscriber))
         return subscriber
@@ -77,7 +78,9 @@ class Inbox:
         for kind, lane, subscriber in self._subscribers:
             sample = subscriber.try_recv()
             while sample is not None:
-                samples.append((kind, lane, sample.payload.to_bytes()))
+                attachment = sample.attachment
+                samples.append((kind, lane, (sample.payload.to_bytes(),
+                                             attachment.to_bytes() if attachment is not None else None)))
                 sample = subscriber.try_recv()
         return samples + events
 

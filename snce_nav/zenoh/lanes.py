@@ -18,8 +18,14 @@ With a ``policy`` (placement a), the policy runs here: every state a lane publis
 policy, batched over the lanes waiting at that moment, and the far side only resets and observes. Without
 one (placement b), replies come on each lane's ``cmd_vel`` key from whoever runs the policy.
 
-Bad input never stops a lane: a payload that does not decode, a non-finite command, a reset request that
-does not parse are dropped and counted (``figures()``, also served as JSON on ``client.stats_key``).
+Bad input never stops a lane: a payload that does not decode as exactly its type, a sample or reset request
+without rmw_zenoh's attachment, a non-finite command, a reset request that does not parse are dropped and
+counted (``figures()``, also served as JSON on ``wire.stats_key``).
+
+One evaluation per lane at a time (``snce_nav.zenoh.ownership``): the first client to reset a lane owns it,
+another client's reset gets an error reply naming the owner, and only the owner's commands step the lane
+(the others are dropped and counted as foreign); a lane is free again once its owner's liveliness tokens
+are gone or after ``owner_timeout`` seconds without a reset or command from it.
 """
 from __future__ import annotations
 
@@ -37,7 +43,7 @@ import zenoh
 from snce_nav.data.conventions import twists_to_actions
 from snce_nav.policies.base import Policy
 from snce_nav.ros import names
-from snce_nav.ros.cdr import decode_twist, encode_crowd_state
+from snce_nav.ros.cdr import encode_crowd_state
 from snce_nav.ros.convert import state_from_sim
 from snce_nav.ros.episodes import StatusData
 from snce_nav.ros.errors import MalformedMessageError
@@ -50,11 +56,13 @@ from snce_nav.sim.errors import SimError
 from snce_nav.sim.rules import discounted_return
 from snce_nav.zenoh import dialect as dl
 from snce_nav.zenoh.endpoints import Dropped, Inbox, Publisher
-from snce_nav.zenoh.wire import (RESET_TYPE, STATE_TYPE, STATUS_TYPE, TWIST_TYPE, LaneKeys, ResetResponse,
-                                 decode_reset_request, encode_episode_status, encode_reset_response, lane_namespace,
-                                 stats_key)
+from snce_nav.zenoh.errors import MalformedPayloadError
+from snce_nav.zenoh.ownership import Graph, Ownership
+from snce_nav.zenoh.wire import (LANE_NODE, LANE_QOS, RESET_TYPE, STATE_TYPE, STATUS_TYPE, TWIST_TYPE, LaneKeys,
+                                 ResetResponse, decode_reset_request, decode_twist, encode_episode_status,
+                                 encode_reset_response, lane_namespace, stats_key)
 
-NODE_NAME = "sim_node"
+NODE_NAME = LANE_NODE
 
 
 @dataclass
@@ -84,7 +92,7 @@ class LaneServer:
 
     def __init__(self, session: zenoh.Session, config: SimConfig, lanes: int, *, policy: Policy | None = None,
                  dialect: dl.Dialect | str = dl.Dialect.RMW_ZENOH, domain_id: int = 0, phase: str = "test",
-                 reply_timeout: float = 0.5, abort_after: float = 10.0,
+                 reply_timeout: float = 0.5, abort_after: float = 10.0, owner_timeout: float = 30.0,
                  log: Callable[[str], None] = print) -> None:
         if lanes < 1:
             raise ValueError(f"--lanes must be >= 1, got {lanes}")
@@ -92,6 +100,9 @@ class LaneServer:
         self.domain_id, self.phase = int(domain_id), Phase(phase).value
         self.inbox = Inbox()
         self.dropped = Dropped()
+        self.dialect = dl.Dialect(dialect)
+        self.graph = Graph()
+        self.owners = Ownership(lanes, self.graph, owner_timeout)
         self.sim = CrowdSim(config)
         self.sim.reset([SEED_OFFSETS[Phase(self.phase)]] * lanes)  # loads the ORCA kernels before any timing
         self.sim.step(np.zeros((lanes, 2)))
@@ -110,7 +121,9 @@ class LaneServer:
         for k in range(lanes):
             ns = lane_namespace(k, lanes)
             keys = LaneKeys.make(dialect, ns, self.domain_id)
-            lane = _LaneState(k, keys, Publisher(session, keys.state), Publisher(session, keys.status),
+            tokens = self._token_keys(zid, k, ns)
+            lane = _LaneState(k, keys, Publisher(session, keys.state, dl.entity_gid(tokens[names.CROWD_STATE])),
+                              Publisher(session, keys.status, dl.entity_gid(tokens[names.EPISODE_STATUS])),
                               phase=self.phase)
             lane.protocol = LockstepProtocol(
                 clock=time.monotonic, start=lambda ph, seed, ln=lane: self._start(ln, ph, seed),
@@ -124,13 +137,16 @@ class LaneServer:
             # complete, as rmw_zenoh's service servers: its clients query with target ALL_COMPLETE
             self._declared.append(session.declare_queryable(
                 keys.reset, lambda query, k=k: self.inbox.events.put(("reset", k, query)), complete=True))
-            self._declared += self._tokens(zid, k, ns)
+            self._declared += [session.liveliness().declare_token(key) for key in tokens.values()]
             self.lanes.append(lane)
+        self._declared.append(session.liveliness().declare_subscriber(  # the graph: whose gid is whose
+            f"{dl.ADMIN_SPACE}/{self.domain_id}/**", lambda s: self.inbox.events.put(("token", -1, s)), history=True))
         self._declared.append(session.declare_queryable(stats_key(self.domain_id), self._on_stats))
         self._warned: dict[int, float] = {}
 
-    def _tokens(self, zid: str, k: int, ns: str) -> list:
-        """Liveliness tokens: the lane's node and its endpoints, as rmw_zenoh declares them."""
+    def _token_keys(self, zid: str, k: int, ns: str) -> dict[str, str]:
+        """Liveliness token keys of the lane's node ("") and its endpoints (by name), as rmw_zenoh declares them,
+        with the node name and QoS every serve advertises (``wire.LANE_NODE``, ``wire.LANE_QOS``)."""
         node = {"domain_id": self.domain_id, "zid": zid, "node_id": k, "node_name": NODE_NAME,
                 "namespace": ns or "/"}
         endpoints = [(dl.publisher_token, names.CROWD_STATE, STATE_TYPE),
@@ -138,9 +154,10 @@ class LaneServer:
                      (dl.service_token, names.RESET_SERVICE, RESET_TYPE)]
         if self.policy is None:
             endpoints.append((dl.subscription_token, names.CMD_VEL, TWIST_TYPE))
-        keys = [dl.node_token(**node)] + [make(**node, entity_id=1000 * (k + 1) + i, name=name, ros_type=ros_type)
-                                          for i, (make, name, ros_type) in enumerate(endpoints)]
-        return [self.session.liveliness().declare_token(key) for key in keys]
+        keys = {"": dl.node_token(**node)}
+        for i, (make, name, ros_type) in enumerate(endpoints):
+            keys[name] = make(**node, entity_id=1000 * (k + 1) + i, name=name, ros_type=ros_type, qos=LANE_QOS[name])
+        return keys
 
     # ------------------------------------------------------------------------------ the loop
     def run(self, stop: threading.Event, turn: float = 0.02) -> None:
@@ -151,6 +168,8 @@ class LaneServer:
             for kind, k, payload in self.inbox.wait(turn if self._idle() else 0.0):
                 if kind == "cmd":
                     commands.append((self.lanes[k], payload))
+                elif kind == "token":
+                    self._on_token(payload)
                 else:  # a reset comes after the commands that came before it
                     self.deliver(self._decode_cmds(commands))
                     commands = []
@@ -163,7 +182,16 @@ class LaneServer:
                 next_poll = now + turn
                 for lane in self.lanes:
                     lane.protocol.poll()
+                if self.owners.expire():
+                    self.log(f"the lanes' owner sent nothing for {self.owners.timeout:g} s; the lanes are free")
             self._flush()
+
+    def _on_token(self, sample: zenoh.Sample) -> None:
+        """A liveliness change: the graph learns it; a client session whose last token went frees its lanes."""
+        gone = self.graph.on_sample(sample)
+        if gone is not None:
+            if self.owners.release(gone):
+                self.log(f"the lanes' owner {gone} left; the lanes are free")
 
     def _flush(self) -> None:
         """Put what the lanes published, back to back: Zenoh sends a burst of puts as one batch, for a
@@ -175,16 +203,21 @@ class LaneServer:
     def _idle(self) -> bool:
         return self.policy is None or not any(lane.unanswered for lane in self.lanes)
 
-    def _decode_cmds(self, commands: list[tuple[_LaneState, bytes]]) -> list[tuple[_LaneState, np.ndarray]]:
-        """cmd_vel payloads as the actions they command (clamped to v_pref), converted together; the unusable
-        ones are dropped and counted."""
+    def _decode_cmds(self, commands: list[tuple[_LaneState, tuple]]) -> list[tuple[_LaneState, np.ndarray]]:
+        """cmd_vel samples as the actions they command (clamped to v_pref), converted together; the unusable
+        ones (no valid attachment, not exactly a Twist) are dropped and counted, those of anyone but the lane's
+        owner dropped and counted as foreign (``owners``)."""
         lanes, twists = [], []
-        for lane, payload in commands:
+        for lane, (payload, attachment) in commands:
             try:
-                twists.append(decode_twist(payload))
-            except MalformedMessageError as err:
+                gid = self._source_gid(attachment)
+                twist = decode_twist(payload)
+            except (MalformedMessageError, MalformedPayloadError) as err:
                 self.dropped.add(lane.keys.cmd_vel, err)
                 continue
+            if not self.owners.accepts(lane.index, gid):
+                continue
+            twists.append(twist)
             lanes.append(lane)
         if not lanes:
             return []
@@ -301,25 +334,34 @@ class LaneServer:
         finally:
             query.drop()
 
+    def _source_gid(self, attachment: bytes | None) -> bytes:
+        """The gid of an attachment (required in the rmw_zenoh dialect; ros2dds peers send none)."""
+        if attachment is None and self.dialect is dl.Dialect.ROS2DDS:
+            return bytes(dl.GID_SIZE)
+        return dl.required_attachment(attachment).source_gid
+
     def _answer_reset(self, lane: _LaneState, query: zenoh.Query) -> None:
+        raw = query.attachment.to_bytes() if query.attachment is not None else None
         try:
+            gid = self._source_gid(raw)
             phase, seed = decode_reset_request(query.payload.to_bytes() if query.payload is not None else b"")
             phase = Phase(phase or lane.phase).value
-        except (MalformedMessageError, ValueError) as err:
+        except (MalformedMessageError, MalformedPayloadError, ValueError) as err:
             self.dropped.add(lane.keys.reset, err)
             query.reply_err(f"{lane.keys.reset}: {err}")
+            return
+        refusal = self.owners.claim(lane.index, gid)
+        if refusal is not None:
+            query.reply_err(f"{refusal} ({lane.keys.reset})")
             return
         if seed < 0:
             seed = SEED_OFFSETS[Phase(phase)] + lane.next_case[phase]
             lane.next_case[phase] += 1
         response = ResetResponse(True, "", lane.episode_id + 1, seed)
         attachment = None
-        if query.attachment is not None:  # rmw_zenoh's clients match replies by their sequence number and gid
-            try:
-                asked = dl.Attachment.decode(query.attachment.to_bytes())
-                attachment = dl.Attachment(asked.sequence_number, time.time_ns(), asked.source_gid).encode()
-            except dl.MalformedPayloadError as err:
-                self.dropped.add(lane.keys.reset, err)
+        if raw is not None:  # rmw_zenoh's clients match replies by their sequence number and gid
+            asked = dl.Attachment.decode(raw)
+            attachment = dl.Attachment(asked.sequence_number, time.time_ns(), asked.source_gid).encode()
         query.reply(lane.keys.reset, encode_reset_response(response), attachment=attachment)
         lane.protocol.request_reset(phase, seed)
 
@@ -367,7 +409,8 @@ class LaneServer:
         lanes = [{**lane.protocol.figures(), "episodes": lane.episode_id + 1, "clamped": lane.clamped}
                  for lane in self.lanes]
         return {"lanes": len(self.lanes), "placement": "a" if self.policy is not None else "b",
-                "steps": sum(f["steps"] for f in lanes), "dropped": self.dropped.to_dict(), "per_lane": lanes}
+                "steps": sum(f["steps"] for f in lanes), "dropped": self.dropped.to_dict(), "per_lane": lanes,
+                "ownership": self.owners.figures()}
 
     def _on_stats(self, query: zenoh.Query) -> None:
         try:

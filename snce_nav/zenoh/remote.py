@@ -16,6 +16,14 @@ Two placements of the policy:
 Either way each episode is rebuilt from the streams by ``snce_nav.ros.episodes.EpisodeAssembler``, so the
 records (and ``summarize``'s JSON) equal the in-process ones for the same seeds.
 
+The client is an rmw_zenoh node (``client_link.ClientIdentity``: tokens, rmw_zenoh's gids, attachments on
+its reset queries) and takes states and statuses only from the serve's publishers (``client_link.SampleCheck``).
+A serve runs one evaluation per lane set (``snce_nav.zenoh.ownership``): a reset refused because another
+client owns the lanes ends the run with one line naming the owner. At the end the serve's figures are
+compared with what this client sent (``contamination``): results that may have been changed by someone else
+end the run with ``ZenohEvaluationError`` too. Every such error carries the finished records and the seeds
+not evaluated, as does SIGINT or SIGTERM during the run, so the caller keeps what finished.
+
 Robustness. A payload that does not decode is dropped and counted (``ZenohRunStats.dropped``). A lane
 that hears nothing for ``stall_timeout`` seconds, or whose far side's ``crowd/state`` publisher leaves
 (its liveliness token goes), gives its episode up: the seed is run again once the far side answers a
@@ -25,7 +33,7 @@ naming the endpoint and every seed not evaluated (``ZenohEvaluationError``).
 """
 from __future__ import annotations
 
-import json
+import signal
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -37,7 +45,7 @@ import zenoh
 
 from snce_nav.data.conventions import actions_to_twists
 from snce_nav.ros import names
-from snce_nav.ros.cdr import CrowdStateData, decode_crowd_state, encode_twist
+from snce_nav.ros.cdr import CrowdStateData, encode_twist
 from snce_nav.ros.convert import human_next_velocities, observation_from_state
 from snce_nav.ros.episodes import EpisodeAssembler
 from snce_nav.ros.errors import EpisodeAssemblyError, MalformedMessageError
@@ -45,19 +53,31 @@ from snce_nav.sim.config import SimConfig
 from snce_nav.sim.crowd_sim import CrowdObservation
 from snce_nav.sim.episode import EpisodeRecord, Outcome
 from snce_nav.zenoh import dialect as dl
+from snce_nav.zenoh.client_link import (ClientIdentity, SampleCheck, far_side_figures, file_endpoints, open_client,
+                                        seed_ranges, wait_until_serving)
 from snce_nav.zenoh.endpoints import Dropped, Inbox, Publisher
-from snce_nav.zenoh.wire import (LaneKeys, decode_episode_status, decode_reset_response, encode_reset_request,
-                                 lane_namespace, ready_key)
-from snce_nav.zenoh.errors import SessionError, ZenohLayerError
-from snce_nav.zenoh.session import open_session, session_config
+from snce_nav.zenoh.errors import MalformedPayloadError, ZenohLayerError
+from snce_nav.zenoh.ownership import OWNED
+from snce_nav.zenoh.wire import (LaneKeys, decode_crowd_state, decode_episode_status, decode_reset_response,
+                                 encode_reset_request, lane_namespace)
+
+__all__ = ["ZenohEvaluationError", "ZenohRunStats", "evaluate_zenoh", "far_side_figures", "open_client",
+           "seed_ranges", "wait_until_serving"]
 
 
 class ZenohEvaluationError(ZenohLayerError):
-    """The far side stopped answering; ``records`` holds the episodes finished, ``unevaluated`` the seeds not."""
+    """The run did not finish cleanly (the far side stopped answering, a lane was another client's, the run was
+    interrupted, or its results may be contaminated); ``records`` holds the episodes finished, ``unevaluated``
+    the seeds not, ``stats`` the run's figures so far."""
 
-    def __init__(self, message: str, records: list[EpisodeRecord], unevaluated: list[int]) -> None:
+    def __init__(self, message: str, records: list[EpisodeRecord], unevaluated: list[int],
+                 stats: "ZenohRunStats | None" = None) -> None:
         super().__init__(message)
-        self.records, self.unevaluated = records, unevaluated
+        self.records, self.unevaluated, self.stats = records, unevaluated, stats
+
+
+class _Interrupted(Exception):
+    """SIGTERM during a run (SIGINT raises KeyboardInterrupt)."""
 
 
 @dataclass
@@ -71,7 +91,10 @@ class ZenohRunStats:
     env_steps: int = 0
     wall_s: float = 0.0
     startup_s: float = 0.0
-    dropped: Dropped = field(default_factory=Dropped)
+    dropped: Dropped = field(default_factory=Dropped)  # payloads or attachments that do not decode
+    foreign: Dropped = field(default_factory=Dropped)  # well-formed samples from someone other than the serve
+    out_of_sequence: Dropped = field(default_factory=Dropped)  # the serve's gid out of its sequence
+    contaminated: list = field(default_factory=list)  # why the records may not be what the simulator ran
     stale_messages: int = 0  # messages of an episode the client was not running (a restart's leftovers)
     affected_seeds: list = field(default_factory=list)  # episodes given up and run again
     aborted_seeds: list = field(default_factory=list)  # episodes the simulator ended ABORTED
@@ -85,7 +108,9 @@ class ZenohRunStats:
         return {"endpoint": self.endpoint, "lanes": self.lanes, "placement": self.placement,
                 "started_serve": self.started_serve, "env_steps": self.env_steps, "wall_s": round(self.wall_s, 3),
                 "env_steps_per_s": round(self.env_steps_per_s, 1), "startup_s": round(self.startup_s, 3),
-                "dropped": self.dropped.to_dict(), "stale_messages": self.stale_messages,
+                "dropped": self.dropped.to_dict(), "foreign": self.foreign.to_dict(),
+                "out_of_sequence": self.out_of_sequence.to_dict(), "contaminated": self.contaminated,
+                "stale_messages": self.stale_messages,
                 "affected_seeds": self.affected_seeds, "aborted_seeds": self.aborted_seeds,
                 "far_side": self.far_side}
 
@@ -104,6 +129,9 @@ class _Lane:
     reset_seed: int = -1
     early: list = field(default_factory=list)  # messages that came before the reset's answer
     pending: deque = field(default_factory=deque)  # placement b: states still to answer, oldest first
+    names: dict = field(default_factory=dict)  # "state"/"status" -> the topic's fully qualified name
+    claimed: bool = False  # a reset was sent: the lane's states are this client's to answer from then on
+    sent: int = 0  # placement b: commands put
 
 
 def _stack(observations: list[CrowdObservation]) -> CrowdObservation:
@@ -129,32 +157,44 @@ class _Client:
         self._declared = []
         self.by_state_name: dict[str, int] = {}
         self.todo: deque = deque()  # seeds not started yet (and seeds to run again), next first
+        self.done: dict[int, EpisodeRecord] = {}
         self.queries = 0
-        for k in range(lanes):
-            keys = LaneKeys.make(dialect, lane_namespace(k, lanes), domain_id)
-            lane = _Lane(k, keys, Publisher(session, keys.cmd_vel) if policy is not None else None)
+        rmw = dl.Dialect(dialect) is dl.Dialect.RMW_ZENOH
+        namespaces = [lane_namespace(k, lanes) for k in range(lanes)]
+        self.identity = ClientIdentity(session, domain_id, namespaces, policy is not None)
+        self.check = SampleCheck(session, domain_id, verify=rmw)
+        stats.foreign, stats.out_of_sequence = self.check.foreign, self.check.out_of_sequence
+        for k, ns in enumerate(namespaces):
+            keys = LaneKeys.make(dialect, ns, domain_id)
+            lane = _Lane(k, keys, Publisher(session, keys.cmd_vel, self.identity.cmd_gid[k])
+                         if policy is not None else None)
             self.inbox.subscribe(session, keys.state, "state", k)
             self.inbox.subscribe(session, keys.status, "status", k)
             self.by_state_name[dl.fully_qualified_name(names.CROWD_STATE, keys.namespace)] = k
+            lane.names = {"state": dl.fully_qualified_name(names.CROWD_STATE, ns),
+                          "status": dl.fully_qualified_name(names.EPISODE_STATUS, ns)}
             self.lanes.append(lane)
         self._declared.append(session.liveliness().declare_subscriber(
-            f"{dl.ADMIN_SPACE}/{int(domain_id)}/**", lambda s: self.inbox.events.put(("token", -1, s))))
+            f"{dl.ADMIN_SPACE}/{int(domain_id)}/**", lambda s: self.inbox.events.put(("token", -1, s)),
+            history=True))
         if policy is not None:
             policy.reset(config, lanes)
 
     def close(self) -> None:
+        """Undeclare everything; the tokens last (their going frees this client's lanes on the serve)."""
         self.inbox.close()
         for item in reversed(self._declared):
             item.undeclare()
         for lane in self.lanes:
             if lane.cmd is not None:
                 lane.cmd.undeclare()
+        self.identity.undeclare()
 
     # ------------------------------------------------------------------------------ the loop
     def run(self, seeds: Sequence[int], on_episode: Callable[[int, EpisodeRecord], None] | None,
             bar) -> list[EpisodeRecord]:
         self.todo = deque(int(s) for s in seeds)
-        done: dict[int, EpisodeRecord] = {}
+        done = self.done
         self.heard = time.monotonic()
         for lane in self.lanes:
             lane.last_heard = self.heard
@@ -184,15 +224,20 @@ class _Client:
         token, k = self.queries, lane.index
         lane.pending.clear()
         lane.early.clear()
-        lane.resetting, lane.reset_seed = token, seed
+        lane.resetting, lane.reset_seed, lane.claimed = token, seed, True
         handler = zenoh.handlers.Callback(lambda reply: self.inbox.events.put(("reply", k, (token, reply))),
                                           lambda: self.inbox.events.put(("reply_done", k, token)),
                                           indirect=False)  # in order: the replies, then the end
         self.session.get(lane.keys.reset, handler, payload=encode_reset_request(self.phase, seed),
-                         timeout=self.query_timeout)
+                         attachment=self.identity.query_attachment(k), timeout=self.query_timeout)
 
     def _on_reply(self, lane: _Lane, token: int, reply: zenoh.Reply) -> list[EpisodeRecord]:
-        if token != lane.resetting or reply.ok is None:
+        if token != lane.resetting:
+            return []
+        if reply.ok is None:
+            why = reply.err.payload.to_bytes().decode(errors="replace") if reply.err is not None else ""
+            if why.startswith(OWNED):  # another client's evaluation runs there: never share its lanes
+                raise ZenohLayerError(f"{self.endpoint} refused this client ({self.identity.zid}): {why}")
             return []
         try:
             response = decode_reset_response(reply.ok.payload.to_bytes())
@@ -224,14 +269,17 @@ class _Client:
                 lane.retry_at = time.monotonic() + 0.2
             return []
         key = lane.keys.state if kind == "state" else lane.keys.status
+        data, attachment = payload
         try:
-            message = decode_crowd_state(payload) if kind == "state" else decode_episode_status(payload)
-        except MalformedMessageError as err:
+            if not self.check.accept(key, lane.names[kind], attachment):
+                return []  # not the serve's: dropped and counted (``check``)
+            message = decode_crowd_state(data) if kind == "state" else decode_episode_status(data)
+        except (MalformedMessageError, MalformedPayloadError) as err:
             self.stats.dropped.add(key, err)
             return []
         self.heard = time.monotonic()
-        if kind == "state" and lane.cmd is not None:
-            lane.pending.append(message)  # every copy is answered, whichever episode it belongs to
+        if kind == "state" and lane.cmd is not None and lane.claimed:
+            lane.pending.append(message)  # every copy is answered, whichever episode of ours it belongs to
         if lane.resetting is not None:
             lane.early.append((kind, message))
             return []
@@ -252,7 +300,9 @@ class _Client:
         return records
 
     def _on_token(self, sample: zenoh.Sample) -> None:
-        """The far side's crowd/state publisher of a lane went away: that lane's episode is lost."""
+        """The graph learns the change; the far side's crowd/state publisher of a lane went away: that lane's
+        episode is lost."""
+        self.check.graph.on_sample(sample)
         if sample.kind != zenoh.SampleKind.DELETE:
             return
         token = dl.parse_token(str(sample.key_expr))
@@ -272,6 +322,7 @@ class _Client:
             twists = actions_to_twists(actions, self.config.kinematics, self.config.dt)
             for (lane, _), (lx, ly, az) in zip(batch, twists):
                 lane.cmd.put(encode_twist(lx, ly, az))
+                lane.sent += 1
 
     def _observation(self, state: CrowdStateData) -> CrowdObservation:
         obs = observation_from_state(state, self.config.dt)
@@ -295,61 +346,6 @@ class _Client:
             raise ZenohEvaluationError(
                 f"no answer from {self.endpoint} for {self.give_up_after:g}s; {len(unevaluated)} seeds not "
                 f"evaluated: {seed_ranges(unevaluated)}", [done[int(s)] for s in seeds if int(s) in done], unevaluated)
-
-
-def seed_ranges(seeds: Sequence[int], most: int = 8) -> str:
-    """Seeds as runs ("1012-1480, 1482-1499"), at most ``most`` runs and then how many more: one short line
-    however many seeds an error names."""
-    runs: list[list[int]] = []
-    for seed in sorted(int(s) for s in seeds):
-        if runs and seed == runs[-1][1] + 1:
-            runs[-1][1] = seed
-        else:
-            runs.append([seed, seed])
-    text = ", ".join(f"{a}" if a == b else f"{a}-{b}" for a, b in runs[:most])
-    return text + (f" and {len(runs) - most} more runs" if len(runs) > most else "")
-
-
-def far_side_figures(session: zenoh.Session, domain_id: int, timeout: float) -> dict:
-    """The serve's own figures, from its stats queryable (empty when it does not answer)."""
-    for reply in session.get(ready_key(domain_id), timeout=timeout):
-        if reply.ok is not None:
-            try:
-                return json.loads(reply.ok.payload.to_bytes())
-            except ValueError:
-                return {}
-    return {}
-
-
-def wait_until_serving(session: zenoh.Session, domain_id: int, timeout: float, endpoint: str,
-                       alive: Callable[[], str | None] = lambda: None) -> None:
-    """Until the far side's stats queryable answers (declared last, once every lane is served)."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if any(r.ok is not None for r in session.get(ready_key(domain_id), timeout=1.0)):
-            return
-        problem = alive()
-        if problem:
-            raise SessionError(problem)
-        time.sleep(0.05)
-    raise SessionError(f"{endpoint}: no snce-nav serve (lanes or bridge) answered within {timeout:g}s")
-
-
-def open_client(endpoint: str, timeout: float, config_file: Path | None = None,
-                alive: Callable[[], str | None] = lambda: None) -> zenoh.Session:
-    """A client session to ``endpoint``, retried until ``timeout`` (a serve may still be starting)."""
-    deadline = time.monotonic() + timeout
-    while True:
-        try:
-            return open_session(session_config(mode="client", connect=[endpoint], config_file=config_file),
-                                timeout_s=min(2.0, timeout))
-        except SessionError:
-            problem = alive()
-            if problem:
-                raise SessionError(problem) from None
-            if time.monotonic() > deadline:
-                raise
-            time.sleep(0.1)
 
 
 def evaluate_zenoh(
@@ -376,8 +372,9 @@ def evaluate_zenoh(
 ) -> tuple[list[EpisodeRecord], ZenohRunStats]:
     """Run one episode per seed through Zenoh; records in seed order and the run's figures.
 
-    ``connect``: the serve's endpoint (``tcp/HOST:PORT``); None starts ``snce-nav serve`` here on a free
-    loopback port (``sim``: its --sim, default by lane count) and stops it at the end. ``remote_policy``:
+    ``connect``: the serve's endpoint (``tcp/HOST:PORT``); None: the ``zenoh_config`` file's connect endpoints
+    (a JSON5 client config with TLS and user/password), and without those it starts ``snce-nav serve`` here on
+    a free loopback port (``sim``: its --sim, default by lane count) and stops it at the end. ``remote_policy``:
     placement b (this process runs ``policy``); else the serve started here runs it (placement a) — an
     attached serve must have been started with ``--policy`` for placement a, without it for b.
     """
@@ -392,14 +389,17 @@ def evaluate_zenoh(
     server: ServeProcess | None = None
     session = client = None
     try:
-        if connect is None:
+        endpoint = connect
+        if connect is None and file_endpoints(zenoh_config):  # the --zenoh-config file names the serve
+            connect = ", ".join(file_endpoints(zenoh_config))
+        elif connect is None:
             server = ServeProcess.start(config, lanes=lanes, sim=sim, phase=phase, dialect=dialect, domain_id=domain_id,
                                         policy=None if remote_policy else policy, checkpoint=checkpoint,
                                         log_dir=log_dir)
-            connect = server.endpoint
+            connect = endpoint = server.endpoint
         alive = server.problem if server is not None else (lambda: None)
         # a serve started here may take a while (imports, kernels); one named by the user is there or not
-        session = open_client(connect, startup_timeout if server is not None else min(startup_timeout, 10.0),
+        session = open_client(endpoint, startup_timeout if server is not None else min(startup_timeout, 10.0),
                               zenoh_config, alive)
         wait_until_serving(session, domain_id, startup_timeout, connect, alive)
         stats = ZenohRunStats(endpoint=connect, lanes=lanes, placement="b" if remote_policy else "a",
@@ -418,16 +418,32 @@ def evaluate_zenoh(
             from tqdm import tqdm
             bar = tqdm(total=len(seeds), unit="ep", desc=f"{policy} {phase} (zenoh)")
         t0 = time.monotonic()
+        previous = _catch_sigterm()
         try:
             records = client.run(seeds, on_episode, bar)
+        except ZenohEvaluationError as err:
+            err.stats = stats
+            raise
+        except (ZenohLayerError, KeyboardInterrupt, _Interrupted) as err:
+            why = str(err) if isinstance(err, ZenohLayerError) else \
+                f"interrupted ({'SIGTERM' if isinstance(err, _Interrupted) else 'SIGINT'})"
+            finished = [client.done[s] for s in seeds if s in client.done]
+            raise ZenohEvaluationError(why, finished, [s for s in seeds if s not in client.done], stats) from None
         finally:
+            if previous is not None:
+                signal.signal(signal.SIGTERM, previous)
             if bar is not None:
                 bar.close()
         stats.wall_s = time.monotonic() - t0
         stats.env_steps = sum(r.steps for r in records)
+        sent = [lane.sent for lane in client.lanes]
         client.close()  # no subscriber callbacks left while this thread waits for the figures
         client = None
         stats.far_side = far_side_figures(session, domain_id, query_timeout)
+        stats.contaminated = contamination(stats, sent, str(session.zid()))
+        if stats.contaminated:
+            raise ZenohEvaluationError(f"the results may be contaminated: {'; '.join(stats.contaminated)}", records,
+                                       [], stats)
         return records, stats
     finally:
         if client is not None:
@@ -436,3 +452,32 @@ def evaluate_zenoh(
             session.close()
         if server is not None:
             server.stop()
+
+
+def _catch_sigterm():
+    """SIGTERM raises ``_Interrupted`` in the main thread during the run (so the finished episodes are kept);
+    the handler it replaced, or None off the main thread."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def interrupted(*_):
+        raise _Interrupted()
+
+    return signal.signal(signal.SIGTERM, interrupted)
+
+
+def contamination(stats: ZenohRunStats, sent: list[int], zid: str) -> list[str]:
+    """Why the records may not be what the simulator ran for this client (empty: they are): samples that
+    claimed the serve's gid out of its sequence, or a serve that credited this client with more commands on a
+    lane than it sent (someone else's commands under this client's name stepped its episodes)."""
+    reasons = []
+    if stats.out_of_sequence.total:
+        reasons.append(f"{stats.out_of_sequence.total} samples claimed the serve's gid out of its sequence "
+                       f"({stats.out_of_sequence.last})")
+    credited = stats.far_side.get("ownership", {}).get("clients", {}).get(zid, {}).get("commands", [])
+    for k, (got, put) in enumerate(zip(credited, sent)):
+        if got > put:
+            reasons.append(f"the serve took {got} commands from this client on lane {k}, which sent {put}")
+    return reasons

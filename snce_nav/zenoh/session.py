@@ -152,6 +152,26 @@ def session_config(*, mode: str | None = "peer", listen: Sequence[str] | None = 
     return config
 
 
+def unprotected_endpoints(config: zenoh.Config, mode: str) -> list[str]:
+    """The listen endpoints beyond loopback that anyone who reaches them may use: neither mutual TLS (a
+    ``tls/`` or ``quic/`` endpoint with ``enable_mtls``) nor a user/password dictionary protects them."""
+    def get(key: str):
+        return json.loads(config.get_json(key))
+
+    if get("transport/auth/usrpwd/dictionary_file"):
+        return []
+    mtls = bool(get("transport/link/tls/enable_mtls"))
+    return [e for e in _listen_endpoints(config, mode) if not is_loopback(e)
+            and not (mtls and e.split("/", 1)[0] in ("tls", "quic"))]
+
+
+def exposure_warning(endpoints: Sequence[str], exposed: str) -> str:
+    """The one-line warning for ``unprotected_endpoints``: where, and exactly what a stranger can do there."""
+    return (f"warning: listening beyond loopback with neither TLS client certificates nor user/password: anyone "
+            f"who reaches {', '.join(endpoints)} can {exposed}; protect it with mutual TLS or transport/auth/usrpwd "
+            "in the Zenoh config file")
+
+
 def configured_endpoints(config: zenoh.Config, key: str) -> list[str]:
     """``connect/endpoints`` or ``listen/endpoints`` of ``config`` as a flat list, for messages."""
     value = json.loads(config.get_json(key))
