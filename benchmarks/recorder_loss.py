@@ -5,7 +5,8 @@
 Real CrowdSim episodes (ORCA robot, train cases) are replayed onto crowd/state and episode/status exactly as
 sim_node publishes them; recorder_node runs as its own process on a private ROS_DOMAIN_ID (localhost
 discovery only) and is stopped with SIGINT, which closes the bag. Messages in the bag are counted with the
-mcap package's reader. Prints one JSON object; exit code 1 if any message is missing.
+mcap package's reader. Prints one JSON object (with the recorder's closing figures); exit code 1 if any
+message is missing or the recorder's figures do not add up (received = written + discarded, per topic).
 
 The replay and the bag count are the recorder tests' own (tests/ros_support.py, test support that the shipped
 package leaves out), so this script puts tests/ on sys.path.
@@ -54,6 +55,9 @@ def run(messages: int, rate: float, out: Path | None = None, keep_bag: bool = Fa
             "schedule_late_max_ms": round(result.late_ms_max, 3), "publish_wall_s": round(result.wall_s, 3),
             "prepare_s": round(prepare_s, 1), "recorder_exit_code": code,
             "recorder_log_tail": recorder.log_text().strip().splitlines()[-2:],
+            # the recorder's own closing figures: received = written + discarded per topic, and the reasons
+            "recorder": next((json.loads(line.split("closed ", 1)[1]) for line in
+                              reversed(recorder.log_text().splitlines()) if "closed {" in line), None),
         }
         if keep_bag and out is None:
             report["bag"] = None
@@ -68,7 +72,10 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     report = run(args.messages, args.rate, args.out)
     print(json.dumps(report, indent=1))
-    return 0 if report["lost"] == 0 else 1
+    figures = report["recorder"] or {}
+    silent = any(figures.get("received", {}).get(k, 0) != figures.get("written", {}).get(k, 0)
+                 + figures.get("discarded", {}).get(k, 0) for k in ("state", "status", "clock"))
+    return 0 if report["lost"] == 0 and figures and not silent else 1
 
 
 if __name__ == "__main__":

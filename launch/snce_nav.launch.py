@@ -8,6 +8,10 @@ launch_ros writes each Node's dict below into a ``/**:`` parameters file passed 
 would let the YAML's ``/**/<node>:`` sections win over it; the nodes resolve the precedence themselves (a later
 file wins, snce_nav/ros/params.py), so these arguments take effect. policy_node is a lifecycle node that
 configures and activates itself (``autostart``); pass ``autostart:=false`` to drive it with a lifecycle manager.
+
+sim_node's ``min_subscribers`` is 2 with ``record:=true`` (policy_node and recorder_node must both subscribe
+crowd/state before the first state goes out, so the recorder never misses the first episodes however late it
+starts) and 1 with ``record:=false``, as ``snce-nav-graph`` sets it.
 """
 import os
 
@@ -15,7 +19,7 @@ from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
 from launch.conditions import IfCondition
-from launch.substitutions import LaunchConfiguration
+from launch.substitutions import LaunchConfiguration, PythonExpression
 from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
 
@@ -34,13 +38,19 @@ def generate_launch_description():
     ]
     params_file = LaunchConfiguration("params_file")
 
+    # the subscribers of crowd/state the first state waits for: the policy, and the recorder when it runs
+    # (IfCondition's truth rule: "true" or "1", any case)
+    min_subscribers = ParameterValue(PythonExpression(
+        ["2 if '", LaunchConfiguration("record"), "'.strip().lower() in ('true', '1') else 1"]), value_type=int)
+
     def text(name):  # keep "" a string (a bare substitution would be read as YAML, "" as null)
         return ParameterValue(LaunchConfiguration(name), value_type=str)
 
     return LaunchDescription(args + [
         Node(package="snce_nav", executable="sim_node", name="sim_node", output="screen",
              parameters=[params_file, {"mode": text("mode"),
-                                       "episodes": ParameterValue(LaunchConfiguration("episodes"), value_type=int)}]),
+                                       "episodes": ParameterValue(LaunchConfiguration("episodes"), value_type=int),
+                                       "min_subscribers": min_subscribers}]),
         Node(package="snce_nav", executable="policy_node", name="policy_node", output="screen",
              parameters=[params_file, {"policy": text("policy"), "checkpoint": text("checkpoint"),
                                        "autostart": ParameterValue(LaunchConfiguration("autostart"), value_type=bool)}]),

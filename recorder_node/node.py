@@ -1,30 +1,58 @@
 """recorder_node: live crowd episodes -> one rosbag2 bag (MCAP), through the fast collector's BagWriter.
 
-It subscribes crowd/state and episode/status (reliable, deep KEEP_LAST queues), rebuilds every finished
-episode (``snce_nav.ros.episodes``: the executed command of each step is read off the next state) and
-appends it with ``snce_nav.data.BagWriter``, so a recorded bag has exactly the layout of
-``snce-nav collect``'s and trains the same way. Each episode is its own MCAP chunk, flushed when written.
+It subscribes crowd/state, episode/status (reliable, deep KEEP_LAST queues) and /clock, rebuilds every
+finished episode (``snce_nav.ros.episodes``: the executed command of each step is read off the next state)
+and appends it with ``snce_nav.data.BagWriter``, so a recorded bag has the layout of ``snce-nav collect``'s
+and trains the same way. Each episode is its own MCAP chunk, flushed when written.
+
+What the bag holds, as the graph produced it: the states with the simulator's own stamps and episode ids,
+each logged when it was received (its rebuilt /cmd_vel with it; the final status with the final state, so
+every reader sees an episode's messages in order); every episode status (RUNNING ones as received, the
+final one with its episode); every /clock message as received.
+
+Episodes are keyed by (simulator session, episode id), the session being the publisher's DDS participant
+(``episodes.publisher_session``): a restarted sim_node counts its episodes from 0 again and is recorded
+as a new session, never mixed with the old one. No message is discarded without being counted: the
+closing line gives, per topic, what was received, written and discarded (by reason), the incomplete
+episodes and the messages lost in transit (gaps in the publishers' sequence numbers); each discarded
+episode is also logged as a warning when it is given up.
 
 Shutdown: SIGINT and SIGTERM close the bag (MCAP summary + metadata.yaml). After SIGKILL the directory
 holds the MCAP file without its summary and no metadata.yaml; every episode written before the kill is a
-complete chunk, and ``snce_nav.data.read_bag(path, allow_partial=True)`` reads them (docs/ros.md).
-Episodes still incomplete at shutdown are not written (they are counted in the log).
+complete chunk, ``snce_nav.data.read_bag(path, allow_partial=True)`` reads them, and ``snce-nav bag
+reindex`` makes the bag whole again for every reader (docs/ros.md). Episodes still incomplete at shutdown
+are not written (they are counted).
 """
 from __future__ import annotations
 
 import json
 import time
 from pathlib import Path
+from typing import Any, Hashable
 
 from rclpy.node import Node
+from rclpy.serialization import serialize_message
+from rosgraph_msgs.msg import Clock
 from snce_nav_msgs.msg import CrowdState, EpisodeStatus
 
-from snce_nav.data.writer import BagWriter
+from snce_nav.data import messages as m
+from snce_nav.data.conventions import TOPIC_CLOCK, TOPIC_EPISODE_STATUS
+from snce_nav.data.errors import BagWriteError
+from snce_nav.data.writer import BagWriter, MessageTimes
 from snce_nav.ros import cdr, names, qos
-from snce_nav.ros.episodes import EpisodeAssembler
+from snce_nav.ros.episodes import EpisodeAssembler, publisher_session
 from snce_nav.ros.errors import EpisodeAssemblyError, MalformedMessageError
 from snce_nav.ros.params import RECORDER_NODE_DEFAULTS, check_unknown, declare_parameters, declare_sim_config
 from snce_nav.ros.spin import node_main
+
+CLOCK_TYPE = "rosgraph_msgs/msg/Clock"
+TOPICS = ("state", "status", "clock")
+
+
+def _received_ns(info: Any) -> int:
+    """When the message was received (rmw's timestamp, system clock), else now."""
+    stamp = info.get("received_timestamp") if isinstance(info, dict) else None
+    return int(stamp) if stamp else time.time_ns()
 
 
 class RecorderNode(Node):
@@ -36,52 +64,154 @@ class RecorderNode(Node):
         check_unknown(self)  # a typo is one line and exit 2, before the bag is created
         bag = p["bag"] or time.strftime("bags/crowd_%Y%m%d_%H%M%S")
         self.bag = Path(bag)
+        if self.bag.exists():
+            raise BagWriteError(f"parameter 'bag': {self.bag} exists already and a bag is never overwritten; "
+                                "set bag:= to a new directory, or remove or rename that one")
         self.bag.parent.mkdir(parents=True, exist_ok=True)
         metadata = {"generator": "recorder_node", "policy": p["policy"] or None,
-                    "topics": {"state": p["state_topic"], "status": p["status_topic"]},
+                    "topics": {"state": p["state_topic"], "status": p["status_topic"], "clock": names.CLOCK},
                     "sim_config": self.config.to_dict()}
         self.writer = BagWriter(self.bag, metadata, kinematics=self.config.kinematics.value)
         self.writer.open()
+        self.writer.flush()  # schemas and channels on disk now: a bag killed before its first episode still reads
         self.assembler = EpisodeAssembler(self.config)
-        self.received = {"state": 0, "status": 0}
-        self.rejected = 0
+        self.received = dict.fromkeys(TOPICS, 0)
+        self.written = dict.fromkeys(TOPICS, 0)
+        self.malformed = {"state": 0, "status": 0}  # did not decode, or could not be written
+        self.lost = dict.fromkeys(TOPICS, 0)  # gaps in the publishers' sequence numbers
+        self._last_seq: dict[tuple[str, bytes], int] = {}
+        self.times: dict[tuple[Hashable, int], dict[Any, Any]] = {}  # key -> {step: (stamp, received), "status": stamp}
+        self.state_sessions: dict[Hashable, None] = {}
+        self._dropped_seen = 0
         depth = qos.reliable(p["qos_depth"])
         state_sub = self.create_subscription(CrowdState, p["state_topic"], self.on_state, depth, raw=True)
         self.create_subscription(EpisodeStatus, p["status_topic"], self.on_status, depth)
-        self.hot_subscriptions = [state_sub] + [s for s in self.subscriptions if s.topic_name == names.CLOCK]
-        self.get_logger().info(f"recording {p['state_topic']} and {p['status_topic']} to {self.bag}")
+        clock_sub = self.create_subscription(Clock, names.CLOCK, self.on_clock, depth, raw=True)
+        self.hot_subscriptions = [state_sub, clock_sub] + [
+            s for s in self.subscriptions if s.topic_name == names.CLOCK and s is not clock_sub]
+        self.get_logger().info(f"recording {p['state_topic']}, {p['status_topic']} and {names.CLOCK} to {self.bag}")
 
-    def _write(self, records) -> None:
-        for record in records:
-            self.writer.write_record(record)
-
-    def on_state(self, data: bytes) -> None:
-        self.received["state"] += 1
+    # -------------------------------------------------------------------------------- callbacks
+    def on_state(self, data: bytes, info: Any) -> None:
+        self._arrived("state", info)
+        received, session = _received_ns(info), publisher_session(info)
         try:
-            self._write(self.assembler.add_state(cdr.decode_crowd_state(data)))
-        except (MalformedMessageError, EpisodeAssemblyError) as err:
-            self.rejected += 1
+            state = cdr.decode_crowd_state(data)
+        except MalformedMessageError as err:
+            self.malformed["state"] += 1
             self.get_logger().warning(f"{self.p['state_topic']}: {err}", throttle_duration_sec=1.0)
-
-    def on_status(self, msg: EpisodeStatus) -> None:
-        self.received["status"] += 1
+            return
+        self.state_sessions.setdefault(session, None)
+        key = (session, int(state.episode_id))
+        self.times.setdefault(key, {}).setdefault(int(state.step), (int(state.stamp_ns), received))
         try:
-            self._write(self.assembler.add_status(msg))
+            records = self.assembler.add_state(state, session)
         except EpisodeAssemblyError as err:
-            self.rejected += 1
+            records = []
+            self.get_logger().warning(f"{self.p['state_topic']}: {err}", throttle_duration_sec=1.0)
+        self._finish(session, key, records)
+
+    def on_status(self, msg: EpisodeStatus, info: Any) -> None:
+        self._arrived("status", info)
+        received, session = _received_ns(info), self._status_session(publisher_session(info))
+        if msg.outcome == EpisodeStatus.RUNNING:  # announces an episode: recorded as received
+            self._write_serialized(TOPIC_EPISODE_STATUS, m.EPISODE_STATUS, serialize_message(msg), received, "status")
+            return
+        key = (session, int(msg.episode_id))
+        self.times.setdefault(key, {}).setdefault("status", msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec)
+        try:
+            records = self.assembler.add_status(msg, session)
+        except EpisodeAssemblyError as err:  # counted by the assembler
+            records = []
             self.get_logger().warning(f"{self.p['status_topic']}: {err}", throttle_duration_sec=1.0)
+        self._finish(session, key, records)
+
+    def on_clock(self, data: bytes, info: Any) -> None:
+        self._arrived("clock", info)
+        self._write_serialized(TOPIC_CLOCK, CLOCK_TYPE, data, _received_ns(info), "clock")
+
+    # -------------------------------------------------------------------------------- internals
+    def _arrived(self, topic: str, info: Any) -> None:
+        """Count the message and the messages its publisher sent before it that never came (sequence gap)."""
+        self.received[topic] += 1
+        if not isinstance(info, dict):
+            return
+        seq, gid = info.get("publication_sequence_number"), (info.get("publisher_gid") or {}).get("data")
+        if not seq or gid is None:
+            return
+        last = self._last_seq.get((topic, bytes(gid)))
+        if last is not None and seq > last + 1:
+            self.lost[topic] += seq - last - 1
+            self.get_logger().warning(f"{topic}: {seq - last - 1} message(s) lost in transit "
+                                      f"(publisher sequence {last} -> {seq})", throttle_duration_sec=1.0)
+        if last is None or seq > last:
+            self._last_seq[(topic, bytes(gid))] = seq
+
+    def _status_session(self, session: Hashable) -> Hashable:
+        """A status's session: its participant's, which its states share on DDS; with a non-DDS rmw (a gid
+        per publisher) the session of the newest states."""
+        if session in self.state_sessions or not self.state_sessions or isinstance(session, bytes) and \
+                len(session) == 12:
+            return session
+        return next(reversed(self.state_sessions))
+
+    def _write_serialized(self, topic: str, msgtype: str, data: bytes, received: int, kind: str) -> None:
+        try:
+            self.writer.write_serialized(topic, msgtype, bytes(data), received)
+        except BagWriteError as err:
+            self.malformed[kind] = self.malformed.get(kind, 0) + 1
+            self.get_logger().error(str(err), throttle_duration_sec=1.0)
+            return
+        self.written[kind] += 1
+
+    def _finish(self, session: Hashable, key: tuple[Hashable, int], records: list) -> None:
+        for record in records:
+            done = (session, int(record.episode_id))
+            times = self.times.pop(done, {})
+            steps = record.steps
+            try:
+                self.writer.write_record(record, MessageTimes(
+                    stamps=[times[t][0] for t in range(steps + 1)], received=[times[t][1] for t in range(steps + 1)],
+                    status_stamp=times["status"]))
+            except (BagWriteError, KeyError) as err:
+                self.malformed["state"] += steps + 1
+                self.malformed["status"] += 1
+                self.get_logger().error(f"{self.assembler.describe(session, record.episode_id, record.seed)} "
+                                        f"not written: {err}")
+                continue
+            self.written["state"] += steps + 1
+            self.written["status"] += 1
+        if key not in self.assembler.pending:
+            self.times.pop(key, None)  # complete, given up, or a late message: nothing more to keep
+        if self.assembler.dropped != self._dropped_seen:
+            for problem in self.assembler.problems[-(self.assembler.dropped - self._dropped_seen):]:
+                self.get_logger().warning(f"not written: {problem}")
+            self._dropped_seen = self.assembler.dropped
+            for stale in [k for k in self.times if k not in self.assembler.pending]:
+                del self.times[stale]
 
     def figures(self) -> dict:
+        """Per topic: received = written + discarded (+ still pending before close); the reasons; the gaps."""
+        a = self.assembler
+        discarded = {k: a.discarded_by_topic.get(k, 0) + self.malformed.get(k, 0) for k in TOPICS}
+        reasons = {k: v for k, v in {**a.discarded, "malformed": sum(self.malformed.values())}.items() if v}
         return {"bag": str(self.bag), "episodes_written": len(self.writer.episode_seeds),
-                "received": dict(self.received), "incomplete": self.assembler.dropped + len(self.assembler.pending),
-                "rejected": self.rejected, "duplicates": self.assembler.duplicates}
+                "sessions": len(a.sessions), "received": dict(self.received), "written": dict(self.written),
+                "discarded": discarded, "discarded_by_reason": reasons, "lost_in_transit": dict(self.lost),
+                "incomplete": a.dropped + len(a.pending), "rejected": a.discarded["rejected"] + sum(self.malformed.values()),
+                "duplicates": a.duplicates}
 
     def close(self) -> None:
         self.assembler.flush()
+        self._finish(None, (None, -1), [])  # logs the episodes flush gave up
         self.writer.close()
-        self.get_logger().info("closed " + json.dumps(self.figures()))
-        for problem in self.assembler.problems[-5:]:
-            self.get_logger().info(f"not written: {problem}")
+        figures = self.figures()
+        self.get_logger().info("closed " + json.dumps(figures))
+        lost = sum(figures["discarded"].values()) + sum(figures["lost_in_transit"].values())
+        if lost:
+            self.get_logger().warning(f"{lost} message(s) not in the bag: discarded {figures['discarded']} "
+                                      f"({figures['discarded_by_reason']}), lost in transit "
+                                      f"{figures['lost_in_transit']}")
 
 
 main = node_main(RecorderNode)

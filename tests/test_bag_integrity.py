@@ -127,7 +127,8 @@ def test_damaged_magic_or_header_says_the_file_is_damaged(bag: Path, offset: int
         read_bag(copy)
     assert "no /crowd/state topic" not in str(err.value)
     assert str(copy) in str(err.value)
-    assert read_bag(copy, allow_partial=True) == []
+    with pytest.raises(BagReadError, match="nothing before the damage is readable"):  # never an empty list
+        read_bag(copy, allow_partial=True)
 
 
 def test_damage_at_random_offsets_never_reads_as_different_values(bag: Path) -> None:
@@ -150,7 +151,11 @@ def test_damage_at_random_offsets_never_reads_as_different_values(bag: Path) -> 
             assert str(copy) in text and re.search(r"byte offset \d+", text) and "\n" not in text, (what, text)
         else:
             assert len(episodes) == len(clean) and all(map(identical, episodes, clean)), what
-        prefix = read_bag(copy, allow_partial=True)
+        try:
+            prefix = read_bag(copy, allow_partial=True)
+        except BagReadError as err:  # damage before the first episode's chunk: said, never an empty list
+            assert "nothing before the damage is readable" in str(err), (what, str(err))
+            prefix = []
         assert len(prefix) <= len(clean) and all(map(identical, prefix, clean)), what
         shutil.rmtree(copy)
     assert raised >= 40  # nearly every byte of the file is covered by a CRC or checked structure

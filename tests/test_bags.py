@@ -352,3 +352,28 @@ def test_interface_text_is_found_in_the_package_before_the_source_tree(tmp_path:
     shutil.rmtree(checkout)
     with pytest.raises(messages.MessageDefinitionError, match="searched"):
         messages.find_interface_dir("msg")
+
+
+def test_metadata_names_the_ros_distro_of_the_environment_or_the_rclpy_wheels(tmp_path: Path, records, monkeypatch) -> None:
+    from importlib.metadata import PackageNotFoundError, version
+
+    from snce_nav.data.distro import RCLPY_DISTROS, ros_distro
+
+    monkeypatch.delenv("ROS_DISTRO", raising=False)
+    try:
+        expected = RCLPY_DISTROS[int(version("ros-rclpy").split(".")[0])]  # the wheels the project installs
+    except PackageNotFoundError:
+        expected = "kilted"  # the distribution of the embedded message definitions
+    assert ros_distro() == expected
+    write_episodes(tmp_path / "wheels", records[:1])
+    info = YAML(typ="safe").load((tmp_path / "wheels" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["ros_distro"] == expected
+    monkeypatch.setenv("ROS_DISTRO", "jazzy")  # what a sourced ROS 2 install sets
+    write_episodes(tmp_path / "sourced", records[:1])
+    info = YAML(typ="safe").load((tmp_path / "sourced" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["ros_distro"] == "jazzy"
+    with (tmp_path / "sourced" / "sourced.mcap").open("rb") as f:  # the MCAP file's copy says the same
+        meta = make_reader(f).get_summary()
+    with (tmp_path / "sourced" / "sourced.mcap").open("rb") as f:
+        records_meta = {r.name: r.metadata for r in make_reader(f).iter_metadata()}
+    assert meta is not None and "ros_distro: jazzy" in records_meta["rosbag2"]["serialized_metadata"]

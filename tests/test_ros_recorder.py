@@ -12,9 +12,11 @@ import pytest
 pytest.importorskip("snce_nav_msgs")
 from mcap.reader import make_reader  # noqa: E402
 from mcap_ros2.decoder import DecoderFactory  # noqa: E402
+from ruamel.yaml import YAML  # noqa: E402
 from snce_nav_msgs.msg import EpisodeStatus  # noqa: E402
 
 from snce_nav.data import BagReadError, read_bag, write_episodes  # noqa: E402
+from snce_nav.data.distro import ros_distro  # noqa: E402
 from snce_nav.eval.rollout import run_episodes  # noqa: E402
 from snce_nav.policies.registry import make_policy  # noqa: E402
 from snce_nav.ros import names, qos  # noqa: E402
@@ -35,6 +37,7 @@ def assert_same_episodes(got, ref):
 
 def test_a_live_lockstep_graph_is_recorded_like_the_fast_collector_records_it(tmp_path):
     bag = tmp_path / "live"
+    started_ns = time.time_ns()
     with ros_graph(tmp_path) as (graph, probe):
         ended = set()
         probe.node.create_subscription(EpisodeStatus, names.EPISODE_STATUS,
@@ -52,14 +55,32 @@ def test_a_live_lockstep_graph_is_recorded_like_the_fast_collector_records_it(tm
     collected = write_episodes(tmp_path / "collected", reference)  # what `snce-nav collect` writes
     assert_same_episodes(read_bag(bag), read_bag(collected))
     # an independent reader: mcap + mcap_ros2 decode every message with the schemas embedded in the bag
-    counts = {}
+    counts, statuses, clocks, state_stamps = {}, [], [], []
     with open(next(bag.glob("*.mcap")), "rb") as f:
         for _, channel, message, decoded in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
-            if channel.topic == "/crowd/state" and decoded.step == 0:
-                assert decoded.seed in (1000, 1001, 1002) and len(decoded.humans) == 5
+            if channel.topic == "/crowd/state":
+                state_stamps.append(decoded.header.stamp.sec * 10**9 + decoded.header.stamp.nanosec)
+                assert message.log_time > started_ns  # logged when received (system clock), not rebuilt from 0
+                if decoded.step == 0:
+                    assert decoded.seed in (1000, 1001, 1002) and len(decoded.humans) == 5
+            elif channel.topic == "/episode/status":
+                statuses.append((decoded.episode_id, decoded.outcome))
+            elif channel.topic == "/clock":
+                clocks.append(decoded.clock.sec * 10**9 + decoded.clock.nanosec)
     steps = sum(r.steps for r in reference)
-    assert counts == {"/crowd/state": steps + 3, "/cmd_vel": steps, "/episode/status": 3}
+    # every state, command and status (RUNNING at each start, the outcome at each end) and every /clock tick
+    # (a state published again after reply_timeout under load comes with its /clock tick again)
+    assert counts.pop("/clock") >= steps + 3
+    assert counts == {"/crowd/state": steps + 3, "/cmd_vel": steps, "/episode/status": 6}
+    assert sorted(statuses) == sorted([(i, EpisodeStatus.RUNNING) for i in range(3)]
+                                      + [(i, e.outcome.value) for i, e in enumerate(reference)])
+    assert set(state_stamps) == set(clocks)  # the simulator's own stamps: each state at its /clock time
+    dt_ns = round(SimConfig().dt * 1e9)
+    starts = [e.start_time_ns for e in read_bag(bag)]
+    assert starts == [0, (reference[0].steps + 1) * dt_ns, (reference[0].steps + reference[1].steps + 2) * dt_ns]
+    info = YAML(typ="safe").load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["ros_distro"] == ros_distro() != "rosbags"
 
 
 def test_nothing_is_lost_at_1khz_and_sigkill_leaves_every_finished_episode_readable(tmp_path):

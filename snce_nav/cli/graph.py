@@ -98,11 +98,25 @@ class _EpisodeCounter:
                   f"after {msg.steps} steps", flush=True)
 
 
+def last_error(log: str) -> str:
+    """The last FATAL or ERROR line of a node's log (what made it exit), without the log prefix; "" if none."""
+    for line in reversed(log.strip().splitlines()):
+        for level in ("[FATAL]", "[ERROR]"):
+            if level in line:
+                text = line.split(level, 1)[1].strip()
+                return text.split("]: ", 1)[1] if text.startswith("[") and "]: " in text else text
+    return ""
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     from snce_nav.ros.params import read_params_file
     from snce_nav.ros.processes import NodeGraph
 
     args = build_parser().parse_args(argv)
+    if not args.no_record and args.bag is not None and args.bag.exists():
+        print(f"snce-nav-graph: error: bag directory {args.bag} exists already (the recorder never overwrites a "
+              "bag); pass another --bag, or remove or rename that one", file=sys.stderr)
+        return 2
     params_file = args.params_file or default_params_file()
     read_params_file(params_file)  # fails on a broken YAML file before anything starts
     stop = {"signal": None}
@@ -116,7 +130,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     overrides = _overrides(args)
     counter = None
     with tempfile.TemporaryDirectory(prefix="snce_nav_graph_") as tmp:
-        graph = NodeGraph(tmp, args.domain_id, log_dir=args.log_dir, grace=15.0)
+        # without --log-dir the nodes log into the temporary directory, so a node that exits can be quoted
+        graph = NodeGraph(tmp, args.domain_id, log_dir=args.log_dir or tmp, grace=15.0)
         try:
             counter = _EpisodeCounter(args.domain_id) if args.episodes else None  # before the first episode
             for name in nodes:
@@ -132,8 +147,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                     time.sleep(0.1)
                 dead = graph.exited()
                 if dead:
-                    print(f"snce-nav-graph: {dead[0].name} exited with code {dead[0].proc.returncode}",
-                          file=sys.stderr)
+                    why = last_error(dead[0].log_text())
+                    print(f"snce-nav-graph: {dead[0].name} exited with code {dead[0].proc.returncode}"
+                          + (f": {why}" if why else ""), file=sys.stderr)
                     return 1
             print(f"snce-nav-graph: stopping ({'signal' if stop['signal'] else f'{args.episodes} episodes done'})",
                   flush=True)

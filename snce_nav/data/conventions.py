@@ -20,6 +20,7 @@ TOPIC_CROWD_STATE = "/crowd/state"
 TOPIC_CMD_VEL = "/cmd_vel"
 TOPIC_EXPERT_CMD_VEL = "/expert/cmd_vel"
 TOPIC_EPISODE_STATUS = "/episode/status"
+TOPIC_CLOCK = "/clock"  # rosgraph_msgs/msg/Clock: the simulator's time, recorded by recorder_node
 FRAME_ID = "map"
 # Where a bag keeps snce_nav's JSON metadata: metadata.yaml custom_data[CUSTOM_DATA_KEY] and a sidecar file.
 CUSTOM_DATA_KEY = "snce_nav"
@@ -36,6 +37,7 @@ TOPIC_QOS: dict[str, dict[str, str | int]] = {
     TOPIC_EXPERT_CMD_VEL: {"history": "keep_last", "depth": 10, "reliability": "reliable", "durability": "volatile"},
     TOPIC_EPISODE_STATUS: {"history": "keep_last", "depth": 100, "reliability": "reliable",
                            "durability": "transient_local"},
+    TOPIC_CLOCK: {"history": "keep_last", "depth": 10, "reliability": "reliable", "durability": "volatile"},
 }
 
 

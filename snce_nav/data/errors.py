@@ -19,3 +19,7 @@ class BagWriteError(BagError):
 class BagReadError(BagError):
     """A bag is unreadable, truncated, damaged (a CRC or record check failed: file and byte offset), or not a
     snce_nav crowd bag."""
+
+
+class BagPartialWarning(UserWarning):
+    """``read_bag(..., allow_partial=True)`` left out the damaged or missing end of a bag (the text says what)."""

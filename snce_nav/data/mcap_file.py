@@ -38,6 +38,8 @@ from mcap.records import (
 from mcap.stream_reader import get_chunk_data_stream
 from mcap.writer import MCAP0_MAGIC
 
+from snce_nav.data.distro import set_ros_distro
+
 
 # -- writing ---------------------------------------------------------------------------------------
 _MESSAGE_PREFIX = struct.Struct("<BQHIQQ")  # opcode, length, channel id, sequence, log time, publish time
@@ -114,6 +116,19 @@ class McapStorage:
         self._counts[cid] += 1
         self._chunk_start, self._chunk_end = min(self._chunk_start, timestamp), max(self._chunk_end, timestamp)
 
+    def write_message(self, cid: int, log_time: int, publish_time: int, sequence: int, data: bytes) -> None:
+        """One message record with all its fields (a rewrite keeps a message's publish time and sequence)."""
+        self._chunk_index.setdefault(cid, []).append((log_time, len(self._chunk)))
+        self._chunk += _MESSAGE_PREFIX.pack(_MESSAGE_OPCODE, 22 + len(data), cid, sequence, log_time, publish_time)
+        self._chunk += data
+        self._counts[cid] += 1
+        self._chunk_start, self._chunk_end = min(self._chunk_start, log_time), max(self._chunk_end, log_time)
+
+    @property
+    def pending_bytes(self) -> int:
+        """Bytes in the chunk not yet sealed."""
+        return len(self._chunk)
+
     def seal(self) -> None:
         """Write the pending chunk (with its CRC) and its message indexes, and flush the file."""
         if self._chunk:  # messages, or the first schemas and channels of a bag without messages
@@ -143,7 +158,7 @@ class McapStorage:
     def close(self, version: int, metadata: str) -> None:
         _ = version
         self.seal()
-        meta = _records(Metadata(name="rosbag2", metadata={"serialized_metadata": metadata}))
+        meta = _records(Metadata(name="rosbag2", metadata={"serialized_metadata": set_ros_distro(metadata)}))
         self._metadata_indexes.append(MetadataIndex(offset=self._offset, length=len(meta), name="rosbag2"))
         self._put(meta)
         self._put(_records(DataEnd(data_section_crc=self._data_crc)), data_section=False)
@@ -195,6 +210,32 @@ class _Damage(Exception):
         self.offset, self.text, self.truncated = offset, text, truncated
 
 
+class _Foreign(Exception):
+    """A file that is no MCAP file at all but another format (the text says which, and what to do)."""
+
+
+# the first bytes of formats a bag file is mistaken for -> what it is and what to do about it
+FOREIGN_MAGIC = {
+    b"#ROSBAG V2.0": "a ROS 1 bag (rosbag v2.0), not a rosbag2 MCAP file; convert it first: rosbags-convert "
+                     "--src {file} --dst <new bag directory> --dst-storage mcap",
+    b"SQLite format 3\x00": "a rosbag2 SQLite3 storage file, not MCAP; convert it first: rosbags-convert --src "
+                            "<its bag directory> --dst <new bag directory> --dst-storage mcap",
+}
+
+
+def foreign_format(file: Path) -> str | None:
+    """What `file` is when it starts like another known format (ROS 1 bag, SQLite3); None otherwise."""
+    try:
+        with file.open("rb") as handle:
+            head = handle.read(32)
+    except OSError:
+        return None
+    for magic, text in FOREIGN_MAGIC.items():
+        if head.startswith(magic):
+            return text.format(file=file)
+    return None
+
+
 @dataclass
 class Scan:
     """The verified records of a bag's files; `complete` False (with `problem`) when damage stopped it."""
@@ -202,16 +243,20 @@ class Scan:
     schemas: dict[int, Schema] = field(default_factory=dict)
     channels: dict[int, Channel] = field(default_factory=dict)
     messages: list[tuple[int, int, int, bytes]] = field(default_factory=list)  # (log_time, seq, channel, data)
+    stamps: list[tuple[int, int]] = field(default_factory=list)  # each message's (sequence field, publish time)
     complete: bool = True
     problem: str = ""
     truncated: bool = False
+    foreign: str = ""  # set when a file is another format altogether (then nothing was read from it)
 
     def add(self, records: list[Any]) -> None:
         for record in records:
-            if isinstance(record, tuple):  # (log_time, channel_id, data) of a message
+            if isinstance(record, tuple):  # (log_time, channel_id, data, sequence, publish_time) of a message
                 self.messages.append((record[0], len(self.messages), record[1], record[2]))
+                self.stamps.append((record[3], record[4]))
             elif isinstance(record, Message):
                 self.messages.append((record.log_time, len(self.messages), record.channel_id, record.data))
+                self.stamps.append((record.sequence, record.publish_time))
             elif isinstance(record, Channel):
                 self.channels.setdefault(record.id, record)
             elif isinstance(record, Schema):
@@ -263,8 +308,8 @@ def _chunk_records(chunk: Chunk, offset: int, checked: bool) -> list[Any]:
         if opcode == _MESSAGE:  # the hot path: channel id, sequence, log time, publish time, data
             if length < 22:
                 raise _Damage(offset, f"message record at chunk byte {at} of {length} bytes (at least 22)")
-            channel_id, _, log_time, _ = _MESSAGE_FIELDS.unpack_from(data, at + 9)
-            records.append((log_time, channel_id, data[at + 31:at + 9 + length]))
+            channel_id, sequence, log_time, publish_time = _MESSAGE_FIELDS.unpack_from(data, at + 9)
+            records.append((log_time, channel_id, data[at + 31:at + 9 + length], sequence, publish_time))
         elif opcode in (_SCHEMA, _CHANNEL):
             try:
                 records.append(_parse(opcode, data[at + 9:at + 9 + length]))
@@ -306,7 +351,10 @@ def _scan_file(file: Path, scan: Scan, summary: bool) -> None:
         if magic != MCAP0_MAGIC:
             if MCAP0_MAGIC.startswith(magic):
                 raise _Damage(len(magic), "file ends inside the MCAP magic", truncated=True)
-            raise _Damage(0, "no MCAP magic at the start of the file")
+            foreign = foreign_format(file)
+            if foreign:
+                raise _Foreign(foreign)
+            raise _Damage(0, "no MCAP magic at the start of the file (damaged, or not an MCAP file)")
         offset, crc = len(MCAP0_MAGIC), zlib.crc32(MCAP0_MAGIC)
         checked: bool | None = None  # whether the file's chunks carry CRCs (the first chunk decides)
         loose: list[Any] = []  # records outside chunks, held until the data-section CRC confirms them
@@ -362,6 +410,10 @@ def scan_files(files: list[Path], summary: bool) -> Scan:
     for file in files:
         try:
             _scan_file(file, scan, summary)
+        except _Foreign as foreign:
+            scan.complete, scan.foreign = False, f"{file}: {foreign}"
+            scan.problem = scan.foreign
+            return scan
         except _Damage as damage:
             scan.complete, scan.truncated = False, damage.truncated
             scan.problem = f"{file}: {damage.text} at byte offset {damage.offset}"

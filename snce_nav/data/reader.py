@@ -8,6 +8,7 @@ embedded in the bag and assembled into episodes in recording order (``episodes.B
 from __future__ import annotations
 
 import json
+import warnings
 from pathlib import Path, PurePath
 from typing import Any
 
@@ -27,7 +28,7 @@ from snce_nav.data.conventions import (
     Kinematics,
 )
 from snce_nav.data.episodes import BagAssembler
-from snce_nav.data.errors import BagReadError
+from snce_nav.data.errors import BagPartialWarning, BagReadError
 from snce_nav.data.mcap_file import Scan, scan_files
 from snce_nav.sim.episode import EpisodeRecord
 
@@ -58,6 +59,10 @@ def _bag_files(path: Path) -> tuple[list[Path], dict[str, Any] | None]:
     if not meta_path.exists():
         files = sorted(path.glob("*.mcap"))
         if not files:
+            ros1 = sorted(path.glob("*.bag"))
+            if ros1:
+                raise BagReadError(f"{path}: holds ROS 1 bags ({ros1[0].name}), not a rosbag2 MCAP bag; convert "
+                                   f"first: rosbags-convert --src {ros1[0]} --dst <new bag directory> --dst-storage mcap")
             raise BagReadError(f"{path}: not a bag: no metadata.yaml and no .mcap file")
         return files, None
     info = _load_yaml(meta_path)
@@ -119,7 +124,10 @@ def read_bag(path: Path | str, allow_partial: bool = False) -> list[EpisodeRecor
     ``min_separation`` are the values the episode's status reported.
 
     A bag cut short (crash, copy in progress) or damaged raises BagReadError naming the file and the byte
-    offset, unless `allow_partial`, which returns the episodes that ended in the readable part. Every CRC
+    offset, unless `allow_partial`, which returns the episodes that ended in the readable part and warns
+    (`BagPartialWarning`) what it left out; it never returns an empty list silently: when nothing before the
+    damage is readable it raises too. A file of another format (a ROS 1 bag, rosbag2's SQLite3) raises,
+    saying so, whatever `allow_partial`. ``snce-nav bag reindex`` rewrites a crashed bag whole. Every CRC
     the MCAP file carries is checked (chunks, data section, summary; 0 means "not computed"), so damaged
     bytes are an error, never different values. A finished bag whose last episode has no final status
     returns it with outcome RUNNING (return and minimum separation NaN). Bags without a /crowd/state topic raise BagReadError.
@@ -131,9 +139,15 @@ def read_bag(path: Path | str, allow_partial: bool = False) -> list[EpisodeRecor
         if TOPIC_CROWD_STATE not in listed:
             raise BagReadError(f"{path}: not a snce_nav crowd bag: no {TOPIC_CROWD_STATE} topic (topics: {listed})")
     scan = scan_files(files, summary=not allow_partial)
+    if scan.foreign:
+        raise BagReadError(scan.foreign)
+    state = "truncated or damaged" if scan.truncated else "damaged"
+    readable = any(c.topic == TOPIC_CROWD_STATE for c in scan.channels.values())
+    if not scan.complete and not readable:
+        raise BagReadError(f"{path}: bag is {state} and nothing before the damage is readable ({scan.problem})")
     if not scan.complete and not allow_partial:
-        state = "truncated or damaged" if scan.truncated else "damaged"
-        raise BagReadError(f"{path}: bag is {state} ({scan.problem}); allow_partial=True reads the rest")
+        raise BagReadError(f"{path}: bag is {state} ({scan.problem}); allow_partial=True reads what comes before "
+                           "the damage, `snce-nav bag reindex` rewrites the bag from it")
     undeclared = sorted({cid for _, _, cid, _ in scan.messages} - set(scan.channels))
     if undeclared:
         raise BagReadError(f"{path}: messages on channel ids {undeclared[:5]} that no MCAP channel record declares")
@@ -150,8 +164,6 @@ def read_bag(path: Path | str, allow_partial: bool = False) -> list[EpisodeRecor
             raise BagReadError(f"{path}: topic {channel.topic}: encoding {channel.message_encoding!r} is not cdr")
         by_topic[channel.topic] = channel
     if TOPIC_CROWD_STATE not in by_topic:
-        if not scan.complete:
-            return []
         found = sorted({c.topic for c in scan.channels.values()})
         raise BagReadError(f"{path}: not a snce_nav crowd bag: no {TOPIC_CROWD_STATE} topic (topics: {found})")
 
@@ -191,4 +203,8 @@ def read_bag(path: Path | str, allow_partial: bool = False) -> list[EpisodeRecor
             raise BagReadError(f"{path}: topic {topic}: {msgtype} in this bag has no field {err.name!r}") from err
     if assembler.pending is not None and scan.complete:
         assembler.episodes.append(assembler.finish(assembler.pending))
+    if not scan.complete:
+        unfinished = " and one unfinished episode" if assembler.pending is not None else ""
+        warnings.warn(f"{path}: read {len(assembler.episodes)} episode(s) before the damage; the rest{unfinished} "
+                      f"is left out ({scan.problem})", BagPartialWarning, stacklevel=2)
     return assembler.episodes

@@ -9,19 +9,24 @@ Per episode of T steps the bag holds, stamped with simulation time:
 - `/episode/status` (snce_nav_msgs/msg/EpisodeStatus): one message with the outcome, stamped with the
   final state.
 
-Episode k+1 starts one dt after the final state of episode k, so stamps grow across the bag. Each episode
+Episode k+1 starts one dt after the final state of episode k, so stamps grow across the bag; each message's
+log time is its stamp. A live recording (recorder_node) passes each episode's `MessageTimes` instead: the
+states keep the simulator's own stamps, each message is logged when it was received (the commands with
+their state, the status with the final state, so every reader sees an episode's messages in order), the
+episode keeps the simulator's episode id, and `write_serialized` adds messages as received (/clock, the
+RUNNING statuses). Each episode
 is sealed in its own MCAP chunk and flushed, so a writer killed mid-run leaves every finished episode
 readable (`read_bag(..., allow_partial=True)`). The MCAP file carries every CRC the format has (each chunk's
 records, the data section, the summary), so the reader detects damaged bytes instead of decoding them; metadata.yaml is rosbags' (rosbag2 v9), with each topic's offered QoS
-(`conventions.TOPIC_QOS`). Bag-level metadata (generator, policy, seeds, config) is
+(`conventions.TOPIC_QOS`) and `ros_distro` naming the ROS 2 distribution (`distro.ros_distro`). Bag-level metadata (generator, policy, seeds, config) is
 stored as JSON in metadata.yaml's custom_data["snce_nav"] and in a sidecar `snce_nav_meta.json` that is
 written when the bag opens.
 """
 from __future__ import annotations
 
 import json
-from collections.abc import Iterable, Mapping
-from dataclasses import asdict, is_dataclass
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import asdict, dataclass, is_dataclass
 from enum import Enum
 from pathlib import Path
 from types import TracebackType
@@ -45,6 +50,7 @@ from snce_nav.data.conventions import (
     actions_to_twists,
     outcome_to_status,
 )
+from snce_nav.data.distro import set_ros_distro
 from snce_nav.data.errors import BagWriteError
 from snce_nav.data.mcap_file import McapStorage
 from snce_nav.sim.episode import EpisodeRecord, Outcome
@@ -74,10 +80,34 @@ def offered_qos(topic: str) -> list[Qos]:
     )]
 
 
-class _RosbagWriter(Writer):
+class RosbagWriter(Writer):
     """rosbags' rosbag2 writer (metadata.yaml, connections, counts) over the CRC-writing MCAP storage."""
 
     STORAGE_PLUGINS = {StoragePlugin.MCAP: McapStorage}  # type: ignore[dict-item]
+
+    def write_message(self, connection: Any, log_time: int, publish_time: int, sequence: int, data: bytes) -> None:
+        """Like ``write``, keeping the message's publish time and sequence (``snce_nav.data.repair``)."""
+        assert isinstance(self.storage, McapStorage)
+        self.storage.write_message(connection.id, log_time, publish_time, sequence, data)
+        self.counts[connection.id] += 1
+        self.min_timestamp, self.max_timestamp = min(log_time, self.min_timestamp), max(log_time, self.max_timestamp)
+
+    def close(self) -> None:
+        super().close()  # the MCAP file's copy of the metadata is fixed by McapStorage.close
+        self.metapath.write_text(set_ros_distro(self.metapath.read_text(encoding="utf-8")), encoding="utf-8")
+
+
+@dataclass(frozen=True)
+class MessageTimes:
+    """How a live graph stamped and delivered one episode's messages (ns), for `BagWriter.write_record`.
+
+    ``stamps``: the T+1 states' header stamps (the simulator's clock, one dt apart); ``received``: when each
+    state was received (the log times); ``status_stamp``: the final status's header stamp.
+    """
+
+    stamps: Sequence[int]
+    received: Sequence[int]
+    status_stamp: int
 
 
 def validate_record(record: EpisodeRecord) -> None:
@@ -137,6 +167,20 @@ def validate_record(record: EpisodeRecord) -> None:
         fail("field extra['human_v_pref'] is not finite")
     if np.isnan(record.min_separation):
         fail("field 'd_min' holds NaN")
+
+
+def _live_times(record: EpisodeRecord, times: MessageTimes, steps: int, dt_ns: int) -> tuple[list[int], list[int]]:
+    """The header stamps and log times of a live episode's T+1 states (log times made non-decreasing)."""
+    where = f"episode seed={record.seed}"
+    stamps, received = [int(x) for x in times.stamps], [int(x) for x in times.received]
+    if len(stamps) != steps + 1 or len(received) != steps + 1:
+        raise BagWriteError(f"{where}: {len(stamps)} stamps and {len(received)} receive times for {steps + 1} states")
+    gaps = {b - a for a, b in zip(stamps, stamps[1:])}
+    if gaps and gaps != {dt_ns}:
+        raise BagWriteError(f"{where}: the states' stamps are not {dt_ns} ns (dt) apart: gaps {sorted(gaps)[:3]}")
+    for t in range(1, len(received)):
+        received[t] = max(received[t], received[t - 1])
+    return stamps, received
 
 
 def _velocities(pos: np.ndarray, vel: np.ndarray | None, dt: float) -> np.ndarray:
@@ -202,7 +246,7 @@ class BagWriter:
         """Create the bag directory, its topics and the metadata sidecar."""
         if self.path.exists():
             raise BagWriteError(f"{self.path}: exists already, not overwriting")
-        writer = _RosbagWriter(self.path, version=ROSBAG2_VERSION, storage_plugin=StoragePlugin.MCAP)
+        writer = RosbagWriter(self.path, version=ROSBAG2_VERSION, storage_plugin=StoragePlugin.MCAP)
         try:
             writer.open()
         except (WriterError, OSError) as err:
@@ -241,8 +285,12 @@ class BagWriter:
             self.close()
 
     # -- writing ---------------------------------------------------------------------------------
-    def write_record(self, record: EpisodeRecord) -> int:
-        """Validate and append one finished episode; returns its episode_id."""
+    def write_record(self, record: EpisodeRecord, times: MessageTimes | None = None) -> int:
+        """Validate and append one finished episode; returns its episode_id.
+
+        Without `times` the episode is stamped on the writer's clock and numbered in the bag's order; with
+        them (a live recording) it keeps the simulator's stamps and episode id, logged as received.
+        """
         if self._writer is None:
             raise BagWriteError(f"{self.path}: bag is not open")
         validate_record(record)
@@ -252,6 +300,11 @@ class BagWriter:
         dt = dt_ns / 1e9
         start_ns = self._clock_ns
         steps = len(record.actions)
+        stamps = [start_ns + t * dt_ns for t in range(steps + 1)]
+        logs = stamps
+        if times is not None:
+            stamps, logs = _live_times(record, times, steps, dt_ns)
+            episode_id = int(record.episode_id if record.episode_id is not None else episode_id)
         types = self._store.types
         if record.labels is not None and TOPIC_EXPERT_CMD_VEL not in self._connections:
             self._connect(TOPIC_EXPERT_CMD_VEL, m.TWIST)
@@ -275,7 +328,7 @@ class BagWriter:
         Point, Vector3 = types["geometry_msgs/msg/Point"], types["geometry_msgs/msg/Vector3"]
         Agent = types[m.AGENT_STATE]
         for t in range(steps + 1):
-            stamp = start_ns + t * dt_ns
+            stamp, log = stamps[t], logs[t]
             robot = Agent(
                 id=0,
                 position=Point(*robot_pos_list[t], 0.0),
@@ -305,13 +358,13 @@ class BagWriter:
                 robot=robot,
                 humans=humans,
             )
-            self._write(TOPIC_CROWD_STATE, m.CROWD_STATE, state, stamp)
+            self._write(TOPIC_CROWD_STATE, m.CROWD_STATE, state, log)
             if t < steps:
-                self._write(TOPIC_CMD_VEL, m.TWIST, self._twist(twists[t]), stamp)
+                self._write(TOPIC_CMD_VEL, m.TWIST, self._twist(twists[t]), log)
                 if labels is not None:
-                    self._write(TOPIC_EXPERT_CMD_VEL, m.TWIST, self._twist(labels[t]), stamp)
+                    self._write(TOPIC_EXPERT_CMD_VEL, m.TWIST, self._twist(labels[t]), log)
 
-        final_ns = start_ns + steps * dt_ns
+        final_ns = stamps[-1] if times is None else int(times.status_stamp)
         Status = types[m.EPISODE_STATUS]
         status = Status(
             header=self._header(final_ns),
@@ -324,11 +377,28 @@ class BagWriter:
             min_separation=float(record.min_separation),
             steps=steps,
         )
-        self._write(TOPIC_EPISODE_STATUS, m.EPISODE_STATUS, status, final_ns)
+        self._write(TOPIC_EPISODE_STATUS, m.EPISODE_STATUS, status, logs[-1])
         self._seal_chunk()
-        self._clock_ns = final_ns + dt_ns
+        self._clock_ns = max(self._clock_ns, stamps[-1] + dt_ns)
         self.episode_seeds.append(int(record.seed))
         return episode_id
+
+    def write_serialized(self, topic: str, msgtype: str, data: bytes, log_ns: int) -> None:
+        """Append one message as received (its CDR bytes, logged at `log_ns`): /clock, a RUNNING status.
+
+        It goes into the chunk of the next episode written (or closed), so a crash can lose it."""
+        if self._writer is None:
+            raise BagWriteError(f"{self.path}: bag is not open")
+        if topic not in self._connections:
+            self._connect(topic, msgtype)
+        try:
+            self._writer.write(self._connections[topic], int(log_ns), data)
+        except (WriterError, OSError) as err:
+            raise BagWriteError(f"{self.path}: topic {topic}: cannot write message: {err}") from err
+
+    def flush(self) -> None:
+        """Seal what is pending (the schemas and channels right after `open`) as a chunk, on disk now."""
+        self._seal_chunk()
 
     # -- helpers ---------------------------------------------------------------------------------
     def _connect(self, topic: str, msgtype: str) -> None:

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Hashable
 
 import numpy as np
 
@@ -56,84 +56,175 @@ class StatusData:
                    steps=int(msg.steps))
 
 
+# rmw implementations on DDS, whose gids begin with the participant's 12-byte GUID prefix
+DDS_RMW_PREFIXES = ("rmw_fastrtps", "rmw_cyclonedds", "rmw_connextdds", "rmw_gurumdds")
+
+
+def publisher_session(info: Any) -> Hashable:
+    """The simulator session of a received message (rclpy's MessageInfo): the publisher's DDS participant.
+
+    On DDS that is the gid's first 12 bytes (the GUID prefix): one per process and new when it restarts,
+    shared by all the publishers of the process (crowd/state and episode/status alike). With another rmw
+    it is the whole gid (one publisher). None without message info (then all messages are one session).
+    """
+    gid = (info or {}).get("publisher_gid") if isinstance(info, dict) else None
+    if not gid or not gid.get("data"):
+        return None
+    data = bytes(gid["data"])
+    return data[:12] if str(gid.get("implementation_identifier", "")).startswith(DDS_RMW_PREFIXES) else data
+
+
+Key = tuple[Hashable, int]  # (simulator session, episode id)
+DISCARD_REASONS = {
+    "duplicate": "a second copy of a state already in",
+    "late": "arrived after its episode had been given up as incomplete",
+    "after_written": "arrived after its episode was complete",
+    "incomplete": "belonged to an episode given up as incomplete (messages lost, or it began before the "
+                  "subscriber joined, or its simulator stopped)",
+    "rejected": "belonged to an episode that contradicts the simulator's rules or settings (the error says how)",
+}
+
+
 class EpisodeAssembler:
     """Collects states and statuses; ``add_*`` return the EpisodeRecords they complete (often none).
 
     Live messages arrive out of order, so several episodes (``PendingEpisode``, states by step) can be
     open at once; one is built as soon as its final status and all its states are in.
 
+    Episodes are keyed by (``session``, episode id): a simulator that restarts counts its episodes from 0
+    again, so the caller passes each message's simulator session (any hashable, e.g. the publishing
+    participant; None when there is only ever one simulator) and episodes of different sessions never mix.
+
     ``keep`` bounds how many unfinished episodes are kept: an episode that is ``keep`` episode ids behind
-    the newest and still incomplete lost messages (or began before the subscriber joined) and is dropped,
-    counted in ``dropped`` with the reason in ``problems``.
+    the newest of its session, or that got no message while ``keep`` episodes of other sessions began (its
+    simulator stopped), is still incomplete: it lost messages (or began before the subscriber joined) and
+    is dropped, counted in ``dropped`` with the reason in ``problems``. No message is ever discarded
+    without being counted: ``discarded`` holds the count per reason (``DISCARD_REASONS``) and
+    ``discarded_by_topic`` the same messages per kind ("state", "status").
     """
 
     def __init__(self, config: SimConfig, *, keep: int = 4) -> None:
         self.config = config
         self.keep = int(keep)
-        self.pending: dict[int, PendingEpisode] = {}
+        self.pending: dict[Key, PendingEpisode] = {}
         self.dropped = 0
-        self.duplicates = 0
         self.problems: list[str] = []
-        self.newest = -1
+        self.discarded = {reason: 0 for reason in DISCARD_REASONS}
+        self.discarded_by_topic = {"state": 0, "status": 0}
+        self.sessions: dict[Hashable, int] = {}  # session -> its number, in order of appearance
+        self.newest: dict[Hashable, int] = {}  # session -> its newest episode id
+        self.written: dict[Hashable, set[int]] = {}  # session -> ids of its recent complete episodes
+        self._opened = 0  # episodes begun so far (all sessions)
+        self._touched: dict[Key, int] = {}  # key -> self._opened when its last message came
+
+    @property
+    def duplicates(self) -> int:
+        return self.discarded["duplicate"]
 
     # -------------------------------------------------------------------------------- input
-    def add_state(self, state: CrowdStateData) -> list[EpisodeRecord]:
-        ep = self._episode(int(state.episode_id), int(state.seed))
+    def add_state(self, state: CrowdStateData, session: Hashable = None) -> list[EpisodeRecord]:
+        ep = self._episode(session, int(state.episode_id), int(state.seed), "state")
         if ep is None:
             return []
         step = int(state.step)
         if step in ep.states:
-            self.duplicates += 1
+            self._discard("duplicate", "state")
             return []
         ep.states[step] = state
-        return self._try_finish(ep)
+        return self._try_finish(session, ep)
 
-    def add_status(self, status: StatusData | Any) -> list[EpisodeRecord]:
+    def add_status(self, status: StatusData | Any, session: Hashable = None) -> list[EpisodeRecord]:
         """A StatusData, or an EpisodeStatus message (converted with ``StatusData.from_message``)."""
         if not isinstance(status, StatusData):
             try:
                 status = StatusData.from_message(status)
             except ValueError as err:
+                self._discard("rejected", "status")
                 raise EpisodeAssemblyError(f"episode {status.episode_id} (seed {status.seed}): {err}") from None
         if not status.outcome.final:
             return []  # RUNNING: announces a new episode, nothing to finish
-        ep = self._episode(int(status.episode_id), int(status.seed))
+        ep = self._episode(session, int(status.episode_id), int(status.seed), "status")
         if ep is None:
             return []
+        if ep.status is not None:
+            self._discard("duplicate", "status")
+            return []
         ep.status = status
-        return self._try_finish(ep)
+        return self._try_finish(session, ep)
 
     def flush(self) -> None:
         """Drop every unfinished episode (end of recording), counting them."""
-        for ep in list(self.pending.values()):
-            self._drop(ep, "unfinished when the stream ended")
+        for key, ep in list(self.pending.items()):
+            self._drop(key, ep, "unfinished when the stream ended")
+
+    def describe(self, session: Hashable, episode_id: int, seed: int) -> str:
+        """'episode 3 (seed 1003)', with the simulator session's number once a second session appeared."""
+        where = f"episode {episode_id} (seed {seed})"
+        number = self.sessions.get(session, 0)
+        return where + (f" of simulator session {number}" if len(self.sessions) > 1 else "")
 
     # -------------------------------------------------------------------------------- internals
-    def _episode(self, episode_id: int, seed: int) -> PendingEpisode | None:
-        ep = self.pending.get(episode_id)
+    def _discard(self, reason: str, kind: str, count: int = 1) -> None:
+        self.discarded[reason] += count
+        self.discarded_by_topic[kind] += count
+
+    def _episode(self, session: Hashable, episode_id: int, seed: int, kind: str) -> PendingEpisode | None:
+        key = (session, episode_id)
+        self.sessions.setdefault(session, len(self.sessions))
+        ep = self.pending.get(key)
         if ep is None:
-            if episode_id <= self.newest - self.keep:
-                return None  # a late message of an episode already given up
-            ep = self.pending[episode_id] = PendingEpisode(episode_id, seed)
-            self.newest = max(self.newest, episode_id)
-            for old in [e for e in self.pending.values() if e.episode_id <= self.newest - self.keep]:
-                self._drop(old, "incomplete (messages lost, or recording began mid-episode)")
+            newest = self.newest.get(session, -1)
+            if episode_id in self.written.get(session, ()):
+                self._discard("after_written", kind)
+                return None
+            if episode_id <= newest - self.keep:
+                self._discard("late", kind)  # a late message of an episode already given up
+                return None
+            ep = self.pending[key] = PendingEpisode(episode_id, seed)
+            self._opened += 1
+            self.newest[session] = newest = max(newest, episode_id)
+            for old_key, old in list(self.pending.items()):
+                if old_key[0] == session and old.episode_id <= newest - self.keep:
+                    self._drop(old_key, old, "incomplete (messages lost, or recording began mid-episode)")
+                elif old_key[0] != session and self._opened - self._touched.get(old_key, 0) > self.keep:
+                    self._drop(old_key, old, f"incomplete: no message for it while {self.keep} episodes of "
+                                             "another simulator session began (its simulator stopped?)")
         elif ep.seed != seed:
-            raise EpisodeAssemblyError(f"episode {episode_id}: seed {seed} in one message, {ep.seed} in another")
+            self._discard("rejected", kind)
+            raise EpisodeAssemblyError(f"{self.describe(session, episode_id, ep.seed)}: seed {seed} in one "
+                                       f"message, {ep.seed} in another")
+        self._touched[key] = self._opened
         return ep
 
-    def _drop(self, ep: PendingEpisode, why: str) -> None:
-        self.pending.pop(ep.episode_id, None)
+    def _drop(self, key: Key, ep: PendingEpisode, why: str) -> None:
+        self.pending.pop(key, None)
+        self._touched.pop(key, None)
         self.dropped += 1
+        self._discard("incomplete", "state", len(ep.states))
+        if ep.status is not None:
+            self._discard("incomplete", "status")
         have = sorted(ep.states)
-        self.problems.append(f"episode {ep.episode_id} (seed {ep.seed}): {why}; had {len(have)} states"
+        self.problems.append(f"{self.describe(key[0], ep.episode_id, ep.seed)}: {why}; had {len(have)} states"
                              + ("" if ep.status is None else f" of {int(ep.status.steps) + 1}"))
+        del self.problems[:-100]  # the most recent reasons; the counts above are complete
 
-    def _try_finish(self, ep: PendingEpisode) -> list[EpisodeRecord]:
+    def _try_finish(self, session: Hashable, ep: PendingEpisode) -> list[EpisodeRecord]:
         if not ep.complete():
             return []
-        del self.pending[ep.episode_id]
-        return [self.build(ep.states, ep.status)]
+        key = (session, ep.episode_id)
+        del self.pending[key]
+        self._touched.pop(key, None)
+        written = self.written.setdefault(session, set())
+        written.add(ep.episode_id)
+        newest = self.newest.get(session, ep.episode_id)
+        for old in [i for i in written if i <= newest - 2 * self.keep]:  # those are "late" from now on
+            written.discard(old)
+        try:
+            return [self.build(ep.states, ep.status)]
+        except EpisodeAssemblyError:
+            self._discard("rejected", "state", len(ep.states))
+            self._discard("rejected", "status")
+            raise
 
     def build(self, states: dict[int, CrowdStateData], status: Any) -> EpisodeRecord:
         """The EpisodeRecord of states 0..T and the final status."""
