@@ -40,8 +40,10 @@ bench: $(STAMP)
 	$(BIN)/snce-nav bench --json results/bench.json
 
 # colcon build of both packages (snce_nav_msgs, snce_nav) with the pip-installed colcon and ROS wheels, in a
-# scratch workspace; the node executables must land where `ros2 run snce_nav <exe>` looks for them.
-colcon-check: $(STAMP)
+# scratch workspace; the node executables must land where `ros2 run snce_nav <exe>` looks for them. The venv is
+# built when it is missing, never reinstalled by this check (`make venv` does that).
+colcon-check:
+	test -f $(STAMP) || $(MAKE) venv
 	rm -rf $(COLCON_WS) && mkdir -p $(COLCON_WS)
 	cd $(COLCON_WS) && PATH=$(abspath $(BIN)):$$PATH VIRTUAL_ENV=$(abspath $(VENV)) $(abspath $(BIN))/colcon \
 		--log-base log build --base-paths $(CURDIR) $(CURDIR)/msg_defs --build-base build --install-base install \

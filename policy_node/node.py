@@ -17,7 +17,8 @@ exceeds the robot's v_pref. When no fresh state has come for ``stale_after`` sec
 zero command is sent (the robot stops), whatever the time source. The node never dies of bad input.
 
 Decision latency (state received -> command published, wall clock) is logged as p50/p99 every
-``latency_log_period`` seconds and at shutdown, and written to ``stats_file`` (JSON) when that is set.
+``latency_log_period`` seconds when new decisions were made since the last line, and at shutdown, and written
+to ``stats_file`` (JSON) when that is set.
 """
 from __future__ import annotations
 
@@ -29,7 +30,9 @@ from pathlib import Path
 import numpy as np
 from geometry_msgs.msg import Twist, TwistStamped
 from rclpy.clock import Clock, ClockType
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rclpy.parameter import Parameter
 from snce_nav_msgs.msg import CrowdState
 
 from snce_nav.data.conventions import FRAME_ID, actions_to_twists
@@ -40,6 +43,7 @@ from snce_nav.ros.convert import human_next_velocities, observation_from_state
 from snce_nav.ros.errors import MalformedMessageError, ParameterError
 from snce_nav.ros.latency import LatencyStats
 from snce_nav.ros.params import POLICY_NODE_DEFAULTS, check_unknown, declare_parameters, declare_sim_config
+from snce_nav.ros.policy_params import RUNTIME, check_policy_choice, load_error, runtime_change
 from snce_nav.ros.policy_guard import Bounds, SimTime, Watchdog, check_state, clamp_speed
 from snce_nav.ros.spin import node_main
 
@@ -52,9 +56,11 @@ class PolicyNode(LifecycleNode):
     def __init__(self, **kwargs) -> None:
         super().__init__(self.node_name, **kwargs)
         self.config = declare_sim_config(self)
-        p = declare_parameters(self, POLICY_NODE_DEFAULTS)
+        p = declare_parameters(self, POLICY_NODE_DEFAULTS, mutable=RUNTIME)  # the others are read-only
         self.p = p
         check_unknown(self)  # before anything is loaded: a typo is one line and exit 2
+        self.add_on_set_parameters_callback(self.on_set_parameters)
+        self.add_post_set_parameters_callback(self.on_parameters_set)
         self.bounds = Bounds(p["max_speed"], p["max_v_pref"], p["max_position"], p["max_radius"])
         self.stamped = p["enable_stamped_cmd_vel"]
         # stale_after > 0: seconds; 0: 2 dt; < 0: no staleness check (lockstep evaluation without /clock)
@@ -70,8 +76,10 @@ class PolicyNode(LifecycleNode):
         self.hot_subscriptions: list = []
         self.hot_services: list = []  # parameter and lifecycle services: served on the spinner's slow turn
         self.episode_id: int | None = None
+        self.answered_ns: int | None = None  # crowd_state: stamp of the last state answered
         self.latency = LatencyStats()
         self.decisions = 0
+        self._logged_decisions = 0  # timed decisions when the latency line was last logged
         self.zero_replies = 0
         self.clamped = 0
         self._warned: dict[str, float] = {}
@@ -87,21 +95,45 @@ class PolicyNode(LifecycleNode):
                 raise ParameterError(self._failure or "configure failed")
             self.trigger_activate()
 
+    # ------------------------------------------------------------------------ parameters set at runtime
+    def on_set_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
+        """``policy`` and ``checkpoint``: checked now, applied at the next configure; refused while a policy
+        is loaded (the others are read-only, refused by rclpy)."""
+        loaded = self.p["policy"] if self.policy is not None else None
+        for param in parameters:
+            if param.name in RUNTIME:
+                try:
+                    runtime_change(param.name, param.value, self.p, loaded, self.get_name())
+                except SnceNavError as err:
+                    return SetParametersResult(successful=False, reason=str(err))
+        return SetParametersResult(successful=True)
+
+    def on_parameters_set(self, parameters: list[Parameter]) -> None:
+        for param in parameters:
+            if param.name in RUNTIME:
+                self.p[param.name] = param.value
+                self.get_logger().info(f"parameter '{param.name}' set to {param.value!r}: used by the next "
+                                       "configure")
+
     # ------------------------------------------------------------------------ lifecycle
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         p = self.p
+        stage = "loading"
         try:
+            check_policy_choice(p["policy"], p["checkpoint"])
             try:
                 self.policy = make_policy(p["policy"], p["checkpoint"] or None)
-            except ValueError as err:
-                if isinstance(err, SnceNavError):
-                    raise
-                raise ParameterError(f"parameter 'policy': {err}") from None
+            except SnceNavError:
+                raise
+            except Exception as err:  # whatever the loader raised: one line naming the parameter and file
+                raise ParameterError(load_error(err, p["policy"], p["checkpoint"])) from None
+            stage = "warming up"
             self.warm_up()
-        except SnceNavError as err:
-            self._failure = str(err)
+        except Exception as err:  # a user's mistake (SnceNavError) or anything else: one line saying why
+            self._failure = str(err) if isinstance(err, SnceNavError) else \
+                f"configure failed while {stage} policy '{p['policy']}': {type(err).__name__}: {err}"
             if not self.p["autostart"]:
-                self.get_logger().error(f"configure failed: {err}")
+                self.get_logger().error(f"configure failed: {self._failure}")
             self.policy = None
             return TransitionCallbackReturn.FAILURE
         cmd_type = TwistStamped if self.stamped else Twist
@@ -158,11 +190,12 @@ class PolicyNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def stop(self) -> None:
-        """One zero command on cmd_vel."""
+        """One zero command on cmd_vel. crowd_state: a TwistStamped one carries the stamp of the last state
+        answered (now if none), so a lockstep simulator never takes it for the reply to a later state."""
         if self.standard is not None:
             self.publish_body(np.zeros(3), None)
         else:
-            self.publish(np.zeros(2), None)
+            self.publish(np.zeros(2), self.answered_ns)
 
     def _release(self) -> None:
         if self.standard is not None:
@@ -246,9 +279,11 @@ class PolicyNode(LifecycleNode):
         return action
 
     def publish(self, action: np.ndarray, stamp_ns: int | None) -> None:
+        """A simulator action as the crowd_state interface's world-frame command (frame FRAME_ID)."""
         if self.pub_cmd is None:
             return
-        """A simulator action as the crowd_state interface's world-frame command (frame FRAME_ID)."""
+        if stamp_ns is not None:
+            self.answered_ns = stamp_ns
         self.publish_twist(actions_to_twists(action[None], self.config.kinematics, self.config.dt)[0], stamp_ns,
                            FRAME_ID)
 
@@ -276,20 +311,23 @@ class PolicyNode(LifecycleNode):
             self.sim_time.reset()  # the simulator went away; a restarted one starts its clock again
             self.warn("no state", f"no fresh {names.CROWD_STATE} for {self.stale_ns / 1e9:g}s of wall time: "
                                   "zero velocity")
-            self.publish(np.zeros(2), None)
+            self.stop()
 
     def figures(self) -> dict:
         return {"policy": self.p["policy"], "decisions": self.decisions, "zero_replies": self.zero_replies,
                 "clamped": self.clamped, **self.latency.summary_ms()}
 
-    def log_latency(self) -> None:
-        if self.latency.count:
+    def log_latency(self, final: bool = False) -> None:
+        """The latency line: periodically only when decisions came since the last one (an idle node stays
+        quiet), and at shutdown (``final``) whenever there were any."""
+        if self.latency.count and (final or self.latency.count != self._logged_decisions):
+            self._logged_decisions = self.latency.count
             f = self.figures()
             self.get_logger().info(f"decision latency p50={f['latency_p50_ms']:.3f} ms "
                                    f"p99={f['latency_p99_ms']:.3f} ms over {f['decisions']} decisions")
 
     def close(self) -> None:
-        self.log_latency()
+        self.log_latency(final=True)
         if self.p["stats_file"]:
             Path(self.p["stats_file"]).write_text(json.dumps(self.figures(), indent=1) + "\n", encoding="utf-8")
 

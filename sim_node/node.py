@@ -45,9 +45,14 @@ Modes:
   The protocol (start-up, reset handshake, re-publish, abort) is ``snce_nav.ros.lockstep.LockstepProtocol``;
   this node only feeds it ROS events. The first state goes out once the policy (the node publishing
   cmd_vel) has a subscription this node's publisher matched: on crowd/state, or on odom with
-  ``interface:=standard``. A TwistStamped reply stamped with a state's stamp answers that state. A state
-  without reply for ``reply_timeout`` is published again; after ``abort_after`` s without a step the
+  ``interface:=standard``. A TwistStamped reply stamped with a state's stamp answers that state; any other
+  stamp steps nothing and is counted (warned about when it is no state's stamp; the abort names both counts).
+  A state without reply for ``reply_timeout`` is published again; after ``abort_after`` s without a step the
   episode ends ABORTED. Deterministic, and as fast as the round trip.
+
+In both modes a cmd_vel publisher that leaves the lifecycle state ``active`` (``snce_nav.ros.policy_watch``)
+ends the running episode ABORTED at once (its stop command is no step of it), and no episode starts until it
+is active again.
 - realtime: a 1/dt wall-clock timer steps with the latest command; a command older than ``cmd_timeout``
   is stale and the robot gets zero velocity.
 
@@ -63,8 +68,7 @@ import math
 import time
 
 import numpy as np
-import rclpy
-from geometry_msgs.msg import Pose, PoseArray, PoseStamped, Twist, TwistStamped
+from geometry_msgs.msg import PoseArray, PoseStamped, Twist, TwistStamped
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -81,6 +85,8 @@ from snce_nav.ros.lockstep import LockstepProtocol
 from snce_nav.ros.markers import MarkerThrottle, scene_markers
 from snce_nav.ros.params import SIM_NODE_DEFAULTS, check_unknown, declare_parameters, declare_sim_config
 from snce_nav.ros.policy_guard import clamp_speed
+from snce_nav.ros.policy_watch import PolicyWatch
+from sim_node.people import PeopleSensor
 from snce_nav.ros.spin import node_main
 from snce_nav.ros.standard import body_to_action, quaternion_of, to_body
 from snce_nav.sim.config import SEED_OFFSETS, Kinematics, Phase
@@ -98,7 +104,7 @@ ROTATION_TOLERANCE = 1e-9  # relative: a turn this close to rotation_limit (floa
 MATCH_GRACE_S = 1.0
 
 
-class SimNode(Node):
+class SimNode(PeopleSensor, Node):
     def __init__(self, **kwargs) -> None:
         super().__init__("sim_node", **kwargs)
         self.config = declare_sim_config(self)
@@ -152,6 +158,13 @@ class SimNode(Node):
         cmd_sub = self.create_subscription(cmd_type, names.CMD_VEL, self.on_cmd, qos.reliable(qos.COMMAND_DEPTH),
                                            raw=True)
         self.hot_subscriptions = [cmd_sub]  # served by snce_nav.ros.spin.FastSpinner
+        # the policy's lifecycle: an episode it walks away from ends ABORTED, the next waits until it is back
+        self.policy_watch = PolicyWatch(  # its subscriptions served before cmd_vel: a deactivation before its stop
+            self, names.CMD_VEL, self.on_policy_left, lambda name: self.get_logger().info(f"{name} is active again"),
+            lambda subs: setattr(self, "hot_subscriptions", [*subs, cmd_sub]))
+        self.next_watch = 0.0
+        self.abort_reason: str | None = None  # why the current episode is being ended ABORTED, when not silence
+        self.wrong_stamps = self.late_replies = 0  # stamped replies of the current episode that stepped nothing
         self.protocol = LockstepProtocol(
             clock=time.monotonic, start=self.start_episode, publish=self.publish_state, advance=self.step,
             end=self.end_episode, ready=self.policy_ready, warn=self.warn_lockstep,
@@ -200,11 +213,17 @@ class SimNode(Node):
             self.housekeeping()
 
     def housekeeping(self) -> None:
-        """Lockstep: let the protocol start, re-publish or abort. Realtime: start a pending reset."""
+        """Lockstep: let the protocol start, re-publish or abort. Realtime: start a pending reset. Both: watch
+        the lifecycle of new cmd_vel publishers (twice a second)."""
+        now = time.monotonic()
+        if now >= self.next_watch:
+            self.next_watch = now + 0.5
+            self.policy_watch.poll()
         if self.protocol is not None:
             self.protocol.poll()
             return
-        if self.pending_reset is None or self.state_subscribers() < self.p["min_subscribers"]:
+        if self.pending_reset is None or self.state_subscribers() < self.p["min_subscribers"] \
+                or not self.policy_watch.ready():
             return
         phase, seed = self.pending_reset
         self.pending_reset = None
@@ -229,7 +248,7 @@ class SimNode(Node):
         been listed for MATCH_GRACE_S (a listed subscription with incompatible QoS never matches); a state
         that got lost anyway is published again after ``reply_timeout``.
         """
-        if self.state_subscribers() < self.p["min_subscribers"]:
+        if self.state_subscribers() < self.p["min_subscribers"] or not self.policy_watch.ready():
             return False
         if not self.p["wait_for_policy"]:
             return True
@@ -248,6 +267,20 @@ class SimNode(Node):
             return now - self.policy_seen_at >= MATCH_GRACE_S  # its people / goal_pose subscriptions too
         return matched >= len(subs) or now - self.policy_seen_at >= MATCH_GRACE_S
 
+    def on_policy_left(self, name: str, state: str) -> None:
+        """A cmd_vel publisher left the active state: the episode it drove ends ABORTED (interrupted), so that
+        its stop command, or whatever drives the robot next, never becomes part of it."""
+        running = self.protocol.running if self.protocol is not None else self.running
+        if not running:
+            self.get_logger().info(f"{name} is {state}: the next episode waits until it is active again")
+            return
+        self.abort_reason = f"interrupted: {name} left the active state ({state})"
+        if self.protocol is not None:
+            self.protocol.interrupt(self.abort_reason)
+        else:
+            self.running = False
+            self.end_episode(Outcome.ABORTED)
+
     def warn_lockstep(self, text: str) -> None:
         where = f"episode {self.episode_id} (seed {int(self.sim.seeds[0])}) step {int(self.sim.steps[0])}"
         self.get_logger().warning(f"{where}: {text}", throttle_duration_sec=1.0)
@@ -265,6 +298,7 @@ class SimNode(Node):
         self.phase_of_episode = phase
         self.rewards, self.min_separation = [], math.inf
         self.latest_cmd, self.latest_cmd_time = None, -math.inf
+        self.wrong_stamps = self.late_replies = 0
         if self.standard and (self.p["people_noise"] > 0 or self.p["people_dropout"] > 0):
             self.people_rng = np.random.default_rng([int(self.p["people_seed"]) % 2**64, int(seed) % 2**64])
         self.publish_status(Outcome.RUNNING)
@@ -276,9 +310,12 @@ class SimNode(Node):
         """The episode ended (its final state is out; ABORTED: the policy stopped answering)."""
         self.publish_status(outcome)
         if outcome is Outcome.ABORTED:
+            why, self.abort_reason = self.abort_reason, None
+            stamps = f" with the state's stamp (replies with a stamp of no state: {self.wrong_stamps}, of an " \
+                f"earlier state: {self.late_replies})" if self.wrong_stamps or self.late_replies else ""
+            why = why or f"no reply{stamps} on {names.CMD_VEL} for {self.p['abort_after']:g}s"
             self.get_logger().error(f"episode {self.episode_id} (seed {int(self.sim.seeds[0])}) aborted after "
-                                    f"{int(self.sim.steps[0])} steps: no reply on {names.CMD_VEL} for "
-                                    f"{self.p['abort_after']:g}s")
+                                    f"{int(self.sim.steps[0])} steps: {why}")
         if self.p["auto_reset"]:
             limit = self.p["episodes"]
             if limit > 0 and self.episodes_started >= limit:
@@ -302,7 +339,21 @@ class SimNode(Node):
         if not self.lockstep:
             self.latest_cmd, self.latest_cmd_time = action, time.monotonic()
             return
+        if self.stamped and stamp_ns != self.clock_ns:
+            self.unmatched_stamp(stamp_ns)
         self.protocol.on_reply(action, stamp_ns == self.clock_ns if self.stamped else None)
+
+    def unmatched_stamp(self, stamp_ns: int) -> None:
+        """A stamped reply not for the current state: an earlier state's (a late answer, or a stop command stamped
+        with the last state answered) is counted; a stamp of no state is counted and warned about (throttled)."""
+        if self.episode_start_ns <= stamp_ns < self.clock_ns and (stamp_ns - self.episode_start_ns) % self.dt_ns == 0:
+            self.late_replies += 1
+            return
+        self.wrong_stamps += 1
+        self.get_logger().warning(
+            f"{names.CMD_VEL}: a TwistStamped stamped {stamp_ns} ns answers no state (the current state is "
+            f"stamped {self.clock_ns} ns); ignored ({self.wrong_stamps} so far this episode). A lockstep reply "
+            "carries the stamp of the state it answers", throttle_duration_sec=1.0)
 
     def command_action(self, twist: np.ndarray) -> np.ndarray | None:
         """The simulator action of a command (Twist fields (6,)), or None when it is ignored (logged).
@@ -423,32 +474,6 @@ class SimNode(Node):
         vx, vy = (float(v) for v in self.sim.robot_vel[0])
         return cdr.encode_odometry(self.clock_ns, self.global_frame, self.p["base_frame"], (x, y, 0.0),
                                    quaternion_of(theta), (*to_body(vx, vy, theta), 0.0), (0.0, 0.0, self.yaw_rate))
-
-    def people_message(self, state: cdr.CrowdStateData) -> PoseArray:
-        """The people of ``state`` as a sensor reports them (range, dropout, noise; module docstring), drawn
-        once per state: a re-published state goes out with the same message."""
-        if self.people_cache is not None and self.people_cache[0] == state.stamp_ns:
-            return self.people_cache[1]
-        pos, vel = state.human_pos.copy(), state.human_vel
-        keep = np.ones(len(pos), dtype=bool)
-        if self.p["people_range"] > 0:
-            keep &= np.hypot(*(pos - state.robot_pos).T) <= self.p["people_range"]
-        if self.people_rng is not None:  # the same draws for every message, whoever is in range
-            dropped = self.people_rng.random(len(pos)) < self.p["people_dropout"]
-            pos += self.people_rng.standard_normal(pos.shape) * self.p["people_noise"]
-            keep &= ~dropped
-        msg = PoseArray()
-        self._stamp(msg.header, self.global_frame)
-        poses = []
-        for (x, y), (vx, vy) in zip(pos[keep].tolist(), vel[keep].tolist()):
-            pose = Pose()
-            pose.position.x, pose.position.y = x, y
-            if vx or vy:  # heading of the (true) velocity; identity at rest
-                _, _, pose.orientation.z, pose.orientation.w = quaternion_of(math.atan2(vy, vx))
-            poses.append(pose)
-        msg.poses = poses
-        self.people_cache = (state.stamp_ns, msg)
-        return msg
 
 
 main = node_main(SimNode)

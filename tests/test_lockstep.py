@@ -256,3 +256,19 @@ def test_a_failed_step_ends_the_episode_without_a_state():
 def test_bad_settings_name_the_parameter(kwargs, field):
     with pytest.raises(ValueError, match=f"'{field}'"):
         World(**kwargs)
+
+
+@pytest.mark.parametrize("stamped", [False, True])
+def test_an_interrupted_episode_ends_aborted_and_the_stop_command_steps_nothing(stamped):
+    # a deactivated policy's zero command was the reply to the state it never saw, and the episode went on
+    w = World(length=10, reply_timeout=0.5, stamped=stamped)
+    w.p.request_reset("test", 1)
+    w.p.on_reply("a0", matches=True if stamped else None)
+    assert w.p.interrupt("interrupted: /policy_node left the active state (deactivating)")
+    assert w.ended == [(0, Outcome.ABORTED)] and w.p.aborted == 1
+    assert not w.p.on_reply("stop", matches=True if stamped else None)  # even one with the current stamp
+    assert [(s, a) for _, s, a in w.actions] == [(0, "a0")]
+    assert not w.p.interrupt("again")  # nothing running: nothing to end
+    w.p.request_reset("test", 2)
+    assert w.p.on_reply("b0", matches=True if stamped else None)  # the next episode's first reply steps it
+    assert [(e, s, a) for e, s, a in w.actions][-1] == (1, 0, "b0")

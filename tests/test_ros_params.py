@@ -190,6 +190,13 @@ BAD_ARGUMENTS = [
     ("sim_node", {"interface": "both"}, "'interface': 'both' must be one of crowd_state, standard"),
     ("sim_node", {"people_dropout": 1.0}, "'people_dropout': 1.0 must be in [0, 1)"),
     ("policy_node", {"people_velocity_alpha": 0.0}, "'people_velocity_alpha': 0.0 must be in (0, 1]"),
+    # sizes that would exhaust memory: numpy's MemoryError traceback, or "configure failed" and nothing else
+    ("sim_node", {"human_num": 10**12}, "'human_num': 1000000000000 must be >= 1 and <= 1000"),
+    ("policy_node", {"human_num": 10**12}, "'human_num': 1000000000000 must be >= 1 and <= 1000"),
+    ("sim_node", {"state_qos_depth": 10**12}, "'state_qos_depth': 1000000000000 must be >= 1 and <= 100000"),
+    # a missing checkpoint was reported against parameter 'policy'
+    ("policy_node", {"checkpoint": "/nonexistent/bc.pt"}, "parameter 'checkpoint': file /nonexistent/bc.pt does "
+                                                          "not exist"),
 ]
 
 
@@ -197,7 +204,11 @@ def test_bad_parameters_give_one_log_line_and_exit_2_for_every_node(tmp_path):
     from snce_nav.ros.processes import graph_environment, node_command, random_domain_id
 
     typo = write_params_file(tmp_path / "typo.yaml", {"/**": {"human_nun": 3}})
-    cases = BAD_ARGUMENTS + [("sim_node", None, "unknown parameter 'human_nun'")]
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_text("not a state_dict\n")
+    cases = BAD_ARGUMENTS + [("sim_node", None, "unknown parameter 'human_nun'"),
+                             ("policy_node", {"checkpoint": str(garbage)},  # torch's multi-line error: one line
+                              f"parameter 'checkpoint': policy 'bc-snce' could not load {garbage}")]
     env = graph_environment(random_domain_id())
     procs = []
     for exe, params, _ in cases:

@@ -163,3 +163,20 @@ def test_the_watchdog_stops_the_robot_on_wall_time_when_sim_time_stops_with_the_
         assert len(replies) == count + 1 and not replies[-1][1].any()  # one stop command, not a stream
         assert policy.stop() == 0
     assert "no fresh crowd/state for 0.5s of wall time" in policy.log_text()
+
+
+def test_an_idle_node_does_not_repeat_its_latency_line(tmp_path):
+    sim = CrowdSim(SimConfig())
+    sim.reset([1000])
+    with ros_graph(tmp_path) as (graph, probe):
+        policy, replies, send = _policy_probe(graph, probe, {"policy": "orca", "latency_log_period": 0.2,
+                                                             "stale_after": -1.0})
+        send(state_from_sim(sim, 0, episode_id=0, stamp_ns=0))
+        probe.spin_for(2.0)  # about ten periods, no new decision
+        lines = [line for line in policy.log_text().splitlines() if "decision latency" in line]
+        assert len(lines) == 1 and "over 1 decisions" in lines[0], lines
+        send(state_from_sim(sim, 0, episode_id=0, stamp_ns=0))
+        probe.spin_until(lambda: "over 2 decisions" in policy.log_text(), 10, "the line for the new decision")
+        assert policy.stop() == 0
+    lines = [line for line in policy.log_text().splitlines() if "decision latency" in line]
+    assert len(lines) == 3 and "over 2 decisions" in lines[-1], lines  # and once at shutdown

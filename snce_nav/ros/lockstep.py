@@ -15,7 +15,9 @@ The rules (docs/ros.md, "The lockstep protocol", has the sequence diagram):
    has passed), so that reply never becomes the first command of the next episode.
 4. Retry: a state with no reply for ``reply_timeout`` is published again, and again every
    ``reply_timeout``, so a restarted or late policy gets it.
-5. Abort: after ``abort_after`` seconds without a step the episode ends with ``Outcome.ABORTED``.
+5. Abort: after ``abort_after`` seconds without a step the episode ends with ``Outcome.ABORTED``; so it does at
+   once on ``interrupt`` (the transport saw the policy go away, e.g. deactivated: its stop command must not be
+   taken for a reply).
 
 Matching replies to states. With stamped replies (TwistStamped carrying the state's stamp) the transport
 says whether a reply answers the current state, and the first such reply steps it; later ones (answers
@@ -142,6 +144,19 @@ class LockstepProtocol:
         if outcome.final:
             self.running = False
             self._end(outcome)
+        return True
+
+    def interrupt(self, reason: str) -> bool:
+        """End the running episode ABORTED now (the policy walked away, e.g. it was deactivated): no later reply
+        steps it. Whether an episode was running."""
+        if not self.running:
+            return False
+        self.running = False
+        self.answered = True
+        self.owed.clear()  # the policy that went away answers none of them (its stop command: no one asked)
+        self.aborted += 1
+        self._warn(f"{reason}: episode aborted")
+        self._end(Outcome.ABORTED)
         return True
 
     def poll(self) -> None:

@@ -55,15 +55,28 @@ def sim_config_to_values(config: SimConfig) -> dict[str, Any]:
     return config.to_dict()
 
 
-def declare_parameters(node: Any, defaults: Mapping[str, Any]) -> dict[str, Any]:
+def checked(name: str, value: Any, default: Any) -> Any:
+    """``value`` converted to the type of ``default`` and range-checked, else ParameterError naming ``name``."""
+    return check_value(name, _coerce(name, value, default))
+
+
+def declare_parameters(node: Any, defaults: Mapping[str, Any], mutable: Sequence[str] = ()) -> dict[str, Any]:
     """Declare ``defaults`` on an rclpy node (dynamic typing) and return their values, type-checked and
-    range-checked (``RANGES``); the values follow this module's precedence rules, not rcl's."""
+    range-checked (``RANGES``); the values follow this module's precedence rules, not rcl's.
+
+    Every parameter not named in ``mutable`` is read-only: the node reads it once, at start-up, so a change
+    at runtime (SetParameters, ``ros2 param set``) is refused with the reason (``explain_read_only``) instead
+    of reported as a success and ignored. A ``mutable`` one needs the node's own on-set callback, which checks
+    and applies it."""
     from rcl_interfaces.msg import ParameterDescriptor
 
     resolved = node_overrides(node)
+    explain_read_only(node)
     out = {}
     for name, default in defaults.items():
-        descriptor = ParameterDescriptor(dynamic_typing=True)
+        how = "checked and applied by the node when set at runtime" if name in mutable else \
+            f"read-only: {node.get_name()} reads it at start-up; restart it with -p {name}:=VALUE"
+        descriptor = ParameterDescriptor(dynamic_typing=True, read_only=name not in mutable, description=how)
         value = resolved.values.get(name, default)
         if value is None:  # an empty YAML value: keep the default
             value = default
@@ -74,6 +87,27 @@ def declare_parameters(node: Any, defaults: Mapping[str, Any]) -> dict[str, Any]
             where = resolved.where.get(name)
             raise ParameterError(f"{err} (set by {where})" if where else str(err)) from None
     return out
+
+
+def explain_read_only(node: Any) -> None:
+    """Make the node's refusal of a read-only parameter (rclpy: "Trying to set a read-only parameter: x.") say
+    why and what to do instead; both parameter services go through ``set_parameters_atomically``."""
+    if getattr(node, "_snce_explains_read_only", False):
+        return
+    node._snce_explains_read_only = True
+    original = node.set_parameters_atomically
+
+    def set_parameters_atomically(parameter_list):
+        result = original(parameter_list)
+        if not result.successful and result.reason.startswith("Trying to set a read-only parameter"):
+            frozen = [q.name for q in parameter_list if node.has_parameter(q.name)
+                      and node.describe_parameter(q.name).read_only]
+            if frozen:
+                result.reason = (f"parameter '{frozen[0]}' is read-only: {node.get_name()} reads it once, at "
+                                 f"start-up; restart the node with -p {frozen[0]}:=VALUE to change it")
+        return result
+
+    node.set_parameters_atomically = set_parameters_atomically
 
 
 def declare_sim_config(node: Any) -> SimConfig:
@@ -177,6 +211,16 @@ def _above(lo: float) -> tuple[Callable[[Any], bool], str]:
     return (lambda v: v > lo), f"must be > {lo:g}"
 
 
+def _between(lo: float, hi: float, why: str) -> tuple[Callable[[Any], bool], str]:
+    return (lambda v: lo <= v <= hi), f"must be >= {lo:g} and <= {hi:g} ({why})"
+
+
+# Upper limits of the values that size memory: beyond them a node would try to allocate more than a machine has
+# (a crowd/state message holds every human and each publisher keeps state_qos_depth of them).
+MAX_HUMAN_NUM = 1000
+MAX_QOS_DEPTH = 100_000
+
+
 def _one_of(*choices: str) -> tuple[Callable[[Any], bool], str]:
     return (lambda v: v in choices), "must be one of " + ", ".join(choices)
 
@@ -184,7 +228,7 @@ def _one_of(*choices: str) -> tuple[Callable[[Any], bool], str]:
 # Checks beyond the type, by parameter name (SimConfig checks its own fields; these are the ones it lets pass
 # or that belong to the nodes). Every float parameter must also be finite.
 RANGES: dict[str, tuple[Callable[[Any], bool], str]] = {
-    "human_num": _at_least(1),
+    "human_num": _between(1, MAX_HUMAN_NUM, "the simulator and every message hold each human"),
     "mode": _one_of("lockstep", "realtime"),
     "phase": _one_of("train", "val", "test"),
     "seed_offset": _at_least(-1),
@@ -193,13 +237,13 @@ RANGES: dict[str, tuple[Callable[[Any], bool], str]] = {
     "reply_timeout": _above(0),
     "min_subscribers": _at_least(0),
     "markers_rate": _at_least(0),
-    "state_qos_depth": _at_least(1),
+    "state_qos_depth": _between(1, MAX_QOS_DEPTH, "messages kept in memory by the publisher"),
     "latency_log_period": _above(0),
     "max_speed": _above(0),
     "max_v_pref": _above(0),
     "max_position": _above(0),
     "max_radius": _above(0),
-    "qos_depth": _at_least(1),
+    "qos_depth": _between(1, MAX_QOS_DEPTH, "messages kept in memory by each subscription"),
     "interface": _one_of("crowd_state", "standard"),
     "people_noise": _at_least(0),
     "people_range": _at_least(0),

@@ -29,11 +29,95 @@ def random_domain_id(rng: random.Random | None = None) -> int:
     return (rng or random.SystemRandom()).randint(1, MAX_DOMAIN_ID)
 
 
+# Fast DDS's variables naming a profiles file (the second is the deprecated name Fast DDS 3 still reads).
+PROFILES_VARIABLES = ("FASTDDS_DEFAULT_PROFILES_FILE", "FASTRTPS_DEFAULT_PROFILES_FILE")
+FASTDDS_RMWS = ("", "rmw_fastrtps_cpp", "rmw_fastrtps_dynamic_cpp")
+# rmw's own LOCALHOST mode still binds the discovery and data sockets on 0.0.0.0 and every interface; this
+# profile binds every UDP socket to 127.0.0.1 (no multicast: discovery by unicast to the loopback ports of
+# participant ids 0..99) and keeps shared memory, which opens no socket, for the data between processes.
+LOCALHOST_PROFILE = """<?xml version="1.0" encoding="UTF-8"?>
+<!-- snce_nav: DDS on the loopback interface only (written by snce_nav.ros.processes) -->
+<dds xmlns="http://www.eprosima.com">
+  <profiles>
+    <transport_descriptors>
+      <transport_descriptor>
+        <transport_id>snce_nav_loopback_udp</transport_id>
+        <type>UDPv4</type>
+        <interfaceWhiteList><address>127.0.0.1</address></interfaceWhiteList>
+        <maxInitialPeersRange>100</maxInitialPeersRange>
+      </transport_descriptor>
+      <transport_descriptor>
+        <transport_id>snce_nav_shm</transport_id>
+        <type>SHM</type>
+      </transport_descriptor>
+    </transport_descriptors>
+    <participant profile_name="snce_nav_localhost" is_default_profile="true">
+      <rtps>
+        <userTransports>
+          <transport_id>snce_nav_shm</transport_id>
+          <transport_id>snce_nav_loopback_udp</transport_id>
+        </userTransports>
+        <useBuiltinTransports>false</useBuiltinTransports>
+        <builtin>
+          <metatrafficUnicastLocatorList>
+            <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
+          </metatrafficUnicastLocatorList>
+          <initialPeersList>
+            <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
+          </initialPeersList>
+        </builtin>
+        <defaultUnicastLocatorList>
+          <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
+        </defaultUnicastLocatorList>
+      </rtps>
+    </participant>
+  </profiles>
+</dds>
+"""
+
+
+def localhost_profile_file() -> Path:
+    """LOCALHOST_PROFILE as a file in this user's private directory under the temporary directory."""
+    import tempfile
+
+    folder = Path(tempfile.gettempdir()) / f"snce_nav-{os.getuid()}"
+    folder.mkdir(mode=0o700, exist_ok=True)
+    info = folder.lstat()
+    if not folder.is_dir() or folder.is_symlink() or info.st_uid != os.getuid():  # someone else's: a fresh one
+        folder = Path(tempfile.mkdtemp(prefix="snce_nav-"))
+    path = folder / "fastdds_localhost.xml"
+    if not path.is_file() or path.read_text(encoding="utf-8") != LOCALHOST_PROFILE:
+        tmp = folder / f".fastdds_localhost.{os.getpid()}.xml"
+        tmp.write_text(LOCALHOST_PROFILE, encoding="utf-8")
+        os.replace(tmp, path)
+    return path
+
+
+def wants_localhost_profile(env: Mapping[str, str]) -> bool:
+    """Whether ``env`` asks for DDS on this host only and leaves the how to this package: discovery range
+    LOCALHOST (or unset: this package's default), Fast DDS, no profiles file and no static peers of its own."""
+    return (env.get(DISCOVERY_RANGE, "LOCALHOST") == "LOCALHOST"
+            and env.get("RMW_IMPLEMENTATION", "") in FASTDDS_RMWS
+            and not any(env.get(v) for v in PROFILES_VARIABLES) and not env.get("ROS_STATIC_PEERS"))
+
+
+def use_localhost_profile(env: dict[str, str]) -> None:
+    """Put DDS of ``env``'s processes on the loopback interface (``wants_localhost_profile``): Fast DDS reads
+    LOCALHOST_PROFILE, and ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT stops rmw from replacing its transports
+    with its own LOCALHOST mode's, which binds 0.0.0.0. Anything else is left as it is."""
+    if wants_localhost_profile(env):
+        env[PROFILES_VARIABLES[0]] = str(localhost_profile_file())
+        env[DISCOVERY_RANGE] = "SYSTEM_DEFAULT"
+
+
 def graph_environment(domain_id: int | None = None, base: Mapping[str, str] | None = None) -> dict[str, str]:
-    """Environment for node processes: the given domain (if any), discovery on this host only, unbuffered logs."""
+    """Environment for node processes: the given domain (if any), DDS on this host only (on the loopback
+    interface, ``use_localhost_profile``, unless the environment sets a discovery range, a Fast DDS profiles
+    file, static peers or another RMW), unbuffered logs."""
     env = dict(os.environ if base is None else base)
     if domain_id is not None:
         env["ROS_DOMAIN_ID"] = str(int(domain_id))
+    use_localhost_profile(env)
     env.setdefault(DISCOVERY_RANGE, "LOCALHOST")
     env["PYTHONUNBUFFERED"] = "1"
     env.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
@@ -134,9 +218,10 @@ class NodeGraph:
     (nowhere without a ``log_dir``). ``close`` sends SIGINT to every node at once and SIGKILLs what is left after
     ``grace`` seconds.
 
-    The nodes discover each other on this host only unless ROS_AUTOMATIC_DISCOVERY_RANGE says otherwise
-    (``graph_environment``); the constructor gives this process the same default, so the rclpy participants it
-    makes afterwards (``snce_nav.ros.client.GraphClient``) discover the nodes as they discover each other.
+    The nodes discover each other on this host only, every DDS socket on the loopback interface, unless the
+    environment asks for more (``graph_environment``); when this process sets no discovery range, the
+    constructor gives it the nodes' settings, so the rclpy participants it makes afterwards
+    (``snce_nav.ros.client.GraphClient``) bind to loopback too and discover the nodes as they discover each other.
     """
 
     def __init__(self, workdir: Path | str, domain_id: int | None, *, log_dir: Path | str | None = None,
@@ -146,7 +231,10 @@ class NodeGraph:
         self.log_dir = None if log_dir is None else Path(log_dir)
         self.grace = float(grace)
         self.env = graph_environment(domain_id)
-        os.environ.setdefault(DISCOVERY_RANGE, self.env[DISCOVERY_RANGE])
+        if DISCOVERY_RANGE not in os.environ:  # this process's participants: the nodes' settings
+            for name in (DISCOVERY_RANGE, PROFILES_VARIABLES[0]):
+                if name in self.env:
+                    os.environ[name] = self.env[name]
         if self.log_dir is not None:
             self.log_dir.mkdir(parents=True, exist_ok=True)
         self.processes: dict[str, NodeProcess] = {}

@@ -27,8 +27,17 @@ from snce_nav.errors import SnceNavError
 from snce_nav.ros import params
 
 
+# Seconds a stop signal waits for the main thread to come back to the spin loop before it is interrupted.
+INTERRUPT_AFTER = 0.5
+
+
+class NodeInterrupted(KeyboardInterrupt):
+    """SIGINT/SIGTERM came while the main thread was busy and it did not return in INTERRUPT_AFTER seconds."""
+
+
 class FastSpinner:
-    """Spin ``node`` (already added to ``executor``) with a fast path for ``hot`` subscriptions."""
+    """Spin ``node`` (already added to ``executor``) with a fast path for ``hot`` subscriptions (those ready
+    at once are served in the order of the list)."""
 
     def __init__(self, node: Node, executor: Executor, hot: Sequence, slow_period: float = 0.05) -> None:
         from rclpy.impl.implementation_singleton import rclpy_implementation
@@ -39,6 +48,7 @@ class FastSpinner:
         self.executor = executor
         self._hot_source = hot
         self.hot = {sub.handle.pointer: sub for sub in hot}
+        self._rank = {pointer: k for k, pointer in enumerate(self.hot)}  # ready ones are served in this order
         self.slow_period = float(slow_period)
         self._sigint = SignalHandlerGuardCondition(context=node.context)
         self._sizes: tuple | None = None
@@ -51,6 +61,7 @@ class FastSpinner:
         if hot is not self._hot_source:  # a lifecycle node makes and destroys its subscriptions
             self._hot_source = hot
             self.hot = {sub.handle.pointer: sub for sub in hot}
+            self._rank = {pointer: k for k, pointer in enumerate(self.hot)}
         subs, timers = list(n.subscriptions), list(n.timers)
         clients = list(n.clients)
         # Services wake the fast loop only when the node names them (``hot_services``, e.g. sim_node's reset);
@@ -87,14 +98,19 @@ class FastSpinner:
             raise ExternalShutdownException()
         other = bool(ws.get_ready_entities("timer") or ws.get_ready_entities("client")
                      or ws.get_ready_entities("service"))
-        for pointer in ws.get_ready_entities("subscription"):
+        ready = ws.get_ready_entities("subscription")
+        if len(ready) > 1:  # in the order of the node's hot list (sim_node: lifecycle events before cmd_vel)
+            ready = sorted(ready, key=lambda pointer: self._rank.get(pointer, len(self._rank)))
+        for pointer in ready:
             sub = self.hot.get(pointer)
             if sub is None:
                 other = True
                 continue
             taken = sub.handle.take_message(sub.msg_type, sub.raw)
             if taken is not None:
-                sub.callback(taken[0])
+                # a callback of two arguments gets (message, MessageInfo), as the executor gives it
+                with_info = sub._callback_type is sub.CallbackType.WithMessageInfo
+                sub.callback(*taken) if with_info else sub.callback(taken[0])
         if other or time.monotonic() - self._last_slow >= self.slow_period:
             self._last_slow = time.monotonic()
             self.executor.spin_once(timeout_sec=0)
@@ -114,7 +130,12 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> None
     precedence rules, resolved from the same arguments rclpy gets.
 
     SIGINT and SIGTERM only set a flag, which the spin loop reads between turns (at least every 0.1 s);
-    the node is then closed, destroyed and rclpy shut down, in that order, by this thread alone. rclpy's
+    the node is then closed, destroyed and rclpy shut down, in that order, by this thread alone. When the
+    main thread is busy elsewhere (making the node, e.g. placing a crowd, or inside a long callback such as
+    a reset) and has not come back to the loop INTERRUPT_AFTER seconds after the signal, ``NodeInterrupted``
+    is raised where it is (a SIGALRM timer; Python code sees it between two bytecodes, one long call into
+    compiled code when that call returns): the node is closed and destroyed as above, one line says so and the
+    process exits with 128 + the signal's number (130, 143), not 0, as its work was cut short. rclpy's
     own signal handling is off (``SignalHandlerOptions.NO``): on a signal it shuts the context down
     behind this thread's back, which may be creating or destroying entities at that moment, and Python's default
     handler raises KeyboardInterrupt wherever the main thread happens to be. Together they made about one
@@ -122,10 +143,26 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> None
     not valid). A second signal while closing is ignored; SIGKILL still ends the process.
     """
     stop = threading.Event()
+    closing = threading.Event()  # the loop has seen the signal (or ended): never interrupted from then on
+    received: list[int] = []
+    interrupted = False
+
+    def on_signal(signum: int, _frame) -> None:
+        if stop.is_set():
+            return  # a second signal while closing: ignored
+        received.append(signum)
+        stop.set()
+        signal.setitimer(signal.ITIMER_REAL, INTERRUPT_AFTER)
+
+    def on_alarm(_signum: int, _frame) -> None:
+        if received and not closing.is_set():
+            raise NodeInterrupted(received[0])
+
     previous = {}
     if threading.current_thread() is threading.main_thread():
         for signum in (signal.SIGINT, signal.SIGTERM):
-            previous[signum] = signal.signal(signum, lambda *_: stop.set())
+            previous[signum] = signal.signal(signum, on_signal)
+        previous[signal.SIGALRM] = signal.signal(signal.SIGALRM, on_alarm)
     argv = sys.argv if args is None else list(args)
     failed: str | None = None
     node = None
@@ -141,6 +178,9 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> None
         except SnceNavError as err:
             failed = str(err)
             return
+        except MemoryError as err:  # a size no range check caught: one line, not numpy's traceback
+            failed = f"out of memory while starting the node ({err or 'MemoryError'}); use smaller parameters"
+            return
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         hot = getattr(node, "hot_subscriptions", None)
@@ -150,9 +190,14 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> None
                 spinner.spin_once(0.1)
             else:
                 executor.spin_once(timeout_sec=0.1)
+    except NodeInterrupted:
+        interrupted = True
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        closing.set()
+        if previous:
+            signal.setitimer(signal.ITIMER_REAL, 0)
         if node is not None:
             close = getattr(node, "close", None)
             if close is not None:
@@ -162,11 +207,16 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> None
             rclpy.shutdown()
         for signum, handler in previous.items():
             signal.signal(signum, handler)
+        name = getattr(factory, "node_name", None) or \
+            re.sub(r"(?<!^)(?=[A-Z])", "_", getattr(factory, "__name__", "node")).lower()  # SimNode: sim_node
         if failed is not None:
-            name = getattr(factory, "node_name", None) or \
-                re.sub(r"(?<!^)(?=[A-Z])", "_", getattr(factory, "__name__", "node")).lower()  # SimNode: sim_node
             print(f"[FATAL] [{name}]: {failed}", file=sys.stderr, flush=True)
             raise SystemExit(2)
+        if interrupted:
+            signame, doing = signal.Signals(received[0]).name, "starting" if node is None else "in a callback"
+            print(f"[WARN] [{name}]: {signame} came while the node was busy ({doing}) and it had not returned "
+                  f"after {INTERRUPT_AFTER:g}s: interrupted there", file=sys.stderr, flush=True)
+            raise SystemExit(128 + received[0])
 
 
 def node_main(factory: Callable[[], Node]) -> Callable[[list[str] | None], None]:
