@@ -168,7 +168,8 @@ class SimNode(PeopleSensor, Node):
         self.protocol = LockstepProtocol(
             clock=time.monotonic, start=self.start_episode, publish=self.publish_state, advance=self.step,
             end=self.end_episode, ready=self.policy_ready, warn=self.warn_lockstep,
-            reply_timeout=p["reply_timeout"], abort_after=p["abort_after"], stamped=self.stamped) \
+            reply_timeout=p["reply_timeout"], abort_after=p["abort_after"], stamped=self.stamped,
+            wall_clock=time.time_ns) \
             if self.lockstep else None
         self.create_service(ResetEpisode, names.RESET_SERVICE, self.on_reset)
         # The node is the graph's clock, so its own timers always run on the steady clock.
@@ -324,7 +325,7 @@ class SimNode(PeopleSensor, Node):
                 self.request_reset(self.phase, -1)
 
     # ------------------------------------------------------------------------ commands and steps
-    def on_cmd(self, data: bytes) -> None:
+    def on_cmd(self, data: bytes, info: dict) -> None:
         try:
             if self.stamped:
                 stamp_ns, _, twist = cdr.decode_twist_stamped(data)
@@ -341,7 +342,10 @@ class SimNode(PeopleSensor, Node):
             return
         if self.stamped and stamp_ns != self.clock_ns:
             self.unmatched_stamp(stamp_ns)
-        self.protocol.on_reply(action, stamp_ns == self.clock_ns if self.stamped else None)
+        # when the middleware received it (system clock): a plain reply received before its state went out
+        # answers none (e.g. policy_node's watchdog stop during a long reset)
+        received_ns = info.get("received_timestamp") if info else None
+        self.protocol.on_reply(action, stamp_ns == self.clock_ns if self.stamped else None, received_ns)
 
     def unmatched_stamp(self, stamp_ns: int) -> None:
         """A stamped reply not for the current state: an earlier state's (a late answer, or a stop command stamped

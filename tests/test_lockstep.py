@@ -272,3 +272,26 @@ def test_an_interrupted_episode_ends_aborted_and_the_stop_command_steps_nothing(
     w.p.request_reset("test", 2)
     assert w.p.on_reply("b0", matches=True if stamped else None)  # the next episode's first reply steps it
     assert [(e, s, a) for e, s, a in w.actions][-1] == (1, 0, "b0")
+
+
+def test_a_plain_reply_received_before_its_state_went_out_steps_nothing():
+    """A policy's watchdog stop that the simulator received while it was busy (a long reset or step) is taken
+    from the queue only after the next state went out; by its receive time it answers no copy, so the real
+    replies keep their states (without the receive time it would step the new state, and every later reply
+    would lag one state behind)."""
+    wall = {"ns": 1_000}
+    w = World(length=3, wall_clock=lambda: wall["ns"])
+    w.p.request_reset("test", 1)  # state (0, 0) goes out at wall 1000
+    wall["ns"] = 1_600  # the step of a0 ends and state (0, 1) goes out at wall 1600
+    assert w.p.on_reply("a0", received_ns=1_500) and w.sent[-1] == (0, 1)
+    assert not w.p.on_reply("watchdog stop", received_ns=1_550)  # received during the step
+    assert w.p.on_reply("a1", received_ns=1_700) and w.sent[-1] == (0, 2)
+    assert w.p.on_reply("a2", received_ns=None)  # an unknown receive time is not compared
+    assert [a for _, _, a in w.actions] == ["a0", "a1", "a2"] and w.ended == [(0, Outcome.SUCCESS)]
+    assert w.p.early == 1 and w.p.figures()["early_replies"] == 1 and w.p.ignored == 1
+
+    old = World(length=3)  # without a wall clock (the old behaviour): the stop steps state (0, 1)
+    old.p.request_reset("test", 1)
+    old.p.on_reply("a0")
+    old.p.on_reply("watchdog stop")
+    assert [a for _, _, a in old.actions] == ["a0", "watchdog stop"]

@@ -37,6 +37,10 @@ copy took a reply since the last publish, the current state still got none, and 
 copy within ``reply_timeout`` once it spins; a policy slower than that should use stamped replies. The
 quiet half-timeout matters after a restart: the new policy answers the copies it heard before it began to
 spin in one burst, and clearing in the middle of it would hand the rest of the burst to later states.
+A plain reply the transport received before the oldest copy it could answer was published answers none
+of them (``received_ns``, on ``wall_clock``): a policy's watchdog stop sent while the simulator was busy
+resetting or stepping, or the late answer to a copy already written off. Without this it would fall to the
+next copy and every later reply would lag one state behind; such replies are counted in ``early``.
 A change of peers is not such evidence (the restarted policy may have heard copies sent just before the
 simulator saw it): a restart costs one or two ``reply_timeout``s while the dead policy's copies in front
 take the new one's first replies. At most ``MAX_OWED`` copies are kept, the oldest dropped first, so a
@@ -74,7 +78,8 @@ class LockstepProtocol:
                  advance: Callable[[Any], Outcome | None], end: Callable[[Outcome], None],
                  ready: Callable[[], bool] = lambda: True,
                  warn: Callable[[str], None] = lambda text: None, reply_timeout: float = 0.5,
-                 abort_after: float = 10.0, stamped: bool = False) -> None:
+                 abort_after: float = 10.0, stamped: bool = False,
+                 wall_clock: Callable[[], int] | None = None) -> None:
         if not (reply_timeout > 0 and math.isfinite(reply_timeout)):
             raise ValueError(f"parameter 'reply_timeout': must be a finite number > 0, got {reply_timeout!r}")
         if math.isnan(abort_after):
@@ -84,12 +89,14 @@ class LockstepProtocol:
         self.reply_timeout = float(reply_timeout)
         self.abort_after = float(abort_after)
         self.stamped = bool(stamped)
+        self.wall_clock = wall_clock  # ns on the clock of the transport's receive stamps (None: not compared)
         self.pending_reset: tuple[str, int] | None = None
         self.running = False  # an episode is in progress; its current state awaits a reply
         self.answered = True  # the current state got its reply (or none is due)
         self.serial = -1  # number of the current state
-        # plain replies: the state number of each copy published and not yet answered, oldest first
-        self.owed: deque[int] = deque(maxlen=MAX_OWED)
+        # plain replies: (state number, wall_clock ns when it went out) of each copy published and not yet
+        # answered, oldest first
+        self.owed: deque[tuple[int, int | None]] = deque(maxlen=MAX_OWED)
         self.last_publish = -math.inf  # when the current state was last (re)published
         self.last_progress = -math.inf  # when the current state was first published
         self.old_reply_since_publish = False
@@ -97,6 +104,7 @@ class LockstepProtocol:
         # figures
         self.steps = 0
         self.ignored = 0  # replies that stepped nothing
+        self.early = 0  # of them: received before any copy they could answer was published
         self.republished = 0
         self.written_off = 0  # copies whose replies were given up on
         self.aborted = 0
@@ -110,8 +118,9 @@ class LockstepProtocol:
     def cancel_reset(self) -> None:
         self.pending_reset = None
 
-    def on_reply(self, action: Any, matches: bool | None = None) -> bool:
-        """A command came. ``matches``: for stamped replies, whether it carries the current state's stamp.
+    def on_reply(self, action: Any, matches: bool | None = None, received_ns: int | None = None) -> bool:
+        """A command came. ``matches``: for stamped replies, whether it carries the current state's stamp;
+        ``received_ns``: when the transport received it, on ``wall_clock`` (None or 0: unknown).
 
         Returns whether it stepped the simulation.
         """
@@ -125,7 +134,12 @@ class LockstepProtocol:
             if not self.owed:
                 self.ignored += 1  # nobody asked for it
                 return False
-            serial = self.owed.popleft()
+            published_ns = self.owed[0][1]
+            if received_ns and published_ns is not None and received_ns < published_ns:
+                self.ignored += 1  # sent before the copy went out: it answers none of those owed
+                self.early += 1
+                return False
+            serial, _ = self.owed.popleft()
             if serial != self.serial or self.answered:
                 self.ignored += 1  # the late answer to an older copy
                 self.old_reply_since_publish = True
@@ -204,7 +218,7 @@ class LockstepProtocol:
         self.last_publish = now
         self.old_reply_since_publish = False
         if not self.stamped:
-            self.owed.append(self.serial)
+            self.owed.append((self.serial, None if self.wall_clock is None else self.wall_clock()))
         self._publish()
 
     def _write_off(self, now: float) -> None:
@@ -218,4 +232,4 @@ class LockstepProtocol:
 
     def figures(self) -> dict:
         return {"steps": self.steps, "ignored_replies": self.ignored, "republished": self.republished,
-                "written_off": self.written_off, "aborted": self.aborted}
+                "written_off": self.written_off, "aborted": self.aborted, "early_replies": self.early}
