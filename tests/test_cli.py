@@ -70,6 +70,7 @@ def test_collect_with_noise_records_labels_and_noisy_rollouts_still_reach_the_go
 @pytest.mark.parametrize("argv,needle", [
     (["evaluate", "--policy", "nope", "--episodes", "1"], "unknown policy 'nope'"),
     (["evaluate", "--episodes", "1", "--human-num", "-2"], "human_num"),
+    (["evaluate", "--episodes", "1", "--human-num", "1000000000000"], "'human_num' = 1000000000000: must be <= 1000"),
     (["evaluate", "--episodes", "1", "--scenario", "corridor"], "scenario"),
 ])
 def test_bad_input_gives_one_clear_error_line(argv, needle):

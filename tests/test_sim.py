@@ -184,7 +184,7 @@ def test_unicycle_robot_turns_then_moves():
 
 
 @pytest.mark.parametrize("field,value", [("dt", 0.0), ("dt", -0.1), ("robot_radius", 0.0),
-                                         ("human_radius", -1.0), ("human_num", -1), ("scenario", "corridor"),
+                                         ("human_radius", -1.0), ("human_num", -1), ("human_num", 10**12), ("scenario", "corridor"),
                                          ("kinematics", "flying"), ("dt", float("nan")), ("gamma", 1.5)])
 def test_invalid_configuration_names_the_field(field, value):
     with pytest.raises(ConfigError, match=field) as exc:

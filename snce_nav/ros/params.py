@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
 from snce_nav.ros.errors import ParameterError
-from snce_nav.sim.config import SimConfig
+from snce_nav.sim.config import MAX_HUMAN_NUM, SimConfig
 
 
 def _field_default(f: dataclasses.Field) -> Any:
@@ -192,6 +192,10 @@ POLICY_NODE_DEFAULTS: dict[str, Any] = {
     "max_angular_speed": 0.0,  # rad/s (0: rotation_limit / dt for a unicycle, 0 rad/s for a holonomic robot)
     "max_linear_accel": 0.0,  # m/s^2 (0: no limit)
     "max_angular_accel": 0.0,  # rad/s^2 (0: no limit)
+    # exploration noise (DART-style, as `snce-nav collect --noise`; snce_nav.sim.noise), crowd_state interface:
+    # the executed command on cmd_vel, the clean one on expert/cmd_vel
+    "action_noise": 0.0,  # U(-x, x) added per action axis (0: none, and no expert/cmd_vel)
+    "noise_seed": 0,  # each episode's noise stream is seeded with (noise_seed, case seed)
 }
 RECORDER_NODE_DEFAULTS: dict[str, Any] = {
     "bag": "",  # bag directory to create ("" = bags/crowd_<date>_<time>)
@@ -199,6 +203,8 @@ RECORDER_NODE_DEFAULTS: dict[str, Any] = {
     "status_topic": "episode/status",
     "qos_depth": 10000,  # KEEP_LAST depth of the reliable subscriptions
     "policy": "",  # written into the bag's metadata (what drove the robot)
+    "action_noise": 0.0,  # the policy's exploration noise, written into the bag's metadata (as policy_node's)
+    "noise_seed": 0,
 }
 
 
@@ -216,8 +222,8 @@ def _between(lo: float, hi: float, why: str) -> tuple[Callable[[Any], bool], str
 
 
 # Upper limits of the values that size memory: beyond them a node would try to allocate more than a machine has
-# (a crowd/state message holds every human and each publisher keeps state_qos_depth of them).
-MAX_HUMAN_NUM = 1000
+# (a crowd/state message holds every human, MAX_HUMAN_NUM of SimConfig, and each publisher keeps
+# state_qos_depth of them).
 MAX_QOS_DEPTH = 100_000
 
 
@@ -260,6 +266,8 @@ RANGES: dict[str, tuple[Callable[[Any], bool], str]] = {
     "max_angular_speed": _at_least(0),
     "max_linear_accel": _at_least(0),
     "max_angular_accel": _at_least(0),
+    "action_noise": _at_least(0),
+    "noise_seed": _at_least(0),
 }
 
 

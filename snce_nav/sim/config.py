@@ -40,6 +40,10 @@ SEED_OFFSETS = {Phase.VAL: 0, Phase.TEST: 1000, Phase.TRAIN: 2000}
 CASE_COUNTS = {Phase.VAL: 100, Phase.TEST: 500}
 
 
+# The most humans a simulator takes: every array, state message and bag holds each one.
+MAX_HUMAN_NUM = 1000
+
+
 @dataclass(frozen=True)
 class SimConfig:
     """One crowd-navigation environment. Defaults are CrowdNav's (env.config, invisible robot)."""
@@ -103,6 +107,8 @@ class SimConfig:
                 raise ConfigError(name, value, "must be an integer")
             if value < 0:
                 raise ConfigError(name, value, "must be >= 0")
+        if self.human_num > MAX_HUMAN_NUM:  # arrays and messages hold every human: beyond this, memory runs out
+            raise ConfigError("human_num", self.human_num, f"must be <= {MAX_HUMAN_NUM}")
         for name in ("discomfort_dist", "discomfort_penalty_factor", "human_safety_space", "dense_alpha"):
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
