@@ -55,6 +55,21 @@ def liveliness_keys(session: zenoh.Session, domain: int = 0) -> list[str]:
             if r.ok is not None]
 
 
+
+def serving_session(serve):
+    """A raw session to ``serve`` once it answers its stats query (60 s at most)."""
+    deadline = time.monotonic() + 60
+    while True:
+        try:
+            session = raw_session(serve.endpoint)
+            if any(r.ok is not None for r in session.get("@snce_nav/0/*/stats", timeout=1.0)):
+                return session
+            session.close()
+        except Exception:
+            pass
+        assert time.monotonic() < deadline, serve.log_text()
+        time.sleep(0.2)
+
 def test_the_evaluation_client_is_an_rmw_zenoh_node(tmp_path):
     from zenoh_ros2_sdk.entity import EndpointEntity, EntityKind, NodeEntity
     from zenoh_ros2_sdk.keyexpr import endpoint_liveliness_keyexpr, node_liveliness_keyexpr
@@ -122,17 +137,7 @@ def test_a_client_that_shares_no_code_with_the_project():
     twist = b"\x00\x01\x00\x00" + struct.pack("<6d", 0.3, 0.0, 0.0, 0.0, 0.0, 0.0)
     steps: list = []
     try:
-        deadline = time.monotonic() + 60
-        while True:
-            try:
-                session = raw_session(serve.endpoint)
-                if any(r.ok is not None for r in session.get("@snce_nav/0/*/stats", timeout=1.0)):
-                    break
-                session.close()
-            except Exception:
-                pass
-            assert time.monotonic() < deadline, serve.log_text()
-            time.sleep(0.2)
+        session = serving_session(serve)
         zid = str(session.zid())
         base = f"@ros2_lv/0/{zid}/0"
         tokens = {"node": f"{base}/0/NN/%/%/raw_client",
@@ -193,17 +198,7 @@ def test_both_sims_advertise_one_node_name_and_qos_per_topic():
     def lane_tokens(sim: str) -> set:
         serve = ServeProcess.start(CONFIG, lanes=2, sim=sim)
         try:
-            deadline = time.monotonic() + 60
-            while True:
-                try:
-                    session = raw_session(serve.endpoint)
-                    if any(r.ok is not None for r in session.get("@snce_nav/0/*/stats", timeout=1.0)):
-                        break
-                    session.close()
-                except Exception:
-                    pass
-                assert time.monotonic() < deadline, serve.log_text()
-                time.sleep(0.2)
+            session = serving_session(serve)
             keys = liveliness_keys(session)
             session.close()
         finally:
