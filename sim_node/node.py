@@ -54,7 +54,9 @@ In both modes a cmd_vel publisher that leaves the lifecycle state ``active`` (``
 ends the running episode ABORTED at once (its stop command is no step of it), and no episode starts until it
 is active again.
 - realtime: a 1/dt wall-clock timer steps with the latest command; a command older than ``cmd_timeout``
-  is stale and the robot gets zero velocity.
+  is stale and the robot gets zero velocity (one info line per silence), as does a robot that got no command
+  yet: a person driving with teleop_twist_keyboard or a joystick (``interface:=standard``: body-frame
+  Twist) stops the robot by letting go. A holonomic robot ignores angular.z (throttled warning).
 
 ``min_subscribers`` counts the subscriptions of crowd/state, plus those of odom with ``interface:=standard``
 (where the policy listens), in both modes.
@@ -375,6 +377,10 @@ class SimNode(PeopleSensor, Node):
         if self.standard:
             action = body_to_action(float(twist[0]), float(twist[1]), float(twist[5]), kinematics,
                                     yaw=float(self.sim.robot_theta[0]), dt=dt)
+            if kinematics is Kinematics.HOLONOMIC and twist[5] != 0:
+                log.warning(f"{names.CMD_VEL}: angular.z {float(twist[5]):g} rad/s ignored: a holonomic robot keeps "
+                            "its heading; move sideways with linear.y (teleop_twist_keyboard: the shifted keys, "
+                            "holonomic mode)", throttle_duration_sec=10.0)
         else:
             action = twists_to_actions(twist[[0, 1, 5]][None], kinematics, dt)[0]
         if not np.isfinite(action).all():  # finite fields, an action that overflows (angular.z * dt)
@@ -399,8 +405,10 @@ class SimNode(PeopleSensor, Node):
         if not self.running:
             return
         fresh = self.latest_cmd is not None and time.monotonic() - self.latest_cmd_time <= self.p["cmd_timeout"]
-        if not fresh and self.latest_cmd is not None:
-            self.get_logger().warning("cmd_vel is stale: zero velocity", throttle_duration_sec=1.0)
+        if not fresh and self.latest_cmd is not None:  # once per silence: a teleoperator letting go is no fault
+            self.get_logger().info(f"{names.CMD_VEL}: no command for {self.p['cmd_timeout']:g} s (cmd_timeout): "
+                                   "the robot holds still until the next one")
+            self.latest_cmd = None
         outcome = self.step(self.latest_cmd if fresh else np.zeros(2))
         if outcome is None:
             self.running = False
