@@ -88,6 +88,8 @@
     max_angular_speed: 0.0            # rad/s (0: rotation_limit / dt, unicycle)
     max_linear_accel: 0.0             # m/s^2 (0: none)
     max_angular_accel: 0.0            # rad/s^2 (0: none)
+    action_noise: 0.0                 # exploration noise U(-x, x) per axis; clean command on expert/cmd_vel
+    noise_seed: 0                     # per-episode noise stream seeded with (noise_seed, case seed)
 
 /**/recorder_node:
   ros__parameters:
@@ -97,3 +99,5 @@
     status_topic: episode/status
     qos_depth: 10000                  # reliable, KEEP_LAST 10000
     policy: ""                        # noted in the bag's metadata
+    action_noise: 0.0                 # the policy's exploration noise, noted in the bag's metadata
+    noise_seed: 0

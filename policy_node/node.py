@@ -16,6 +16,14 @@ answered with zero velocity and a throttled warning; so is a policy that raises.
 exceeds the robot's v_pref. When no fresh state has come for ``stale_after`` seconds of wall time, one
 zero command is sent (the robot stops), whatever the time source. The node never dies of bad input.
 
+Exploration noise (DART-style, as ``snce-nav collect --noise``): with ``action_noise`` > 0 (crowd_state
+interface) the command on cmd_vel is the policy's plus U(-action_noise, action_noise) per axis, speed
+limited to v_pref, drawn from the episode's own stream seeded with (``noise_seed``, case seed) and indexed
+by the state's step (``snce_nav.sim.noise``), and the clean command goes on ``expert/cmd_vel``
+(TwistStamped, stamped with the state it answers), published first; recorder_node records it as the label.
+In lockstep this executes the commands ``snce-nav collect --noise X --noise-seed S --noise-stream episode``
+executes for the same cases. A guarded zero reply gets no noise (its label is zero too).
+
 Decision latency (state received -> command published, wall clock) is logged as p50/p99 every
 ``latency_log_period`` seconds when new decisions were made since the last line, and at shutdown, and written
 to ``stats_file`` (JSON) when that is set.
@@ -36,6 +44,7 @@ from rclpy.parameter import Parameter
 from snce_nav_msgs.msg import CrowdState
 
 from snce_nav.data.conventions import FRAME_ID, actions_to_twists
+from snce_nav.sim.noise import episode_noise, noisy_action
 from snce_nav.errors import SnceNavError
 from snce_nav.policies.registry import make_policy
 from snce_nav.ros import cdr, names, qos
@@ -43,7 +52,8 @@ from snce_nav.ros.convert import human_next_velocities, observation_from_state
 from snce_nav.ros.errors import MalformedMessageError, ParameterError
 from snce_nav.ros.latency import LatencyStats
 from snce_nav.ros.params import POLICY_NODE_DEFAULTS, check_unknown, declare_parameters, declare_sim_config
-from snce_nav.ros.policy_params import RUNTIME, check_policy_choice, load_error, runtime_change
+from snce_nav.ros.policy_params import (EXPERT_CMD_VEL, RUNTIME, check_noise, check_policy_choice, load_error,
+                                        runtime_change)
 from snce_nav.ros.policy_guard import Bounds, SimTime, Watchdog, check_state, clamp_speed
 from snce_nav.ros.spin import node_main
 
@@ -59,6 +69,9 @@ class PolicyNode(LifecycleNode):
         p = declare_parameters(self, POLICY_NODE_DEFAULTS, mutable=RUNTIME)  # the others are read-only
         self.p = p
         check_unknown(self)  # before anything is loaded: a typo is one line and exit 2
+        self.action_noise = check_noise(p)
+        self.noise_rows: np.ndarray | None = None  # the current episode's noise, by step
+        self.pub_expert = None
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.add_post_set_parameters_callback(self.on_parameters_set)
         self.bounds = Bounds(p["max_speed"], p["max_v_pref"], p["max_position"], p["max_radius"])
@@ -153,6 +166,8 @@ class PolicyNode(LifecycleNode):
             self.get_logger().info(f"configured: policy '{p['policy']}', standard interface (odom, goal_pose, "
                                    f"plan, people in '{p['global_frame']}'; body-frame cmd_vel), {rate}")
             return TransitionCallbackReturn.SUCCESS
+        if self.action_noise > 0:
+            self.pub_expert = self.create_publisher(TwistStamped, EXPERT_CMD_VEL, qos.reliable(qos.COMMAND_DEPTH))
         self.state_sub = self.create_subscription(CrowdState, names.CROWD_STATE, self.on_state,
                                                   qos.reliable(qos.COMMAND_DEPTH), raw=True)
         # served by snce_nav.ros.spin.FastSpinner; with use_sim_time, so is rclpy's /clock subscription
@@ -160,7 +175,9 @@ class PolicyNode(LifecycleNode):
         privileged = " (privileged: human next velocities recomputed from the state)" \
             if getattr(self.policy, "privileged", False) else ""
         stale = "never stale" if self.stale_ns is None else f"stale after {self.stale_ns / 1e9:g}s"
-        self.get_logger().info(f"configured: policy '{p['policy']}'{privileged}, {stale}")
+        noise = f", exploration noise {self.action_noise:g} (seed {p['noise_seed']}; clean command on " \
+            f"{EXPERT_CMD_VEL})" if self.action_noise > 0 else ""
+        self.get_logger().info(f"configured: policy '{p['policy']}'{privileged}, {stale}{noise}")
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -206,7 +223,9 @@ class PolicyNode(LifecycleNode):
             self.destroy_subscription(self.state_sub)
         if self.pub_cmd is not None:
             self.destroy_publisher(self.pub_cmd)
-        self.state_sub = self.pub_cmd = self.policy = None
+        if self.pub_expert is not None:
+            self.destroy_publisher(self.pub_expert)
+        self.state_sub = self.pub_cmd = self.pub_expert = self.policy = None
 
     def warm_up(self) -> None:
         """One decision on a real first state, so compiled kernels and lazy imports load before any timing."""
@@ -246,8 +265,12 @@ class PolicyNode(LifecycleNode):
         except Exception as err:  # the guards: any failure answers zero velocity, never a crash
             self.zero_replies += 1
             self.warn(stage, f"{err}; zero velocity")
+            self.publish_expert(np.zeros(2), stamp_ns)
             self.publish(np.zeros(2), stamp_ns)
             return
+        if self.pub_expert is not None:
+            self.publish_expert(action, stamp_ns)
+            action = self.explore(action, state)
         self.publish(action, stamp_ns)
         self.watchdog_state.fresh(time.monotonic())
         self.decisions += 1
@@ -269,6 +292,9 @@ class PolicyNode(LifecycleNode):
         if state.episode_id != self.episode_id or state.step == 0:
             self.policy.reset(self.config, 1)
             self.episode_id = state.episode_id
+            if self.action_noise > 0:
+                self.noise_rows = episode_noise(self.action_noise, self.p["noise_seed"], state.seed,
+                                                self.config.max_steps)
         obs = observation_from_state(state, self.config.dt)
         if getattr(self.policy, "privileged", False):
             obs.human_next_vel = human_next_velocities(self.config, state)
@@ -277,6 +303,20 @@ class PolicyNode(LifecycleNode):
             raise MalformedMessageError(f"policy '{self.p['policy']}' returned {action.tolist()} "
                                         f"for seed={state.seed} step={state.step}")
         return action
+
+    def explore(self, clean: np.ndarray, state: cdr.CrowdStateData) -> np.ndarray:
+        """The executed command: the clean one plus the episode's noise of this step (snce_nav.sim.noise)."""
+        rows = self.noise_rows
+        if rows is None or not 0 <= state.step < len(rows):
+            return clean
+        return noisy_action(clean, rows[state.step], state.robot_v_pref, self.config.kinematics)
+
+    def publish_expert(self, action: np.ndarray, stamp_ns: int | None) -> None:
+        """The clean command on expert/cmd_vel (TwistStamped in FRAME_ID, stamped with the state it answers)."""
+        if self.pub_expert is None or stamp_ns is None:
+            return
+        lx, ly, az = (float(v) for v in actions_to_twists(action[None], self.config.kinematics, self.config.dt)[0])
+        self.pub_expert.publish(cdr.encode_twist_stamped(stamp_ns, FRAME_ID, lx, ly, az))
 
     def publish(self, action: np.ndarray, stamp_ns: int | None) -> None:
         """A simulator action as the crowd_state interface's world-frame command (frame FRAME_ID)."""

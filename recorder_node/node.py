@@ -10,6 +10,15 @@ each logged when it was received (its rebuilt /cmd_vel with it; the final status
 every reader sees an episode's messages in order); every episode status (RUNNING ones as received, the
 final one with its episode); every /clock message as received.
 
+Labels: when a policy injects exploration noise (policy_node's ``action_noise``), it publishes the clean
+command on expert/cmd_vel (TwistStamped, stamped with the state it answers); the recorder subscribes it and
+writes each episode's labels on /expert/cmd_vel, so the bag is the one ``snce-nav collect --noise`` writes.
+Once expert/cmd_vel has a publisher or a message came, an episode is written only with a label for every
+step: it waits for late labels (until a label of a later state came, or 2 s) and is otherwise discarded,
+counted as ``unlabelled``. The metadata's ``noise`` / ``noise_seed`` are the recorder's ``action_noise`` /
+``noise_seed`` parameters (set them as policy_node's; a ``/**`` section of the parameters file sets both);
+when labels come while ``action_noise`` is 0 the recorder warns and writes ``noise`` as unknown (null).
+
 Episodes are keyed by (simulator session, episode id), the session being the publisher's DDS participant
 (``episodes.publisher_session``): a restarted sim_node counts its episodes from 0 again and is recorded
 as a new session, never mixed with the old one. No message is discarded without being counted: the
@@ -33,6 +42,7 @@ from typing import Any, Hashable
 from rclpy.node import Node
 from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock
+from geometry_msgs.msg import TwistStamped
 from snce_nav_msgs.msg import CrowdState, EpisodeStatus
 
 from snce_nav.data import messages as m
@@ -40,13 +50,15 @@ from snce_nav.data.conventions import TOPIC_CLOCK, TOPIC_EPISODE_STATUS
 from snce_nav.data.errors import BagWriteError
 from snce_nav.data.writer import BagWriter, MessageTimes
 from snce_nav.ros import cdr, names, qos
-from snce_nav.ros.episodes import EpisodeAssembler, publisher_session
+from snce_nav.ros.episodes import EpisodeAssembler, ExpertLabels, publisher_session
 from snce_nav.ros.errors import EpisodeAssemblyError, MalformedMessageError
 from snce_nav.ros.params import RECORDER_NODE_DEFAULTS, check_unknown, declare_parameters, declare_sim_config
+from snce_nav.ros.policy_params import EXPERT_CMD_VEL
 from snce_nav.ros.spin import node_main
+from snce_nav.sim.noise import NOISE_STREAMS
 
 CLOCK_TYPE = "rosgraph_msgs/msg/Clock"
-TOPICS = ("state", "status", "clock")
+TOPICS = ("state", "status", "clock", "expert")
 
 
 def _received_ns(info: Any) -> int:
@@ -69,7 +81,11 @@ class RecorderNode(Node):
                                 "set bag:= to a new directory, or remove or rename that one")
         self.bag.parent.mkdir(parents=True, exist_ok=True)
         metadata = {"generator": "recorder_node", "policy": p["policy"] or None,
-                    "topics": {"state": p["state_topic"], "status": p["status_topic"], "clock": names.CLOCK},
+                    "topics": {"state": p["state_topic"], "status": p["status_topic"], "clock": names.CLOCK,
+                               "expert": EXPERT_CMD_VEL},
+                    "noise": p["action_noise"], "noise_seed": p["noise_seed"],
+                    # policy_node draws each episode's own stream (snce_nav.sim.noise)
+                    **({"noise_stream": NOISE_STREAMS["episode"]} if p["action_noise"] > 0 else {}),
                     "sim_config": self.config.to_dict()}
         self.writer = BagWriter(self.bag, metadata, kinematics=self.config.kinematics.value)
         self.writer.open()
@@ -77,7 +93,10 @@ class RecorderNode(Node):
         self.assembler = EpisodeAssembler(self.config)
         self.received = dict.fromkeys(TOPICS, 0)
         self.written = dict.fromkeys(TOPICS, 0)
-        self.malformed = {"state": 0, "status": 0}  # did not decode, or could not be written
+        self.malformed = {"state": 0, "status": 0, "expert": 0}  # did not decode, or could not be written
+        self.labels = ExpertLabels()
+        self.queue: list[tuple[Any, MessageTimes, float]] = []  # complete episodes, in order, waiting for labels
+        self.unlabelled = 0  # episodes discarded for want of a label
         self.lost = dict.fromkeys(TOPICS, 0)  # gaps in the publishers' sequence numbers
         self._last_seq: dict[tuple[str, bytes], int] = {}
         self.times: dict[tuple[Hashable, int], dict[Any, Any]] = {}  # key -> {step: (stamp, received), "status": stamp}
@@ -87,7 +106,9 @@ class RecorderNode(Node):
         state_sub = self.create_subscription(CrowdState, p["state_topic"], self.on_state, depth, raw=True)
         self.create_subscription(EpisodeStatus, p["status_topic"], self.on_status, depth)
         clock_sub = self.create_subscription(Clock, names.CLOCK, self.on_clock, depth, raw=True)
-        self.hot_subscriptions = [state_sub, clock_sub] + [
+        expert_sub = self.create_subscription(TwistStamped, EXPERT_CMD_VEL, self.on_expert, depth, raw=True)
+        self.create_timer(0.25, self._drain)
+        self.hot_subscriptions = [state_sub, clock_sub, expert_sub] + [
             s for s in self.subscriptions if s.topic_name == names.CLOCK and s is not clock_sub]
         self.get_logger().info(f"recording {p['state_topic']}, {p['status_topic']} and {names.CLOCK} to {self.bag}")
 
@@ -125,6 +146,22 @@ class RecorderNode(Node):
             records = []
             self.get_logger().warning(f"{self.p['status_topic']}: {err}", throttle_duration_sec=1.0)
         self._finish(session, key, records)
+
+    def on_expert(self, data: bytes, info: Any) -> None:
+        self._arrived("expert", info)
+        try:
+            stamp_ns, _, twist = cdr.decode_twist_stamped(data)
+        except MalformedMessageError as err:
+            self.malformed["expert"] += 1
+            self.get_logger().warning(f"{EXPERT_CMD_VEL}: {err}", throttle_duration_sec=1.0)
+            return
+        if self.labels.received == 0 and self.p["action_noise"] == 0:
+            self.writer.metadata["noise"] = None
+            self.get_logger().warning(f"{EXPERT_CMD_VEL}: labels are coming but this recorder's action_noise is 0; "
+                                      "the bag's metadata says the noise is unknown (set action_noise as "
+                                      "policy_node's)")
+        self.labels.add(stamp_ns, twist)
+        self._drain()
 
     def on_clock(self, data: bytes, info: Any) -> None:
         self._arrived("clock", info)
@@ -170,17 +207,14 @@ class RecorderNode(Node):
             times = self.times.pop(done, {})
             steps = record.steps
             try:
-                self.writer.write_record(record, MessageTimes(
-                    stamps=[times[t][0] for t in range(steps + 1)], received=[times[t][1] for t in range(steps + 1)],
-                    status_stamp=times["status"]))
-            except (BagWriteError, KeyError) as err:
-                self.malformed["state"] += steps + 1
-                self.malformed["status"] += 1
-                self.get_logger().error(f"{self.assembler.describe(session, record.episode_id, record.seed)} "
-                                        f"not written: {err}")
+                message_times = MessageTimes(stamps=[times[t][0] for t in range(steps + 1)],
+                                             received=[times[t][1] for t in range(steps + 1)],
+                                             status_stamp=times["status"])
+            except KeyError as err:
+                self._not_written(session, record, f"no receive time for {err}")
                 continue
-            self.written["state"] += steps + 1
-            self.written["status"] += 1
+            self.queue.append((record, message_times, time.monotonic()))
+        self._drain(session)
         if key not in self.assembler.pending:
             self.times.pop(key, None)  # complete, given up, or a late message: nothing more to keep
         if self.assembler.dropped != self._dropped_seen:
@@ -189,6 +223,42 @@ class RecorderNode(Node):
             self._dropped_seen = self.assembler.dropped
             for stale in [k for k in self.times if k not in self.assembler.pending]:
                 del self.times[stale]
+
+    def _drain(self, session: Hashable = None, final: bool = False) -> None:
+        """Write the queued episodes, in order, as their labels allow (all of them without a noisy policy)."""
+        if not self.queue:
+            return
+        expecting = self.labels.received > 0 or self.count_publishers(EXPERT_CMD_VEL) > 0
+        while self.queue:
+            record, times, queued = self.queue[0]
+            steps = record.steps
+            if expecting:
+                stamps = list(times.stamps[:steps])
+                ready = self.labels.state(stamps, time.monotonic() - queued)
+                if ready == "waiting" and not final:
+                    return
+                record.labels = self.labels.take(stamps, self.config.kinematics, self.config.dt)
+                if record.labels is None:
+                    self.queue.pop(0)
+                    self.unlabelled += 1
+                    self._not_written(session, record, f"{EXPERT_CMD_VEL} has no label for some of its {steps} "
+                                                       "steps (lost, or the policy stopped publishing them)")
+                    continue
+            self.queue.pop(0)
+            try:
+                self.writer.write_record(record, times)
+            except BagWriteError as err:
+                self._not_written(session, record, str(err))
+                continue
+            self.written["state"] += steps + 1
+            self.written["status"] += 1
+            self.written["expert"] += steps if record.labels is not None else 0
+
+    def _not_written(self, session: Hashable, record: Any, why: str) -> None:
+        self.malformed["state"] += record.steps + 1
+        self.malformed["status"] += 1
+        self.get_logger().error(f"{self.assembler.describe(session, record.episode_id, record.seed)} not written: "
+                                f"{why}")
 
     def figures(self) -> dict:
         """Per topic: received = written + discarded (+ still pending before close); the reasons; the gaps."""
@@ -199,11 +269,13 @@ class RecorderNode(Node):
                 "sessions": len(a.sessions), "received": dict(self.received), "written": dict(self.written),
                 "discarded": discarded, "discarded_by_reason": reasons, "lost_in_transit": dict(self.lost),
                 "incomplete": a.dropped + len(a.pending), "rejected": a.discarded["rejected"] + sum(self.malformed.values()),
-                "duplicates": a.duplicates}
+                "duplicates": a.duplicates, "labelled_episodes": self.writer.labelled,
+                "unlabelled_episodes": self.unlabelled}
 
     def close(self) -> None:
         self.assembler.flush()
         self._finish(None, (None, -1), [])  # logs the episodes flush gave up
+        self._drain(final=True)
         self.writer.close()
         figures = self.figures()
         self.get_logger().info("closed " + json.dumps(figures))

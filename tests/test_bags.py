@@ -92,8 +92,8 @@ def assert_matches(episode, record: EpisodeRecord, kinematics: str = "holonomic"
     ]:
         assert ours.shape == np.shape(theirs)
         np.testing.assert_allclose(ours, theirs, rtol=0, atol=TOL)
-    if record.labels is None:
-        assert episode.labels is None
+    if record.labels is None:  # no /expert/cmd_vel: the executed command is the label (snce_nav.data.labels)
+        np.testing.assert_array_equal(episode.labels, episode.actions)
     else:
         np.testing.assert_allclose(episode.labels, record.labels, rtol=0, atol=TOL)
     for ours, theirs in [

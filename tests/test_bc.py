@@ -88,11 +88,12 @@ def test_wrong_checkpoints_are_refused_with_the_file_named(tmp_path):
         load_imitation_network(shaped)
 
 
-def test_bags_without_labels_are_refused(tmp_path):
+def test_bags_without_noise_are_labelled_by_their_executed_commands(tmp_path):
     out = tmp_path / "clean"
     collect(policy_name="orca", config=SimConfig(), episodes=2, out_dir=out, progress=False)
-    with pytest.raises(ValueError, match="no expert labels"):
-        demonstrations_from_episodes(read_bag(out))
+    episodes = read_bag(out)
+    assert all(np.array_equal(ep.labels, ep.actions) for ep in episodes)
+    assert len(demonstrations_from_episodes(episodes)) == sum(ep.steps for ep in episodes)
 
 
 def test_only_successful_demonstrations_are_kept_by_default(demo_bag):

@@ -53,8 +53,13 @@ def backend_from_args(args: argparse.Namespace):
                   "people_dropout": args.people_dropout}
         if args.interface != "standard" and any(sensor.values()):
             raise ValueError("--people-noise/--people-range/--people-dropout need --interface standard")
+        if args.noise and args.interface != "crowd_state":
+            raise ValueError("--noise goes with --interface crowd_state (noise on the simulator's actions)")
         return RosBackend(attach=args.ros_attach, interface=args.interface,
-                          sensor=sensor if args.interface == "standard" else None)
+                          sensor=sensor if args.interface == "standard" else None, noise=args.noise,
+                          noise_seed=args.noise_seed)
+    if args.noise or args.noise_seed:
+        raise ValueError("--noise/--noise-seed go with --backend ros (in process: snce-nav collect --noise)")
     if args.backend == "zenoh":
         return ZenohBackend(connect=args.connect, remote_policy=args.remote_policy, lanes=args.lanes,
                             zenoh_config=args.zenoh_config, domain_id=args.domain_id)
@@ -78,7 +83,8 @@ def cmd_collect(args: argparse.Namespace) -> int:
         return 0
     settings = dict(policy_name=args.policy, checkpoint=args.checkpoint, config=sim_config_from_args(args),
                     episodes=args.episodes, phase=args.phase, seed_offset=args.seed_offset, noise=args.noise,
-                    noise_seed=args.noise_seed, out_dir=args.out, batch_size=args.batch_size,
+                    noise_seed=args.noise_seed, noise_stream=args.noise_stream, out_dir=args.out,
+                    batch_size=args.batch_size,
                     progress=not args.no_progress)
     if args.shards is not None or args.ray is not None:
         out = collect_sharded(shards=args.shards or 1, parallel=args.jobs, ray=args.ray, **settings)
@@ -146,6 +152,10 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
                    help="zenoh backend: the ROS domain id of the rmw_zenoh keys (the serve's --domain-id)")
     p.add_argument("--record", type=Path, default=None,
                    help="also record the episodes to this rosbag2 directory (ros: recorder_node; inproc: the writer)")
+    p.add_argument("--noise", type=float, default=0.0,
+                   help="ros backend: policy_node's action_noise: executed command = policy's + U(-noise, noise) "
+                        "per axis, the clean one on expert/cmd_vel (recorded as the label), as collect --noise --noise-stream episode")
+    p.add_argument("--noise-seed", type=int, default=0, help="ros backend: policy_node's noise_seed")
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("collect", help="record demonstration episodes to a rosbag2 (MCAP) bag")
@@ -153,6 +163,10 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     p.add_argument("--noise", type=float, default=0.0,
                    help="executed action = policy action + U(-noise, noise) per axis; the clean one is the label")
     p.add_argument("--noise-seed", type=int, default=0, help="seed of the exploration noise")
+    p.add_argument("--noise-stream", default="batch", choices=["batch", "episode"],
+                   help="how the noise is drawn: batch (one stream per batch of --batch-size episodes, unclipped; the "
+                        "shipped datasets') or episode (each episode's own, speed limited to v_pref: what policy_node's "
+                        "action_noise draws in the ROS graph)")
     p.add_argument("--out", type=Path, required=True, help="bag directory to create")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--shards", type=int, default=None,

@@ -29,6 +29,7 @@ from snce_nav.data.conventions import (
 )
 from snce_nav.data.episodes import BagAssembler
 from snce_nav.data.errors import BagPartialWarning, BagReadError
+from snce_nav.data.labels import apply_labels
 from snce_nav.data.mcap_file import Scan, scan_files
 from snce_nav.sim.episode import EpisodeRecord
 
@@ -49,7 +50,7 @@ def _load_yaml(path: Path) -> dict[str, Any]:
         raise BagReadError(f"{path}: not a rosbag2 metadata file: {err}") from err
 
 
-def _bag_files(path: Path) -> tuple[list[Path], dict[str, Any] | None]:
+def bag_files(path: Path) -> tuple[list[Path], dict[str, Any] | None]:
     """The bag's MCAP files in order and its metadata.yaml content (None when there is none)."""
     if path.is_file():
         return [path], None
@@ -76,6 +77,25 @@ def _bag_files(path: Path) -> tuple[list[Path], dict[str, Any] | None]:
     if missing or not files:
         raise BagReadError(f"{meta_path}: storage files missing: {missing or 'none listed'}")
     return files, info
+
+
+def bag_topics(path: Path | str) -> dict[str, int]:
+    """Topic -> message count of a bag: metadata.yaml's, else counted from the storage's readable part."""
+    path = Path(path)
+    files, info = bag_files(path)
+    if info is not None:
+        return {t["topic_metadata"]["name"]: int(t["message_count"]) for t in info.get("topics_with_message_count", [])}
+    scan = scan_files(files, summary=False)
+    counts = {c.topic: 0 for c in scan.channels.values()}
+    for _, _, cid, _ in scan.messages:
+        if cid in scan.channels:
+            counts[scan.channels[cid].topic] += 1
+    return counts
+
+
+def bag_has_topic(path: Path | str, topic: str) -> bool:
+    """Whether the bag holds at least one message on ``topic``."""
+    return bag_topics(path).get(topic, 0) > 0
 
 
 def read_metadata(path: Path | str) -> dict[str, Any]:
@@ -131,9 +151,12 @@ def read_bag(path: Path | str, allow_partial: bool = False) -> list[EpisodeRecor
     the MCAP file carries is checked (chunks, data section, summary; 0 means "not computed"), so damaged
     bytes are an error, never different values. A finished bag whose last episode has no final status
     returns it with outcome RUNNING (return and minimum separation NaN). Bags without a /crowd/state topic raise BagReadError.
+
+    ``labels``: the /expert/cmd_vel commands where the bag has them, else the executed /cmd_vel unless the
+    bag's metadata says noise was injected (``snce_nav.data.labels``).
     """
     path = Path(path)
-    files, info = _bag_files(path)
+    files, info = bag_files(path)
     if info is not None:
         listed = [t["topic_metadata"]["name"] for t in info.get("topics_with_message_count", [])]
         if TOPIC_CROWD_STATE not in listed:
@@ -180,7 +203,8 @@ def read_bag(path: Path | str, allow_partial: bool = False) -> list[EpisodeRecor
                     f"the storage holds {have}"
                 )
 
-    kinematics = Kinematics(read_metadata(path).get("bag", {}).get("kinematics", Kinematics.HOLONOMIC))
+    meta = read_metadata(path)
+    kinematics = Kinematics(meta.get("bag", {}).get("kinematics", Kinematics.HOLONOMIC))
     store = _decoder(scan, by_topic, str(path))
     channel_topics = {c.id: (c.topic, scan.schemas[c.schema_id].name) for c in by_topic.values()}
     assembler = BagAssembler(str(path), kinematics)
@@ -207,4 +231,4 @@ def read_bag(path: Path | str, allow_partial: bool = False) -> list[EpisodeRecor
         unfinished = " and one unfinished episode" if assembler.pending is not None else ""
         warnings.warn(f"{path}: read {len(assembler.episodes)} episode(s) before the damage; the rest{unfinished} "
                       f"is left out ({scan.problem})", BagPartialWarning, stacklevel=2)
-    return assembler.episodes
+    return apply_labels(assembler.episodes, meta)

@@ -218,7 +218,9 @@ class BagWriter:
 
     `path` is the bag directory and must not exist. `metadata` is any JSON-serializable mapping
     (generator, policy, seeds, config); the key "bag" is reserved for facts the writer adds
-    (format, kinematics, frame, episode count and seeds).
+    (format, kinematics, frame, episode count and seeds, how many episodes have expert labels). A writer of
+    demonstrations says whether exploration noise was injected with a top-level ``"noise"`` (0: none;
+    ``snce_nav.data.labels``).
     """
 
     def __init__(
@@ -236,6 +238,7 @@ class BagWriter:
             raise BagWriteError(f"{self.path}: metadata key 'bag' is reserved for the writer")
         _dump_json(self.metadata, str(self.path))  # fail before anything touches the disk
         self.episode_seeds: list[int] = []
+        self.labelled = 0  # episodes written with /expert/cmd_vel labels
         self._clock_ns = int(start_time_ns)
         self._store = m.typestore()
         self._writer: Writer | None = None
@@ -381,6 +384,7 @@ class BagWriter:
         self._seal_chunk()
         self._clock_ns = max(self._clock_ns, stamps[-1] + dt_ns)
         self.episode_seeds.append(int(record.seed))
+        self.labelled += labels is not None
         return episode_id
 
     def write_serialized(self, topic: str, msgtype: str, data: bytes, log_ns: int) -> None:
@@ -442,6 +446,7 @@ class BagWriter:
             "frame_id": FRAME_ID,
             "episodes": len(self.episode_seeds),
             "episode_seeds": list(self.episode_seeds),
+            "expert_labels": self.labelled,
         }
 
     def _write_sidecar(self) -> str:

@@ -5,6 +5,7 @@ from typing import Callable, Iterator, Sequence
 
 import numpy as np
 
+from snce_nav.sim.noise import check_noise_stream, episode_noise, noisy_action
 from snce_nav.policies.base import Policy
 from snce_nav.sim.config import SimConfig
 from snce_nav.sim.crowd_sim import CrowdSim
@@ -18,15 +19,20 @@ def run_batch(
     seeds: Sequence[int],
     *,
     noise: float = 0.0,
-    rng: np.random.Generator | None = None,
+    noise_seed: int = 0,
+    noise_stream: str = "batch",
+    batch_start: int = 0,
     phase: str = "test",
     on_finished: Callable[[int], None] | None = None,
 ) -> list[EpisodeRecord]:
     """Run len(seeds) episodes at once until all are done; one record per seed, in seed order.
 
-    ``noise`` > 0 adds U(-noise, noise) per axis to the executed action and records the clean
-    action as the label (demonstrations with exploration noise). ``on_finished(n)`` is called with
-    the number of episodes that ended at each step (progress bars).
+    ``noise`` > 0 adds U(-noise, noise) per axis to the executed action and records the clean action as the
+    label (demonstrations with exploration noise), drawn as ``noise_stream`` says (``snce_nav.sim.noise``):
+    "batch", one stream for the batch seeded with (``noise_seed``, ``batch_start``: the batch's first
+    episode in the whole collection), the action unclipped; "episode", each episode's own stream seeded with
+    (``noise_seed``, its case seed), its speed limited to v_pref (what policy_node draws in the ROS graph).
+    ``on_finished(n)`` is called with the number of episodes that ended at each step (progress bars).
     """
     sim = CrowdSim(config)
     obs = sim.reset(seeds)
@@ -41,7 +47,10 @@ def run_batch(
     labels = np.full((T, B, 2), np.nan) if noise > 0 else None
     rewards = np.zeros((T, B))
     d_min = np.full((T, B), np.inf)
-    rng = rng if rng is not None else np.random.default_rng(0)
+    check_noise_stream(noise_stream)
+    per_episode = noise > 0 and noise_stream == "episode"
+    noise_rows = np.stack([episode_noise(noise, noise_seed, s, T) for s in seeds], axis=1) if per_episode else None
+    rng = np.random.default_rng([int(noise_seed), int(batch_start)]) if noise > 0 and not per_episode else None
 
     def snapshot(k: int, mask: np.ndarray) -> None:
         robot_pos[k, mask] = obs.robot_pos[mask]
@@ -58,7 +67,8 @@ def run_batch(
         clean = np.asarray(policy.act(obs), dtype=np.float64)
         executed = clean
         if noise > 0:
-            executed = clean + rng.uniform(-noise, noise, size=clean.shape)
+            executed = (noisy_action(clean, noise_rows[k], sim.robot_v_pref, config.kinematics) if per_episode
+                        else clean + rng.uniform(-noise, noise, size=clean.shape))
             labels[k] = clean
         run = obs.active
         executed = np.where(run[:, None], executed, 0.0)
@@ -96,6 +106,7 @@ def iter_episodes(
     batch_size: int = 500,
     noise: float = 0.0,
     noise_seed: int = 0,
+    noise_stream: str = "batch",
     phase: str = "test",
     progress: bool = False,
 ) -> Iterator[EpisodeRecord]:
@@ -110,9 +121,8 @@ def iter_episodes(
     try:
         for start in range(0, len(seeds), batch_size):
             chunk = seeds[start:start + batch_size]
-            rng = np.random.default_rng([noise_seed, start])
-            yield from run_batch(policy, config, chunk, noise=noise, rng=rng, phase=phase,
-                                 on_finished=bar.update if bar is not None else None)
+            yield from run_batch(policy, config, chunk, noise=noise, noise_seed=noise_seed, noise_stream=noise_stream,
+                                 batch_start=start, phase=phase, on_finished=bar.update if bar is not None else None)
     finally:
         if bar is not None:
             bar.close()

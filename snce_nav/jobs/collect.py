@@ -3,8 +3,10 @@
 ``collect --shards N`` splits a large collection into N bags, ``DIR/shard_000`` ..., each one run of the
 sweep runner (``snce_nav.jobs.sweep``: the local pool, or Ray tasks with ``--ray``), after writing the
 plan ``DIR/shards.json``. Shards split the episodes on batch boundaries and give each batch the noise
-stream it has in the unsharded collection, so the shards hold, episode for episode, the bag the same
-command without ``--shards`` writes. A shard is done when its bag is finished (metadata.yaml); an
+stream it has in the unsharded collection (``snce_nav.sim.noise``: per batch by default; with
+``--noise-stream episode`` each episode's own, the stream policy_node's ``action_noise`` / ``noise_seed``
+draw in the ROS graph), so the shards hold, episode for episode, the bag the same command without
+``--shards`` writes. A shard is done when its bag is finished (metadata.yaml); an
 interrupted collection resumes with the shards missing, and a shard cut short is collected again.
 ``read_sharded`` reads the shards back as one dataset, refusing a shard with an episode missing, repeated
 or foreign; ``check_shards`` lists the checked bags (e.g. for ``train-rainbow-offline --data``).
@@ -18,8 +20,6 @@ import time
 from pathlib import Path
 from typing import Any, Iterator
 
-import numpy as np
-
 from snce_nav.data.reader import read_bag, read_metadata
 from snce_nav.data.writer import BagWriter
 from snce_nav.errors import SnceNavError
@@ -27,6 +27,7 @@ from snce_nav.eval.rollout import iter_episodes, run_batch
 from snce_nav.policies.registry import make_policy
 from snce_nav.sim.config import SimConfig, phase_seeds
 from snce_nav.sim.episode import EpisodeRecord
+from snce_nav.sim.noise import NOISE_STREAMS, check_noise_stream
 
 SHARDS_FILE = "shards.json"  # in a sharded collection's directory: the plan and the settings of every shard
 SHARDS_FORMAT = "snce_nav_shards/1"
@@ -42,6 +43,7 @@ def collect(
     seed_offset: int | None = None,
     noise: float = 0.0,
     noise_seed: int = 0,
+    noise_stream: str = "batch",
     checkpoint: Path | None = None,
     batch_size: int = 500,
     progress: bool = True,
@@ -49,8 +51,9 @@ def collect(
 ) -> dict:
     """Run ``episodes`` cases of ``phase`` with the policy and record every one to the bag ``out_dir``.
 
-    With ``noise`` > 0 the executed command is the policy's plus U(-noise, noise) per axis and the
-    clean policy action is stored on /expert/cmd_vel as the label. Episodes are written as they finish.
+    With ``noise`` > 0 the executed command is the policy's plus U(-noise, noise) per axis (drawn as
+    ``noise_stream`` says: ``snce_nav.sim.noise``) and the clean policy action is stored on /expert/cmd_vel
+    as the label. Episodes are written as they finish.
     ``only`` = (first, count): only those of the episodes, as they are in the whole collection (a shard).
     Returns a summary (episodes, outcomes, wall time, bag size).
     """
@@ -58,6 +61,7 @@ def collect(
         raise ValueError(f"--episodes must be >= 1, got {episodes}")
     if noise < 0:
         raise ValueError(f"--noise must be >= 0, got {noise}")
+    check_noise_stream(noise_stream)
     policy = make_policy(policy_name, checkpoint)
     every = phase_seeds(phase, episodes, seed_offset)
     seeds = every if only is None else every[only[0]:only[0] + only[1]]
@@ -69,15 +73,16 @@ def collect(
         "seeds": {"first": seeds[0], "last": seeds[-1], "count": len(seeds)},
         "noise": noise,
         "noise_seed": noise_seed,
+        "noise_stream": NOISE_STREAMS[noise_stream],
         "sim_config": config.to_dict(),
     }
     counts = {name: 0 for name in ("success", "collision", "timeout")}
     t0 = time.perf_counter()
     with BagWriter(out_dir, metadata, kinematics=config.kinematics.value) as writer:
         records = (iter_episodes(policy, config, seeds, batch_size=batch_size, noise=noise, noise_seed=noise_seed,
-                                 phase=phase, progress=progress) if only is None else
+                                 noise_stream=noise_stream, phase=phase, progress=progress) if only is None else
                    _batches(policy, config, every, *only, batch_size=batch_size, noise=noise, noise_seed=noise_seed,
-                            phase=phase))
+                            noise_stream=noise_stream, phase=phase))
         for record in records:
             writer.write_record(record)
             counts[record.outcome.label] += 1
@@ -130,6 +135,8 @@ def collect_sharded(*, shards: int, out_dir: Path, parallel: int = 2, ray: str |
     checkpoint = settings.get("checkpoint")
     settings = {**settings, "checkpoint": None if checkpoint is None else str(checkpoint)}
     settings.pop("progress", None)
+    if settings.get("noise_stream", "batch") == "batch":
+        settings.pop("noise_stream", None)  # plans written before the choice existed hold no such key
     plan = {"format": SHARDS_FORMAT, "generator": "snce-nav collect --shards", "settings": settings,
             "sim_config": config.to_dict(),
             "shards": [{"bag": _shard_name(i), "first": a, "episodes": n}
@@ -167,13 +174,12 @@ def collect_shard(out_dir: Path, shard: int) -> dict:
 
 
 def _batches(policy: Any, config: SimConfig, seeds: list[int], first: int, count: int, *, batch_size: int,
-             noise: float, noise_seed: int, phase: str) -> Iterator[EpisodeRecord]:
-    """Episodes ``first`` .. ``first + count`` of ``seeds``, batch by batch, each batch with the noise stream
-    ``iter_episodes`` gives it over the whole of ``seeds`` (``first`` is a batch boundary)."""
+             noise: float, noise_seed: int, noise_stream: str, phase: str) -> Iterator[EpisodeRecord]:
+    """Episodes ``first`` .. ``first + count`` of ``seeds``, batch by batch (``first`` is a batch boundary),
+    each batch with the noise it has in the whole collection (``snce_nav.sim.noise``)."""
     for start in range(first, first + count, batch_size):
-        rng = np.random.default_rng([noise_seed, start])
         yield from run_batch(policy, config, seeds[start:min(start + batch_size, first + count)], noise=noise,
-                             rng=rng, phase=phase)
+                             noise_seed=noise_seed, noise_stream=noise_stream, batch_start=start, phase=phase)
 
 
 def check_shards(root: Path) -> list[Path]:

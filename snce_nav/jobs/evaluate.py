@@ -65,7 +65,7 @@ class InProcess:
             from snce_nav.data import write_episodes
 
             write_episodes(record, records, {"generator": "snce-nav evaluate", "policy": policy, "phase": phase,
-                                             "sim_config": config.to_dict()},
+                                             "noise": 0.0, "sim_config": config.to_dict()},
                            kinematics=config.kinematics.value)
         return records, None
 
@@ -78,6 +78,8 @@ class RosBackend:
     attach: bool = False
     interface: str = "crowd_state"  # or "standard": odom, goal_pose, people in, body-frame cmd_vel out
     sensor: dict | None = None  # standard: sim_node's people_noise, people_range, people_dropout, people_seed
+    noise: float = 0.0  # policy_node's action_noise (exploration noise; the clean command on expert/cmd_vel)
+    noise_seed: int = 0
     name: ClassVar[str] = "ros"
 
     def run(self, policy, config, seeds, *, phase, checkpoint, progress, record, echo):
@@ -85,7 +87,8 @@ class RosBackend:
 
         records, ros_stats = evaluate_ros(policy, config, seeds, phase=phase, checkpoint=checkpoint,
                                           attach=self.attach, progress=progress, record=record,
-                                          interface=self.interface, sensor=self.sensor)
+                                          interface=self.interface, sensor=self.sensor, noise=self.noise,
+                                          noise_seed=self.noise_seed)
         figures = ros_stats.to_dict()
         echo(f"ros: {figures['env_steps_per_s']:.0f} env-steps/s in lockstep; policy decision latency "
              f"p50 {figures['policy_node'].get('latency_p50_ms') or float('nan'):.3f} ms, "

@@ -13,6 +13,7 @@ official code trains on a leading fraction of the samples, not of the episodes).
 """
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
@@ -21,6 +22,9 @@ import numpy as np
 import torch
 
 from snce_nav.data import read_bag, read_metadata
+from snce_nav.data.conventions import TOPIC_EXPERT_CMD_VEL
+from snce_nav.data.reader import bag_has_topic
+from snce_nav.data.labels import assumed_note, missing_reason
 from snce_nav.policies.bc_policy import world_joint_state
 from snce_nav.policies.sarl import goal_frame, rotate_joint_state, to_goal_frame
 from snce_nav.sim.config import Kinematics, SimConfig
@@ -60,7 +64,8 @@ def episode_samples(ep: EpisodeRecord, horizons: Sequence[int], inputs: str = "r
     rotated state carries the robot's heading in the goal frame (CrowdNav's theta), so it knows which
     velocities it can reach, and the policy turns a prediction back into (v, rotation)."""
     if ep.labels is None:
-        raise ValueError(f"episode seed={ep.seed} has no expert labels (/expert/cmd_vel); collect with --noise")
+        raise ValueError(f"episode seed={ep.seed} has no label: no /expert/cmd_vel, and its executed commands "
+                         "carry exploration noise")
     for name, value, allowed in (("inputs", inputs, INPUTS), ("key_frame", key_frame, KEY_FRAMES),
                                  ("key_validity", key_validity, KEY_VALIDITY)):
         if value not in allowed:
@@ -120,6 +125,11 @@ def load_demonstrations(
     ``benchmarks/official_sample_filter.py``).
     ``options``: ``inputs``, ``key_frame``, ``key_validity`` of ``episode_samples``; the robot's kinematics
     is the bag's (its recorded simulator settings; holonomic when it records none).
+
+    Any bag of crowd episodes serves (``snce-nav collect``, ``evaluate --record``, recorder_node): each
+    step's label is its /expert/cmd_vel command, else its executed /cmd_vel (``snce_nav.data.labels``: a
+    bag whose metadata says noise was injected but that holds no /expert/cmd_vel is refused in one line;
+    one that says nothing about noise gets a printed ``note:`` line).
     """
     config = bag_sim_config(bag)
     options.setdefault("kinematics", (config or SimConfig()).kinematics.value)
@@ -130,6 +140,13 @@ def load_demonstrations(
         episodes = episodes[:max_episodes]
     if successful_only:
         episodes = [ep for ep in episodes if ep.outcome is Outcome.SUCCESS]
+    meta = read_metadata(bag)
+    unlabelled = [ep for ep in episodes if ep.labels is None]
+    if unlabelled:
+        raise ValueError(missing_reason(bag, meta, unlabelled[0].seed))
+    note = assumed_note(bag, meta, bag_has_topic(bag, TOPIC_EXPERT_CMD_VEL))
+    if note is not None:
+        print(f"note: {note}", file=sys.stderr, flush=True)
     return demonstrations_from_episodes(episodes, horizons, **options)
 
 

@@ -2,7 +2,8 @@
 
 The paper's offline experiment learns from a fixed dataset of logged episodes. Here a dataset is one or more
 bags in the demonstration format (``snce-nav collect``; e.g. ``--policy rainbow-explore --checkpoint
-CANDIDATE.pt`` for a checkpoint's free exploration). Every finished episode becomes its transitions:
+CANDIDATE.pt`` for a checkpoint's free exploration). Any bag of crowd episodes whose commands are those actions serves (``collect``, ``evaluate --record`` in
+process or through the ROS graph, recorder_node). Every finished episode becomes its transitions:
 
 - actions: the executed velocity read back as one of the 81 goal-frame actions; a bag whose commands are
   not those actions (another policy's, or noisy ones) is refused naming the episode and step;
@@ -38,6 +39,7 @@ import numpy as np
 import torch
 
 from snce_nav.data import read_bag, read_metadata
+from snce_nav.data.labels import recorded_noise
 from snce_nav.errors import SnceNavError
 from snce_nav.flags import add_flags, flag, flag_values
 from snce_nav.policies.sarl import goal_frame, holonomic_actions, rotate_joint_state, to_goal_frame
@@ -169,7 +171,11 @@ def bag_transitions(bags: Sequence[Path], n: int, horizons: Sequence[int], fract
     config, metas = None, [read_metadata(bag) for bag in bags]
     for bag, meta in zip(bags, metas):
         if "sim_config" not in meta:
-            raise OfflineDataError(f"{bag}: no sim_config in its metadata (not a snce-nav collect bag)")
+            raise OfflineDataError(f"{bag}: no sim_config in its metadata: the simulator settings its rewards are "
+                                   "recomputed under (written by snce-nav collect, evaluate --record and recorder_node)")
+        if (recorded_noise(meta) or 0) > 0:
+            raise OfflineDataError(f"{bag}: recorded with exploration noise {recorded_noise(meta):g}: its executed "
+                                   "commands are not among the 81 actions Rainbow learns (record without noise)")
         bag_config = train_config(SimConfig.from_dict(meta["sim_config"]))
         if config is not None and bag_config != config:
             raise OfflineDataError(f"{bag}: other simulator settings than {bags[0]}")

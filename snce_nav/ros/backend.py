@@ -150,6 +150,8 @@ def evaluate_ros(
     on_episode: Callable[[int, EpisodeRecord], None] | None = None,
     interface: str = "crowd_state",
     sensor: dict | None = None,
+    noise: float = 0.0,
+    noise_seed: int = 0,
 ) -> tuple[list[EpisodeRecord], RosRunStats]:
     """Run one episode per seed through the graph; records in seed order and the run's figures.
 
@@ -160,6 +162,11 @@ def evaluate_ros(
 
     ``record``: also start recorder_node, which records the episodes to this bag directory (closed cleanly
     with SIGINT at the end, as the graph launcher does).
+
+    ``noise`` > 0: policy_node's ``action_noise`` (and ``noise_seed``): the executed commands carry the
+    exploration noise of ``snce-nav collect --noise NOISE --noise-seed NOISE_SEED --noise-stream episode``,
+    the clean ones go on expert/cmd_vel, and the recorder (told the same) writes them as the labels, so the bag equals collect's
+    for the same cases. The records returned are the noisy episodes (labels None).
 
     ``stamped``: cmd_vel as TwistStamped (stamped with the state's time, so sim_node matches replies to states).
 
@@ -190,10 +197,12 @@ def evaluate_ros(
                                      "enable_stamped_cmd_vel": stamped})
             policy_params = {**sim_values, "policy": policy, "checkpoint": str(checkpoint or ""),
                              "stale_after": -1.0, "stats_file": str(stats_file), "enable_stamped_cmd_vel": stamped,
-                             "interface": interface, **({"control_rate": 0.0} if standard else {})}
+                             "interface": interface, **({"control_rate": 0.0} if standard else {}),
+                             "action_noise": float(noise), "noise_seed": int(noise_seed)}
             graph.start("policy_node", policy_params)
             if record is not None:
-                graph.start("recorder_node", {**sim_values, "bag": str(record), "policy": policy})
+                graph.start("recorder_node", {**sim_values, "bag": str(record), "policy": policy,
+                                              "action_noise": float(noise), "noise_seed": int(noise_seed)})
             processes = list(graph.processes.values())
         ev = _Evaluator(config, domain_id)
         _wait_for_graph(ev, processes, startup_timeout, interface)

@@ -12,11 +12,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Hashable
+from typing import Any, Hashable, Sequence
 
 import numpy as np
 
-from snce_nav.data.conventions import outcome_from_status
+from snce_nav.data.conventions import outcome_from_status, twists_to_actions
 from snce_nav.data.episodes import PendingEpisode
 from snce_nav.ros.cdr import CrowdStateData
 from snce_nav.ros.convert import episode_time, executed_action
@@ -275,3 +275,44 @@ class EpisodeAssembler:
             robot_theta=robot_theta, human_vel=human_vel, actions=actions, labels=None, phase=str(status.phase),
             episode_id=int(status.episode_id), extra={"human_v_pref": first.human_v_pref.copy()})
 
+
+
+class ExpertLabels:
+    """The clean commands of a noisy policy (expert/cmd_vel, TwistStamped): rows (linear.x, linear.y,
+    angular.z) by the stamp of the state each answers, until the episode of those states takes them.
+
+    Commands and states come on different topics, so an episode can be complete before its last label is
+    in: ``state(stamps)`` says whether an episode whose states carry ``stamps`` has all its labels
+    ("ready"), can have no more ("short": a label for a later state came, and one publisher's messages
+    arrive in order, or it waited ``wait`` seconds), or may still get them ("waiting"). At most ``keep``
+    rows are kept (the oldest go first), so a label no episode takes cannot pile up.
+    """
+
+    def __init__(self, wait: float = 2.0, keep: int = 100_000) -> None:
+        self.wait, self.keep = float(wait), int(keep)
+        self.rows: dict[int, list[float]] = {}
+        self.newest: int | None = None
+        self.received = 0
+
+    def add(self, stamp_ns: int, twist: Sequence[float]) -> None:
+        """One expert/cmd_vel message: its stamp and its (6,) Twist fields."""
+        self.received += 1
+        self.rows.pop(int(stamp_ns), None)
+        self.rows[int(stamp_ns)] = [float(twist[0]), float(twist[1]), float(twist[5])]
+        self.newest = int(stamp_ns) if self.newest is None else max(self.newest, int(stamp_ns))
+        while len(self.rows) > self.keep:
+            del self.rows[next(iter(self.rows))]
+
+    def state(self, stamps: Sequence[int], waited: float) -> str:
+        if all(int(s) in self.rows for s in stamps):
+            return "ready"
+        if (self.newest is not None and stamps and self.newest > int(stamps[-1])) or waited >= self.wait:
+            return "short"
+        return "waiting"
+
+    def take(self, stamps: Sequence[int], kinematics: Kinematics, dt: float) -> np.ndarray | None:
+        """The (T, 2) actions labelling the states stamped ``stamps`` (removed), or None when one is missing."""
+        rows = [self.rows.pop(int(s), None) for s in stamps]
+        if any(r is None for r in rows):
+            return None
+        return twists_to_actions(np.array(rows, dtype=np.float64).reshape(len(rows), 3), kinematics, dt)

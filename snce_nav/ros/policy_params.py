@@ -54,3 +54,16 @@ def load_error(err: BaseException, policy: str, checkpoint: str) -> str:
     if checkpoint:
         return f"parameter 'checkpoint': policy '{policy}' could not load {checkpoint} ({what})"
     return f"parameter 'policy': policy '{policy}' could not be made ({what})"
+
+
+EXPERT_CMD_VEL = "expert/cmd_vel"  # geometry_msgs/msg/TwistStamped: the clean command when action_noise > 0
+
+
+def check_noise(values: Mapping[str, Any]) -> float:
+    """The exploration noise policy_node injects (``action_noise``; 0: none), or ParameterError: the noise is
+    the crowd_state interface's (world-frame actions, as ``snce-nav collect --noise``)."""
+    noise = float(values["action_noise"])
+    if noise > 0 and values["interface"] != "crowd_state":
+        raise ParameterError(f"parameter 'action_noise': {noise:g} needs interface crowd_state (the noise is added "
+                             f"to the simulator's world-frame actions); interface is '{values['interface']}'")
+    return noise
