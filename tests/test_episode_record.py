@@ -65,7 +65,9 @@ def test_a_bag_gives_back_the_runners_records_field_for_field(tmp_path: Path) ->
             if f.name in NOT_IN_A_BAG:
                 continue
             a, b = getattr(ours, f.name), getattr(theirs, f.name)
-            if isinstance(b, np.ndarray):
+            if f.name == "labels" and b is None:  # no expert labels, no noise: the executed commands label it
+                np.testing.assert_array_equal(a, ours.actions, err_msg=f.name)
+            elif isinstance(b, np.ndarray):
                 np.testing.assert_allclose(a, b, rtol=0, atol=1e-12, err_msg=f.name)
             elif isinstance(b, dict):
                 assert a.keys() == b.keys(), f.name

@@ -119,7 +119,7 @@ def test_a_simulator_restart_is_recorded_in_full_and_every_discarded_message_is_
     log = recorder.log_text()
     figures = closing_figures(log)
     assert figures["sessions"] == 2 and figures["incomplete"] == 1
-    assert figures["discarded"] == {"state": len(partial), "status": 0, "clock": 0}
+    assert figures["discarded"] == {"state": len(partial), "status": 0, "clock": 0, "expert": 0}
     for topic in ("state", "status"):
         assert figures["received"][topic] == figures["written"][topic] + figures["discarded"][topic], figures
     assert re.search(rf"not written: episode {len(first)} \(seed {first[0][0][0].seed}\) of simulator session 0", log)

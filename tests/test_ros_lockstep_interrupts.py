@@ -16,8 +16,9 @@ from snce_nav_msgs.msg import CrowdState, EpisodeStatus  # noqa: E402
 from ros_support import ros_graph  # noqa: E402
 from snce_nav.ros import cdr, names, qos  # noqa: E402
 
-# episodes of over a thousand steps (the robot crosses a 150 m circle), so a deactivation lands mid-episode
-LONG = {"human_num": 1, "circle_radius": 150.0, "time_limit": 400.0}
+# episodes of some 12,000 steps (the robot crosses a 150 m circle at 0.1 m/s), so a deactivation lands
+# mid-episode however slowly the change_state call goes through on a loaded machine
+LONG = {"human_num": 1, "circle_radius": 150.0, "time_limit": 4000.0, "robot_v_pref": 0.1}
 
 
 def _listen(probe) -> dict:
