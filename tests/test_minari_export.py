@@ -69,3 +69,12 @@ def test_a_bag_that_does_not_replay_is_refused_naming_the_episode(bag, tmp_path)
             export_minari(bag, tmp_path / "forged")
     finally:
         meta_path.write_text(text)
+
+
+def test_a_relative_datasets_directory_works(bag, tmp_path):
+    """OUT given relative to the working directory (minari joined a relative MINARI_DATASETS_PATH twice)."""
+    result = subprocess.run([sys.executable, "-m", "snce_nav.cli.main", "export-minari", str(bag), "datasets"],
+                            capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    summary = json.loads(result.stdout)
+    assert summary["path"] == str(tmp_path / "datasets" / summary["dataset_id"]) and summary["episodes"] == 6

@@ -67,7 +67,7 @@ def export_minari(bag: Path | str, out: Path | str, dataset_id: str | None = Non
     import minari
     from minari.data_collector import EpisodeBuffer
 
-    bag, out = Path(bag), Path(out)
+    bag, out = Path(bag), Path(out).resolve()  # minari resolves MINARI_DATASETS_PATH against its own paths
     meta = read_metadata(bag)
     try:
         config = SimConfig.from_dict(meta["sim_config"]) if "sim_config" in meta else SimConfig()
