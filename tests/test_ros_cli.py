@@ -7,11 +7,13 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 pytest.importorskip("snce_nav_msgs")
-from snce_nav.data import read_bag  # noqa: E402
+from snce_nav.data import read_bag, read_metadata  # noqa: E402
 from snce_nav.ros.processes import graph_environment, random_domain_id  # noqa: E402
+from snce_nav.sim.noise import episode_noise, noisy_action  # noqa: E402
 
 BIN = Path(sys.executable).parent
 
@@ -44,3 +46,16 @@ def test_graph_launcher_runs_n_episodes_and_closes_the_bag(tmp_path):
     episodes = read_bag(tmp_path / "bags/demo")
     assert [e.seed for e in episodes] == [0, 1]
     assert "closed" in (tmp_path / "logs/recorder_node.log").read_text()
+
+
+def test_graph_launcher_injects_noise_and_records_the_clean_labels(tmp_path):
+    done = run([BIN / "snce-nav-graph", "--episodes", "2", "--phase", "train", "--policy", "sarl", "--bag", "noisy",
+                "--noise", "0.2", "--noise-seed", "4", "--domain-id", str(random_domain_id())], tmp_path)
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+    meta = read_metadata(tmp_path / "noisy")
+    assert (meta["noise"], meta["noise_seed"], meta["noise_stream"]) == (0.2, 4, "per_episode/1")
+    episodes = read_bag(tmp_path / "noisy")
+    assert len(episodes) == 2
+    for e in episodes:  # the executed commands carry the episode's noise, the labels are the clean ones
+        noise = episode_noise(0.2, 4, e.seed, e.steps)
+        np.testing.assert_array_equal(e.actions, noisy_action(e.labels, noise, 1.0, "holonomic"))

@@ -46,6 +46,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--phase", choices=["train", "val", "test"], default=None, help="case set")
     p.add_argument("--episodes", type=int, default=0, help="stop after this many episodes (0: run until Ctrl-C)")
     p.add_argument("--bag", type=Path, default=None, help="bag directory the recorder creates")
+    p.add_argument("--noise", type=float, default=0.0,
+                   help="exploration noise: policy_node's and recorder_node's action_noise (the clean command is "
+                        "recorded as the label)")
+    p.add_argument("--noise-seed", type=int, default=0, help="policy_node's and recorder_node's noise_seed")
     p.add_argument("--no-record", action="store_true", help="do not start recorder_node")
     p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: the environment's)")
     p.add_argument("--log-dir", type=Path, default=None, help="write each node's output to <dir>/<node>.log")
@@ -69,6 +73,9 @@ def _overrides(args: argparse.Namespace) -> dict[str, dict[str, object]]:
         policy["checkpoint"] = args.checkpoint
     if args.bag:
         recorder["bag"] = str(args.bag)
+    if args.noise or args.noise_seed:
+        for node in (policy, recorder):
+            node["action_noise"], node["noise_seed"] = float(args.noise), int(args.noise_seed)
     return {"sim_node": sim, "policy_node": policy, "recorder_node": recorder}
 
 
