@@ -13,7 +13,7 @@ pytest.importorskip("snce_nav_msgs")
 from snce_nav_msgs.msg import EpisodeStatus  # noqa: E402
 
 from ros_support import ros_graph  # noqa: E402
-from snce_nav.data import read_bag  # noqa: E402
+from snce_nav.data import read_bag, read_metadata  # noqa: E402
 from teleop_support import SIM, run_teleop  # noqa: E402
 
 CLI = [sys.executable, "-m", "snce_nav.cli.main"]
@@ -66,3 +66,19 @@ def test_a_teleoperated_bag_trains_a_policy_that_policy_node_loads(tmp_path):
         probe.spin_until(lambda: statuses, 60, "an episode driven by the trained checkpoint", processes=procs)
         assert statuses[0].outcome != EpisodeStatus.ABORTED and statuses[0].steps > 0
         assert "configured: policy 'bc-snce'" in procs[0].log_text() and "ERROR" not in procs[0].log_text()
+
+
+def test_a_teleoperated_unicycle_bag_trains(tmp_path):
+    """A diff-drive robot driven by a person (linear.x forward, angular.z turn): the recorder's bag holds the
+    sim's unicycle commands as labels, and train-bc takes it."""
+    teleop = run_teleop(tmp_path, episodes=1, robot_topics=False, unicycle=True)
+    episodes = read_bag(teleop.recorder_bag)
+    assert [ep.steps for ep in episodes] == [s.steps for s in teleop.statuses] and episodes[0].steps > 0
+    assert episodes[0].outcome.label == "success", episodes[0].outcome
+    assert np.array_equal(episodes[0].labels, episodes[0].actions)
+    assert episodes[0].actions[:, 0].max() > 0  # forward speeds (the start faces the goal: no turn is needed)
+    assert read_metadata(teleop.recorder_bag)["sim_config"]["kinematics"] == "unicycle"
+    train = snce_nav("train-bc", "--data", teleop.recorder_bag, "--demos", 1, "--epochs", 1, "--eval-last", 0,
+                     "--no-progress", "--out", tmp_path / "run")
+    assert train.returncode == 0, train.stderr
+    assert (tmp_path / "run" / "epoch_0001.pt").is_file()
