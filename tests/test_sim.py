@@ -248,3 +248,22 @@ def test_a_crowd_that_does_not_fit_is_refused_not_hung(monkeypatch):
         CrowdSim(SimConfig(human_num=30, circle_radius=1.0)).reset([7])
     # the default crowd is placed within the bound, so nothing about it changes
     assert CrowdSim(SimConfig()).reset([7]) is not None
+
+
+@pytest.mark.parametrize("dt,time_limit", [(0.1, 12.0), (0.1, 25.0), (0.25, 25.0), (0.3, 10.0), (0.05, 8.0)])
+def test_an_episode_nothing_ends_times_out_within_max_steps(dt, time_limit):
+    """The timeout step comes from dt summed step by step (0.1 s x 110 = 10.999... < 11): max_steps must count it
+    (with dt 0.1 and time_limit 12 it was one short, and every rollout stopped with 'episodes still running')."""
+    config = SimConfig(dt=dt, time_limit=time_limit, human_num=0)
+    sim = CrowdSim(config)
+    sim.reset([1000])
+    steps = 0
+    while not sim.done.all():
+        sim.step(np.zeros((1, 2)))
+        steps += 1
+    assert sim.outcome[0] == Outcome.TIMEOUT and steps <= config.max_steps
+
+
+def test_a_dt_that_leaves_too_many_steps_is_refused():
+    with pytest.raises(ConfigError, match="'dt' = 1e-09: leaves more than 1,000,000 steps"):
+        SimConfig(dt=1e-9)

@@ -1,6 +1,7 @@
 """Simulator settings: CrowdNav's env.config defaults, validated."""
 from __future__ import annotations
 
+import functools
 import json
 import math
 from dataclasses import asdict, dataclass, fields
@@ -42,6 +43,19 @@ CASE_COUNTS = {Phase.VAL: 100, Phase.TEST: 500}
 
 # The most humans a simulator takes: every array, state message and bag holds each one.
 MAX_HUMAN_NUM = 1000
+# The most steps an episode may have (time_limit / dt).
+MAX_EPISODE_STEPS = 1_000_000
+
+
+@functools.lru_cache(maxsize=64)
+def steps_to_timeout(time_limit: float, dt: float) -> int:
+    """The step at which an episode that nothing else ends times out: time += dt after each step (floating
+    point, so 110 steps of 0.1 s sum to 10.999...), and the step taken at time >= time_limit - 1 is the last."""
+    t, n = 0.0, 0
+    while t < time_limit - 1:
+        t += dt
+        n += 1
+    return n + 1
 
 
 @dataclass(frozen=True)
@@ -117,11 +131,15 @@ class SimConfig:
             raise ConfigError("gamma", self.gamma, "must be in (0, 1]")
         if self.time_limit < 1 + self.dt:
             raise ConfigError("time_limit", self.time_limit, "must leave at least one step (>= 1 + dt)")
+        if (self.time_limit - 1) / self.dt > MAX_EPISODE_STEPS:  # every rollout array has a row per step
+            raise ConfigError("dt", self.dt, f"leaves more than {MAX_EPISODE_STEPS:,} steps in time_limit "
+                                             f"{self.time_limit:g} s")
 
     @property
     def max_steps(self) -> int:
-        """Upper bound on the number of steps of an episode."""
-        return int(math.ceil((self.time_limit - 1) / self.dt)) + 1
+        """Upper bound on the number of steps of an episode: the timeout step is the first whose time before it,
+        dt summed step by step as the simulator sums it, reaches time_limit - 1 (``steps_to_timeout``)."""
+        return max(int(math.ceil((self.time_limit - 1) / self.dt)) + 1, steps_to_timeout(self.time_limit, self.dt))
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
