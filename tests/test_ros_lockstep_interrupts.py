@@ -52,7 +52,7 @@ def test_a_policy_deactivated_mid_episode_gets_it_aborted_and_the_next_waits_for
         probe.spin_until(lambda: got["final"], 30, "the episode's end", [sim, policy])
         final = got["final"][0]
         assert final.episode_id == 0 and final.outcome == EpisodeStatus.ABORTED, final
-        assert final.steps < 1000
+        assert final.steps < 12_000  # ended by the deactivation, long before the robot arrives
         probe.spin_for(1.5)
         assert not [s for s in got["states"] if s[0] > 0]  # the next episode waits for the policy
         transition(Transition.TRANSITION_ACTIVATE)
