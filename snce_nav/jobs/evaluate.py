@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Callable, ClassVar, Protocol, Sequence
 
 from snce_nav.errors import SnceNavError
-from snce_nav.sim.config import SimConfig, phase_seeds
+from snce_nav.sim.config import SimConfig, phase_seeds, seed_runs
 
 BACKENDS = ("inproc", "ros", "zenoh")  # where the episodes run
 
@@ -25,17 +25,6 @@ class IncompleteEvaluation(SnceNavError):
     def __init__(self, message: str, records: list, figures: dict | None, missing: list[int]) -> None:
         super().__init__(message)
         self.records, self.figures, self.missing = records, figures, missing
-
-
-def seed_runs(seeds: Sequence[int]) -> list[list[int]]:
-    """Seeds as [first, last] runs of consecutive seeds: 2,600 missing seeds in a handful of pairs."""
-    runs: list[list[int]] = []
-    for seed in sorted(int(x) for x in seeds):
-        if runs and seed == runs[-1][1] + 1:
-            runs[-1][1] = seed
-        else:
-            runs.append([seed, seed])
-    return runs
 
 
 class Backend(Protocol):
@@ -217,5 +206,4 @@ def _write_partial(err: IncompleteEvaluation, meta: dict, config: SimConfig, jso
         echo(f"wrote {json_path} (incomplete: {len(err.records)} episodes finished, {len(err.missing)} missing)")
 
 
-__all__ = ["BACKENDS", "Backend", "IncompleteEvaluation", "InProcess", "RosBackend", "ZenohBackend", "evaluate",
-           "seed_runs"]
+__all__ = ["BACKENDS", "Backend", "IncompleteEvaluation", "InProcess", "RosBackend", "ZenohBackend", "evaluate"]

@@ -7,7 +7,7 @@ import math
 from dataclasses import asdict, dataclass, fields
 from enum import Enum
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 from snce_nav.sim.errors import ConfigError, ConfigFileError
 
@@ -196,3 +196,14 @@ def phase_seeds(phase: Phase | str, episodes: int, seed_offset: int | None = Non
     phase = Phase(phase)
     offset = SEED_OFFSETS[phase] if seed_offset is None else int(seed_offset)
     return [offset + i for i in range(int(episodes))]
+
+
+def seed_runs(seeds: Sequence[int]) -> list[list[int]]:
+    """Seeds as [first, last] runs of consecutive seeds: 2,600 missing seeds in a handful of pairs."""
+    runs: list[list[int]] = []
+    for seed in sorted(int(x) for x in seeds):
+        if runs and seed == runs[-1][1] + 1:
+            runs[-1][1] = seed
+        else:
+            runs.append([seed, seed])
+    return runs

@@ -22,6 +22,7 @@ from typing import Callable, Sequence
 import zenoh
 
 from snce_nav.ros import names
+from snce_nav.sim.config import seed_runs
 from snce_nav.zenoh import dialect as dl
 from snce_nav.zenoh.endpoints import Dropped
 from snce_nav.zenoh.errors import MalformedPayloadError, SessionError
@@ -34,12 +35,7 @@ from snce_nav.zenoh.wire import (EVALUATOR_NODE, LANE_QOS, RESET_TYPE, STATE_TYP
 def seed_ranges(seeds: Sequence[int], most: int = 8) -> str:
     """Seeds as runs ("1012-1480, 1482-1499"), at most ``most`` runs and then how many more: one short line
     however many seeds an error names."""
-    runs: list[list[int]] = []
-    for seed in sorted(int(s) for s in seeds):
-        if runs and seed == runs[-1][1] + 1:
-            runs[-1][1] = seed
-        else:
-            runs.append([seed, seed])
+    runs = seed_runs(seeds)
     text = ", ".join(f"{a}" if a == b else f"{a}-{b}" for a, b in runs[:most])
     return text + (f" and {len(runs) - most} more runs" if len(runs) > most else "")
 
