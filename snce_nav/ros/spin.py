@@ -46,22 +46,23 @@ class FastSpinner:
         self._rclpy = rclpy_implementation
         self.node = node
         self.executor = executor
-        self._hot_source = hot
-        self.hot = {sub.handle.pointer: sub for sub in hot}
-        self._rank = {pointer: k for k, pointer in enumerate(self.hot)}  # ready ones are served in this order
+        self._use_hot(hot)
         self.slow_period = float(slow_period)
         self._sigint = SignalHandlerGuardCondition(context=node.context)
         self._sizes: tuple | None = None
         self._wait_set = None
         self._last_slow = 0.0
 
+    def _use_hot(self, hot: Sequence) -> None:
+        self._hot_source = hot
+        self.hot = {sub.handle.pointer: sub for sub in hot}
+        self._rank = {pointer: k for k, pointer in enumerate(self.hot)}  # ready ones are served in this order
+
     def _build(self):
         n = self.node
         hot = getattr(n, "hot_subscriptions", self._hot_source)
         if hot is not self._hot_source:  # a lifecycle node makes and destroys its subscriptions
-            self._hot_source = hot
-            self.hot = {sub.handle.pointer: sub for sub in hot}
-            self._rank = {pointer: k for k, pointer in enumerate(self.hot)}
+            self._use_hot(hot)
         subs, timers = list(n.subscriptions), list(n.timers)
         clients = list(n.clients)
         # Services wake the fast loop only when the node names them (``hot_services``, e.g. sim_node's reset);
