@@ -39,15 +39,15 @@ from __future__ import annotations
 import bisect
 import math
 from dataclasses import dataclass, field
-from pathlib import Path, PurePath
+from pathlib import Path
 from typing import Any
 
 import numpy as np
-from ruamel.yaml import YAML
 
 from snce_nav.data import messages as m
 from snce_nav.data.errors import BagReadError
 from snce_nav.data.mcap_file import scan_files
+from snce_nav.data.reader import bag_files
 from snce_nav.data.robot_frames import PeopleTracker, body_to_action, to_world, yaw_of
 from snce_nav.data.writer import write_episodes
 from snce_nav.sim.config import Kinematics, SimConfig
@@ -114,29 +114,6 @@ class Conversion:
 
 
 # -- reading -------------------------------------------------------------------------------------------
-def _files(path: Path) -> list[Path]:
-    if path.is_file():
-        return [path]
-    if not path.is_dir():
-        raise BagReadError(f"{path}: no such bag")
-    meta = path / "metadata.yaml"
-    if meta.exists():
-        try:
-            info = YAML(typ="safe").load(meta.read_text(encoding="utf-8"))["rosbag2_bagfile_information"]
-            names = [path / PurePath(n).name for n in info.get("relative_file_paths", [])]
-        except Exception as err:
-            raise BagReadError(f"{meta}: not a rosbag2 metadata file: {err}") from None
-        missing = [str(n) for n in names if not n.exists()]
-        if missing:
-            raise BagReadError(f"{meta}: storage files missing: {missing}")
-        if names:
-            return names
-    files = sorted(path.glob("*.mcap"))
-    if not files:
-        raise BagReadError(f"{path}: not a bag: no .mcap file")
-    return files
-
-
 def _pick_topics(where: str, found: dict[str, str], topics: dict[str, str]) -> dict[str, str]:
     """role -> topic: the one asked for, else the only topic of the role's type ending in its name."""
     chosen = {}
@@ -164,7 +141,7 @@ def _stamp(header: Any) -> int:
 def _read(path: Path, topics: dict[str, str], out: Conversion) -> dict[str, list]:
     """The decoded messages per role, as plain tuples, in log order."""
     where = str(path)
-    scan = scan_files(_files(path), summary=True)
+    scan = scan_files(bag_files(path)[0], summary=True)
     if scan.foreign:
         raise BagReadError(scan.foreign)
     if not scan.complete:
