@@ -21,11 +21,11 @@ DEFAULT_POLICY = "orca"
 USER_ERRORS = (SnceNavError, ValueError, OSError)
 # Subcommands that live with their algorithm (learn/*.py), each module exposing register(subparsers).
 # They import torch, so they are imported only when asked for (or for the full --help).
-PLUGIN_COMMANDS = {"train-sarl": "snce_nav.rl.sarl", "train-bc": "snce_nav.learn.bc",
+PLUGIN_COMMANDS = {"train-sarl": "snce_nav.rl.sarl", "train-bc": "snce_nav.learn.bc", "train-dagger": "snce_nav.learn.dagger",
                    "reproduce": "snce_nav.studies.cli", "eval-checkpoints": "snce_nav.studies.eval_checkpoints",
                    "train-rainbow": "snce_nav.rl.train", "serve": "snce_nav.cli.serve",
                    "export-minari": "snce_nav.rl.minari_export", "train-rainbow-offline": "snce_nav.rl.offline",
-                   "bag": "snce_nav.cli.bag"}
+                   "bag": "snce_nav.cli.bag", "ship": "snce_nav.studies.ship"}
 
 
 def add_episode_arguments(p: argparse.ArgumentParser, episodes: int, phase: str) -> None:

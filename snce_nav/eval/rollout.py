@@ -24,6 +24,7 @@ def run_batch(
     batch_start: int = 0,
     phase: str = "test",
     on_finished: Callable[[int], None] | None = None,
+    labeler: Policy | None = None,
 ) -> list[EpisodeRecord]:
     """Run len(seeds) episodes at once until all are done; one record per seed, in seed order.
 
@@ -33,18 +34,23 @@ def run_batch(
     episode in the whole collection), the action unclipped; "episode", each episode's own stream seeded with
     (``noise_seed``, its case seed), its speed limited to v_pref (what policy_node draws in the ROS graph).
     ``on_finished(n)`` is called with the number of episodes that ended at each step (progress bars).
+    ``labeler``: a second policy queried at every state the episodes visit (an expert labelling a learner's
+    states, as data aggregation does); its action is recorded as the label, the executed one stays
+    ``policy``'s (plus any noise).
     """
     sim = CrowdSim(config)
     obs = sim.reset(seeds)
     B, N, T = len(seeds), config.human_num, config.max_steps
     policy.reset(config, B)
+    if labeler is not None:
+        labeler.reset(config, B)
     robot_pos = np.full((T + 1, B, 2), np.nan)
     robot_vel = np.full((T + 1, B, 2), np.nan)
     robot_theta = np.full((T + 1, B), np.nan)
     human_pos = np.full((T + 1, B, N, 2), np.nan)
     human_vel = np.full((T + 1, B, N, 2), np.nan)
     actions = np.full((T, B, 2), np.nan)
-    labels = np.full((T, B, 2), np.nan) if noise > 0 else None
+    labels = np.full((T, B, 2), np.nan) if noise > 0 or labeler is not None else None
     rewards = np.zeros((T, B))
     d_min = np.full((T, B), np.inf)
     check_noise_stream(noise_stream)
@@ -70,6 +76,8 @@ def run_batch(
             executed = (noisy_action(clean, noise_rows[k], sim.robot_v_pref, config.kinematics) if per_episode
                         else clean + rng.uniform(-noise, noise, size=clean.shape))
             labels[k] = clean
+        if labeler is not None:
+            labels[k] = np.asarray(labeler.act(obs), dtype=np.float64)
         run = obs.active
         executed = np.where(run[:, None], executed, 0.0)
         actions[k] = executed
@@ -109,6 +117,7 @@ def iter_episodes(
     noise_stream: str = "batch",
     phase: str = "test",
     progress: bool = False,
+    labeler: Policy | None = None,
 ) -> Iterator[EpisodeRecord]:
     """Yield records for ``seeds`` in order, running ``batch_size`` episodes at a time."""
     seeds = [int(s) for s in seeds]
@@ -122,7 +131,8 @@ def iter_episodes(
         for start in range(0, len(seeds), batch_size):
             chunk = seeds[start:start + batch_size]
             yield from run_batch(policy, config, chunk, noise=noise, noise_seed=noise_seed, noise_stream=noise_stream,
-                                 batch_start=start, phase=phase, on_finished=bar.update if bar is not None else None)
+                                 batch_start=start, phase=phase, on_finished=bar.update if bar is not None else None,
+                                 labeler=labeler)
     finally:
         if bar is not None:
             bar.close()

@@ -48,11 +48,18 @@ class ReproduceArgs:
                                       "trains again")
     jobs: int = flag(2, "train-bc processes at a time (one torch thread each)")
     rl_episodes: int = flag(5000, "rl-online: training episodes of every run (snce_nav/studies/rl_online.py)")
+    rl_updates_per_step: int = flag(1, "rl-online: train-rainbow --updates-per-step of every run (the replay ratio); "
+                                       "runs of 2 or more are named <variant>_s<seed>_e<E>_ups<U>")
     rl_variants: list[str] | None = flag(None, "rl-online: only these train-rainbow --snce variants (default: all)",
                                          nargs="+", choices=["none", "random", "social"])
     rl_sim_config: str | None = flag(None, "rl-online: train-rainbow --sim-config of every run (quick checks)")
     rl_explore_episodes: int = flag(5000, "rl-offline: free-exploration episodes of each checkpoint of the dataset")
     rl_updates: int = flag(20000, "rl-offline: updates of every offline run")
+    dagger_demos: int = flag(1000, "bc-dagger: initial demonstrations of every run (snce_nav/studies/bc_dagger.py)")
+    dagger_iterations: int = flag(5, "bc-dagger: aggregation stages after behavioral cloning")
+    dagger_queries: int = flag(500, "bc-dagger: training cases the learner drives in each aggregation stage")
+    dagger_first_epochs: int = flag(100, "bc-dagger: epochs of behavioral cloning (stage 0)")
+    dagger_epochs: int = flag(20, "bc-dagger: epochs over the aggregated samples in each later stage")
     ship: bool = flag(False, "bc-table (also with --preset ours): copy each method's final checkpoint of the first "
                              "seed to snce_nav/checkpoints with a model card")
 

@@ -61,6 +61,10 @@ def run_experiment(experiment: str, args: ReproduceArgs, ray: str | None = None)
         from snce_nav.studies.rl_online import reproduce_rl_online
 
         return reproduce_rl_online(args, ray)
+    if experiment == "bc-dagger":
+        from snce_nav.studies.bc_dagger import reproduce_bc_dagger
+
+        return reproduce_bc_dagger(args, ray)
     if experiment == "rl-offline":
         from snce_nav.studies.rl_offline import reproduce_rl_offline
 
@@ -85,7 +89,7 @@ def reproduce(ns: argparse.Namespace) -> int:
 def register(subparsers) -> None:
     p = subparsers.add_parser("reproduce", help="regenerate the paper's imitation experiments (docs/results)",
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("experiment", choices=[*EXPERIMENTS, "rl-online", "rl-offline", "report"],
+    p.add_argument("experiment", choices=[*EXPERIMENTS, "bc-dagger", "rl-online", "rl-offline", "report"],
                    help="an experiment, or report: only rewrite the index (--index) from its report JSON")
     add_flags(p, ReproduceArgs)
     add_ray_argument(p, "the train-bc / train-rainbow / collect runs")

@@ -1,0 +1,275 @@
+"""``snce-nav ship NAME``: the shipped policy of a kind, chosen on validation among every committed candidate.
+
+A shipped name (``bc-snce``, ``bc-vanilla``, ``bc-random``, ``rainbow``, ``rainbow-snce``) stands for the best
+agent of its kind that the project has trained, by one rule for every kind:
+
+    the lowest validation collision rate, then the highest validation reward (CrowdNav's discounted return),
+    then the source's name (so that the choice is the same on every machine).
+
+The candidates are every checkpoint whose validation figures a committed result records (under
+``docs/results``), and the checkpoint shipped now (evaluated here on the same validation cases):
+
+- imitation (``bc-*``, method vanilla / random / social): every train-bc run evaluated on the validation
+  cases (each of its evaluated checkpoints), and every stage of every train-dagger run; on the first 500
+  validation cases of the default simulator;
+- Rainbow (``rainbow``: ``--snce none``, ``rainbow-snce``: ``--snce social``): every candidate of every online
+  (train-rainbow) and offline (train-rainbow-offline) run, validated during training on the first 100
+  validation cases.
+
+The chosen checkpoint must be on this machine (the committed results keep figures, not weights); if it is
+not, the command that makes it is named and nothing is shipped. Otherwise it is copied to
+``snce_nav/checkpoints`` and evaluated once on the 500 test cases, as ``snce-nav evaluate --policy NAME``
+does; its model card records the rule, the number of candidates, the chosen one's and the runners-up's
+validation figures, the command that made it and the test figures. ``--dry-run`` prints the ranking only.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Iterator
+
+from snce_nav.errors import SnceNavError
+from snce_nav.policies.registry import CHECKPOINT_DIR
+from snce_nav.sim.config import SimConfig, phase_seeds
+
+RULE = ("lowest validation collision rate, then highest validation reward (CrowdNav's discounted return), then the "
+        "source's name; among every checkpoint with committed validation figures and the one shipped before")
+KINDS = {"bc-snce": ("bc", "social"), "bc-vanilla": ("bc", "vanilla"), "bc-random": ("bc", "random"),
+         "rainbow": ("rainbow", "none"), "rainbow-snce": ("rainbow", "social")}
+VAL_EPISODES = {"bc": 500, "rainbow": 100}  # the validation cases each family's candidates were scored on
+RAINBOW_FILES = {"rainbow": "rainbow.pt", "rainbow-snce": "rainbow-snce.pt"}
+
+
+class ShipError(SnceNavError):
+    """A kind that cannot be shipped here (no candidate, or the chosen checkpoint is not on this machine)."""
+
+
+@dataclass(frozen=True)
+class Candidate:
+    source: str  # the committed result (a path under the results), or "shipped"
+    checkpoint: str  # the weights it names, relative to the working directory
+    trainer: str  # train-bc | train-dagger | train-rainbow | train-rainbow-offline | shipped
+    collision: float
+    reward: float
+    success: float
+    episodes: int
+    command: str  # what made (or makes) the checkpoint
+
+    def key(self) -> tuple:
+        return (self.collision, -self.reward, self.source, self.checkpoint)
+
+
+def _default_sim(config: dict | None, training_reward: bool = False) -> bool:
+    """Whether a run's simulator settings are the default ones (``training_reward``: but for the reward it was
+    trained on; Rainbow trains on the dense reward and is validated on the default settings)."""
+    if config is None:
+        return True
+    if training_reward:
+        config = {**config, "reward": SimConfig().reward.value}
+    return SimConfig.from_dict(config) == SimConfig()
+
+
+def _bc_candidates(path: str, d: dict, method: str) -> Iterator[Candidate]:
+    args = d.get("args", {})
+    if args.get("method") != method or not _default_sim(d.get("sim_config")):
+        return
+    if "stages" in d:  # train-dagger
+        for s in d["stages"]:
+            v = s.get("val")
+            if v and v.get("episodes") == VAL_EPISODES["bc"]:
+                yield Candidate(path, str(Path(args["out"]) / s["checkpoint"]), "train-dagger", v["collision"],
+                                v["reward"], v["success"], v["episodes"], d.get("command", ""))
+        return
+    e = d.get("evaluation")
+    if not isinstance(e, dict) or e.get("phase") != "val" or e.get("episodes") != VAL_EPISODES["bc"]:
+        return
+    trained = Path(d.get("trained_in") or args.get("out", ""))
+    for c in e.get("checkpoints", []):
+        yield Candidate(path, str(trained / c["checkpoint"]), "train-bc", c["collision"], c["reward"], c["success"],
+                        e["episodes"], d.get("command", ""))
+
+
+def _rainbow_candidates(path: str, d: dict, snce: str) -> Iterator[Candidate]:
+    if "run" in d and isinstance(d["run"], dict):  # a saved online result: {"curve", "run": run.json}
+        d = d["run"]
+    if "rainbow" in d:  # train-rainbow-offline
+        config, trainer = d["rainbow"], "train-rainbow-offline"
+    else:
+        config, trainer = d.get("config", {}), "train-rainbow"
+    if not isinstance(config, dict) or config.get("snce") != snce or not _default_sim(d.get("sim_config"), True):
+        return
+    for v in d.get("validation", []):
+        if config.get("val_episodes", VAL_EPISODES["rainbow"]) != VAL_EPISODES["rainbow"]:
+            return
+        yield Candidate(path, str(Path(config["out"]) / v["checkpoint"]), trainer, v["collision_rate"],
+                        v["reward_mean"], v["success_rate"], VAL_EPISODES["rainbow"], d.get("command", ""))
+
+
+def committed_candidates(name: str, results: Path) -> list[Candidate]:
+    """Every candidate of ``name``'s kind that a result JSON under ``results`` records."""
+    family, method = KINDS[name]
+    found: list[Candidate] = []
+    for p in sorted(results.rglob("*.json")):
+        try:
+            d = json.loads(p.read_text())
+        except (OSError, ValueError):
+            continue
+        if not isinstance(d, dict):
+            continue
+        rel = p.as_posix()
+        found += list(_bc_candidates(rel, d, method) if family == "bc" else _rainbow_candidates(rel, d, method))
+    return found
+
+
+def shipped_path(name: str, dest: Path = CHECKPOINT_DIR) -> Path:
+    return dest / RAINBOW_FILES.get(name, f"{name}.pt")
+
+
+def evaluate_policy(name: str, phase: str, episodes: int, checkpoint: Path | None = None) -> dict[str, Any]:
+    """``snce-nav evaluate --policy NAME [--checkpoint]``'s summary on the first ``episodes`` cases of ``phase``."""
+    from snce_nav.eval.metrics import summarize
+    from snce_nav.eval.rollout import run_episodes
+    from snce_nav.policies.registry import make_policy
+
+    records = run_episodes(make_policy(name, checkpoint), SimConfig(), phase_seeds(phase, episodes), phase=phase)
+    return summarize(records)
+
+
+def shipped_candidate(name: str, dest: Path = CHECKPOINT_DIR) -> Candidate | None:
+    """The checkpoint shipped now, scored on its family's validation cases (None when there is none)."""
+    path = shipped_path(name, dest)
+    if not path.is_file():
+        return None
+    family = KINDS[name][0]
+    s = evaluate_policy(name, "val", VAL_EPISODES[family], path)
+    card = path.with_suffix(".json")
+    command = json.loads(card.read_text()).get("command", "") if card.is_file() else ""
+    return Candidate("shipped", str(path), "shipped", s["collision_rate"], s["reward_mean"], s["success_rate"],
+                     VAL_EPISODES[family], command)
+
+
+def ranking(name: str, results: Path, dest: Path = CHECKPOINT_DIR) -> list[Candidate]:
+    """Every candidate of the kind (those under ``results`` and the one shipped in ``dest``), best first by
+    ``RULE``."""
+    if name not in KINDS:
+        raise ShipError(f"{name}: not a shipped kind ({', '.join(KINDS)})")
+    found = committed_candidates(name, results)
+    now = shipped_candidate(name, dest)
+    if now is not None:
+        found.append(now)
+    if not found:
+        raise ShipError(f"{name}: no candidate with validation figures under {results}")
+    return sorted(found, key=Candidate.key)
+
+
+def ship(name: str, results: Path, produced_by: str, ranked: list[Candidate] | None = None,
+         dest: Path = CHECKPOINT_DIR, test_episodes: int = 500) -> Path:
+    """Ship the best candidate of ``name`` (``ranking``, or ``ranked``) to ``dest``: its weights, its figures on
+    the first ``test_episodes`` test cases (the protocol's 500) and its card."""
+    ranked = ranking(name, results, dest) if ranked is None else ranked
+    best = ranked[0]
+    src = Path(best.checkpoint)
+    if not src.is_file():
+        raise ShipError(f"{name}: the best candidate on validation is {best.checkpoint} of {best.source} (collision "
+                        f"{best.collision:.3f}, reward {best.reward:.4f}), whose weights are not on this machine; make "
+                        f"them with `{best.command}` and ship again")
+    dest.mkdir(parents=True, exist_ok=True)
+    dest = shipped_path(name, dest)
+    old_card = json.loads(dest.with_suffix(".json").read_text()) if dest.with_suffix(".json").is_file() else {}
+    made_by = _made_by(best, old_card)
+    if src.resolve() != dest.resolve():
+        shutil.copyfile(src, dest)
+    test = evaluate_policy(name, "test", test_episodes, dest)
+    card = {**made_by, "name": name, "checkpoint": dest.name, "produced_by": produced_by,
+            "selection": RULE,
+            "shipping": {"rule": RULE, "candidates": len(ranked), "validation_episodes": best.episodes,
+                         "chosen": asdict(best), "runners_up": [asdict(c) for c in ranked[1:6]],
+                         "by_trainer": {t: sum(c.trainer == t for c in ranked) for t in sorted({c.trainer
+                                                                                              for c in ranked})}},
+            "metrics": {**made_by.get("metrics", {}), f"test_{test_episodes}": {k: test[k] for k in (
+                "success_rate", "collision_rate", "timeout_rate", "nav_time", "reward_mean", "dense_reward_mean")}}}
+    path = dest.with_suffix(".json")
+    path.write_text(json.dumps(card, indent=2) + "\n")
+    return path
+
+
+def _made_by(best: Candidate, old_card: dict) -> dict:
+    """What the card says of how the chosen checkpoint was made: the old card's (if it is the one shipped
+    before) or the committed result's training record."""
+    if best.trainer == "shipped":
+        keep = {k: v for k, v in old_card.items() if k not in ("metrics", "shipping", "selection", "produced_by")}
+        keep["metrics"] = {k: v for k, v in old_card.get("metrics", {}).items() if k != "test_500"}
+        return keep
+    d = json.loads(Path(best.source).read_text())
+    if best.trainer == "train-dagger":
+        stage = next(s for s in d["stages"] if best.checkpoint.endswith(s["checkpoint"]))
+        meta = _bag_meta(d["args"]["data"])
+        return {"description": f"{KIND_TEXT[d['args']['method']]} imitation policy: SARL-style attention encoder + "
+                               "velocity head (snce_nav/policies/bc_policy.py), trained with the SARL expert in the "
+                               f"loop (DAgger, snce_nav/learn/dagger.py), stage {stage['stage']} of "
+                               f"{len(d['stages']) - 1}",
+                "command": d["command"], "config": {**d["args"], "method": d["args"]["method"]},
+                "data": {"bag": d["args"]["data"], **meta, "demos": d["args"]["demos"],
+                         "queried_episodes": stage["episodes"] - d["stages"][0]["episodes"],
+                         "samples": stage["samples"]},
+                "stage": {k: v for k, v in stage.items() if k != "val"}}
+    if best.trainer == "train-bc":
+        meta = _bag_meta(d["args"]["data"])
+        return {"description": f"{KIND_TEXT[d['args']['method']]} imitation policy: SARL-style attention encoder + "
+                               "velocity head (snce_nav/policies/bc_policy.py), trained by behavioral cloning on "
+                               "SARL demonstrations",
+                "command": d.get("command", ""), "config": d["args"], "data": {"bag": d["args"]["data"], **meta}}
+    run = d.get("run", d)
+    keep = {k: run[k] for k in ("description", "command", "config", "network", "sim_config", "data") if k in run}
+    keep["config"] = run.get("rainbow", run.get("config"))
+    return keep
+
+
+KIND_TEXT = {"social": "Social-NCE", "vanilla": "Vanilla", "random": "Random-negatives"}
+
+
+def _bag_meta(bag: str) -> dict:
+    from snce_nav.data.reader import read_metadata
+
+    try:
+        meta = read_metadata(bag)
+    except (OSError, ValueError, SnceNavError):
+        return {"policy": "sarl"}
+    return {k: meta[k] for k in ("generator", "policy", "noise", "phase", "seeds") if k in meta}
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("ship", help="ship the best policy of a kind, chosen on validation among every "
+                                           "committed candidate")
+    p.add_argument("name", choices=list(KINDS))
+    p.add_argument("--results", type=Path, default=Path("docs/results"), help="where the committed results are")
+    p.add_argument("--dry-run", action="store_true", help="print the ranking only: ship nothing, run no test case")
+    p.add_argument("--top", type=int, default=10, help="candidates printed")
+    p.add_argument("--checkpoints", type=Path, default=CHECKPOINT_DIR,
+                   help="the directory of the shipped checkpoints and cards (default: the package's)")
+    p.set_defaults(func=_run)
+
+
+def _run(ns: argparse.Namespace) -> int:
+    ranked = ranking(ns.name, ns.results, ns.checkpoints)
+    print(f"{ns.name}: {len(ranked)} candidates; rule: {RULE}")
+    for c in ranked[:ns.top]:
+        here = "" if Path(c.checkpoint).is_file() else "  (weights not here)"
+        print(f"  collision {c.collision:.3f}  reward {c.reward:.4f}  success {c.success:.3f}  {c.trainer:22s} "
+              f"{c.source} {Path(c.checkpoint).name}{here}")
+    if ns.dry_run:
+        return 0
+    path = ship(ns.name, ns.results, f"snce-nav ship {ns.name}" + (f" --results {ns.results}"
+                                                                   if ns.results != Path("docs/results") else ""),
+                ranked, ns.checkpoints)
+    card = json.loads(path.read_text())
+    t = card["metrics"]["test_500"]
+    print(f"shipped {path}: test success {t['success_rate']:.3f}, collision {t['collision_rate']:.3f}, "
+          f"reward {t['reward_mean']:.4f}")
+    return 0
+
+
+__all__ = ["KINDS", "RULE", "Candidate", "ShipError", "committed_candidates", "ranking", "ship"]

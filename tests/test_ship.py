@@ -1,0 +1,88 @@
+"""``snce-nav ship``: one rule (validation collisions, then reward) over every committed candidate of a kind,
+the chosen weights shipped with a card whose test figures are what ``evaluate`` gives, and a chosen
+checkpoint that is not on the machine named with the command that makes it."""
+import json
+import shutil
+import subprocess
+import sys
+
+import pytest
+
+from snce_nav.learn.bc import train
+from snce_nav.learn.bc_config import BCArgs
+from snce_nav.studies.ship import ShipError, evaluate_policy, ranking, ship
+
+
+@pytest.fixture(scope="module")
+def checkpoint(orca_demos, tmp_path_factory):
+    out = tmp_path_factory.mktemp("bc") / "run"
+    result = train(BCArgs(data=orca_demos(30), method="social", demos=20, epochs=1, checkpoint_every=1, seed=1,
+                          out=out, eval_last=0, progress=False))
+    return result.checkpoints[-1]
+
+
+def _bc_result(out, method, figures):
+    return {"args": {"method": method, "out": str(out), "data": "data/demos/x"}, "command": f"snce-nav train-bc {out}",
+            "sim_config": None, "evaluation": {"phase": "val", "episodes": 500, "checkpoints": [
+                {"checkpoint": f"epoch_{i:04d}.pt", "collision": c, "reward": r, "success": 1 - c}
+                for i, (c, r) in enumerate(figures, 1)]}}
+
+
+def _dagger_result(out, method, figures):
+    return {"args": {"method": method, "out": str(out), "data": "data/demos/x", "demos": 20},
+            "command": f"snce-nav train-dagger --out {out}", "sim_config": None,
+            "stages": [{"stage": i, "checkpoint": f"stage_{i:02d}.pt", "episodes": 20 + 6 * i, "samples": 100 * (i + 1),
+                        "val": {"episodes": 500, "collision": c, "reward": r, "success": 1 - c}}
+                       for i, (c, r) in enumerate(figures)]}
+
+
+@pytest.fixture
+def results(tmp_path):
+    root = tmp_path / "results"
+    (root / "runs").mkdir(parents=True)
+    (root / "runs" / "bc.json").write_text(json.dumps(_bc_result(tmp_path / "bc", "social",
+                                                                 [(0.02, 0.32), (0.01, 0.30), (0.01, 0.31)])))
+    (root / "runs" / "dagger.json").write_text(json.dumps(_dagger_result(tmp_path / "dagger", "social",
+                                                                         [(0.04, 0.3), (0.008, 0.29)])))
+    # another method's and a test-phase result are no candidates of bc-snce
+    (root / "runs" / "vanilla.json").write_text(json.dumps(_bc_result(tmp_path / "v", "vanilla", [(0.0, 0.4)])))
+    test = _bc_result(tmp_path / "t", "social", [(0.0, 0.4)])
+    test["evaluation"]["phase"] = "test"
+    (root / "runs" / "test.json").write_text(json.dumps(test))
+    return root
+
+
+def test_the_rule_ranks_every_candidate_by_collisions_then_reward(results, tmp_path):
+    ranked = ranking("bc-snce", results, dest=tmp_path / "shipped")
+    assert [(c.trainer, c.collision, c.reward) for c in ranked] == [
+        ("train-dagger", 0.008, 0.29), ("train-bc", 0.01, 0.31), ("train-bc", 0.01, 0.30), ("train-bc", 0.02, 0.32),
+        ("train-dagger", 0.04, 0.3)]
+    assert ranked[0].checkpoint.endswith("stage_01.pt")
+
+
+def test_weights_that_are_not_here_are_named_with_the_command_that_makes_them(results, tmp_path):
+    with pytest.raises(ShipError, match=r"stage_01\.pt .*make them with `snce-nav train-dagger --out"):
+        ship("bc-snce", results, "test", dest=tmp_path / "shipped", test_episodes=10)
+    proc = subprocess.run([sys.executable, "-m", "snce_nav.cli.main", "ship", "bc-snce", "--results", str(results),
+                           "--checkpoints", str(tmp_path / "shipped")], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1 and "stage_01.pt" in proc.stderr
+    assert not (tmp_path / "shipped").exists()  # nothing shipped
+
+
+def test_the_chosen_weights_ship_with_a_card_that_evaluate_reproduces(results, tmp_path, checkpoint):
+    (tmp_path / "dagger").mkdir()
+    shutil.copyfile(checkpoint, tmp_path / "dagger" / "stage_01.pt")
+    dest = tmp_path / "shipped"
+    dest.mkdir()
+    card = json.loads(ship("bc-snce", results, "snce-nav ship bc-snce", dest=dest, test_episodes=10).read_text())
+    assert (dest / "bc-snce.pt").read_bytes() == checkpoint.read_bytes()
+    assert card["command"] == f"snce-nav train-dagger --out {tmp_path / 'dagger'}"
+    assert card["shipping"]["candidates"] == 5 and card["shipping"]["chosen"]["collision"] == 0.008
+    assert card["shipping"]["by_trainer"] == {"train-bc": 3, "train-dagger": 2}
+    again = evaluate_policy("bc-snce", "test", 10, dest / "bc-snce.pt")
+    assert card["metrics"]["test_10"]["collision_rate"] == again["collision_rate"]
+    assert card["metrics"]["test_10"]["reward_mean"] == again["reward_mean"]
+    # shipped once, the checkpoint is a candidate itself the next time (scored on the validation cases)
+    ranked = ranking("bc-snce", results, dest=dest)
+    assert len(ranked) == 6 and any(c.trainer == "shipped" for c in ranked)
