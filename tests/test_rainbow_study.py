@@ -13,6 +13,8 @@ import pytest
 
 from snce_nav.eval.stats import mean_interval, student_t_quantile, welch_interval
 from snce_nav.studies.results import portable
+from snce_nav.studies.rl_offline import SHARES, contrast_interval, offline_claims
+from snce_nav.studies.rl_online import FINAL, analyse
 
 
 def test_student_t_quantiles_and_intervals():
@@ -88,7 +90,14 @@ def test_rl_offline_on_a_tiny_configuration(tmp_path):
     assert "| Social-NCE |" in (results / "rl-offline.md").read_text()
     saved = sorted(p.name for p in (results / "runs" / "rl-offline").iterdir())
     runs = [f"social_n{n}_s0_u4.json" for n in (100, 50, 25, 10)]
-    assert saved == sorted(["online_e8.json", "random_actions_test2.json", *runs])
+    assert saved == sorted(["online_e8.json", "random_actions_test2.json", "sarl_test2.json", *runs])
+    # the second normalization: the SARL expert's test dense return as 100
+    expert = json.loads((results / "runs" / "rl-offline" / "sarl_test2.json").read_text())
+    assert expert["policy"] == "sarl" and report["expert_score"] == expert["metrics"]["test"]["dense_reward_mean"]
+    cell = report["variants"]["social"]["100"]
+    dense = cell["test"]["dense_reward_mean"]
+    assert cell["expert_normalized"]["mean"] == pytest.approx(
+        100 * (dense - report["random_score"]) / (report["expert_score"] - report["random_score"]))
     assert (results / "rl-offline.png").stat().st_size > 10_000
     # the report again from the saved results alone, with the runs gone
     shutil.rmtree(tmp_path / "runs")
@@ -98,5 +107,96 @@ def test_rl_offline_on_a_tiny_configuration(tmp_path):
     assert (results / "rl-offline.json").read_text() == first
     (results / "runs" / "rl-offline" / "social_n50_s0_u4.json").unlink()
     gone = subprocess.run(cmd + ["--report-only"], capture_output=True, text=True, timeout=120)
-    assert gone.returncode != 0 and "social_n50_s0_u4.json: no result of this run (1 of 6 missing)" in gone.stderr
+    assert gone.returncode != 0 and "social_n50_s0_u4.json: no result of this run (1 of 7 missing)" in gone.stderr
     assert "Traceback" not in gone.stderr
+
+
+# ---------------------------------------------------------------------------------------- the claims' states
+def _online(curves: dict[str, np.ndarray]) -> dict:
+    """analyse() of runs with these (seeds, windows) curves of 100 episodes and no test metrics."""
+    runs = {v: [{"name": f"{v}_s{i}", "curve": c.tolist(), "run": {"metrics": {}}} for i, c in enumerate(cs)]
+            for v, cs in curves.items()}
+    return analyse(runs, 100 * next(iter(curves.values())).shape[1])
+
+
+def _ramp(end: float, spread: float, seeds: int = 4, windows: int = 50) -> np.ndarray:
+    """Curves rising linearly to ``end`` at the last window, seed i offset by spread * (i - mean)."""
+    base = np.linspace(-0.2, end, windows)
+    return np.stack([base + spread * (i - (seeds - 1) / 2) for i in range(seeds)])
+
+
+def _claims(result: dict) -> dict[str, dict]:
+    return {c["claim"].split()[0]: c for c in result["claims"]}
+
+
+def test_rl_online_claims_hold_only_where_their_interval_says_so():
+    # neither variant's mean curve reaches 0.6: the vanilla claim is not tested (it used to "hold")
+    low = _claims(_online({"none": _ramp(0.4, 0.02), "social": _ramp(0.45, 0.02), "random": _ramp(0.3, 0.02)}))
+    assert low["vanilla"]["verdict"] == "not tested: neither variant reaches 0.6"
+    assert low["vanilla"]["holds"] is False and low["Social-NCE"]["verdict"] == "does not hold"
+    # Social-NCE's mean reaches 0.6 by 1,500 episodes, but 4 seeds this far apart leave its lower bound below
+    fast = np.concatenate([np.linspace(-0.2, 0.65, 15), np.full(35, 0.65)])
+    wide = np.stack([fast + 0.3 * (i - 1.5) for i in range(4)])
+    tight = np.stack([fast + 0.001 * (i - 1.5) for i in range(4)])
+    slow = _ramp(0.7, 0.001)  # reaches 0.6 after 4,500 episodes, tightly
+    loose = _claims(_online({"none": slow, "social": wide}))
+    assert loose["Social-NCE"]["verdict"] == "in the means, not significant" and not loose["Social-NCE"]["holds"]
+    assert loose["Social-NCE"]["measured"]["reaches_at"] == 1500
+    assert loose["Social-NCE"]["measured"]["bound_reaches_at"] is None
+    sure = _claims(_online({"none": slow, "social": tight}))
+    assert sure["Social-NCE"]["verdict"] == "holds" and sure["Social-NCE"]["holds"] is True
+    assert sure["vanilla"]["verdict"] == "holds"  # its upper bound first reaches 0.6 after 4,000 episodes
+    # vanilla's mean reaches 0.6 after 4,000 episodes, but its upper bound before: in the means only
+    spread_slow = np.stack([slow[0] + 0.3 * (i - 1.5) for i in range(4)])
+    assert _claims(_online({"none": spread_slow, "social": tight}))["vanilla"]["verdict"] == \
+        "in the means, not significant"
+    # vanilla reaching 0.6 by 1,500 episodes contradicts the claim
+    assert _claims(_online({"none": tight, "social": tight}))["vanilla"]["verdict"] == "does not hold"
+
+
+def test_rl_online_final_score_is_the_final_500_episodes():
+    curves = _ramp(0.5, 0.05)
+    result = _online({"none": curves, "social": curves + 0.1})
+    assert result["final_episodes"] == FINAL == 500
+    np.testing.assert_allclose(result["variants"]["none"]["final_per_seed"], curves[:, -5:].mean(1))
+    assert result["variants"]["none"]["final_sd"] == pytest.approx(curves[:, -5:].mean(1).std(ddof=1))
+    np.testing.assert_allclose(result["variants"]["none"]["sd"], curves.std(0, ddof=1))
+
+
+def _offline(scores: dict[str, dict[str, list[float]]]) -> dict:
+    """The part of an rl-offline result the claims read: scores per variant and share, differences to vanilla."""
+    result = {"variants": {v: {k: {"scores": xs} for k, xs in row.items()} for v, row in scores.items()},
+              "differences": []}
+    for v in (x for x in scores if x != "none"):
+        for k in SHARES:
+            diff, lo, hi = welch_interval(np.array(scores[v][k]), np.array(scores["none"][k]))
+            result["differences"].append({"variant": v, "data": k, "difference": diff, "ci95": [lo, hi]})
+    return result
+
+
+def test_rl_offline_claims_hold_only_where_their_interval_says_so():
+    jitter = np.array([-2.0, -1.0, 0.0, 1.0, 2.0])
+    vanilla = {k: (100 + jitter).tolist() for k in SHARES}
+    # Social-NCE ahead at every share and its lead growing as the data shrink, but 10 % is noisy
+    social = {"100": 104 + jitter, "50": 110 + jitter, "25": 113 + jitter, "10": 116 + 12 * jitter}
+    noisy = offline_claims(_offline({"none": vanilla, "social": {k: x.tolist() for k, x in social.items()}}),
+                           ["none", "social"])
+    assert [c["verdict"] for c in noisy] == ["in the means, not significant"] * 2
+    assert noisy[1]["measured"]["lead_10_minus_lead_100"] == pytest.approx(12.0)
+    assert noisy[1]["measured"]["ci95"][0] < 0 < noisy[1]["measured"]["ci95"][1]
+    social["10"] = 116 + jitter
+    sure = offline_claims(_offline({"none": vanilla, "social": {k: x.tolist() for k, x in social.items()}}),
+                          ["none", "social"])
+    assert [c["verdict"] for c in sure] == ["holds", "holds"] and all(c["holds"] for c in sure)
+    # behind at one share: the first claim does not hold; random ahead significantly somewhere: its claim fails
+    social["50"] = 98 + jitter
+    random = {k: (100 + jitter).tolist() for k in SHARES} | {"25": (110 + jitter).tolist()}
+    mixed = offline_claims(_offline({"none": vanilla, "social": {k: x.tolist() for k, x in social.items()},
+                                     "random": random}), ["none", "social", "random"])
+    assert [c["verdict"] for c in mixed] == ["does not hold", "holds", "does not hold"]
+    assert mixed[2]["measured"]["significant_at"] == ["25"]
+
+
+def test_contrast_interval_of_two_groups_is_welch():
+    a, b = np.array([1.0, 2.0, 4.0, 7.0]), np.array([0.5, 0.7, 0.2])
+    assert contrast_interval([a, b], [1.0, -1.0]) == pytest.approx(welch_interval(a, b))

@@ -151,7 +151,7 @@ def save_run_result(run: dict, path: Path, name: str | None = None) -> dict:
 
 def shared_config(runs: list[dict]) -> dict:
     """The training configuration that a row's runs share: their ``args`` without the seed and without where and
-    how each was run (a preset row's ``spec`` keeps the Spec's defaults for the fields the preset sets)."""
+    how each was run (a preset row's ``spec`` holds the same values for the fields the preset sets)."""
     drop = {"seed", "threads", *OUTPUT_FIELDS}
     configs = [{k: v for k, v in r["args"].items() if k not in drop} for r in runs]
     differ = sorted(k for c in configs[1:] for k in c if c[k] != configs[0].get(k))

@@ -5,11 +5,17 @@ Every (variant, seed) is one ``snce-nav train-rainbow`` run in ``<runs>/rl-onlin
 reused; an unfinished one resumes from its own ``state.pt``, so an interrupted study resumes. Then:
 
 - the curve of each run: its per-episode dense return (log.jsonl), averaged over windows of
-  ``WINDOW`` episodes; per variant the mean over seeds with a 95 % Student-t interval, drawn shaded
-  (``<results>/rl-online.png``) and tabulated every 500 episodes (``rl-online.md``, numbers in ``.json``);
-- the paper's claims, each tested and stated as holding or not: Social-NCE's mean curve reaches 0.6 before
-  2,000 episodes, vanilla's not before 4,000, and random negatives bring no significant gain over vanilla
-  (Welch interval of the difference of the final 500 episodes' means over seeds includes 0 or is below);
+  ``WINDOW`` episodes; per variant the mean over seeds with a 95 % Student-t interval and the standard
+  deviation over seeds (the paper's shading), drawn shaded side by side (``<results>/rl-online.png``) and
+  tabulated every 500 episodes (``rl-online.md``, numbers in ``.json``);
+- each run's final score: the mean dense return of its final ``FINAL`` (500) episodes, the one "final"
+  window of every comparison (the curve's last point is a 100-episode window, not this);
+- the paper's claims, each tested (``verdict``): "holds" only where the 95 % interval says so, "in the
+  means, not significant" where only the means do, "does not hold", or "not tested" where the run cannot
+  decide it: Social-NCE's curve reaches 0.6 before 2,000 episodes (its lower bound, or only its mean),
+  vanilla's not before 4,000 (its upper bound stays below; not tested when neither variant's mean curve
+  reaches 0.6), and random negatives bring no significant gain over vanilla (Welch interval of the
+  difference of the final 500 episodes' means over seeds includes 0 or is below);
 - success / collision / time / reward of each run's chosen agent on the test cases (its model card).
 
 Each run's curve and run.json are saved to ``<results>/runs/rl-online/<run>.json``; the report is computed
@@ -36,6 +42,20 @@ THRESHOLD = 0.6  # the paper's reward level
 PAPER = {"social_before": 2000, "vanilla_after": 4000}  # episodes to reach 0.6 (paper, online RL figure)
 FINAL = 500  # episodes whose mean is each run's final score
 TEST_KEYS = ("success_rate", "collision_rate", "nav_time", "reward_mean", "dense_reward_mean")
+
+HOLDS, IN_MEANS, FAILS = "holds", "in the means, not significant", "does not hold"
+
+
+def verdict(significant: bool, in_means: bool) -> str:
+    """A claim's state: ``HOLDS`` only when its interval says so, ``IN_MEANS`` when only the means do."""
+    return HOLDS if significant else IN_MEANS if in_means else FAILS
+
+
+def spread(values: np.ndarray) -> np.ndarray:
+    """The standard deviation over the first axis (seeds), 0 for one seed."""
+    values = np.asarray(values, dtype=float)
+    return values.std(0, ddof=1) if values.shape[0] > 1 else np.zeros_like(values[0])
+
 
 # ---------------------------------------------------------------------------------------- curves
 def run_curve(log: Path, episodes: int, key: str = "dense_return") -> np.ndarray:
@@ -65,7 +85,8 @@ def analyse(runs: dict[str, list[dict]], episodes: int) -> dict[str, Any]:
     """Curves, intervals, final scores, the claims and the chosen agents' test metrics of the study's runs
     (each a ``run_result``)."""
     w = min(WINDOW, episodes)
-    out: dict[str, Any] = {"window": w, "episodes": episodes, "variants": {}}
+    out: dict[str, Any] = {"window": w, "episodes": episodes, "final_episodes": min(FINAL, episodes),
+                           "variants": {}}
     finals = {}
     for variant, results in runs.items():
         curves = np.stack([np.asarray(r["curve"], dtype=float) for r in results])
@@ -78,27 +99,22 @@ def analyse(runs: dict[str, list[dict]], episodes: int) -> dict[str, Any]:
         final_mean, final_half = mean_interval(finals[variant])
         out["variants"][variant] = {
             "runs": [r["name"] for r in results], "mean": mean.tolist(), "ci95": half.tolist(),
-            "reaches_threshold_at": first_reaching(mean, THRESHOLD, w),
+            "sd": spread(curves).tolist(), "reaches_threshold_at": first_reaching(mean, THRESHOLD, w),
             "final_mean": float(final_mean), "final_ci95": float(final_half),
+            "final_sd": float(spread(finals[variant][:, None])[0]),
             "final_per_seed": finals[variant].tolist(),
             "test": {k: float(np.mean(vals)) if vals else None for k, vals in per_seed.items()},
             "test_ci95": {k: float(mean_interval(np.array(vals))[1]) if vals else None for k, vals in per_seed.items()},
             "test_per_seed": per_seed,
         }
     v = out["variants"]
-    claims = []
-    if "social" in v:
-        at = v["social"]["reaches_threshold_at"]
-        claims.append({"claim": f"Social-NCE reaches {THRESHOLD} in < {PAPER['social_before']} episodes",
-                       "holds": at is not None and at < PAPER["social_before"], "measured": at})
-    if "none" in v:
-        at = v["none"]["reaches_threshold_at"]
-        claims.append({"claim": f"vanilla needs > {PAPER['vanilla_after']} episodes to reach {THRESHOLD}",
-                       "holds": at is None or at > PAPER["vanilla_after"], "measured": at})
+    claims = [c for c in (_social_claim(v, w), _vanilla_claim(v, w)) if c is not None]
     if "none" in v and "random" in v and len(finals["none"]) > 1 and len(finals["random"]) > 1:
         diff, lo, hi = welch_interval(finals["random"], finals["none"])
         claims.append({"claim": "random negatives: no significant gain over vanilla (final episodes)",
-                       "holds": lo <= 0.0, "measured": {"difference": diff, "ci95": [lo, hi]}})
+                       "verdict": HOLDS if lo <= 0.0 else FAILS, "measured": {"difference": diff, "ci95": [lo, hi]}})
+    for c in claims:
+        c["holds"] = c["verdict"] == HOLDS
     out["claims"] = claims
     # not a claim of the paper's, but what a reader asks next: Social-NCE against vanilla, at the end
     out["differences"] = []
@@ -115,6 +131,39 @@ def analyse(runs: dict[str, list[dict]], episodes: int) -> dict[str, Any]:
     return out
 
 
+def _bound(r: dict, sign: int) -> np.ndarray:
+    """The curve's 95 % lower (sign -1) or upper (+1) bound over seeds."""
+    return np.asarray(r["mean"]) + sign * np.asarray(r["ci95"])
+
+
+def _social_claim(v: dict, w: int) -> dict | None:
+    """Social-NCE reaches THRESHOLD before PAPER["social_before"]: holds when its curve's lower bound does."""
+    if "social" not in v:
+        return None
+    at, low = v["social"]["reaches_threshold_at"], first_reaching(_bound(v["social"], -1), THRESHOLD, w)
+    early = PAPER["social_before"]
+    return {"claim": f"Social-NCE reaches {THRESHOLD} in < {early} episodes",
+            "verdict": verdict(low is not None and low < early, at is not None and at < early),
+            "measured": {"variant": "social", "reaches_at": at, "bound": "lower", "bound_reaches_at": low}}
+
+
+def _vanilla_claim(v: dict, w: int) -> dict | None:
+    """Vanilla reaches THRESHOLD only after PAPER["vanilla_after"]: not tested when neither it nor Social-NCE
+    reaches it (the claim is of a level the run never shows); holds when vanilla's upper bound stays below
+    the level through that many episodes."""
+    if "none" not in v:
+        return None
+    at, high = v["none"]["reaches_threshold_at"], first_reaching(_bound(v["none"], +1), THRESHOLD, w)
+    late = PAPER["vanilla_after"]
+    measured = {"variant": "none", "reaches_at": at, "bound": "upper", "bound_reaches_at": high}
+    claim = f"vanilla needs > {late} episodes to reach {THRESHOLD}"
+    if all(v[x]["reaches_threshold_at"] is None for x in ("none", "social") if x in v):
+        said = "neither variant reaches" if "social" in v else "vanilla never reaches"
+        return {"claim": claim, "verdict": f"not tested: {said} {THRESHOLD}", "measured": measured}
+    return {"claim": claim, "verdict": verdict(high is None or high > late, at is None or at > late),
+            "measured": measured}
+
+
 # ---------------------------------------------------------------------------------------- report
 def write_report(result: dict[str, Any], command: str, results: Path) -> Path:
     """rl-online.md (table, claims, commands), .json (every number) and .png (curves with shaded intervals)."""
@@ -125,18 +174,20 @@ def write_report(result: dict[str, Any], command: str, results: Path) -> Path:
 
     results.mkdir(parents=True, exist_ok=True)
     w = result["window"]
-    fig, ax = plt.subplots(figsize=(7, 4))
-    for variant, r in result["variants"].items():
-        x = (np.arange(len(r["mean"])) + 1) * w
-        mean, half = np.array(r["mean"]), np.array(r["ci95"])
-        n = len(r["runs"])
-        ax.plot(x, mean, label=f"{LABEL[variant]} ({n} seed{'s' if n != 1 else ''})")
-        ax.fill_between(x, mean - half, mean + half, alpha=0.25)
-    ax.axhline(THRESHOLD, color="grey", lw=0.8, ls="--")
-    ax.set_xlabel("training episodes")
-    ax.set_ylabel(f"dense return (mean of {w} episodes)")
-    ax.set_title("Rainbow online: mean and 95 % interval over seeds")
-    ax.legend()
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4), sharey=True)
+    for ax, band, title in zip(axes, ("ci95", "sd"), ("mean and 95 % interval over seeds",
+                                                      "mean ± 1 SD over seeds (the paper's shading)")):
+        for variant, r in result["variants"].items():
+            x = (np.arange(len(r["mean"])) + 1) * w
+            mean, half = np.array(r["mean"]), np.array(r[band])
+            n = len(r["runs"])
+            ax.plot(x, mean, label=f"{LABEL[variant]} ({n} seed{'s' if n != 1 else ''})")
+            ax.fill_between(x, mean - half, mean + half, alpha=0.25)
+        ax.axhline(THRESHOLD, color="grey", lw=0.8, ls="--")
+        ax.set_xlabel("training episodes")
+        ax.set_title(f"Rainbow online: {title}", fontsize=10)
+        ax.legend()
+    axes[0].set_ylabel(f"dense return (mean of {w} episodes)")
     fig.tight_layout()
     fig.savefig(results / "rl-online.png", dpi=120)
     plt.close(fig)
@@ -153,17 +204,17 @@ def write_report(result: dict[str, Any], command: str, results: Path) -> Path:
     for i in points:
         lines.append(f"| {(i + 1) * w} | " + " | ".join(cell(r, i) for r in result["variants"].values()) + " |")
     seeds = min(len(r["runs"]) for r in result["variants"].values())
+    final = result.get("final_episodes", min(FINAL, result["episodes"]))
+    lines += ["", f"Final score: each run's mean dense return over its final {final} episodes (the one final window "
+              "of the claims and the differences below), mean ± 95 % Student-t half-width and ± 1 SD over seeds:", "",
+              "| variant | seeds | final score | 95 % half-width | SD |", "|---|---|---|---|---|"]
+    for variant, r in result["variants"].items():
+        lines.append(f"| {LABEL[variant]} | {len(r['runs'])} | {r['final_mean']:.3f} | {r['final_ci95']:.3f} | "
+                     f"{r.get('final_sd', 0.0):.3f} |")
     lines += ["", "Claims of the paper, tested" + (" (on one seed: an observation, not a test)" if seeds < 2 else "")
-              + ":", ""]
+              + " (**holds** only where the 95 % interval says so):", ""]
     for c in result["claims"]:
-        m = c["measured"]
-        if m is None:
-            measured = f"the mean curve never reaches {THRESHOLD} in the run"
-        elif isinstance(m, dict):
-            measured = f"random - vanilla {m['difference']:+.3f}, Welch 95 % [{m['ci95'][0]:+.3f}, {m['ci95'][1]:+.3f}]"
-        else:
-            measured = f"the mean curve first reaches {THRESHOLD} in the window ending at episode {m}"
-        lines.append(f"- {c['claim']}: **{'holds' if c['holds'] else 'does not hold'}** ({measured})")
+        lines.append(f"- {c['claim']}: **{c['verdict']}** ({_measured(c['measured'])})")
     lines += ["", "Chosen agents (best validation dense return) on the test cases, mean ± 95 % Student-t half-width "
               "over seeds:", "",
               "| variant | seeds | success | collision | nav time (s) | reward | dense reward |",
@@ -186,11 +237,29 @@ def write_report(result: dict[str, Any], command: str, results: Path) -> Path:
     return md
 
 
+def _measured(m: dict) -> str:
+    """What a claim's test measured, in words."""
+    if "difference" in m:
+        return f"random - vanilla {m['difference']:+.3f}, Welch 95 % [{m['ci95'][0]:+.3f}, {m['ci95'][1]:+.3f}]"
+    if m["reaches_at"] is None:
+        said = f"{LABEL[m['variant']]}'s mean curve never reaches {THRESHOLD} in the run"
+    else:
+        said = (f"{LABEL[m['variant']]}'s mean curve first reaches {THRESHOLD} in the window ending at episode "
+                f"{m['reaches_at']}")
+    at = m["bound_reaches_at"]
+    return said + f"; its 95 % {m['bound']} bound " + ("never does" if at is None else f"first does at episode {at}")
+
+
 # ---------------------------------------------------------------------------------------- command
+def run_name(variant: str, seed: int, episodes: int, updates_per_step: int = 1) -> str:
+    """A run's directory name: its variant, seed, episodes and (when not 1) updates per environment step."""
+    return f"{variant}_s{seed}_e{episodes}" + (f"_ups{updates_per_step}" if updates_per_step != 1 else "")
+
+
 def train_command(variant: str, seed: int, episodes: int, out: Path, eval_episodes: int,
-                  sim_config: Path | None) -> list[str]:
+                  sim_config: Path | None, updates_per_step: int = 1) -> list[str]:
     cmd = [sys.executable, "-m", "snce_nav.cli.main", "train-rainbow", "--snce", variant, "--seed", str(seed),
-           "--episodes", str(episodes), "--out", str(out), "--no-progress",
+           "--episodes", str(episodes), "--updates-per-step", str(updates_per_step), "--out", str(out), "--no-progress",
            "--val-episodes", str(min(100, eval_episodes)), "--test-episodes", str(eval_episodes),
            "--val-every", str(min(500, episodes)), "--checkpoint-every", str(min(250, episodes))]
     return cmd + (["--sim-config", str(sim_config)] if sim_config is not None else [])
@@ -198,14 +267,16 @@ def train_command(variant: str, seed: int, episodes: int, out: Path, eval_episod
 
 def reproduce_rl_online(args: ReproduceArgs, ray: str | None = None) -> int:
     """The rl-online experiment with ``reproduce``'s options (seeds, jobs, runs, results, eval_episodes)."""
-    episodes, seeds = int(args.rl_episodes), list(args.seeds)
+    episodes, seeds, ups = int(args.rl_episodes), list(args.seeds), int(args.rl_updates_per_step)
+    if ups < 1:
+        raise ValueError(f"--rl-updates-per-step must be at least 1, got {ups}")
     variants = list(args.rl_variants or VARIANTS)
     sim_config = Path(args.rl_sim_config) if args.rl_sim_config else None
     root = Path(args.runs) / "rl-online"
-    dirs = {v: [root / f"{v}_s{s}_e{episodes}" for s in seeds] for v in variants}
+    dirs = {v: [root / run_name(v, s, episodes, ups) for s in seeds] for v in variants}
     saved = Path(args.results) / "runs" / "rl-online"
     if not args.report_only:
-        jobs = [(d.name, train_command(v, s, episodes, d, args.eval_episodes, sim_config), d)
+        jobs = [(d.name, train_command(v, s, episodes, d, args.eval_episodes, sim_config, ups), d)
                 for v in variants for s, d in zip(seeds, dirs[v])]
         run_all(jobs, args.jobs, ray)
         for d in (d for v in variants for d in dirs[v]):
@@ -213,6 +284,7 @@ def reproduce_rl_online(args: ReproduceArgs, ray: str | None = None) -> int:
     loaded = saved_results(saved, [d.name for v in variants for d in dirs[v]])
     runs = {v: [loaded[d.name] for d in dirs[v]] for v in variants}
     command = (f"snce-nav reproduce rl-online --rl-episodes {episodes} --seeds {' '.join(map(str, seeds))}"
+               + (f" --rl-updates-per-step {ups}" if ups != 1 else "")
                + (f" --rl-variants {' '.join(variants)}" if args.rl_variants else "")
                + (f" --rl-sim-config {sim_config}" if sim_config else "")
                + (f" --eval-episodes {args.eval_episodes}" if args.eval_episodes != 500 else "")
@@ -224,5 +296,6 @@ def reproduce_rl_online(args: ReproduceArgs, ray: str | None = None) -> int:
     return 0
 
 
-__all__ = ["FINAL", "LABEL", "TEST_KEYS", "THRESHOLD", "VARIANTS", "WINDOW", "analyse", "first_reaching",
-           "reproduce_rl_online", "run_curve", "run_result", "train_command", "write_report"]
+__all__ = ["FAILS", "FINAL", "HOLDS", "IN_MEANS", "LABEL", "TEST_KEYS", "THRESHOLD", "VARIANTS", "WINDOW", "analyse",
+           "first_reaching", "reproduce_rl_online", "run_curve", "run_name", "run_result", "spread", "train_command",
+           "verdict", "write_report"]

@@ -14,6 +14,9 @@ from snce_nav.learn.presets import DEPARTURES, ablation_values, preset_values
 
 METHOD_LABEL = {"vanilla": "Vanilla", "random": "Random", "social": "Social-NCE"}
 STEPWISE = ("bc-ablation", "bc-weights")  # each row against the row before of its method, and against vanilla
+# Spec field -> the BCArgs field it sets without a preset (with one, the preset sets it)
+PRESET_FIELDS = {"demos": "demos", "horizon": "horizon", "weight": "weight", "temperature": "temperature",
+                 "encoder": "encoder", "schedule": "lr_schedule"}
 
 
 @dataclass(frozen=True)
@@ -36,9 +39,15 @@ class Spec:
 
     def to_dict(self) -> dict:
         """The fields as a report's JSON stores them (the two weight fields only where they are set, so that
-        reports written before they existed are drawn again byte for byte)."""
-        return {k: v for k, v in self.__dict__.items()
-                if not (k in ("preset_weight", "preset_temperature") and v is None)}
+        reports written before they existed are drawn again byte for byte). With a preset, the fields the
+        preset sets (demos, horizon, weight, temperature, encoder, schedule) hold what the runs trained with,
+        not the dataclass's defaults, which ``bc_args`` ignores for a preset."""
+        out = {k: v for k, v in self.__dict__.items()
+               if not (k in ("preset_weight", "preset_temperature") and v is None)}
+        if self.preset is not None:
+            trained = self.bc_args(Path("."), 1, 0, Path("."))
+            out.update({field: getattr(trained, arg) for field, arg in PRESET_FIELDS.items()})
+        return out
 
     def name(self, epochs: int, seed: int) -> str:
         """The run's readable stem (``run_name`` adds the hash of its whole configuration)."""
@@ -214,5 +223,5 @@ def step_count(spec: Spec) -> int:
     return len(DEPARTURES) if spec.preset == "ours" else 0
 
 
-__all__ = ["METHOD_LABEL", "STEPWISE", "Spec", "ablation_specs", "describe", "experiment_specs", "shared_trainings",
+__all__ = ["METHOD_LABEL", "PRESET_FIELDS", "STEPWISE", "Spec", "ablation_specs", "describe", "experiment_specs", "shared_trainings",
            "step_count", "train_command", "weights_specs"]
