@@ -138,7 +138,8 @@ def test_shipped_imitation_checkpoints_have_cards_and_drive(name):
     from snce_nav.policies.registry import make_policy
     card = shipped_card(name)
     assert (CHECKPOINT_DIR / card["checkpoint"]).is_file()
-    assert card["command"].startswith("snce-nav train-bc") and card["data"]["policy"] == "sarl"
+    assert card["command"].startswith(("snce-nav train-bc", "snce-nav train-dagger"))
+    assert card["data"]["policy"] == "sarl"
     assert card["config"]["method"] == {"bc-vanilla": "vanilla", "bc-random": "random", "bc-snce": "social"}[name]
     policy = make_policy(name)
     assert not policy.privileged
