@@ -27,7 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any, Iterator
 
@@ -120,8 +120,20 @@ def committed_candidates(name: str, results: Path) -> list[Candidate]:
         if not isinstance(d, dict):
             continue
         rel = p.as_posix()
-        found += list(_bc_candidates(rel, d, method) if family == "bc" else _rainbow_candidates(rel, d, method))
+        here = list(_bc_candidates(rel, d, method) if family == "bc" else _rainbow_candidates(rel, d, method))
+        study = _study_command(results, p)
+        found += [c if c.command else replace(c, command=study) for c in here]
     return found
+
+
+def _study_command(results: Path, result: Path) -> str:
+    """The command of the study whose run ``result`` is (``<results>/runs/<study>/<run>.json`` ->
+    ``<results>/<study>.json``'s), for a run result that records none of its own; "" when there is none."""
+    report = results / f"{result.parent.name}.json"
+    try:
+        return str(json.loads(report.read_text()).get("command", ""))
+    except (OSError, ValueError, AttributeError):
+        return ""
 
 
 def shipped_path(name: str, dest: Path = CHECKPOINT_DIR) -> Path:
@@ -223,7 +235,8 @@ def _made_by(best: Candidate, old_card: dict) -> dict:
                                "SARL demonstrations",
                 "command": d.get("command", ""), "config": d["args"], "data": {"bag": d["args"]["data"], **meta}}
     run = d.get("run", d)
-    keep = {k: run[k] for k in ("description", "command", "config", "network", "sim_config", "data") if k in run}
+    keep = {k: run[k] for k in ("description", "command", "config", "network", "sim_config", "data", "validation",
+                                "speed", "environment") if k in run}
     keep["config"] = run.get("rainbow", run.get("config"))
     return keep
 
