@@ -13,6 +13,7 @@ from snce_nav.policies.bc_policy import ENCODERS
 
 EXPERIMENTS = ("bc-table", "bc-low-data", "bc-horizon", "bc-sweep", "bc-encoder", "bc-schedule", "bc-ablation",
                "bc-weights", "covariate-shift")
+CAUSES = ("bc-second-expert", "bc-paper-data")  # the imitation gap's causes, separated (studies/bc_causes.py)
 
 
 @dataclass
@@ -60,8 +61,14 @@ class ReproduceArgs:
     dagger_queries: int = flag(500, "bc-dagger: training cases the learner drives in each aggregation stage")
     dagger_first_epochs: int = flag(100, "bc-dagger: epochs of behavioral cloning (stage 0)")
     dagger_epochs: int = flag(20, "bc-dagger: epochs over the aggregated samples in each later stage")
+    expert_seed: int = flag(1, "bc-second-expert: train-sarl --seed of the second SARL expert (the shipped one's: 0)")
+    expert_episodes: int = flag(10000, "bc-second-expert: demonstrations collected with it (train cases, noise 0.2, "
+                                       "as the standard bag)")
+    expert_quick: bool = flag(False, "bc-second-expert: train-sarl --quick, a toy expert (smoke tests only)")
+    test: bool = flag(False, "bc-second-expert, bc-paper-data: also evaluate every row's checkpoints once on the "
+                             "test cases (the rows a table reports; nothing is chosen on them)")
     ship: bool = flag(False, "bc-table (also with --preset ours): copy each method's final checkpoint of the first "
                              "seed to snce_nav/checkpoints with a model card")
 
 
-__all__ = ["EXPERIMENTS", "ReproduceArgs"]
+__all__ = ["CAUSES", "EXPERIMENTS", "ReproduceArgs"]

@@ -10,6 +10,8 @@
     snce-nav reproduce bc-ablation   # official -> ours one departure at a time, on val; both ends on test
     snce-nav reproduce bc-weights    # ours' Social-NCE with its λ, τ and with the official code's, on val
     snce-nav reproduce covariate-shift   # robot-human distances of the expert, bc-vanilla and bc-snce
+    snce-nav reproduce bc-second-expert --seeds 0 1 2 --reuse-results   # official on a second SARL expert's demos
+    snce-nav reproduce bc-paper-data --seeds 0 1 2 --reuse-results      # official on 5k demos, no hold-out
 
 Each experiment: collect the SARL demonstration bag if it is missing (``snce-nav collect --policy sarl
 --episodes 10000 --noise 0.2 --phase train``), train every configuration and seed with
@@ -43,7 +45,7 @@ from pathlib import Path
 
 from snce_nav.flags import add_flags, flag_values
 from snce_nav.jobs.sweep import add_ray_argument
-from snce_nav.studies.args import EXPERIMENTS, ReproduceArgs
+from snce_nav.studies.args import CAUSES, EXPERIMENTS, ReproduceArgs
 from snce_nav.studies.index import write_index
 from snce_nav.studies.results import inside
 
@@ -54,6 +56,13 @@ def run_experiment(experiment: str, args: ReproduceArgs, ray: str | None = None)
     index = Path(args.index)
     if args.reuse_results and not experiment.startswith("bc-"):
         raise ValueError(f"--reuse-results goes with the bc-* experiments, not with {experiment}")
+    if args.test and experiment not in CAUSES:
+        raise ValueError(f"--test goes with {' and '.join(CAUSES)} (the other studies name their phases), not with "
+                         f"{experiment}")
+    expert = [f for f in ("expert_seed", "expert_episodes", "expert_quick")
+              if getattr(args, f) != ReproduceArgs.__dataclass_fields__[f].default]
+    if expert and experiment != "bc-second-expert":
+        raise ValueError(f"--{expert[0].replace('_', '-')} goes with bc-second-expert, not with {experiment}")
     if experiment == "report":
         print(f"wrote {write_index(index, args.index)}")
         return 0
@@ -65,6 +74,10 @@ def run_experiment(experiment: str, args: ReproduceArgs, ray: str | None = None)
         from snce_nav.studies.bc_dagger import reproduce_bc_dagger
 
         return reproduce_bc_dagger(args, ray)
+    if experiment in CAUSES:
+        from snce_nav.studies.bc_causes import reproduce_causes
+
+        return reproduce_causes(experiment, args, ray)
     if experiment == "rl-offline":
         from snce_nav.studies.rl_offline import reproduce_rl_offline
 
@@ -89,7 +102,7 @@ def reproduce(ns: argparse.Namespace) -> int:
 def register(subparsers) -> None:
     p = subparsers.add_parser("reproduce", help="regenerate the paper's imitation experiments (docs/results)",
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("experiment", choices=[*EXPERIMENTS, "bc-dagger", "rl-online", "rl-offline", "report"],
+    p.add_argument("experiment", choices=[*EXPERIMENTS, *CAUSES, "bc-dagger", "rl-online", "rl-offline", "report"],
                    help="an experiment, or report: only rewrite the index (--index) from its report JSON")
     add_flags(p, ReproduceArgs)
     add_ray_argument(p, "the train-bc / train-rainbow / collect runs")

@@ -14,6 +14,8 @@ from snce_nav.learn.presets import DEPARTURES, ablation_values, preset_values
 
 METHOD_LABEL = {"vanilla": "Vanilla", "random": "Random", "social": "Social-NCE"}
 STEPWISE = ("bc-ablation", "bc-weights")  # each row against the row before of its method, and against vanilla
+# the fields a report's JSON stores only where they are set (reports of before they existed stay as they were)
+OPTIONAL_FIELDS = ("preset_weight", "preset_temperature", "preset_holdout", "preset_sample", "expert")
 # Spec field -> the BCArgs field it sets without a preset (with one, the preset sets it)
 PRESET_FIELDS = {"demos": "demos", "horizon": "horizon", "weight": "weight", "temperature": "temperature",
                  "encoder": "encoder", "schedule": "lr_schedule"}
@@ -36,14 +38,17 @@ class Spec:
     preset_demos: int | None = None  # with a preset: fewer demonstrations than it sets (quick checks)
     preset_weight: float | None = None  # with a preset: this λ and τ instead of its own (bc-weights)
     preset_temperature: float | None = None
+    # with a preset: this hold-out and sample fraction instead of its own split (bc-paper-data: 0 and 1)
+    preset_holdout: float | None = None
+    preset_sample: float | None = None
+    expert: str | None = None  # the demonstrations' expert where it is not the shipped one (bc-second-expert)
 
     def to_dict(self) -> dict:
-        """The fields as a report's JSON stores them (the two weight fields only where they are set, so that
+        """The fields as a report's JSON stores them (``OPTIONAL_FIELDS`` only where they are set, so that
         reports written before they existed are drawn again byte for byte). With a preset, the fields the
         preset sets (demos, horizon, weight, temperature, encoder, schedule) hold what the runs trained with,
         not the dataclass's defaults, which ``bc_args`` ignores for a preset."""
-        out = {k: v for k, v in self.__dict__.items()
-               if not (k in ("preset_weight", "preset_temperature") and v is None)}
+        out = {k: v for k, v in self.__dict__.items() if not (k in OPTIONAL_FIELDS and v is None)}
         if self.preset is not None:
             trained = self.bc_args(Path("."), 1, 0, Path("."))
             out.update({field: getattr(trained, arg) for field, arg in PRESET_FIELDS.items()})
@@ -56,7 +61,11 @@ class Spec:
             demos = "" if self.preset_demos is None else f"_d{self.preset_demos}"
             weights = ("" if self.preset_weight is None
                        else f"_w{self.preset_weight:g}_t{self.preset_temperature:g}")
-            return f"{self.method}_{self.preset}{steps}{demos}{weights}_e{epochs}_{self.eval_phase}_s{seed}"
+            split = ("" if self.preset_holdout is None
+                     else f"_ho{self.preset_holdout:g}_sf{self.preset_sample:g}")
+            expert = "" if self.expert is None else f"_{self.expert}"
+            return (f"{self.method}_{self.preset}{steps}{demos}{weights}{split}{expert}_e{epochs}_{self.eval_phase}"
+                    f"_s{seed}")
         parts = [self.method, f"d{self.demos}"]
         if self.encoder != "sarl":
             parts.append(f"enc-{self.encoder}")
@@ -82,6 +91,8 @@ class Spec:
                 values = {**values, "demos": self.preset_demos}
             if self.preset_weight is not None:
                 values = {**values, "weight": self.preset_weight, "temperature": self.preset_temperature}
+            if self.preset_holdout is not None:
+                values = {**values, "holdout_fraction": self.preset_holdout, "sample_fraction": self.preset_sample}
             return BCArgs(**{**values, **run})
         legacy = {"demos": self.demos, "horizon": self.horizon, "encoder": self.encoder, "lr_schedule": self.schedule}
         if self.method != "vanilla":
@@ -206,7 +217,10 @@ def describe(spec: Spec) -> str:
                 else f" + {DEPARTURES[0].name} … {DEPARTURES[spec.steps - 1].name}")
         weights = ("" if spec.preset_weight is None
                    else f", λ {spec.preset_weight:g}, τ {spec.preset_temperature:g}")
-        return f"{METHOD_LABEL[spec.method]} ({spec.preset}{step}{weights})"
+        split = ("" if spec.preset_holdout is None else
+                 f", {spec.to_dict()['demos']} demos, hold-out {spec.preset_holdout:g}, share {spec.preset_sample:g}")
+        expert = "" if spec.expert is None else f", {spec.expert}'s demonstrations"
+        return f"{METHOD_LABEL[spec.method]} ({spec.preset}{step}{weights}{split}{expert})"
     details = [] if spec.method == "vanilla" else [
         f"h {spec.horizon}", f"λ {spec.weight:g}", f"τ {spec.temperature:g}"]
     if spec.encoder != "sarl":
@@ -223,5 +237,5 @@ def step_count(spec: Spec) -> int:
     return len(DEPARTURES) if spec.preset == "ours" else 0
 
 
-__all__ = ["METHOD_LABEL", "PRESET_FIELDS", "STEPWISE", "Spec", "ablation_specs", "describe", "experiment_specs", "shared_trainings",
+__all__ = ["METHOD_LABEL", "OPTIONAL_FIELDS", "PRESET_FIELDS", "STEPWISE", "Spec", "ablation_specs", "describe", "experiment_specs", "shared_trainings",
            "step_count", "train_command", "weights_specs"]
