@@ -9,13 +9,12 @@ from dataclasses import replace
 from pathlib import Path
 
 from snce_nav.eval.protocol import EPISODES
-from snce_nav.jobs.sweep import Job
 from snce_nav.learn.bc_config import BCArgs
 from snce_nav.studies.args import ReproduceArgs
 from snce_nav.studies.bc_report import with_intervals, write_report
 from snce_nav.studies.index import write_index
-from snce_nav.studies.results import (check_run, inside, kept_results, pooled, read_result, run_all,
-                                      same_evaluation, save_run_result, shared_config)
+from snce_nav.studies.results import (check_run, inside, kept_results, pooled, read_result, result_saver, run_all,
+                                      save_run_result, shared_config)
 from snce_nav.studies.specs import STEPWISE, Spec, describe, experiment_specs, shared_trainings, train_command
 
 DEFAULT_DATA = ReproduceArgs.__dataclass_fields__["data"].default  # the bag the commands need not name
@@ -179,14 +178,7 @@ def reproduce_bc(experiment: str, args: ReproduceArgs, ray: str | None = None) -
                       + [k for k in keys if k not in needed and k not in shared])
         by_name = {n: key for key, n in names.items()}
 
-        def saved(j: Job) -> None:  # a kept result stays as it is; its run trained again is compared with it
-            run = read_result(j.out / "run.json")
-            if by_name[j.name] in kept:
-                print(f"  {j.name}: trained again, {same_evaluation(run, kept[by_name[j.name]])}", flush=True)
-            else:
-                kept[by_name[j.name]] = save_run_result(run, results / "runs" / f"{j.name}.json", j.name)
-
-        run_all([job(k) for k in order], args.jobs, ray, on_done=saved,
+        run_all([job(k) for k in order], args.jobs, ray, on_done=result_saver(kept, by_name, results),
                 after={names[k]: runs_dir / names[shared[k]] for k in order if k in shared})
         runs = {spec: [kept.get((spec, s)) or save_run_result(read_result(runs_dir / names[spec, s] / "run.json"),
                                                                 results / "runs" / f"{names[spec, s]}.json",

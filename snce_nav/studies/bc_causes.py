@@ -35,7 +35,7 @@ from snce_nav.studies.args import CAUSES, ReproduceArgs
 from snce_nav.studies.bc import collect_if_missing
 from snce_nav.studies.bc_causes_report import write_causes_report
 from snce_nav.studies.index import write_index
-from snce_nav.studies.results import (check_run, inside, kept_results, read_result, run_all, same_evaluation,
+from snce_nav.studies.results import (check_run, inside, kept_results, read_result, result_saver, run_all,
                                       save_result, save_run_result)
 from snce_nav.studies.specs import Spec, train_command
 
@@ -179,14 +179,7 @@ def train_rows(conds: list[Condition], args: ReproduceArgs, names: dict, ray: st
         return names[key], [*train_command(spec, data[spec], args.epochs, s, runs_dir / names[key],
                                            args.eval_episodes), *extra], runs_dir / names[key]
 
-    def done(j: Job) -> None:
-        run = read_result(j.out / "run.json")
-        if by_name[j.name] in kept:
-            print(f"  {j.name}: trained again, {same_evaluation(run, kept[by_name[j.name]])}", flush=True)
-        else:
-            kept[by_name[j.name]] = save_run_result(run, results / "runs" / f"{j.name}.json", j.name)
-
-    run_all([job(k) for k in order], args.jobs, ray, on_done=done,
+    run_all([job(k) for k in order], args.jobs, ray, on_done=result_saver(kept, by_name, results),
             after={names[k]: runs_dir / names[source[k]] for k in order if k in source})
     return {k: kept.get(k) or save_run_result(read_result(runs_dir / n / "run.json"), results / "runs" / f"{n}.json", n)
             for k, n in names.items()}

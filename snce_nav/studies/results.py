@@ -161,6 +161,20 @@ def shared_config(runs: list[dict]) -> dict:
     return configs[0]
 
 
+def result_saver(kept: dict, by_name: dict, results: Path) -> Callable[[Job], None]:
+    """The ``run_all`` callback of the imitation studies: a finished run's result saved to ``<results>/runs/``
+    and to ``kept`` (by its key, ``by_name[job name]``); a run whose result was kept already (``--reuse-results``)
+    and trained again is compared with it, and the kept one stays."""
+    def saved(j: Job) -> None:
+        run = read_result(j.out / "run.json")
+        if by_name[j.name] in kept:
+            print(f"  {j.name}: trained again, {same_evaluation(run, kept[by_name[j.name]])}", flush=True)
+        else:
+            kept[by_name[j.name]] = save_run_result(run, results / "runs" / f"{j.name}.json", j.name)
+
+    return saved
+
+
 def save_result(run_json: Path | None, path: Path, data: dict | None = None) -> None:
     """Copy a run's run.json (or write ``data``) to the results, refusing to replace a different one."""
     text = json.dumps(portable(json.loads(run_json.read_text()) if data is None else data), indent=1) + "\n"
@@ -181,5 +195,5 @@ def saved_results(saved: Path, names: list[str]) -> dict[str, dict]:
     return {n: json.loads((saved / f"{n}.json").read_text()) for n in names}
 
 
-__all__ = ["check_run", "evaluates_alike", "inside", "kept_results", "pooled", "portable", "read_result", "run_all",
+__all__ = ["check_run", "evaluates_alike", "inside", "kept_results", "pooled", "portable", "read_result", "result_saver", "run_all",
            "same_evaluation", "save_result", "save_run_result", "saved_results", "shared_config"]
