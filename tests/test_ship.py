@@ -36,14 +36,23 @@ def _dagger_result(out, method, figures):
                        for i, (c, r) in enumerate(figures)]}
 
 
-@pytest.fixture
-def results(tmp_path):
+@pytest.fixture(scope="module")
+def real_val(checkpoint):
+    """The tiny checkpoint's own figures on the 500 validation cases (what a committed result records)."""
+    s = evaluate_policy("bc-snce", "val", 500, checkpoint)
+    return s["collision_rate"], s["reward_mean"], s["success_rate"]
+
+
+def _write_results(tmp_path, best):
+    """A results tree: a train-bc run, a train-dagger run whose stage 1 is ``best`` (collision, reward), and
+    results that are no candidates of bc-snce."""
     root = tmp_path / "results"
     (root / "runs").mkdir(parents=True)
+    c = best[0]
     (root / "runs" / "bc.json").write_text(json.dumps(_bc_result(tmp_path / "bc", "social",
-                                                                 [(0.02, 0.32), (0.01, 0.30), (0.01, 0.31)])))
+                                                                 [(c + 0.02, 0.32), (c + 0.01, 0.30), (c + 0.01, 0.31)])))
     (root / "runs" / "dagger.json").write_text(json.dumps(_dagger_result(tmp_path / "dagger", "social",
-                                                                         [(0.04, 0.3), (0.008, 0.29)])))
+                                                                         [(c + 0.04, 0.3), best])))
     # another method's and a test-phase result are no candidates of bc-snce
     (root / "runs" / "vanilla.json").write_text(json.dumps(_bc_result(tmp_path / "v", "vanilla", [(0.0, 0.4)])))
     test = _bc_result(tmp_path / "t", "social", [(0.0, 0.4)])
@@ -52,11 +61,17 @@ def results(tmp_path):
     return root
 
 
+@pytest.fixture
+def results(tmp_path):
+    return _write_results(tmp_path, (0.008, 0.29))
+
+
 def test_the_rule_ranks_every_candidate_by_collisions_then_reward(results, tmp_path):
     ranked = ranking("bc-snce", results, dest=tmp_path / "shipped")
+    c = 0.008
     assert [(c.trainer, c.collision, c.reward) for c in ranked] == [
-        ("train-dagger", 0.008, 0.29), ("train-bc", 0.01, 0.31), ("train-bc", 0.01, 0.30), ("train-bc", 0.02, 0.32),
-        ("train-dagger", 0.04, 0.3)]
+        ("train-dagger", c, 0.29), ("train-bc", c + 0.01, 0.31), ("train-bc", c + 0.01, 0.30),
+        ("train-bc", c + 0.02, 0.32), ("train-dagger", c + 0.04, 0.3)]
     assert ranked[0].checkpoint.endswith("stage_01.pt")
 
 
@@ -70,15 +85,19 @@ def test_weights_that_are_not_here_are_named_with_the_command_that_makes_them(re
     assert not (tmp_path / "shipped").exists()  # nothing shipped
 
 
-def test_the_chosen_weights_ship_with_a_card_that_evaluate_reproduces(results, tmp_path, checkpoint):
+def test_the_chosen_weights_ship_with_a_card_that_evaluate_reproduces(tmp_path, checkpoint, real_val):
+    results = _write_results(tmp_path, real_val[:2])
+    # the dagger result records the tiny checkpoint's real validation figures for its stage 1
+    data = json.loads((results / "runs" / "dagger.json").read_text())
+    data["stages"][1]["val"]["success"] = real_val[2]
+    (results / "runs" / "dagger.json").write_text(json.dumps(data))
     (tmp_path / "dagger").mkdir()
     shutil.copyfile(checkpoint, tmp_path / "dagger" / "stage_01.pt")
     dest = tmp_path / "shipped"
-    dest.mkdir()
     card = json.loads(ship("bc-snce", results, "snce-nav ship bc-snce", dest=dest, test_episodes=10).read_text())
     assert (dest / "bc-snce.pt").read_bytes() == checkpoint.read_bytes()
     assert card["command"] == f"snce-nav train-dagger --out {tmp_path / 'dagger'}"
-    assert card["shipping"]["candidates"] == 5 and card["shipping"]["chosen"]["collision"] == 0.008
+    assert card["shipping"]["candidates"] == 5 and card["shipping"]["chosen"]["collision"] == real_val[0]
     assert card["shipping"]["by_trainer"] == {"train-bc": 3, "train-dagger": 2}
     again = evaluate_policy("bc-snce", "test", 10, dest / "bc-snce.pt")
     assert card["metrics"]["test_10"]["collision_rate"] == again["collision_rate"]
@@ -86,3 +105,12 @@ def test_the_chosen_weights_ship_with_a_card_that_evaluate_reproduces(results, t
     # shipped once, the checkpoint is a candidate itself the next time (scored on the validation cases)
     ranked = ranking("bc-snce", results, dest=dest)
     assert len(ranked) == 6 and any(c.trainer == "shipped" for c in ranked)
+
+
+def test_weights_that_do_not_score_as_their_result_records_are_refused(tmp_path, checkpoint, real_val):
+    results = _write_results(tmp_path, (real_val[0] + 0.001, real_val[1]))  # not what these weights score
+    (tmp_path / "dagger").mkdir()
+    shutil.copyfile(checkpoint, tmp_path / "dagger" / "stage_01.pt")
+    with pytest.raises(ShipError, match="not the candidate's weights; nothing shipped"):
+        ship("bc-snce", results, "test", dest=tmp_path / "shipped", test_episodes=10)
+    assert not (tmp_path / "shipped").exists()

@@ -17,7 +17,9 @@ The candidates are every checkpoint whose validation figures a committed result 
   validation cases.
 
 The chosen checkpoint must be on this machine (the committed results keep figures, not weights); if it is
-not, the command that makes it is named and nothing is shipped. Otherwise it is copied to
+not, the command that makes it is named and nothing is shipped. Its validation figures are measured again
+and must equal the committed ones (else the weights there are not the candidate's, and nothing is
+shipped). Then it is copied to
 ``snce_nav/checkpoints`` and evaluated once on the 500 test cases, as ``snce-nav evaluate --policy NAME``
 does; its model card records the rule, the number of candidates, the chosen one's and the runners-up's
 validation figures, the command that made it and the test figures. ``--dry-run`` prints the ranking only.
@@ -188,6 +190,13 @@ def ship(name: str, results: Path, produced_by: str, ranked: list[Candidate] | N
         raise ShipError(f"{name}: the best candidate on validation is {best.checkpoint} of {best.source} (collision "
                         f"{best.collision:.3f}, reward {best.reward:.4f}), whose weights are not on this machine; make "
                         f"them with `{best.command}` and ship again")
+    if best.trainer != "shipped":  # the weights here must be the candidate's: its validation figures again
+        again = evaluate_policy(name, "val", best.episodes, src)
+        if (again["collision_rate"], again["success_rate"]) != (best.collision, best.success) or \
+                abs(again["reward_mean"] - best.reward) > 1e-9:
+            raise ShipError(f"{name}: {src} scores validation collision {again['collision_rate']:.3f}, reward "
+                            f"{again['reward_mean']:.4f}, where {best.source} records {best.collision:.3f}, "
+                            f"{best.reward:.4f}: these are not the candidate's weights; nothing shipped")
     dest.mkdir(parents=True, exist_ok=True)
     dest = shipped_path(name, dest)
     old_card = json.loads(dest.with_suffix(".json").read_text()) if dest.with_suffix(".json").is_file() else {}
