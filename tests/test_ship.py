@@ -10,7 +10,7 @@ import pytest
 
 from snce_nav.learn.bc import train
 from snce_nav.learn.bc_config import BCArgs
-from snce_nav.studies.ship import ShipError, evaluate_policy, ranking, ship
+from snce_nav.studies.ship import ShipError, evaluate_policy, ranking, ship, shipped_table
 
 
 @pytest.fixture(scope="module")
@@ -102,6 +102,8 @@ def test_the_chosen_weights_ship_with_a_card_that_evaluate_reproduces(tmp_path, 
     again = evaluate_policy("bc-snce", "test", 10, dest / "bc-snce.pt")
     assert card["metrics"]["test_10"]["collision_rate"] == again["collision_rate"]
     assert card["metrics"]["test_10"]["reward_mean"] == again["reward_mean"]
+    table = shipped_table(dest)
+    assert "| `bc-snce` | `snce-nav train-dagger" in table and "5 candidates: train-dagger" in table
     # shipped once, the checkpoint is a candidate itself the next time (scored on the validation cases)
     ranked = ranking("bc-snce", results, dest=dest)
     assert len(ranked) == 6 and any(c.trainer == "shipped" for c in ranked)

@@ -263,10 +263,31 @@ def _bag_meta(bag: str) -> dict:
     return {k: meta[k] for k in ("generator", "policy", "noise", "phase", "seeds") if k in meta}
 
 
+def shipped_table(dest: Path = CHECKPOINT_DIR) -> str:
+    """A markdown table of every shipped kind's card: how it was chosen and its test figures."""
+    rows = ["| policy | made by | chosen from | validation (collision / reward) | test success | collision | "
+            "nav time (s) | reward |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for name in KINDS:
+        path = shipped_path(name, dest).with_suffix(".json")
+        if not path.is_file():
+            continue
+        card = json.loads(path.read_text())
+        t = card.get("metrics", {}).get("test_500", {})
+        sh = card.get("shipping")
+        chosen = (f"{sh['candidates']} candidates: {sh['chosen']['trainer']}" if sh else card.get("selection", "-"))
+        val = (f"{sh['chosen']['collision']:.3f} / {sh['chosen']['reward']:.4f} ({sh['validation_episodes']} cases)"
+               if sh else "-")
+        rows.append(f"| `{name}` | `{card.get('command', '-')}` | {chosen} | {val} | {t.get('success_rate', 0):.3f} | "
+                    f"{100 * t.get('collision_rate', 0):.1f} % | {t.get('nav_time', 0):.2f} | "
+                    f"{t.get('reward_mean', 0):.3f} |")
+    return "\n".join(rows)
+
+
 def register(subparsers) -> None:
     p = subparsers.add_parser("ship", help="ship the best policy of a kind, chosen on validation among every "
                                            "committed candidate")
-    p.add_argument("name", choices=list(KINDS))
+    p.add_argument("name", nargs="?", choices=list(KINDS), help="the kind to ship (none with --table)")
+    p.add_argument("--table", action="store_true", help="print the shipped kinds' cards as a markdown table")
     p.add_argument("--results", type=Path, default=Path("docs/results"), help="where the committed results are")
     p.add_argument("--dry-run", action="store_true", help="print the ranking only: ship nothing, run no test case")
     p.add_argument("--top", type=int, default=10, help="candidates printed")
@@ -276,6 +297,11 @@ def register(subparsers) -> None:
 
 
 def _run(ns: argparse.Namespace) -> int:
+    if ns.table:
+        print(shipped_table(ns.checkpoints))
+        return 0
+    if ns.name is None:
+        raise ShipError("name a kind to ship (" + ", ".join(KINDS) + ") or give --table")
     ranked = ranking(ns.name, ns.results, ns.checkpoints)
     print(f"{ns.name}: {len(ranked)} candidates; rule: {RULE}")
     for c in ranked[:ns.top]:
@@ -294,4 +320,4 @@ def _run(ns: argparse.Namespace) -> int:
     return 0
 
 
-__all__ = ["KINDS", "RULE", "Candidate", "ShipError", "committed_candidates", "ranking", "ship"]
+__all__ = ["KINDS", "RULE", "Candidate", "ShipError", "committed_candidates", "ranking", "ship", "shipped_table"]
