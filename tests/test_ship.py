@@ -109,10 +109,20 @@ def test_the_chosen_weights_ship_with_a_card_that_evaluate_reproduces(tmp_path, 
     assert len(ranked) == 6 and any(c.trainer == "shipped" for c in ranked)
 
 
-def test_weights_that_do_not_score_as_their_result_records_are_refused(tmp_path, checkpoint, real_val):
-    results = _write_results(tmp_path, (real_val[0] + 0.001, real_val[1]))  # not what these weights score
+def test_weights_that_do_not_score_as_their_result_records_are_passed_over(tmp_path, checkpoint, real_val):
+    # stage 1 records better figures than these weights give: passed over for the train-bc checkpoint behind it
+    results = _write_results(tmp_path, (real_val[0] - 0.001, real_val[1]))
     (tmp_path / "dagger").mkdir()
     shutil.copyfile(checkpoint, tmp_path / "dagger" / "stage_01.pt")
-    with pytest.raises(ShipError, match="not the candidate's weights; nothing shipped"):
+    with pytest.raises(ShipError, match="no candidate's weights are on this machine"):
         ship("bc-snce", results, "test", dest=tmp_path / "shipped", test_episodes=10)
     assert not (tmp_path / "shipped").exists()
+    bc = json.loads((results / "runs" / "bc.json").read_text())  # the second best: the train-bc run's epoch 2
+    bc["evaluation"]["checkpoints"][1].update(collision=real_val[0], reward=real_val[1], success=real_val[2])
+    (results / "runs" / "bc.json").write_text(json.dumps(bc))
+    (tmp_path / "bc").mkdir()
+    shutil.copyfile(checkpoint, tmp_path / "bc" / "epoch_0002.pt")
+    card = json.loads(ship("bc-snce", results, "test", dest=tmp_path / "shipped", test_episodes=10).read_text())
+    assert card["shipping"]["chosen"]["checkpoint"].endswith("epoch_0002.pt")
+    assert card["shipping"]["passed_over"] == 1
+    assert "not the candidate's" in card["shipping"]["passed_over_best"][0]["why"]

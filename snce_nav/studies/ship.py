@@ -4,7 +4,7 @@ A shipped name (``bc-snce``, ``bc-vanilla``, ``bc-random``, ``rainbow``, ``rainb
 agent of its kind that the project has trained, by one rule for every kind:
 
     the lowest validation collision rate, then the highest validation reward (CrowdNav's discounted return),
-    then the source's name (so that the choice is the same on every machine).
+    then the source's name (so that the ranking is the same on every machine).
 
 The candidates are every checkpoint whose validation figures a committed result records (under
 ``docs/results``), and the checkpoint shipped now (evaluated here on the same validation cases):
@@ -16,13 +16,15 @@ The candidates are every checkpoint whose validation figures a committed result 
   (train-rainbow) and offline (train-rainbow-offline) run, validated during training on the first 100
   validation cases.
 
-The chosen checkpoint must be on this machine (the committed results keep figures, not weights); if it is
-not, the command that makes it is named and nothing is shipped. Its validation figures are measured again
-and must equal the committed ones (else the weights there are not the candidate's, and nothing is
-shipped). Then it is copied to
-``snce_nav/checkpoints`` and evaluated once on the 500 test cases, as ``snce-nav evaluate --policy NAME``
-does; its model card records the rule, the number of candidates, the chosen one's and the runners-up's
-validation figures, the command that made it and the test figures. ``--dry-run`` prints the ranking only.
+The committed results keep figures, not weights. The shipped candidate is the first, in the rule's order,
+whose weights are on this machine and score on the validation cases exactly as its result records (they
+are measured again: weights made again on another machine, whose CPU kernels give other floats, or left by
+another run are not the candidate's). The better candidates passed over are named in the card, each with
+why, and printed with the command that makes them; when none is left, nothing is shipped. The chosen one is
+copied to ``snce_nav/checkpoints`` and evaluated once on the 500 test cases, as ``snce-nav evaluate --policy
+NAME`` does; its model card records the rule, the number of candidates, the chosen one's, the passed-over
+ones' and the runners-up's validation figures, the command that made it and the test figures. ``--dry-run``
+prints the ranking only; ``--table`` the shipped kinds' cards.
 """
 from __future__ import annotations
 
@@ -38,7 +40,8 @@ from snce_nav.policies.registry import CHECKPOINT_DIR
 from snce_nav.sim.config import SimConfig, phase_seeds
 
 RULE = ("lowest validation collision rate, then highest validation reward (CrowdNav's discounted return), then the "
-        "source's name; among every checkpoint with committed validation figures and the one shipped before")
+        "source's name; among every checkpoint with committed validation figures and the one shipped before; the "
+        "first in that order whose weights are on this machine and score on validation as recorded")
 KINDS = {"bc-snce": ("bc", "social"), "bc-vanilla": ("bc", "vanilla"), "bc-random": ("bc", "random"),
          "rainbow": ("rainbow", "none"), "rainbow-snce": ("rainbow", "social")}
 VAL_EPISODES = {"bc": 500, "rainbow": 100}  # the validation cases each family's candidates were scored on
@@ -179,24 +182,39 @@ def ranking(name: str, results: Path, dest: Path = CHECKPOINT_DIR) -> list[Candi
     return sorted(found, key=Candidate.key)
 
 
+def choose(name: str, ranked: list[Candidate]) -> tuple[Candidate, list[dict]]:
+    """The first of ``ranked`` whose weights are on this machine and score on validation as its result records
+    (the shipped one is scored here, so it always does), and the better candidates passed over, each with why.
+    A candidate's recorded figures are measured again before it is chosen: weights made again on another
+    machine (other CPU kernels: other floats) or left by another run are not the candidate's."""
+    passed: list[dict] = []
+    for c in ranked:
+        src = Path(c.checkpoint)
+        if not src.is_file():
+            passed.append({**asdict(c), "why": "weights not on this machine"})
+            continue
+        if c.trainer != "shipped":
+            again = evaluate_policy(name, "val", c.episodes, src)
+            if (again["collision_rate"], again["success_rate"]) != (c.collision, c.success) or \
+                    abs(again["reward_mean"] - c.reward) > 1e-9:
+                passed.append({**asdict(c), "why": f"the weights there score validation collision "
+                               f"{again['collision_rate']:.3f}, reward {again['reward_mean']:.4f}: not the "
+                               "candidate's"})
+                continue
+        return c, passed
+    best = ranked[0]
+    raise ShipError(f"{name}: no candidate's weights are on this machine as their results record; the best on "
+                    f"validation is {best.checkpoint} of {best.source} (collision {best.collision:.3f}, reward "
+                    f"{best.reward:.4f}): make them with `{best.command}` and ship again; nothing shipped")
+
+
 def ship(name: str, results: Path, produced_by: str, ranked: list[Candidate] | None = None,
          dest: Path = CHECKPOINT_DIR, test_episodes: int = 500) -> Path:
     """Ship the best candidate of ``name`` (``ranking``, or ``ranked``) to ``dest``: its weights, its figures on
     the first ``test_episodes`` test cases (the protocol's 500) and its card."""
     ranked = ranking(name, results, dest) if ranked is None else ranked
-    best = ranked[0]
+    best, passed_over = choose(name, ranked)
     src = Path(best.checkpoint)
-    if not src.is_file():
-        raise ShipError(f"{name}: the best candidate on validation is {best.checkpoint} of {best.source} (collision "
-                        f"{best.collision:.3f}, reward {best.reward:.4f}), whose weights are not on this machine; make "
-                        f"them with `{best.command}` and ship again")
-    if best.trainer != "shipped":  # the weights here must be the candidate's: its validation figures again
-        again = evaluate_policy(name, "val", best.episodes, src)
-        if (again["collision_rate"], again["success_rate"]) != (best.collision, best.success) or \
-                abs(again["reward_mean"] - best.reward) > 1e-9:
-            raise ShipError(f"{name}: {src} scores validation collision {again['collision_rate']:.3f}, reward "
-                            f"{again['reward_mean']:.4f}, where {best.source} records {best.collision:.3f}, "
-                            f"{best.reward:.4f}: these are not the candidate's weights; nothing shipped")
     dest.mkdir(parents=True, exist_ok=True)
     dest = shipped_path(name, dest)
     old_card = json.loads(dest.with_suffix(".json").read_text()) if dest.with_suffix(".json").is_file() else {}
@@ -207,7 +225,9 @@ def ship(name: str, results: Path, produced_by: str, ranked: list[Candidate] | N
     card = {**made_by, "name": name, "checkpoint": dest.name, "produced_by": produced_by,
             "selection": RULE,
             "shipping": {"rule": RULE, "candidates": len(ranked), "validation_episodes": best.episodes,
-                         "chosen": asdict(best), "runners_up": [asdict(c) for c in ranked[1:6]],
+                         "chosen": asdict(best), "passed_over": len(passed_over),
+                         "passed_over_best": passed_over[:10],
+                         "runners_up": [asdict(c) for c in ranked[ranked.index(best) + 1:][:5]],
                          "by_trainer": {t: sum(c.trainer == t for c in ranked) for t in sorted({c.trainer
                                                                                               for c in ranked})}},
             "metrics": {**made_by.get("metrics", {}), f"test_{test_episodes}": {k: test[k] for k in (
@@ -315,9 +335,14 @@ def _run(ns: argparse.Namespace) -> int:
                 ranked, ns.checkpoints)
     card = json.loads(path.read_text())
     t = card["metrics"]["test_500"]
-    print(f"shipped {path}: test success {t['success_rate']:.3f}, collision {t['collision_rate']:.3f}, "
+    sh = card["shipping"]
+    for c in sh["passed_over_best"]:
+        print(f"  passed over: {c['source']} {Path(c['checkpoint']).name} (collision {c['collision']:.3f}, reward "
+              f"{c['reward']:.4f}): {c['why']}; made by `{c['command']}`")
+    print(f"shipped {path}: {sh['chosen']['source']} {Path(sh['chosen']['checkpoint']).name} ({sh['passed_over']} "
+          f"better candidates passed over); test success {t['success_rate']:.3f}, collision {t['collision_rate']:.3f}, "
           f"reward {t['reward_mean']:.4f}")
     return 0
 
 
-__all__ = ["KINDS", "RULE", "Candidate", "ShipError", "committed_candidates", "ranking", "ship", "shipped_table"]
+__all__ = ["KINDS", "RULE", "Candidate", "ShipError", "choose", "committed_candidates", "ranking", "ship", "shipped_table"]
