@@ -37,6 +37,14 @@ def _dagger_result(out, method, figures):
 
 
 @pytest.fixture(scope="module")
+def second_checkpoint(orca_demos, tmp_path_factory):
+    out = tmp_path_factory.mktemp("bc2") / "run"
+    result = train(BCArgs(data=orca_demos(30), method="social", demos=20, epochs=2, checkpoint_every=2, seed=5,
+                          out=out, eval_last=0, progress=False))
+    return result.checkpoints[-1]
+
+
+@pytest.fixture(scope="module")
 def real_val(checkpoint):
     """The tiny checkpoint's own figures on the 500 validation cases (what a committed result records)."""
     s = evaluate_policy("bc-snce", "val", 500, checkpoint)
@@ -126,3 +134,31 @@ def test_weights_that_do_not_score_as_their_result_records_are_passed_over(tmp_p
     assert card["shipping"]["chosen"]["checkpoint"].endswith("epoch_0002.pt")
     assert card["shipping"]["passed_over"] == 1
     assert "not the candidate's" in card["shipping"]["passed_over_best"][0]["why"]
+
+
+def test_the_best_candidates_are_confirmed_on_the_rest_of_the_validation_cases(tmp_path, checkpoint,
+                                                                               second_checkpoint):
+    figures = {}
+    for ckpt in (checkpoint, second_checkpoint):
+        first = evaluate_policy("bc-snce", "val", 500, ckpt)
+        rest = evaluate_policy("bc-snce", "val", 500, ckpt, first=500)
+        figures[ckpt] = (first, (first["collision_rate"] + rest["collision_rate"]) / 2,
+                         (first["reward_mean"] + rest["reward_mean"]) / 2)
+    # both recorded as stages of one DAgger run, their own first-500 figures
+    results = tmp_path / "results"
+    (results / "runs").mkdir(parents=True)
+    run = _dagger_result(tmp_path / "dagger", "social", [(figures[c][0]["collision_rate"], figures[c][0]["reward_mean"])
+                                                          for c in (checkpoint, second_checkpoint)])
+    for stage, c in zip(run["stages"], (checkpoint, second_checkpoint)):
+        stage["val"]["success"] = figures[c][0]["success_rate"]
+    (results / "runs" / "dagger.json").write_text(json.dumps(run))
+    (tmp_path / "dagger").mkdir()
+    shutil.copyfile(checkpoint, tmp_path / "dagger" / "stage_00.pt")
+    shutil.copyfile(second_checkpoint, tmp_path / "dagger" / "stage_01.pt")
+    card = json.loads(ship("bc-snce", results, "test", dest=tmp_path / "shipped", test_episodes=10).read_text())
+    expected = min((checkpoint, second_checkpoint), key=lambda c: (figures[c][1], -figures[c][2]))
+    assert (tmp_path / "shipped" / "bc-snce.pt").read_bytes() == expected.read_bytes()
+    conf = card["shipping"]["confirmation"]
+    assert len(conf) == 2 and all(c["confirm_cases"] == [500, 999] for c in conf)
+    assert sorted(round(c["all_collision"], 9) for c in conf) == sorted(round(figures[c][1], 9)
+                                                                        for c in (checkpoint, second_checkpoint))

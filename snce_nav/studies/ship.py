@@ -16,19 +16,23 @@ The candidates are every checkpoint whose validation figures a committed result 
   (train-rainbow) and offline (train-rainbow-offline) run, validated during training on the first 100
   validation cases.
 
-The committed results keep figures, not weights. The shipped candidate is the first, in the rule's order,
-whose weights are on this machine and score on the validation cases exactly as its result records (they
-are measured again: weights made again on another machine, whose CPU kernels give other floats, or left by
-another run are not the candidate's). The better candidates passed over are named in the card, each with
-why, and printed with the command that makes them; when none is left, nothing is shipped. The chosen one is
-copied to ``snce_nav/checkpoints`` and evaluated once on the 500 test cases, as ``snce-nav evaluate --policy
-NAME`` does; its model card records the rule, the number of candidates, the chosen one's, the passed-over
-ones' and the runners-up's validation figures, the command that made it and the test figures. ``--dry-run``
-prints the ranking only; ``--table`` the shipped kinds' cards.
+The committed results keep figures, not weights. Going down the ranking, a candidate counts when its
+weights are on this machine and score on its validation cases exactly as its result records (they are
+measured again: weights made again on another machine, whose CPU kernels give other floats, or left by
+another run are not the candidate's). Choosing the best of hundreds on 500 (or 100) cases favours the
+luckiest, so the first ``--confirm`` (5) that count are scored on the rest of the 1,000 validation cases,
+which no candidate was chosen on, and the one with the lowest collision rate over all of them, then the
+highest reward, ships. The better-ranked candidates passed over are named in the card, each with why, and
+printed with the command that makes them; when none counts, nothing is shipped. The chosen one is copied to
+``snce_nav/checkpoints`` and evaluated once on the 500 test cases, as ``snce-nav evaluate --policy NAME``
+does; its model card records the rule, the number of candidates, the confirmation, the passed-over ones,
+the runners-up, the command that made it and the test figures. ``--dry-run`` prints the ranking only;
+``--table`` the shipped kinds' cards.
 """
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import shutil
 from dataclasses import asdict, dataclass, replace
@@ -37,14 +41,18 @@ from typing import Any, Iterator
 
 from snce_nav.errors import SnceNavError
 from snce_nav.policies.registry import CHECKPOINT_DIR
-from snce_nav.sim.config import SimConfig, phase_seeds
+from snce_nav.sim.config import SEED_OFFSETS, Phase, SimConfig, phase_seeds
 
 RULE = ("lowest validation collision rate, then highest validation reward (CrowdNav's discounted return), then the "
-        "source's name; among every checkpoint with committed validation figures and the one shipped before; the "
-        "first in that order whose weights are on this machine and score on validation as recorded")
+        "source's name; among every checkpoint with committed validation figures and the one shipped before; of the "
+        "first 5 in that order whose weights are on this machine and score on validation as recorded, the one with "
+        "the lowest collision rate, then highest reward, over all 1,000 validation cases (the rest of them scored "
+        "now)")
 KINDS = {"bc-snce": ("bc", "social"), "bc-vanilla": ("bc", "vanilla"), "bc-random": ("bc", "random"),
          "rainbow": ("rainbow", "none"), "rainbow-snce": ("rainbow", "social")}
 VAL_EPISODES = {"bc": 500, "rainbow": 100}  # the validation cases each family's candidates were scored on
+VAL_CASES = SEED_OFFSETS[Phase.TEST] - SEED_OFFSETS[Phase.VAL]  # 1,000: the validation seeds before the test ones
+CONFIRM = 5  # candidates scored on the rest of the validation cases
 RAINBOW_FILES = {"rainbow": "rainbow.pt", "rainbow-snce": "rainbow-snce.pt"}
 
 
@@ -145,13 +153,15 @@ def shipped_path(name: str, dest: Path = CHECKPOINT_DIR) -> Path:
     return dest / RAINBOW_FILES.get(name, f"{name}.pt")
 
 
-def evaluate_policy(name: str, phase: str, episodes: int, checkpoint: Path | None = None) -> dict[str, Any]:
-    """``snce-nav evaluate --policy NAME [--checkpoint]``'s summary on the first ``episodes`` cases of ``phase``."""
+def evaluate_policy(name: str, phase: str, episodes: int, checkpoint: Path | None = None,
+                    first: int | None = None) -> dict[str, Any]:
+    """``snce-nav evaluate --policy NAME [--checkpoint]``'s summary on the first ``episodes`` cases of ``phase``
+    (from its case seed ``first`` when given)."""
     from snce_nav.eval.metrics import summarize
     from snce_nav.eval.rollout import run_episodes
     from snce_nav.policies.registry import make_policy
 
-    records = run_episodes(make_policy(name, checkpoint), SimConfig(), phase_seeds(phase, episodes), phase=phase)
+    records = run_episodes(make_policy(name, checkpoint), SimConfig(), phase_seeds(phase, episodes, first), phase=phase)
     return summarize(records)
 
 
@@ -182,38 +192,75 @@ def ranking(name: str, results: Path, dest: Path = CHECKPOINT_DIR) -> list[Candi
     return sorted(found, key=Candidate.key)
 
 
-def choose(name: str, ranked: list[Candidate]) -> tuple[Candidate, list[dict]]:
-    """The first of ``ranked`` whose weights are on this machine and score on validation as its result records
-    (the shipped one is scored here, so it always does), and the better candidates passed over, each with why.
-    A candidate's recorded figures are measured again before it is chosen: weights made again on another
-    machine (other CPU kernels: other floats) or left by another run are not the candidate's."""
+def _scores_as_recorded(name: str, c: Candidate) -> dict | None:
+    """None when the weights at ``c.checkpoint`` give ``c``'s validation figures; else what they give."""
+    if c.trainer == "shipped":  # scored here
+        return None
+    again = evaluate_policy(name, "val", c.episodes, Path(c.checkpoint))
+    same = ((again["collision_rate"], again["success_rate"]) == (c.collision, c.success)
+            and abs(again["reward_mean"] - c.reward) <= 1e-9)
+    return None if same else again
+
+
+def choose(name: str, ranked: list[Candidate], confirm: int = CONFIRM) -> tuple[Candidate, list[dict], list[dict]]:
+    """The candidate to ship, the better-ranked ones passed over (each with why) and the confirmation.
+
+    Going down ``ranked``, a candidate counts when its weights are on this machine and score on its validation
+    cases as its result records (measured again: weights made again on another machine, whose CPU kernels
+    give other floats, or left by another run are not the candidate's). The first ``confirm`` that count are
+    scored on the rest of the validation cases, which no candidate was chosen on; the one with the lowest
+    collision rate over all the validation cases, then the highest reward, is shipped."""
+    if confirm < 1:
+        raise ShipError(f"--confirm must be at least 1, got {confirm}")
     passed: list[dict] = []
+    counted: list[Candidate] = []
+    seen: set[str] = set()  # the same weights under two names (the shipped file and its run's) count once
     for c in ranked:
-        src = Path(c.checkpoint)
-        if not src.is_file():
+        if not Path(c.checkpoint).is_file():
             passed.append({**asdict(c), "why": "weights not on this machine"})
             continue
-        if c.trainer != "shipped":
-            again = evaluate_policy(name, "val", c.episodes, src)
-            if (again["collision_rate"], again["success_rate"]) != (c.collision, c.success) or \
-                    abs(again["reward_mean"] - c.reward) > 1e-9:
-                passed.append({**asdict(c), "why": f"the weights there score validation collision "
-                               f"{again['collision_rate']:.3f}, reward {again['reward_mean']:.4f}: not the "
-                               "candidate's"})
-                continue
-        return c, passed
-    best = ranked[0]
-    raise ShipError(f"{name}: no candidate's weights are on this machine as their results record; the best on "
-                    f"validation is {best.checkpoint} of {best.source} (collision {best.collision:.3f}, reward "
-                    f"{best.reward:.4f}): make them with `{best.command}` and ship again; nothing shipped")
+        digest = hashlib.sha256(Path(c.checkpoint).read_bytes()).hexdigest()
+        if digest in seen:
+            continue
+        other = _scores_as_recorded(name, c)
+        if other is not None:
+            passed.append({**asdict(c), "why": f"the weights there score validation collision "
+                           f"{other['collision_rate']:.3f}, reward {other['reward_mean']:.4f}: not the candidate's"})
+            continue
+        seen.add(digest)
+        counted.append(c)
+        if len(counted) == confirm:
+            break
+    if not counted:
+        best = ranked[0]
+        raise ShipError(f"{name}: no candidate's weights are on this machine as their results record; the best on "
+                        f"validation is {best.checkpoint} of {best.source} (collision {best.collision:.3f}, reward "
+                        f"{best.reward:.4f}): make them with `{best.command}` and ship again; nothing shipped")
+    confirmation = []
+    for c in counted:
+        rest = VAL_CASES - c.episodes
+        s = evaluate_policy(name, "val", rest, Path(c.checkpoint), first=c.episodes)
+        confirmation.append({**asdict(c), "confirm_cases": [c.episodes, VAL_CASES - 1],
+                             "confirm_collision": s["collision_rate"], "confirm_reward": s["reward_mean"],
+                             "confirm_success": s["success_rate"],
+                             "all_collision": (c.collision * c.episodes + s["collision_rate"] * rest) / VAL_CASES,
+                             "all_reward": (c.reward * c.episodes + s["reward_mean"] * rest) / VAL_CASES})
+    pick = min(range(len(counted)), key=lambda i: (confirmation[i]["all_collision"], -confirmation[i]["all_reward"],
+                                                  counted[i].key()))
+    best = counted[pick]
+    passed += [{**asdict(c), "why": "more collisions over all the validation cases (confirmation)"}
+               for c in counted[:pick]]
+    order = lambda d: (d["collision"], -d["reward"], d["source"], d["checkpoint"])  # noqa: E731 - Candidate.key
+    passed = sorted((d for d in passed if order(d) < best.key()), key=order)  # only those ranked above it
+    return best, passed, confirmation
 
 
 def ship(name: str, results: Path, produced_by: str, ranked: list[Candidate] | None = None,
-         dest: Path = CHECKPOINT_DIR, test_episodes: int = 500) -> Path:
+         dest: Path = CHECKPOINT_DIR, test_episodes: int = 500, confirm: int = CONFIRM) -> Path:
     """Ship the best candidate of ``name`` (``ranking``, or ``ranked``) to ``dest``: its weights, its figures on
     the first ``test_episodes`` test cases (the protocol's 500) and its card."""
     ranked = ranking(name, results, dest) if ranked is None else ranked
-    best, passed_over = choose(name, ranked)
+    best, passed_over, confirmation = choose(name, ranked, confirm)
     src = Path(best.checkpoint)
     dest.mkdir(parents=True, exist_ok=True)
     dest = shipped_path(name, dest)
@@ -225,7 +272,7 @@ def ship(name: str, results: Path, produced_by: str, ranked: list[Candidate] | N
     card = {**made_by, "name": name, "checkpoint": dest.name, "produced_by": produced_by,
             "selection": RULE,
             "shipping": {"rule": RULE, "candidates": len(ranked), "validation_episodes": best.episodes,
-                         "chosen": asdict(best), "passed_over": len(passed_over),
+                         "chosen": asdict(best), "confirmation": confirmation, "passed_over": len(passed_over),
                          "passed_over_best": passed_over[:10],
                          "runners_up": [asdict(c) for c in ranked[ranked.index(best) + 1:][:5]],
                          "by_trainer": {t: sum(c.trainer == t for c in ranked) for t in sorted({c.trainer
@@ -311,6 +358,8 @@ def register(subparsers) -> None:
     p.add_argument("--results", type=Path, default=Path("docs/results"), help="where the committed results are")
     p.add_argument("--dry-run", action="store_true", help="print the ranking only: ship nothing, run no test case")
     p.add_argument("--top", type=int, default=10, help="candidates printed")
+    p.add_argument("--confirm", type=int, default=CONFIRM,
+                   help="the best candidates whose weights are here scored on the rest of the validation cases")
     p.add_argument("--checkpoints", type=Path, default=CHECKPOINT_DIR,
                    help="the directory of the shipped checkpoints and cards (default: the package's)")
     p.set_defaults(func=_run)
@@ -332,10 +381,14 @@ def _run(ns: argparse.Namespace) -> int:
         return 0
     path = ship(ns.name, ns.results, f"snce-nav ship {ns.name}" + (f" --results {ns.results}"
                                                                    if ns.results != Path("docs/results") else ""),
-                ranked, ns.checkpoints)
+                ranked, ns.checkpoints, confirm=ns.confirm)
     card = json.loads(path.read_text())
     t = card["metrics"]["test_500"]
     sh = card["shipping"]
+    for c in sh["confirmation"]:
+        print(f"  confirmed: {c['source']} {Path(c['checkpoint']).name}: collision {c['collision']:.3f} on "
+              f"{c['episodes']} cases, {c['confirm_collision']:.3f} on the other {VAL_CASES - c['episodes']}, "
+              f"{c['all_collision']:.4f} on all (reward {c['all_reward']:.4f})")
     for c in sh["passed_over_best"]:
         print(f"  passed over: {c['source']} {Path(c['checkpoint']).name} (collision {c['collision']:.3f}, reward "
               f"{c['reward']:.4f}): {c['why']}; made by `{c['command']}`")
