@@ -309,12 +309,30 @@ def _made_by(best: Candidate, old_card: dict) -> dict:
         return {"description": f"{KIND_TEXT[d['args']['method']]} imitation policy: SARL-style attention encoder + "
                                "velocity head (snce_nav/policies/bc_policy.py), trained by behavioral cloning on "
                                "SARL demonstrations",
-                "command": d.get("command", ""), "config": d["args"], "data": {"bag": d["args"]["data"], **meta}}
+                "command": _training_command(d), "config": d["args"], "data": {"bag": d["args"]["data"], **meta},
+                **({"trained_in": d["trained_in"], "evaluated_by": d.get("command", "")} if d.get("trained_in") else {})}
     run = d.get("run", d)
     keep = {k: run[k] for k in ("description", "command", "config", "network", "sim_config", "data", "validation",
                                 "speed", "environment") if k in run}
     keep["config"] = run.get("rainbow", run.get("config"))
     return keep
+
+
+def _training_command(d: dict) -> str:
+    """The train-bc command that made a result's checkpoints: its own, or for a run that only evaluated another
+    one's checkpoints (``--evaluate-from RUN``), that command training into RUN instead."""
+    words = d.get("command", "").split()
+    src = d.get("trained_in")
+    if not src or "--evaluate-from" not in words:
+        return " ".join(words)
+    out, i = [], 0
+    while i < len(words):
+        if words[i] in ("--evaluate-from", "--eval-phase"):
+            i += 2
+            continue
+        out += ["--out", src] if words[i] == "--out" else [words[i]]
+        i += 2 if words[i] == "--out" else 1
+    return " ".join(out)
 
 
 KIND_TEXT = {"social": "Social-NCE", "vanilla": "Vanilla", "random": "Random-negatives"}
