@@ -18,7 +18,7 @@ import pytest
 
 from snce_nav.eval.rollout import run_batch
 from snce_nav.policies.orca_policy import OrcaPolicy
-from snce_nav.sim import kernel_build, orca, orca_aot
+from snce_nav.sim import kernel_build, orca, orca_aot, step_kernels
 from snce_nav.sim.config import SimConfig, phase_seeds
 
 
@@ -44,17 +44,22 @@ def aot(built):
 
 @contextlib.contextmanager
 def kernels(kind: str, module=None):
-    """This process's orca module runs the JIT's or ``module``'s kernels inside the block."""
+    """This process's orca and step_kernels modules run the JIT's or ``module``'s kernels inside the block."""
     saved = (orca.KERNEL, orca._orca_kernel, orca._crowd_kernel)
+    saved_steps = (step_kernels.KERNEL, step_kernels.active_kernels())
     if kind == "jit":
-        orca.use_jit()
-        assert orca.KERNEL == "jit"
+        step_kernels.use_jit()
+        assert orca.KERNEL == "jit" and step_kernels.KERNEL == "jit"
     else:
         orca.use_aot(module)
+        step_kernels.use_aot(module)
     try:
         yield
     finally:
         orca.KERNEL, orca._orca_kernel, orca._crowd_kernel = saved
+        step_kernels.KERNEL = saved_steps[0]
+        for name, kernel in saved_steps[1].items():
+            setattr(step_kernels, f"_{name}", kernel)
 
 
 def random_crowds(rng, E, M, spread):
@@ -126,6 +131,9 @@ def test_50_test_episodes_are_the_same_with_either_kernel(aot, config):
         with kernels(kind, aot):
             records = run_batch(OrcaPolicy(), config, seeds)
         results[kind] = [(r.seed, r.outcome, r.time, r.ret, r.robot_path.tobytes()) for r in records]
+        with kernels(kind, aot):  # the compiled simulator step, one call per step
+            records = run_batch(OrcaPolicy(), config, seeds, kernels="step")
+        assert [(r.seed, r.outcome, r.time, r.ret, r.robot_path.tobytes()) for r in records] == results[kind]
     assert results["jit"] == results["aot"]
     assert len({r[1] for r in results["jit"]}) >= 1 and len(results["jit"]) == 50
 

@@ -5,9 +5,10 @@ from typing import Callable, Iterator, Sequence
 
 import numpy as np
 
+from snce_nav.sim import step_kernels
 from snce_nav.sim.noise import check_noise_stream, episode_noise, noisy_action
 from snce_nav.policies.base import Policy
-from snce_nav.sim.config import SimConfig
+from snce_nav.sim.config import Kinematics, SimConfig
 from snce_nav.sim.crowd_sim import CrowdSim
 from snce_nav.sim.episode import EpisodeRecord, Outcome
 from snce_nav.sim.rules import discounted_return
@@ -25,6 +26,7 @@ def run_batch(
     phase: str = "test",
     on_finished: Callable[[int], None] | None = None,
     labeler: Policy | None = None,
+    kernels: str = "episode",
 ) -> list[EpisodeRecord]:
     """Run len(seeds) episodes at once until all are done; one record per seed, in seed order.
 
@@ -37,10 +39,26 @@ def run_batch(
     ``labeler``: a second policy queried at every state the episodes visit (an expert labelling a learner's
     states, as data aggregation does); its action is recorded as the label, the executed one stays
     ``policy``'s (plus any noise).
+    ``kernels``: "episode" plays whole episodes in one compiled call where the policy offers it
+    (``compiled_rollout``: the ORCA robot) and nothing is added (no noise, no labeler), else steps the simulator
+    one compiled call per step; "step" always steps; "numpy" steps the simulator's numpy path. The episodes are
+    the same to the bit whichever runs them (tests/test_step_kernels.py).
     """
-    sim = CrowdSim(config)
-    obs = sim.reset(seeds)
+    if kernels not in ("episode", "step", "numpy"):
+        raise ValueError(f"kernels must be 'episode', 'step' or 'numpy', got {kernels!r}")
     B, N, T = len(seeds), config.human_num, config.max_steps
+    if (kernels == "episode" and noise == 0 and labeler is None and config.kinematics is Kinematics.HOLONOMIC
+            and hasattr(policy, "compiled_rollout")):
+        policy.reset(config, B)
+        whole = policy.compiled_rollout()
+        records = None if whole is None else _compiled_episodes(config, seeds, whole, phase)
+        if records is not None:
+            if on_finished is not None:
+                for count in np.bincount([r.steps for r in records], minlength=T + 1)[1:]:
+                    on_finished(int(count))
+            return records
+    sim = CrowdSim(config, compiled=kernels != "numpy")
+    obs = sim.reset(seeds)
     policy.reset(config, B)
     if labeler is not None:
         labeler.reset(config, B)
@@ -106,6 +124,33 @@ def run_batch(
     return records
 
 
+def _compiled_episodes(config: SimConfig, seeds: Sequence[int], whole: tuple, phase: str) -> list[EpisodeRecord] | None:
+    """run_batch's records of the policy whose (ORCA parameters, safety space) are ``whole``, every episode
+    played in one compiled call (step_kernels.orca_rollout); None where the numpy path must raise an error."""
+    start, theta = step_kernels.start_arrays(config, seeds)
+    goal, radius, v_pref = start[1].copy(), start[2].copy(), start[3].copy()
+    human_goal, human_radius, human_v_pref = start[5].copy(), start[6].copy(), start[7].copy()
+    human_params = CrowdSim(config).orca_params
+    out = step_kernels.orca_rollout(config, human_params, whole[0], whole[1], *start)
+    if out is None:
+        return None
+    records = []
+    for b, seed in enumerate(seeds):
+        n = int(out["steps"][b])
+        r = out["rewards"][b, :n].copy()
+        records.append(EpisodeRecord(
+            seed=int(seed), outcome=Outcome(int(out["outcome"][b])), time=float(out["time"][b]),
+            ret=discounted_return(r, config.gamma, config.dt, float(v_pref[b])), rewards=r,
+            d_min=out["d_min"][b, :n].copy(), robot_path=out["robot_pos"][b, :n + 1].copy(),
+            human_paths=out["human_pos"][b, :n + 1].copy(), human_goals=human_goal[b].copy(),
+            robot_goal=goal[b].copy(), robot_radius=float(radius[b]), human_radius=human_radius[b].copy(),
+            dt=config.dt, v_pref=float(v_pref[b]), robot_vel=out["robot_vel"][b, :n + 1].copy(),
+            robot_theta=np.full(n + 1, theta[b]), human_vel=out["human_vel"][b, :n + 1].copy(),
+            actions=out["actions"][b, :n].copy(), labels=None, phase=phase,
+            extra={"human_v_pref": human_v_pref[b].copy()}))
+    return records
+
+
 def iter_episodes(
     policy: Policy,
     config: SimConfig,
@@ -118,6 +163,7 @@ def iter_episodes(
     phase: str = "test",
     progress: bool = False,
     labeler: Policy | None = None,
+    kernels: str = "episode",
 ) -> Iterator[EpisodeRecord]:
     """Yield records for ``seeds`` in order, running ``batch_size`` episodes at a time."""
     seeds = [int(s) for s in seeds]
@@ -132,7 +178,7 @@ def iter_episodes(
             chunk = seeds[start:start + batch_size]
             yield from run_batch(policy, config, chunk, noise=noise, noise_seed=noise_seed, noise_stream=noise_stream,
                                  batch_start=start, phase=phase, on_finished=bar.update if bar is not None else None,
-                                 labeler=labeler)
+                                 labeler=labeler, kernels=kernels)
     finally:
         if bar is not None:
             bar.close()

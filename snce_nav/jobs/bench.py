@@ -57,52 +57,73 @@ def whole_process_seconds(runs: int = 5, command: list[str] | None = None) -> di
 
 def run_bench(repeats: int = 3, b1_episodes: int = 50, process_runs: int = 5) -> dict:
     """Median wall times over ``repeats`` runs (start-up, imports and JIT compilation excluded), then the
-    whole-process time of the evaluate command over ``process_runs`` runs (start-up included; 0: skip)."""
+    whole-process time of the evaluate command over ``process_runs`` runs (start-up included; 0: skip).
+
+    The ORCA robot's 500 test cases run at B = 500 and at B = 1 as the in-process runner plays them (whole
+    episodes in one compiled call each); ``b1_episodes`` of them also one compiled simulator step per call
+    (what a gymnasium user or a ROS lane pays per step) and on the numpy step (the path before the compiled
+    step). Each repeat runs every variant once, alternating, so a changing load falls on all of them."""
     config = SimConfig()
     seeds = phase_seeds("test", 500)
     run_batch(OrcaPolicy(), config, seeds[:4])  # compile / warm up
+    run_batch(OrcaPolicy(), config, seeds[:4], kernels="step")
 
-    times, steps = [], 0
+    variants = {
+        "b500": lambda: run_batch(OrcaPolicy(), config, seeds),
+        "b1": lambda: run_episodes(OrcaPolicy(), config, seeds, batch_size=1),
+        "b1_stepped": lambda: run_episodes(OrcaPolicy(), config, seeds[:b1_episodes], batch_size=1, kernels="step"),
+        "b1_numpy": lambda: run_episodes(OrcaPolicy(compiled=False), config, seeds[:b1_episodes], batch_size=1,
+                                         kernels="numpy"),
+    }
+    times: dict[str, list[float]] = {k: [] for k in variants}
+    steps: dict[str, int] = {}
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        records = run_batch(OrcaPolicy(), config, seeds)
-        times.append(time.perf_counter() - t0)
-        steps = sum(r.steps for r in records)
-    t500 = statistics.median(times)
-
-    b1_times, b1_steps = [], 0
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        recs = run_episodes(OrcaPolicy(), config, seeds[:b1_episodes], batch_size=1)
-        b1_times.append(time.perf_counter() - t0)
-        b1_steps = sum(r.steps for r in recs)
-    t1 = statistics.median(b1_times)
+        for name, run in variants.items():
+            t0 = time.perf_counter()
+            records = run()
+            times[name].append(time.perf_counter() - t0)
+            steps[name] = sum(r.steps for r in records)
+    rate = {name: round(steps[name] / statistics.median(times[name])) for name in variants}
 
     tracemalloc.start()
     run_batch(OrcaPolicy(), config, seeds)
     _, traced_peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
+    from snce_nav.sim import step_kernels
+
     result = {
-        "orca_test500_s": round(t500, 4),
-        "env_steps_per_s_b500": round(steps / t500),
-        "env_steps_per_s_b1": round(b1_steps / t1),
-        "steps_test500": steps,
+        "orca_test500_s": round(statistics.median(times["b500"]), 4),
+        "env_steps_per_s_b500": rate["b500"],
+        "env_steps_per_s_b1": rate["b1"],
+        "env_steps_per_s_b1_stepped": rate["b1_stepped"],
+        "env_steps_per_s_b1_numpy": rate["b1_numpy"],
+        "steps_test500": steps["b500"],
+        "b1_stepped_episodes": b1_episodes,
+        "step_kernels": step_kernels.KERNEL,
         "peak_traced_mb_b500": round(traced_peak / 2**20, 1),
         "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
         "repeats": repeats,
         "python": platform.python_version(),
         "machine": platform.machine(),
+        "load_average": [round(x, 2) for x in os.getloadavg()],
     }
     if process_runs > 0:
         result["evaluate_orca500_process"] = whole_process_seconds(process_runs)
     return result
 
 
+ROWS = (  # (key, label, format) of the figures format_bench prints when the result has them
+    ("env_steps_per_s_b500", "env-steps/s at B=500 (ORCA robot, whole episodes compiled)", "{:,}"),
+    ("env_steps_per_s_b1", "env-steps/s at B=1 (ORCA robot, whole episodes compiled)", "{:,}"),
+    ("env_steps_per_s_b1_stepped", "env-steps/s at B=1, one compiled step per call", "{:,}"),
+    ("env_steps_per_s_b1_numpy", "env-steps/s at B=1, the numpy step", "{:,}"),
+)
+
+
 def format_bench(result: dict) -> str:
-    rows = [
-        ("500 test cases, ORCA robot, B=500", f"{result['orca_test500_s']:.3f} s (in process, start-up excluded)"),
-        ("env-steps/s at B=500", f"{result['env_steps_per_s_b500']:,}"),
-        ("env-steps/s at B=1", f"{result['env_steps_per_s_b1']:,}"),
+    rows = [("500 test cases, ORCA robot, B=500", f"{result['orca_test500_s']:.3f} s (in process, start-up excluded)")]
+    rows += [(label, fmt.format(result[key])) for key, label, fmt in ROWS if key in result]
+    rows += [
         ("peak traced memory, B=500 run", f"{result['peak_traced_mb_b500']} MiB"),
         ("peak RSS of the process", f"{result['peak_rss_mb']} MiB"),
     ]
@@ -112,6 +133,8 @@ def format_bench(result: dict) -> str:
                      f"{proc['median_s']:.3f} s median of {proc['runs']} (range {proc['min_s']:.3f}-"
                      f"{proc['max_s']:.3f} s; start-up included)"))
         rows.append(("ORCA kernels of those runs", proc.get("orca_kernel", "?")))
+    if "load_average" in result:
+        rows.append(("load average (1, 5, 15 min) at the end", " ".join(str(x) for x in result["load_average"])))
     w = max(len(k) for k, _ in rows)
     return "\n".join(f"{k:<{w}} | {v}" for k, v in rows)
 

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from snce_nav.sim import step_kernels
 from snce_nav.sim.config import Kinematics, SimConfig
 from snce_nav.sim.crowd_sim import CrowdObservation
 from snce_nav.sim.orca import OrcaParams, crowd_orca_velocities
@@ -25,15 +26,20 @@ class OrcaPolicy:
     it on. The kept attributes belong to this object: they survive ``reset``; a new object starts over.
     Episodes of one batch count as run one after the other in batch order (the first one sets the
     radii).
+
+    ``compiled``: ``act`` solves the robots' problems in one compiled call (step_kernels.robot_orca_velocities, the
+    same bits); False: the numpy assembly of crowd_orca_velocities' problem. Either way, outside the persistent mode
+    the in-process runner plays this policy's episodes whole in compiled code (``compiled_rollout``).
     """
 
     privileged = False
 
     def __init__(self, safety_space: float = 0.15, params: OrcaParams | None = None,
-                 persistent_simulator: bool = False) -> None:
+                 persistent_simulator: bool = False, compiled: bool = True) -> None:
         self.safety_space = float(safety_space)
         self.params = params
         self.persistent_simulator = bool(persistent_simulator)
+        self.compiled = bool(compiled)
         self.name = "orca-crowdnav" if self.persistent_simulator else "orca"
         # persistent mode: (human radii of the present humans, robot radius, robot max speed) the
         # simulator was built with, or None before the first step
@@ -67,8 +73,20 @@ class OrcaPolicy:
             robot_radius[e], robot_v_pref[e] = self._built[1], self._built[2]
         return human_radius, robot_radius, robot_v_pref
 
+    def compiled_rollout(self) -> tuple[OrcaParams, float] | None:
+        """(ORCA parameters, safety space) with which sim.step_kernels.orca_rollout plays this policy's episodes
+        exactly (the in-process runner's whole-episode path), or None where it cannot: the persistent mode, a
+        subclass with its own ``act``, or no compiled kernels. Call after ``reset``."""
+        if self.persistent_simulator or type(self).act is not OrcaPolicy.act or not step_kernels.compiled():
+            return None
+        return self.params or OrcaParams(), self.safety_space
+
     def act(self, obs: CrowdObservation) -> np.ndarray:
         params = self.params or OrcaParams()
+        if self.compiled and not self.persistent_simulator and step_kernels.compiled():
+            return step_kernels.robot_orca_velocities(
+                obs.robot_pos, obs.robot_vel, obs.robot_goal, obs.robot_radius, obs.robot_v_pref, obs.human_pos,
+                obs.human_vel, obs.human_radius, obs.human_mask, obs.active, self.safety_space, params)
         B, N = obs.human_pos.shape[:2]
         run = np.flatnonzero(obs.active)
         out = np.zeros((B, 2))

@@ -11,7 +11,7 @@ from typing import Sequence
 
 import numpy as np
 
-from snce_nav.sim import rules
+from snce_nav.sim import rules, step_kernels
 from snce_nav.sim.config import Kinematics, SimConfig
 from snce_nav.sim.episode import Outcome
 from snce_nav.sim.errors import ActionError, SimError
@@ -103,14 +103,18 @@ def human_velocities(
 
 
 class CrowdSim:
-    """B CrowdSim episodes at once. ``reset(seeds)`` starts them; ``step(actions)`` advances them."""
+    """B CrowdSim episodes at once. ``reset(seeds)`` starts them; ``step(actions)`` advances them.
 
-    def __init__(self, config: SimConfig | None = None) -> None:
+    ``compiled``: a holonomic robot's step runs as one compiled call (step_kernels: the same episodes to the bit);
+    False, or a unicycle robot, or no compiled kernels: the numpy step below."""
+
+    def __init__(self, config: SimConfig | None = None, compiled: bool = True) -> None:
         self.config = config or SimConfig()
         c = self.config
         self.orca_params = OrcaParams(c.orca_neighbor_dist, c.orca_max_neighbors, c.orca_time_horizon,
                                       c.orca_time_horizon_obst, c.dt)
         self.holonomic = c.kinematics is Kinematics.HOLONOMIC
+        self.compiled = bool(compiled) and self.holonomic and step_kernels.compiled()
         self.batch_size = 0
 
     # ------------------------------------------------------------------ reset
@@ -178,10 +182,12 @@ class CrowdSim:
                                self.robot_pos[idx], self.robot_vel[idx], self.robot_goal[idx],
                                self.robot_radius[idx], self.robot_v_pref[idx], self.orca_params)
         if not np.isfinite(new).all():
-            bad = np.arange(self.batch_size)[idx][~np.isfinite(new).all(axis=(1, 2))]
-            raise SimError(f"ORCA gave a non-finite human velocity in episode(s) at batch index {bad.tolist()[:10]} "
-                           f"(seeds {self.seeds[bad].tolist()[:10]})")
+            self._orca_error(np.arange(self.batch_size)[idx][~np.isfinite(new).all(axis=(1, 2))])
         self.human_next_vel[idx] = new
+
+    def _orca_error(self, bad: np.ndarray):
+        raise SimError(f"ORCA gave a non-finite human velocity in episode(s) at batch index {bad.tolist()[:10]} "
+                       f"(seeds {self.seeds[bad].tolist()[:10]})")
 
     # ------------------------------------------------------------------ step
     def step(self, actions: np.ndarray) -> tuple[CrowdObservation, StepInfo]:
@@ -196,6 +202,18 @@ class CrowdSim:
         if actions.shape != (B, 2):
             raise ActionError(f"actions must have shape ({B}, 2), got {actions.shape}")
         run = ~self.done
+        if self.compiled:
+            reward, d_min, bad = np.empty(B), np.empty(B), np.empty(B, dtype=bool)
+            try:
+                status = step_kernels.sim_step(self, np.ascontiguousarray(actions), reward, d_min, bad)
+            except TypeError:  # a state array replaced from outside by one of another type: the numpy step
+                status = step_kernels.BAD_INPUT
+            if status == step_kernels.BAD_ORCA:
+                self._orca_error(np.flatnonzero(bad))
+            if status == step_kernels.OK:
+                return self.observe(), StepInfo(reward=reward, done=self.done.copy(), outcome=self.outcome.copy(),
+                                                d_min=d_min, stepped=run)
+            # BAD_INPUT: nothing changed; the numpy step below raises the error
         bad = run & ~np.isfinite(actions).all(axis=1)
         if bad.any():
             where = np.flatnonzero(bad)

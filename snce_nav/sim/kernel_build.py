@@ -52,10 +52,10 @@ def _compile(out_dir: str, name: str) -> None:
     import numpy as np
     from numba.pycc import CC
 
-    from snce_nav.sim import orca
+    from snce_nav.sim import orca, step_kernels
 
-    orca.use_jit(cache=False)  # fresh dispatchers: nothing read from numba's own cache is linked in
-    if orca.KERNEL != "jit":
+    step_kernels.use_jit(cache=False)  # fresh dispatchers (orca.py's too): nothing read from numba's cache is linked in
+    if orca.KERNEL != "jit" or step_kernels.KERNEL != "jit":
         raise KernelBuildError("numba is not installed")
     cc = CC(name)
     cc.output_dir = out_dir
@@ -72,7 +72,24 @@ def _compile(out_dir: str, name: str) -> None:
     def orca_kernel(pos, vel, radius, valid, max_speed, pref, range_sq, max_neighbors, inv_th, inv_ts, out):
         single(pos, vel, radius, valid, max_speed, pref, range_sq, max_neighbors, inv_th, inv_ts, out)
 
-    wrappers = {"crowd_kernel": crowd_kernel, "orca_kernel": orca_kernel}
+    sim = step_kernels.active_kernels()
+    step, robot, rollout = sim["sim_step_kernel"], sim["robot_orca_kernel"], sim["orca_rollout_kernel"]
+
+    def sim_step_kernel(a, rp, rv, rg, rr, rvp, hp, hv, hg, hr, hvp, hm, hnv, t, st, done, oc, cfg, rsq, mnb, ith, its,
+                        rew, dmin, bad):
+        return step(a, rp, rv, rg, rr, rvp, hp, hv, hg, hr, hvp, hm, hnv, t, st, done, oc, cfg, rsq, mnb, ith, its,
+                    rew, dmin, bad)
+
+    def robot_orca_kernel(rp, rv, rg, rr, rvp, hp, hv, hr, hm, active, safety, rsq, mnb, ith, its, out):
+        robot(rp, rv, rg, rr, rvp, hp, hv, hr, hm, active, safety, rsq, mnb, ith, its, out)
+
+    def orca_rollout_kernel(rp, rg, rr, rvp, hp, hg, hr, hvp, hm, cfg, rsq, mnb, ith, its, safety, qsq, qnb, qth, qts,
+                            prp, prv, php, phv, act, rew, dmin, steps, oc, t):
+        return rollout(rp, rg, rr, rvp, hp, hg, hr, hvp, hm, cfg, rsq, mnb, ith, its, safety, qsq, qnb, qth, qts,
+                       prp, prv, php, phv, act, rew, dmin, steps, oc, t)
+
+    wrappers = {"crowd_kernel": crowd_kernel, "orca_kernel": orca_kernel, "sim_step_kernel": sim_step_kernel,
+                "robot_orca_kernel": robot_orca_kernel, "orca_rollout_kernel": orca_rollout_kernel}
     for export, (_, signature) in orca_aot.EXPORTS.items():
         cc.export(export, signature)(wrappers[export])
     cc.compile()
@@ -96,6 +113,26 @@ def _compile(out_dir: str, name: str) -> None:
         built.crowd_kernel(*args, b)
         if a.tobytes() != b.tobytes():
             raise KernelBuildError(f"the compiled kernel differs from the JIT on a random crowd {E}x{M}")
+    _check_rollouts(built)
+
+
+def _check_rollouts(built) -> None:
+    """The compiled ORCA-robot episodes must give the JIT's bits (every recorded array) on a few test cases."""
+    from snce_nav.sim import step_kernels
+    from snce_nav.sim.config import SimConfig
+    from snce_nav.sim.orca import OrcaParams
+
+    for config in (SimConfig(), SimConfig(randomize_attributes=True, human_num=10, robot_visible=True)):
+        found = {}
+        for kind in ("jit", "aot"):
+            step_kernels.use_jit(cache=False) if kind == "jit" else step_kernels.use_aot(built)
+            found[kind] = step_kernels.orca_rollout(config, OrcaParams(), OrcaParams(), 0.15,
+                                                    *step_kernels.start_arrays(config, range(1000, 1020))[0])
+            assert found[kind] is not None
+        if any(found["jit"][k].tobytes() != found["aot"][k].tobytes() for k in ("steps", "outcome", "time")) or any(
+                found["jit"][k][e, :n + 1].tobytes() != found["aot"][k][e, :n + 1].tobytes()
+                for k in ("robot_pos", "human_pos", "human_vel") for e, n in enumerate(found["jit"]["steps"])):
+            raise KernelBuildError("the compiled ORCA-robot episodes differ from the JIT's")
 
 
 def build_kernels(directory: Path | None = None, force: bool = False, optional: bool = False) -> int:

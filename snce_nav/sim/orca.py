@@ -107,14 +107,13 @@ def _lp2(lpx, lpy, ldx, ldy, n, radius, optx, opty, direction_opt, res):
     else:
         res[0] = optx
         res[1] = opty
-    tmp = np.empty(2, dtype=np.float32)
     for i in range(n):
         if ldx[i] * (lpy[i] - res[1]) - ldy[i] * (lpx[i] - res[0]) > _ZERO:
-            tmp[0] = res[0]
-            tmp[1] = res[1]
+            tmp0 = res[0]  # scalars, not a scratch array: no allocation per call
+            tmp1 = res[1]
             if not _lp1(lpx, lpy, ldx, ldy, i, radius, optx, opty, direction_opt, res):
-                res[0] = tmp[0]
-                res[1] = tmp[1]
+                res[0] = tmp0
+                res[1] = tmp1
                 return i
     return n
 
@@ -157,9 +156,10 @@ def _lp3(lpx, lpy, ldx, ldy, n, begin, radius, res):
 
 
 @_kernel
-def _solve(sx, sy, svx, svy, sr, vmax, prefx, prefy, opos, ovel, orad, ovalid, n_other,
+def solve_agent(sx, sy, svx, svy, sr, vmax, prefx, prefy, opos, ovel, orad, ovalid, n_other,
            range_sq, max_neighbors, inv_th, inv_ts, scratch, nb_d, nb_i, res):
-    """One agent's new velocity (Agent::computeNeighbors + computeNewVelocity). Result in res."""
+    """One agent's new velocity (Agent::computeNeighbors + computeNewVelocity). Result in res. The crowd kernels
+    here and the simulator's step kernels (step_kernels.py) call it."""
     lpx, lpy, ldx, ldy = scratch[0], scratch[1], scratch[2], scratch[3]
     # Neighbours: RVO2's insertAgentNeighbor (strict <, keeps the max_neighbors closest, sorted).
     count = 0
@@ -248,7 +248,7 @@ def _orca_kernel(pos, vel, radius, valid, max_speed, pref, range_sq, max_neighbo
     nb_i = np.empty(K, dtype=np.int64)
     res = np.empty(2, dtype=np.float32)
     for p in range(P):
-        _solve(pos[p, 0, 0], pos[p, 0, 1], vel[p, 0, 0], vel[p, 0, 1], radius[p, 0], max_speed[p],
+        solve_agent(pos[p, 0, 0], pos[p, 0, 1], vel[p, 0, 0], vel[p, 0, 1], radius[p, 0], max_speed[p],
                pref[p, 0], pref[p, 1], pos[p, 1:], vel[p, 1:], radius[p, 1:], valid[p, 1:], K - 1,
                range_sq, max_neighbors, inv_th, inv_ts, scratch, nb_d, nb_i, res)
         out[p, 0] = res[0]
@@ -293,10 +293,10 @@ def _crowd_kernel(pos, vel, goal, radius, valid, solve, max_speed, safety, range
             if speed > 1.0:
                 gx = gx / speed
                 gy = gy / speed
-            _solve(np.float32(pos[e, i, 0]), np.float32(pos[e, i, 1]), np.float32(vel[e, i, 0]),
-                   np.float32(vel[e, i, 1]), np.float32(radius[e, i] + 0.01 + safety[e, i]), np.float32(max_speed[e, i]),
-                   np.float32(gx), np.float32(gy), opos, ovel, orad, ovalid, m,
-                   range_sq, max_neighbors, inv_th, inv_ts, scratch, nb_d, nb_i, res)
+            solve_agent(np.float32(pos[e, i, 0]), np.float32(pos[e, i, 1]), np.float32(vel[e, i, 0]),
+                        np.float32(vel[e, i, 1]), np.float32(radius[e, i] + 0.01 + safety[e, i]),
+                        np.float32(max_speed[e, i]), np.float32(gx), np.float32(gy), opos, ovel, orad, ovalid, m,
+                        range_sq, max_neighbors, inv_th, inv_ts, scratch, nb_d, nb_i, res)
             out[e, i, 0] = res[0]
             out[e, i, 1] = res[1]
 

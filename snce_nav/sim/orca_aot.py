@@ -1,10 +1,11 @@
 """The ORCA kernels compiled ahead of time: an extension module in the user's kernel cache.
 
 numba's JIT costs a process about 0.8 s before its first ORCA step (importing numba, and loading even a cached
-kernel: numba's set-up and typing), more than the 500 test episodes take. ``kernel_build.build()`` compiles the same kernels
-(orca.py's ``_crowd_kernel`` and ``_orca_kernel``, with their callees, error_model="numpy") once with
-``numba.pycc`` into ``<cache>/snce_nav/orca_<key>.so``; ``load()`` imports it without importing numba. The key
-hashes what the machine code depends on: the text of orca.py, of this file and of kernel_build.py, the numba, llvmlite and numpy
+kernel: numba's set-up and typing), more than the 500 test episodes take. ``kernel_build.build()`` compiles the same
+kernels (orca.py's ``_crowd_kernel`` and ``_orca_kernel``; step_kernels.py's simulator step, ORCA-robot action and
+ORCA-robot episode; with their callees, error_model="numpy") once with ``numba.pycc`` into
+``<cache>/snce_nav/orca_<key>.so``; ``load()`` imports it without importing numba. The key hashes what the machine
+code depends on: the text of orca.py, step_kernels.py, this file and kernel_build.py, the numba, llvmlite and numpy
 versions, the Python version and the platform. A changed source or upgraded library gives another key, so a
 stale module is never loaded (it is left in the cache; ``snce-nav build-kernels`` builds the current one).
 
@@ -20,15 +21,28 @@ import sys
 from pathlib import Path
 
 _HERE = Path(__file__).resolve().parent
-SOURCES = (_HERE / "orca.py", Path(__file__).resolve(), _HERE / "kernel_build.py")
+SOURCES = (_HERE / "orca.py", Path(__file__).resolve(), _HERE / "kernel_build.py", _HERE / "step_kernels.py")
 
-# name in the extension module -> (the kernel in orca.py, its argument types as crowd_orca_velocities /
-# orca_velocities pass them: C-contiguous arrays, float32 and int64 scalars)
+# name in the extension module -> (the kernel in orca.py or step_kernels.py, its argument types as their callers
+# pass them: C-contiguous arrays, float64, float32 and int64 scalars)
 EXPORTS = {
     "crowd_kernel": ("_crowd_kernel", "void(f8[:, :, ::1], f8[:, :, ::1], f8[:, :, ::1], f8[:, ::1], b1[:, ::1], "
                                       "b1[:, ::1], f8[:, ::1], f8[:, ::1], f4, i8, f4, f4, f8[:, :, ::1])"),
     "orca_kernel": ("_orca_kernel", "void(f4[:, :, ::1], f4[:, :, ::1], f4[:, ::1], b1[:, ::1], f4[::1], "
                                     "f4[:, ::1], f4, i8, f4, f4, f4[:, ::1])"),
+    "sim_step_kernel": ("_sim_step_kernel", "i8(f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[::1], f8[::1], "
+                                            "f8[:, :, ::1], f8[:, :, ::1], f8[:, :, ::1], f8[:, ::1], f8[:, ::1], "
+                                            "b1[:, ::1], f8[:, :, ::1], f8[::1], i8[::1], b1[::1], i8[::1], f8[::1], "
+                                            "f4, i8, f4, f4, f8[::1], f8[::1], b1[::1])"),
+    "robot_orca_kernel": ("_robot_orca_kernel", "void(f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[::1], f8[::1], "
+                                                "f8[:, :, ::1], f8[:, :, ::1], f8[:, ::1], b1[:, ::1], b1[::1], f8, "
+                                                "f4, i8, f4, f4, f8[:, ::1])"),
+    "orca_rollout_kernel": ("_orca_rollout_kernel", "i8(f8[:, ::1], f8[:, ::1], f8[::1], f8[::1], f8[:, :, ::1], "
+                                                    "f8[:, :, ::1], f8[:, ::1], f8[:, ::1], b1[:, ::1], f8[::1], "
+                                                    "f4, i8, f4, f4, f8, f4, i8, f4, "
+                                                    "f4, f8[:, :, ::1], f8[:, :, ::1], f8[:, :, :, ::1], "
+                                                    "f8[:, :, :, ::1], f8[:, :, ::1], f8[:, ::1], f8[:, ::1], i8[::1], "
+                                                    "i8[::1], f8[::1])"),
 }
 
 
@@ -83,10 +97,15 @@ def kernel_path(directory: Path | None = None, k: str | None = None) -> Path:
     return Path(directory or cache_dir()) / f"{module_name(k)}.so"
 
 
+_LOADED: dict = {}  # path -> module: orca.py and step_kernels.py load the same module once
+
+
 def load(directory: Path | None = None):
     """The compiled kernels' module for the current key, or None when it is not built (or does not load)."""
     k = key()
     path = kernel_path(directory, k)
+    if str(path) in _LOADED:
+        return _LOADED[str(path)]
     if not path.is_file():
         return None
     try:
@@ -95,6 +114,7 @@ def load(directory: Path | None = None):
         return None
     if not all(callable(getattr(module, export, None)) for export in EXPORTS):
         return None
+    _LOADED[str(path)] = module
     return module
 
 

@@ -40,17 +40,17 @@ def _norm(x: float, y: float) -> float:
 
 
 class _UniformStream:
-    """The case's stream of U[0, 1) draws, read in blocks (same values as one call at a time)."""
+    """The case's stream of U[0, 1) draws, read in blocks (same values as one call at a time), as Python floats."""
 
     def __init__(self, seed: int, rs: np.random.RandomState, block: int = 64) -> None:
         rs.seed(int(seed))  # re-seeding one generator is ~100x cheaper than constructing one
         self._rs, self._block = rs, block
-        self._buf = rs.random_sample(block)
+        self._buf = rs.random_sample(block).tolist()
         self._i = 0
 
-    def take(self, n: int) -> np.ndarray:
+    def take(self, n: int) -> list[float]:
         if self._i + n > len(self._buf):
-            self._buf = np.concatenate([self._buf[self._i:], self._rs.random_sample(self._block + n)])
+            self._buf = self._buf[self._i:] + self._rs.random_sample(self._block + n).tolist()
             self._i = 0
         out = self._buf[self._i:self._i + n]
         self._i += n
@@ -93,7 +93,8 @@ def generate_scenario(config: SimConfig, seed: int) -> EpisodeInit:
                 collide = False
                 for apx, apy, agx, agy, ar in placed:
                     min_dist = radius + ar + config.discomfort_dist
-                    if _norm(px - apx, py - apy) < min_dist or _norm(px - agx, py - agy) < min_dist:
+                    dx, dy, ex, ey = px - apx, py - apy, px - agx, py - agy  # _norm, inlined
+                    if math.sqrt(dx * dx + dy * dy) < min_dist or math.sqrt(ex * ex + ey * ey) < min_dist:
                         collide = True
                         break
                 if not collide:
