@@ -12,6 +12,7 @@ from snce_nav.sim.config import Kinematics, SimConfig
 from snce_nav.sim.crowd_sim import CrowdSim
 from snce_nav.sim.episode import EpisodeRecord, Outcome
 from snce_nav.sim.rules import discounted_return
+from snce_nav.sim.scenarios import start_arrays
 
 
 def run_batch(
@@ -127,7 +128,7 @@ def run_batch(
 def _compiled_episodes(config: SimConfig, seeds: Sequence[int], whole: tuple, phase: str) -> list[EpisodeRecord] | None:
     """run_batch's records of the policy whose (ORCA parameters, safety space) are ``whole``, every episode
     played in one compiled call (step_kernels.orca_rollout); None where the numpy path must raise an error."""
-    start, theta = step_kernels.start_arrays(config, seeds)
+    start, theta = start_arrays(config, seeds)
     goal, radius, v_pref = start[1].copy(), start[2].copy(), start[3].copy()
     human_goal, human_radius, human_v_pref = start[5].copy(), start[6].copy(), start[7].copy()
     human_params = CrowdSim(config).orca_params

@@ -107,9 +107,55 @@ def run_bench(repeats: int = 3, b1_episodes: int = 50, process_runs: int = 5) ->
         "machine": platform.machine(),
         "load_average": [round(x, 2) for x in os.getloadavg()],
     }
+    result.update(gym_figures(repeats))
     if process_runs > 0:
         result["evaluate_orca500_process"] = whole_process_seconds(process_runs)
     return result
+
+
+def gym_figures(repeats: int = 3, episodes: int = 100, num_envs: int = 500, vector_steps: int = 200) -> dict:
+    """Steps/s of the gymnasium environments (median of ``repeats``). ``CrowdNavEnv``: the ORCA robot's recorded
+    actions of ``episodes`` test cases replayed through reset(seed) and step (resets inside the timing; no policy
+    computed). ``CrowdNavVectorEnv`` with ``num_envs`` sub-environments from the first test case, ``vector_steps``
+    steps with autoreset, the actions the ORCA robot's (OrcaPolicy.act on the simulator's observation, inside the
+    timing); the figure counts the sub-environments that moved (not the autoreset steps)."""
+    from snce_nav.sim.gym_env import CrowdNavEnv
+    from snce_nav.sim.gym_vector import CrowdNavVectorEnv
+
+    config = SimConfig()
+    records = run_batch(OrcaPolicy(), config, phase_seeds("test", episodes))
+    env = CrowdNavEnv(config)
+
+    def single() -> int:
+        for r in records:
+            env.reset(seed=r.seed)
+            for a in r.actions:
+                env.step(a)
+        return sum(r.steps for r in records)
+
+    venv, robot = CrowdNavVectorEnv(num_envs, config), OrcaPolicy()
+    robot.reset(config, num_envs)
+
+    def vector() -> int:
+        venv.reset(seed=1000)
+        moved, restarts = 0, 0
+        for _ in range(vector_steps):
+            _, _, terminated, truncated, _ = venv.step(robot.act(venv.sim.observe()))
+            moved += num_envs - restarts
+            restarts = int((terminated | truncated).sum())
+        return moved
+
+    rates = {}
+    for name, run in (("gym_env_steps_per_s", single), ("gym_vector_env_steps_per_s", vector)):
+        run()  # warm up
+        times, count = [], 0
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            count = run()
+            times.append(time.perf_counter() - t0)
+        rates[name] = round(count / statistics.median(times))
+    rates["gym_vector_num_envs"] = num_envs
+    return rates
 
 
 ROWS = (  # (key, label, format) of the figures format_bench prints when the result has them
@@ -117,6 +163,8 @@ ROWS = (  # (key, label, format) of the figures format_bench prints when the res
     ("env_steps_per_s_b1", "env-steps/s at B=1 (ORCA robot, whole episodes compiled)", "{:,}"),
     ("env_steps_per_s_b1_stepped", "env-steps/s at B=1, one compiled step per call", "{:,}"),
     ("env_steps_per_s_b1_numpy", "env-steps/s at B=1, the numpy step", "{:,}"),
+    ("gym_env_steps_per_s", "gymnasium CrowdNavEnv.step, steps/s", "{:,}"),
+    ("gym_vector_env_steps_per_s", "gymnasium CrowdNavVectorEnv (500 envs), env-steps/s", "{:,}"),
 )
 
 

@@ -203,17 +203,11 @@ class CrowdSim:
             raise ActionError(f"actions must have shape ({B}, 2), got {actions.shape}")
         run = ~self.done
         if self.compiled:
-            reward, d_min, bad = np.empty(B), np.empty(B), np.empty(B, dtype=bool)
-            try:
-                status = step_kernels.sim_step(self, np.ascontiguousarray(actions), reward, d_min, bad)
-            except TypeError:  # a state array replaced from outside by one of another type: the numpy step
-                status = step_kernels.BAD_INPUT
-            if status == step_kernels.BAD_ORCA:
-                self._orca_error(np.flatnonzero(bad))
-            if status == step_kernels.OK:
+            reward, d_min = np.empty(B), np.empty(B)
+            if self._compiled_step(actions, reward, d_min, None):
                 return self.observe(), StepInfo(reward=reward, done=self.done.copy(), outcome=self.outcome.copy(),
                                                 d_min=d_min, stepped=run)
-            # BAD_INPUT: nothing changed; the numpy step below raises the error
+            # a non-finite action or state: nothing changed; the numpy step below raises the error
         bad = run & ~np.isfinite(actions).all(axis=1)
         if bad.any():
             where = np.flatnonzero(bad)
@@ -255,6 +249,39 @@ class CrowdSim:
         info = StepInfo(reward=reward, done=self.done.copy(), outcome=self.outcome.copy(), d_min=d_min,
                         stepped=stepped)
         return self.observe(), info
+
+    def _compiled_step(self, actions: np.ndarray, reward: np.ndarray, d_min: np.ndarray, flat) -> bool:
+        """The compiled step (step_kernels.sim_step); False, having changed nothing, where the numpy step must
+        raise an error."""
+        bad = np.empty(self.batch_size, dtype=bool)
+        try:
+            status = step_kernels.sim_step(self, np.ascontiguousarray(actions), reward, d_min, bad, flat)
+        except TypeError:  # a state array replaced from outside by one of another type: the numpy step
+            return False
+        if status == step_kernels.BAD_ORCA:
+            self._orca_error(np.flatnonzero(bad))
+        return status == step_kernels.OK
+
+    def step_arrays(self, actions: np.ndarray, reward: np.ndarray, d_min: np.ndarray, flat: np.ndarray) -> None:
+        """``step`` without building its observation and info: reward and d_min (B,) and every episode's flat
+        observation after the step (B, 9 + 5 N; gym_env.flatten_observation's layout) are written into the
+        given float64 arrays; done, outcome and the state are the simulator's own. The gymnasium environments'
+        step; the same episodes as ``step``, and the same errors."""
+        actions = np.asarray(actions, dtype=np.float64)
+        if self.compiled and actions.shape == (self.batch_size, 2) and self._compiled_step(actions, reward, d_min,
+                                                                                            flat):
+            return
+        _, info = self.step(actions)
+        reward[:], d_min[:] = info.reward, info.d_min
+        flat[:] = self.flat_observations(np.arange(self.batch_size))
+
+    def flat_observations(self, idx: np.ndarray) -> np.ndarray:
+        """(len(idx), 9 + 5 N): the episodes' observations as gym_env.flatten_observation lays them out (the
+        robot [px, py, vx, vy, r, gx, gy, v_pref, theta], then each human [px, py, vx, vy, r])."""
+        robot = np.concatenate([self.robot_pos[idx], self.robot_vel[idx], self.robot_radius[idx, None],
+                                self.robot_goal[idx], self.robot_v_pref[idx, None], self.robot_theta[idx, None]], axis=1)
+        humans = np.concatenate([self.human_pos[idx], self.human_vel[idx], self.human_radius[idx][..., None]], axis=2)
+        return np.concatenate([robot, humans.reshape(len(robot), -1)], axis=1)
 
     def _check_state(self, run: np.ndarray) -> None:
         """A non-finite state (set from outside, or a broken solver) is an error, never propagated."""

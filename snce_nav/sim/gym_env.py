@@ -44,7 +44,13 @@ class CrowdNavEnv(gym.Env):
         else:
             lim = self.config.rotation_limit
             self.action_space = spaces.Box(np.array([0.0, -lim]), np.array([vmax, lim]), dtype=np.float64)
-        self.last_observation: CrowdObservation | None = None
+        # the step's outputs, written in place by the simulator's compiled step
+        self._reward, self._d_min, self._flat = np.zeros(1), np.zeros(1), np.zeros((1, 9 + 5 * n))
+
+    @property
+    def last_observation(self) -> CrowdObservation | None:
+        """The simulator's observation of the current state (None before the first reset)."""
+        return self._sim.observe() if self._sim.batch_size else None
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
@@ -52,16 +58,16 @@ class CrowdNavEnv(gym.Env):
             seed = SEED_OFFSETS[self.phase] + self._next_case
             self._next_case += 1
         obs = self._sim.reset([int(seed)])
-        self.last_observation = obs
         return flatten_observation(obs), {"seed": int(seed)}
 
     def step(self, action):
-        action = np.asarray(action, dtype=np.float64).reshape(1, 2)
-        obs, info = self._sim.step(action)
-        self.last_observation = obs
-        outcome = Outcome(int(info.outcome[0]))
-        terminated = outcome in (Outcome.SUCCESS, Outcome.COLLISION)
-        truncated = outcome is Outcome.TIMEOUT
-        return flatten_observation(obs), float(info.reward[0]), terminated, truncated, {
-            "outcome": outcome.label, "d_min": float(info.d_min[0]),
-            "time": float(self._sim.time[0]), "seed": int(self._sim.seeds[0])}
+        sim = self._sim
+        sim.step_arrays(np.asarray(action, dtype=np.float64).reshape(1, 2), self._reward, self._d_min, self._flat)
+        outcome = _OUTCOMES[int(sim.outcome[0])]
+        return self._flat[0].copy(), float(self._reward[0]), outcome in _TERMINAL, outcome is Outcome.TIMEOUT, {
+            "outcome": outcome.label, "d_min": float(self._d_min[0]), "time": float(sim.time[0]),
+            "seed": int(sim.seeds[0])}
+
+
+_OUTCOMES = tuple(Outcome)  # by code
+_TERMINAL = (Outcome.SUCCESS, Outcome.COLLISION)

@@ -75,10 +75,10 @@ def _compile(out_dir: str, name: str) -> None:
     sim = step_kernels.active_kernels()
     step, robot, rollout = sim["sim_step_kernel"], sim["robot_orca_kernel"], sim["orca_rollout_kernel"]
 
-    def sim_step_kernel(a, rp, rv, rg, rr, rvp, hp, hv, hg, hr, hvp, hm, hnv, t, st, done, oc, cfg, rsq, mnb, ith, its,
-                        rew, dmin, bad):
-        return step(a, rp, rv, rg, rr, rvp, hp, hv, hg, hr, hvp, hm, hnv, t, st, done, oc, cfg, rsq, mnb, ith, its,
-                    rew, dmin, bad)
+    def sim_step_kernel(a, rp, rv, rt, rg, rr, rvp, hp, hv, hg, hr, hvp, hm, hnv, t, st, done, oc, cfg, rsq, mnb, ith,
+                        its, rew, dmin, bad, flat):
+        return step(a, rp, rv, rt, rg, rr, rvp, hp, hv, hg, hr, hvp, hm, hnv, t, st, done, oc, cfg, rsq, mnb, ith, its,
+                    rew, dmin, bad, flat)
 
     def robot_orca_kernel(rp, rv, rg, rr, rvp, hp, hv, hr, hm, active, safety, rsq, mnb, ith, its, out):
         robot(rp, rv, rg, rr, rvp, hp, hv, hr, hm, active, safety, rsq, mnb, ith, its, out)
@@ -121,13 +121,14 @@ def _check_rollouts(built) -> None:
     from snce_nav.sim import step_kernels
     from snce_nav.sim.config import SimConfig
     from snce_nav.sim.orca import OrcaParams
+    from snce_nav.sim.scenarios import start_arrays
 
     for config in (SimConfig(), SimConfig(randomize_attributes=True, human_num=10, robot_visible=True)):
         found = {}
         for kind in ("jit", "aot"):
             step_kernels.use_jit(cache=False) if kind == "jit" else step_kernels.use_aot(built)
             found[kind] = step_kernels.orca_rollout(config, OrcaParams(), OrcaParams(), 0.15,
-                                                    *step_kernels.start_arrays(config, range(1000, 1020))[0])
+                                                    *start_arrays(config, range(1000, 1020))[0])
             assert found[kind] is not None
         if any(found["jit"][k].tobytes() != found["aot"][k].tobytes() for k in ("steps", "outcome", "time")) or any(
                 found["jit"][k][e, :n + 1].tobytes() != found["aot"][k][e, :n + 1].tobytes()

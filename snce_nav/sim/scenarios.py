@@ -131,3 +131,21 @@ def generate_scenario(config: SimConfig, seed: int) -> EpisodeInit:
         human_radius=np.array(radii, dtype=np.float64).reshape(n),
         human_v_pref=np.array(v_prefs, dtype=np.float64).reshape(n),
     )
+
+
+def start_arrays(config: SimConfig, seeds) -> tuple[tuple, np.ndarray]:
+    """The start states of the cases ``seeds`` as CrowdSim.reset sets them: (step_kernels.orca_rollout's state
+    arguments: robot_pos, robot_goal (E, 2), robot_radius, robot_v_pref (E,), human_pos, human_goal (E, N, 2),
+    human_radius, human_v_pref (E, N), human_mask (E, N)), and the robot's headings (E,)."""
+    seeds = [int(s) for s in seeds]
+    E, N = len(seeds), config.human_num
+    robot_pos, robot_goal, theta = np.zeros((E, 2)), np.zeros((E, 2)), np.zeros(E)
+    human_pos, human_goal = np.zeros((E, N, 2)), np.zeros((E, N, 2))
+    human_radius, human_v_pref = np.zeros((E, N)), np.zeros((E, N))
+    for e, seed in enumerate(seeds):
+        sc = generate_scenario(config, seed)
+        robot_pos[e], robot_goal[e], theta[e] = sc.robot_start, sc.robot_goal, sc.robot_theta
+        human_pos[e], human_goal[e] = sc.human_start, sc.human_goal
+        human_radius[e], human_v_pref[e] = sc.human_radius, sc.human_v_pref
+    return (robot_pos, robot_goal, np.full(E, float(config.robot_radius)), np.full(E, float(config.robot_v_pref)),
+            human_pos, human_goal, human_radius, human_v_pref, np.ones((E, N), dtype=bool)), theta

@@ -53,6 +53,14 @@ def orca_scalars(params) -> tuple:
 
 
 @_kernel
+def _scratch(M):
+    """The ORCA solver's scratch for problems of up to M agents (once per kernel call, not per solve)."""
+    return (np.empty((M, 2), dtype=np.float32), np.empty((M, 2), dtype=np.float32), np.empty(M, dtype=np.float32),
+            np.empty(M, dtype=np.bool_), np.empty((4, M), dtype=np.float32), np.empty(M, dtype=np.float32),
+            np.empty(M, dtype=np.int64), np.empty(2, dtype=np.float32))
+
+
+@_kernel
 def _humans_next(e, robot_pos, robot_vel, robot_goal, robot_radius, human_pos, human_vel, human_goal, human_radius,
                  human_v_pref, human_mask, cfg, range_sq, max_nb, inv_th, inv_ts, opos, ovel, orad, ovalid, scratch,
                  nb_d, nb_i, res, nv):
@@ -201,13 +209,14 @@ def _finite_state(e, robot_pos, robot_vel, human_pos, human_vel, human_next_vel)
 
 
 @_kernel
-def _sim_step_kernel(actions, robot_pos, robot_vel, robot_goal, robot_radius, robot_v_pref, human_pos, human_vel,
-                     human_goal, human_radius, human_v_pref, human_mask, human_next_vel, time, steps, done, outcome,
-                     cfg, range_sq, max_nb, inv_th, inv_ts, reward, d_min, bad):
+def _sim_step_kernel(actions, robot_pos, robot_vel, robot_theta, robot_goal, robot_radius, robot_v_pref, human_pos,
+                     human_vel, human_goal, human_radius, human_v_pref, human_mask, human_next_vel, time, steps, done,
+                     outcome, cfg, range_sq, max_nb, inv_th, inv_ts, reward, d_min, bad, flat):
     """CrowdSim.step (holonomic) of B episodes in place. Returns BAD_INPUT, having changed nothing, when a
     running episode has a non-finite action or state (the caller's numpy path then raises its error), BAD_ORCA
     when a human's new ORCA velocity is not finite (those episodes flagged in ``bad``, their velocities not
-    written), else OK. Episodes already done get reward 0 and d_min inf."""
+    written), else OK. Episodes already done get reward 0 and d_min inf. ``flat`` (B, 9 + 5 N), unless it has no
+    columns, receives every episode's observation after the step in gym_env.flatten_observation's layout."""
     B, N = human_radius.shape
     for e in range(B):
         if done[e]:
@@ -217,14 +226,7 @@ def _sim_step_kernel(actions, robot_pos, robot_vel, robot_goal, robot_radius, ro
         if not _finite_state(e, robot_pos, robot_vel, human_pos, human_vel, human_next_vel):
             return 1
     M = N + 1
-    opos = np.empty((M, 2), dtype=np.float32)
-    ovel = np.empty((M, 2), dtype=np.float32)
-    orad = np.empty(M, dtype=np.float32)
-    ovalid = np.empty(M, dtype=np.bool_)
-    scratch = np.empty((4, M), dtype=np.float32)
-    nb_d = np.empty(M, dtype=np.float32)
-    nb_i = np.empty(M, dtype=np.int64)
-    res = np.empty(2, dtype=np.float32)
+    opos, ovel, orad, ovalid, scratch, nb_d, nb_i, res = _scratch(M)
     nv = np.empty((max(N, 1), 2))
     status = 0
     for e in range(B):
@@ -250,7 +252,34 @@ def _sim_step_kernel(actions, robot_pos, robot_vel, robot_goal, robot_radius, ro
         else:
             bad[e] = True
             status = 2
+    if flat.shape[1] > 0:
+        _flatten(robot_pos, robot_vel, robot_theta, robot_goal, robot_radius, robot_v_pref, human_pos, human_vel,
+                 human_radius, flat)
     return status
+
+
+@_kernel
+def _flatten(robot_pos, robot_vel, robot_theta, robot_goal, robot_radius, robot_v_pref, human_pos, human_vel,
+             human_radius, flat):
+    """Every episode's observation as gym_env.flatten_observation lays it out: the robot [px, py, vx, vy, r, gx,
+    gy, v_pref, theta], then each human [px, py, vx, vy, r]."""
+    B, N = human_radius.shape
+    for e in range(B):
+        flat[e, 0] = robot_pos[e, 0]
+        flat[e, 1] = robot_pos[e, 1]
+        flat[e, 2] = robot_vel[e, 0]
+        flat[e, 3] = robot_vel[e, 1]
+        flat[e, 4] = robot_radius[e]
+        flat[e, 5] = robot_goal[e, 0]
+        flat[e, 6] = robot_goal[e, 1]
+        flat[e, 7] = robot_v_pref[e]
+        flat[e, 8] = robot_theta[e]
+        for n in range(N):
+            flat[e, 9 + 5 * n] = human_pos[e, n, 0]
+            flat[e, 10 + 5 * n] = human_pos[e, n, 1]
+            flat[e, 11 + 5 * n] = human_vel[e, n, 0]
+            flat[e, 12 + 5 * n] = human_vel[e, n, 1]
+            flat[e, 13 + 5 * n] = human_radius[e, n]
 
 
 @_kernel
@@ -285,14 +314,7 @@ def _robot_orca_kernel(robot_pos, robot_vel, robot_goal, robot_radius, robot_v_p
     """OrcaPolicy.act of B episodes: out (B, 2), 0 where the episode is not active."""
     B, N = human_radius.shape
     M = N + 1
-    opos = np.empty((M, 2), dtype=np.float32)
-    ovel = np.empty((M, 2), dtype=np.float32)
-    orad = np.empty(M, dtype=np.float32)
-    ovalid = np.empty(M, dtype=np.bool_)
-    scratch = np.empty((4, M), dtype=np.float32)
-    nb_d = np.empty(M, dtype=np.float32)
-    nb_i = np.empty(M, dtype=np.int64)
-    res = np.empty(2, dtype=np.float32)
+    opos, ovel, orad, ovalid, scratch, nb_d, nb_i, res = _scratch(M)
     for e in range(B):
         if not active[e]:
             out[e, 0] = 0.0
@@ -321,14 +343,7 @@ def _orca_rollout_kernel(robot_pos, robot_goal, robot_radius, robot_v_pref, huma
     robot_vel = np.zeros((E, 2))
     human_vel = np.zeros((E, N, 2))
     human_next_vel = np.zeros((E, N, 2))
-    opos = np.empty((M, 2), dtype=np.float32)
-    ovel = np.empty((M, 2), dtype=np.float32)
-    orad = np.empty(M, dtype=np.float32)
-    ovalid = np.empty(M, dtype=np.bool_)
-    scratch = np.empty((4, M), dtype=np.float32)
-    nb_d = np.empty(M, dtype=np.float32)
-    nb_i = np.empty(M, dtype=np.int64)
-    res = np.empty(2, dtype=np.float32)
+    opos, ovel, orad, ovalid, scratch, nb_d, nb_i, res = _scratch(M)
     nv = np.empty((max(N, 1), 2))
     for e in range(E):
         time[e] = 0.0
@@ -425,14 +440,19 @@ def compiled() -> bool:
     return KERNEL != "python"
 
 
-def sim_step(sim, actions: np.ndarray, reward: np.ndarray, d_min: np.ndarray, bad: np.ndarray) -> int:
-    """CrowdSim.step's work for a holonomic robot in one call, on ``sim``'s arrays in place (status code)."""
+def sim_step(sim, actions: np.ndarray, reward: np.ndarray, d_min: np.ndarray, bad: np.ndarray,
+             flat: np.ndarray | None = None) -> int:
+    """CrowdSim.step's work for a holonomic robot in one call, on ``sim``'s arrays in place (status code);
+    ``flat`` (B, 9 + 5 N): also every episode's flat observation after the step."""
     range_sq, max_nb, inv_th, inv_ts = orca_scalars(sim.orca_params)
-    return int(_sim_step_kernel(actions, sim.robot_pos, sim.robot_vel, sim.robot_goal, sim.robot_radius,
-                                sim.robot_v_pref, sim.human_pos, sim.human_vel, sim.human_goal, sim.human_radius,
-                                sim.human_v_pref, sim.human_mask, sim.human_next_vel, sim.time, sim.steps, sim.done,
-                                sim.outcome, config_vector(sim.config), range_sq, max_nb, inv_th, inv_ts, reward,
-                                d_min, bad))
+    if flat is None:
+        flat = np.empty((sim.batch_size, 0))
+    return int(_sim_step_kernel(actions, sim.robot_pos, sim.robot_vel, sim.robot_theta, sim.robot_goal,
+                                sim.robot_radius, sim.robot_v_pref, sim.human_pos, sim.human_vel, sim.human_goal,
+                                sim.human_radius, sim.human_v_pref, sim.human_mask, sim.human_next_vel, sim.time,
+                                sim.steps, sim.done, sim.outcome, config_vector(sim.config), range_sq, max_nb, inv_th,
+                                inv_ts, reward, d_min, bad, flat))
+
 
 
 def robot_orca_velocities(robot_pos, robot_vel, robot_goal, robot_radius, robot_v_pref, human_pos, human_vel,
@@ -468,23 +488,3 @@ def orca_rollout(config: SimConfig, human_params, robot_params, safety: float, r
         out["robot_pos"], out["robot_vel"], out["human_pos"], out["human_vel"], out["actions"], out["rewards"],
         out["d_min"], out["steps"], out["outcome"], out["time"])
     return out if status == OK else None
-
-
-def start_arrays(config: SimConfig, seeds) -> tuple[tuple, np.ndarray]:
-    """The start states of the cases ``seeds`` as CrowdSim.reset sets them: (orca_rollout's state arguments:
-    robot_pos, robot_goal (E, 2), robot_radius, robot_v_pref (E,), human_pos, human_goal (E, N, 2), human_radius,
-    human_v_pref (E, N), human_mask (E, N)), and the robot's headings (E,)."""
-    from snce_nav.sim.scenarios import generate_scenario
-
-    seeds = [int(s) for s in seeds]
-    E, N = len(seeds), config.human_num
-    robot_pos, robot_goal, theta = np.zeros((E, 2)), np.zeros((E, 2)), np.zeros(E)
-    human_pos, human_goal = np.zeros((E, N, 2)), np.zeros((E, N, 2))
-    human_radius, human_v_pref = np.zeros((E, N)), np.zeros((E, N))
-    for e, seed in enumerate(seeds):
-        sc = generate_scenario(config, seed)
-        robot_pos[e], robot_goal[e], theta[e] = sc.robot_start, sc.robot_goal, sc.robot_theta
-        human_pos[e], human_goal[e] = sc.human_start, sc.human_goal
-        human_radius[e], human_v_pref[e] = sc.human_radius, sc.human_v_pref
-    return (robot_pos, robot_goal, np.full(E, float(config.robot_radius)), np.full(E, float(config.robot_v_pref)),
-            human_pos, human_goal, human_radius, human_v_pref, np.ones((E, N), dtype=bool)), theta
