@@ -108,9 +108,42 @@ def run_bench(repeats: int = 3, b1_episodes: int = 50, process_runs: int = 5) ->
         "load_average": [round(x, 2) for x in os.getloadavg()],
     }
     result.update(gym_figures(repeats))
+    result.update(decision_figures())
     if process_runs > 0:
         result["evaluate_orca500_process"] = whole_process_seconds(process_runs)
     return result
+
+
+DECISION_POLICIES = {"sarl": "sarl_decision", "bc-snce": "bc_snce_decision", "rainbow-snce": "rainbow_snce_decision"}
+
+
+def decision_figures(episodes: int = 10) -> dict:
+    """Decision latency at B = 1 in process: the wall time of each ``policy.act`` (one observation) along the
+    first ``episodes`` test cases, each policy deciding its own episodes (after 20 decisions not counted);
+    p50 and p99 in ms per shipped policy, keys ``<policy>_decision_p50_ms`` / ``_p99_ms``."""
+    import numpy as np
+
+    from snce_nav.policies.registry import make_policy
+    from snce_nav.sim.crowd_sim import CrowdSim
+
+    config, out = SimConfig(), {}
+    for name, key in DECISION_POLICIES.items():
+        policy, sim = make_policy(name), CrowdSim(config)
+        policy.reset(config, 1)
+        obs = sim.reset([1000])
+        for _ in range(20):
+            policy.act(obs)
+        waits = []
+        for seed in phase_seeds("test", episodes):
+            obs = sim.reset([seed])
+            while not sim.done[0]:
+                t0 = time.perf_counter()
+                action = policy.act(obs)
+                waits.append(time.perf_counter() - t0)
+                obs, _ = sim.step(action)
+        out[f"{key}_p50_ms"] = round(float(np.percentile(waits, 50)) * 1e3, 4)
+        out[f"{key}_p99_ms"] = round(float(np.percentile(waits, 99)) * 1e3, 4)
+    return out
 
 
 def gym_figures(repeats: int = 3, episodes: int = 100, num_envs: int = 500, vector_steps: int = 200) -> dict:
@@ -165,6 +198,12 @@ ROWS = (  # (key, label, format) of the figures format_bench prints when the res
     ("env_steps_per_s_b1_numpy", "env-steps/s at B=1, the numpy step", "{:,}"),
     ("gym_env_steps_per_s", "gymnasium CrowdNavEnv.step, steps/s", "{:,}"),
     ("gym_vector_env_steps_per_s", "gymnasium CrowdNavVectorEnv (500 envs), env-steps/s", "{:,}"),
+    ("sarl_decision_p50_ms", "SARL decision at B=1, p50 ms", "{}"),
+    ("sarl_decision_p99_ms", "SARL decision at B=1, p99 ms", "{}"),
+    ("bc_snce_decision_p50_ms", "bc-snce decision at B=1, p50 ms", "{}"),
+    ("bc_snce_decision_p99_ms", "bc-snce decision at B=1, p99 ms", "{}"),
+    ("rainbow_snce_decision_p50_ms", "rainbow-snce decision at B=1, p50 ms", "{}"),
+    ("rainbow_snce_decision_p99_ms", "rainbow-snce decision at B=1, p99 ms", "{}"),
 )
 
 
