@@ -67,7 +67,8 @@ def test_env_steps_are_the_runners_episodes():
             obs, reward, terminated, truncated, info = env.step(action)
             assert obs.tobytes() == states[t + 1].tobytes() and reward == r.rewards[t] and info["d_min"] == r.d_min[t]
             assert (terminated or truncated) == (t == r.steps - 1)
-        assert info["outcome"] == r.outcome.label and info["time"] == r.time and truncated == (r.outcome.label == "timeout")
+        assert info["outcome"] == r.outcome.label and info["time"] == r.time
+        assert truncated == (r.outcome.label == "timeout")
 
 
 def test_vector_env_autoresets_and_its_episodes_are_the_runners():

@@ -12,6 +12,7 @@ from snce_nav.sim import step_kernels
 from snce_nav.sim.config import SimConfig, phase_seeds
 from snce_nav.sim.crowd_sim import CrowdSim
 from snce_nav.sim.errors import ActionError, SimError
+from snce_nav.sim.scenarios import generate_scenario, start_arrays
 
 pytestmark = pytest.mark.skipif(not step_kernels.compiled(), reason="no compiled kernels (numba missing)")
 
@@ -130,3 +131,21 @@ def test_errors_are_the_numpy_paths():
 
 def test_a_unicycle_robot_uses_the_numpy_step():
     assert not CrowdSim(SimConfig(kinematics="unicycle")).compiled
+
+
+@pytest.mark.parametrize("config", [
+    SimConfig(), SimConfig(randomize_attributes=True), SimConfig(human_num=10),
+    SimConfig(scenario="square_crossing"),
+    SimConfig(scenario="square_crossing", randomize_attributes=True, human_num=12),
+    SimConfig(human_num=1, circle_radius=2.0, discomfort_dist=0.5),
+], ids=["default", "random", "ten", "square", "square-random-twelve", "one-small-circle"])
+def test_the_compiled_placement_is_generate_scenarios(config):
+    seeds = list(range(0, 6000, 3))
+    (robot_pos, robot_goal, _, _, human_pos, human_goal, human_radius, human_v_pref, _), theta = start_arrays(
+        config, seeds)
+    for e, seed in enumerate(seeds):
+        sc = generate_scenario(config, seed)
+        assert (human_pos[e].tobytes(), human_goal[e].tobytes(), human_radius[e].tobytes(), human_v_pref[e].tobytes(),
+                robot_pos[e].tobytes(), robot_goal[e].tobytes(), theta[e]) == (
+            sc.human_start.tobytes(), sc.human_goal.tobytes(), sc.human_radius.tobytes(), sc.human_v_pref.tobytes(),
+            sc.robot_start.tobytes(), sc.robot_goal.tobytes(), sc.robot_theta), seed

@@ -16,7 +16,7 @@ from snce_nav.sim.config import Kinematics, SimConfig
 from snce_nav.sim.episode import Outcome
 from snce_nav.sim.errors import ActionError, SimError
 from snce_nav.sim.orca import OrcaParams, crowd_orca_velocities
-from snce_nav.sim.scenarios import generate_scenario
+from snce_nav.sim.scenarios import start_arrays
 
 
 @dataclass
@@ -151,17 +151,17 @@ class CrowdSim:
         seeds = np.asarray(seeds, dtype=np.int64).reshape(-1)
         if len(idx) != len(seeds):
             raise ValueError(f"reset_episodes: {len(idx)} indices but {len(seeds)} seeds")
-        for b, seed in zip(idx, seeds):
-            sc = generate_scenario(self.config, int(seed))
-            self.seeds[b] = seed
-            self.robot_pos[b] = sc.robot_start
-            self.robot_goal[b] = sc.robot_goal
-            self.robot_theta[b] = sc.robot_theta
-            self.human_pos[b] = sc.human_start
-            self.human_starts[b] = sc.human_start
-            self.human_goal[b] = sc.human_goal
-            self.human_radius[b] = sc.human_radius
-            self.human_v_pref[b] = sc.human_v_pref
+        (robot_pos, robot_goal, _, _, human_pos, human_goal, human_radius, human_v_pref, _), theta = start_arrays(
+            self.config, seeds)  # generate_scenario's cases, placed together
+        self.seeds[idx] = seeds
+        self.robot_pos[idx] = robot_pos
+        self.robot_goal[idx] = robot_goal
+        self.robot_theta[idx] = theta
+        self.human_pos[idx] = human_pos
+        self.human_starts[idx] = human_pos
+        self.human_goal[idx] = human_goal
+        self.human_radius[idx] = human_radius
+        self.human_v_pref[idx] = human_v_pref
         self.robot_vel[idx] = 0.0
         self.human_vel[idx] = 0.0
         self.time[idx] = 0.0
@@ -279,7 +279,8 @@ class CrowdSim:
         """(len(idx), 9 + 5 N): the episodes' observations as gym_env.flatten_observation lays them out (the
         robot [px, py, vx, vy, r, gx, gy, v_pref, theta], then each human [px, py, vx, vy, r])."""
         robot = np.concatenate([self.robot_pos[idx], self.robot_vel[idx], self.robot_radius[idx, None],
-                                self.robot_goal[idx], self.robot_v_pref[idx, None], self.robot_theta[idx, None]], axis=1)
+                                self.robot_goal[idx], self.robot_v_pref[idx, None], self.robot_theta[idx, None]],
+                               axis=1)
         humans = np.concatenate([self.human_pos[idx], self.human_vel[idx], self.human_radius[idx][..., None]], axis=2)
         return np.concatenate([robot, humans.reshape(len(robot), -1)], axis=1)
 

@@ -52,10 +52,12 @@ def _compile(out_dir: str, name: str) -> None:
     import numpy as np
     from numba.pycc import CC
 
-    from snce_nav.sim import orca, step_kernels
+    from snce_nav.sim import orca, scenario_kernel, step_kernels
 
-    step_kernels.use_jit(cache=False)  # fresh dispatchers (orca.py's too): nothing read from numba's cache is linked in
-    if orca.KERNEL != "jit" or step_kernels.KERNEL != "jit":
+    # fresh dispatchers (orca.py's too): nothing read from numba's own cache is linked in
+    step_kernels.use_jit(cache=False)
+    scenario_kernel.use_jit(cache=False)
+    if orca.KERNEL != "jit" or step_kernels.KERNEL != "jit" or scenario_kernel.KERNEL != "jit":
         raise KernelBuildError("numba is not installed")
     cc = CC(name)
     cc.output_dir = out_dir
@@ -88,8 +90,14 @@ def _compile(out_dir: str, name: str) -> None:
         return rollout(rp, rg, rr, rvp, hp, hg, hr, hvp, hm, cfg, rsq, mnb, ith, its, safety, qsq, qnb, qth, qts,
                        prp, prv, php, phv, act, rew, dmin, steps, oc, t)
 
-    wrappers = {"crowd_kernel": crowd_kernel, "orca_kernel": orca_kernel, "sim_step_kernel": sim_step_kernel,
-                "robot_orca_kernel": robot_orca_kernel, "orca_rollout_kernel": orca_rollout_kernel}
+    placer = scenario_kernel.active_kernel()
+
+    def place_kernel(draws, cos, sin, cfg, done, start, goal, radius, v_pref):
+        placer(draws, cos, sin, cfg, done, start, goal, radius, v_pref)
+
+    wrappers = {"place_kernel": place_kernel, "crowd_kernel": crowd_kernel, "orca_kernel": orca_kernel,
+                "sim_step_kernel": sim_step_kernel, "robot_orca_kernel": robot_orca_kernel,
+                "orca_rollout_kernel": orca_rollout_kernel}
     for export, (_, signature) in orca_aot.EXPORTS.items():
         cc.export(export, signature)(wrappers[export])
     cc.compile()
@@ -118,15 +126,17 @@ def _compile(out_dir: str, name: str) -> None:
 
 def _check_rollouts(built) -> None:
     """The compiled ORCA-robot episodes must give the JIT's bits (every recorded array) on a few test cases."""
-    from snce_nav.sim import step_kernels
+    from snce_nav.sim import scenario_kernel, step_kernels
     from snce_nav.sim.config import SimConfig
     from snce_nav.sim.orca import OrcaParams
     from snce_nav.sim.scenarios import start_arrays
 
-    for config in (SimConfig(), SimConfig(randomize_attributes=True, human_num=10, robot_visible=True)):
+    for config in (SimConfig(), SimConfig(randomize_attributes=True, human_num=10, robot_visible=True),
+                   SimConfig(scenario="square_crossing", randomize_attributes=True)):
         found = {}
         for kind in ("jit", "aot"):
             step_kernels.use_jit(cache=False) if kind == "jit" else step_kernels.use_aot(built)
+            scenario_kernel.use_jit(cache=False) if kind == "jit" else scenario_kernel.use_aot(built)
             found[kind] = step_kernels.orca_rollout(config, OrcaParams(), OrcaParams(), 0.15,
                                                     *start_arrays(config, range(1000, 1020))[0])
             assert found[kind] is not None

@@ -3,10 +3,10 @@
 numba's JIT costs a process about 0.8 s before its first ORCA step (importing numba, and loading even a cached
 kernel: numba's set-up and typing), more than the 500 test episodes take. ``kernel_build.build()`` compiles the same
 kernels (orca.py's ``_crowd_kernel`` and ``_orca_kernel``; step_kernels.py's simulator step, ORCA-robot action and
-ORCA-robot episode; with their callees, error_model="numpy") once with ``numba.pycc`` into
+ORCA-robot episode; scenario_kernel.py's placement of the humans; with their callees, error_model="numpy") once with ``numba.pycc`` into
 ``<cache>/snce_nav/orca_<key>.so``; ``load()`` imports it without importing numba. The key hashes what the machine
-code depends on: the text of orca.py, step_kernels.py, this file and kernel_build.py, the numba, llvmlite and numpy
-versions, the Python version and the platform. A changed source or upgraded library gives another key, so a
+code depends on: the text of orca.py, step_kernels.py, scenario_kernel.py, this file and kernel_build.py, the
+numba, llvmlite and numpy versions, the Python version and the platform. A changed source or upgraded library gives another key, so a
 stale module is never loaded (it is left in the cache; ``snce-nav build-kernels`` builds the current one).
 
 The cache directory: $SNCE_NAV_KERNEL_CACHE, else $XDG_CACHE_HOME/snce_nav, else ~/.cache/snce_nav.
@@ -21,10 +21,11 @@ import sys
 from pathlib import Path
 
 _HERE = Path(__file__).resolve().parent
-SOURCES = (_HERE / "orca.py", Path(__file__).resolve(), _HERE / "kernel_build.py", _HERE / "step_kernels.py")
+SOURCES = (_HERE / "orca.py", Path(__file__).resolve(), _HERE / "kernel_build.py", _HERE / "step_kernels.py",
+           _HERE / "scenario_kernel.py")
 
-# name in the extension module -> (the kernel in orca.py or step_kernels.py, its argument types as their callers
-# pass them: C-contiguous arrays, float64, float32 and int64 scalars)
+# name in the extension module -> (the kernel in orca.py, step_kernels.py or scenario_kernel.py, its argument
+# types as their callers pass them: C-contiguous arrays, float64, float32 and int64 scalars)
 EXPORTS = {
     "crowd_kernel": ("_crowd_kernel", "void(f8[:, :, ::1], f8[:, :, ::1], f8[:, :, ::1], f8[:, ::1], b1[:, ::1], "
                                       "b1[:, ::1], f8[:, ::1], f8[:, ::1], f4, i8, f4, f4, f8[:, :, ::1])"),
@@ -44,6 +45,8 @@ EXPORTS = {
                                                     "f4, f8[:, :, ::1], f8[:, :, ::1], f8[:, :, :, ::1], "
                                                     "f8[:, :, :, ::1], f8[:, :, ::1], f8[:, ::1], f8[:, ::1], i8[::1], "
                                                     "i8[::1], f8[::1])"),
+    "place_kernel": ("_place_kernel", "void(f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[::1], b1[::1], f8[:, :, ::1], "
+                                      "f8[:, :, ::1], f8[:, ::1], f8[:, ::1])"),
 }
 
 

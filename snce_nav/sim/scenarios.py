@@ -136,14 +136,35 @@ def generate_scenario(config: SimConfig, seed: int) -> EpisodeInit:
 def start_arrays(config: SimConfig, seeds) -> tuple[tuple, np.ndarray]:
     """The start states of the cases ``seeds`` as CrowdSim.reset sets them: (step_kernels.orca_rollout's state
     arguments: robot_pos, robot_goal (E, 2), robot_radius, robot_v_pref (E,), human_pos, human_goal (E, N, 2),
-    human_radius, human_v_pref (E, N), human_mask (E, N)), and the robot's headings (E,)."""
+    human_radius, human_v_pref (E, N), human_mask (E, N)), and the robot's headings (E,). The humans are placed
+    by the compiled loop of scenario_kernel where it is compiled, else (and for a case needing more draws than
+    it reads) by generate_scenario: the same values."""
     seeds = [int(s) for s in seeds]
-    E, N = len(seeds), config.human_num
-    robot_pos, robot_goal, theta = np.zeros((E, 2)), np.zeros((E, 2)), np.zeros(E)
+    E, N, R = len(seeds), config.human_num, float(config.circle_radius)
+    robot_pos, robot_goal = np.tile([0.0, -R], (E, 1)), np.tile([0.0, R], (E, 1))
+    theta = np.full(E, np.pi / 2)
     human_pos, human_goal = np.zeros((E, N, 2)), np.zeros((E, N, 2))
     human_radius, human_v_pref = np.zeros((E, N)), np.zeros((E, N))
-    for e, seed in enumerate(seeds):
-        sc = generate_scenario(config, seed)
+    left = range(E)
+    if E and N:
+        from snce_nav.sim import scenario_kernel
+
+        K = 16 + 36 * N  # draws read per case (one human never needs more than the placement bound)
+        if scenario_kernel.KERNEL != "python" and K <= MAX_PLACEMENT_DRAWS:
+            draws = np.empty((E, K))
+            for e, seed in enumerate(seeds):
+                _RS.seed(seed)
+                draws[e] = _RS.random_sample(K)
+            circle = config.scenario is Scenario.CIRCLE_CROSSING
+            angle = draws * np.pi * 2 if circle else np.empty((0, 0))
+            cfg = np.array([1.0 if circle else 0.0, R, config.square_width, config.human_radius, config.human_v_pref,
+                            1.0 if config.randomize_attributes else 0.0, config.robot_radius, config.discomfort_dist],
+                           dtype=np.float64)
+            done, human_pos, human_goal, human_radius, human_v_pref = scenario_kernel.place(
+                draws, np.cos(angle), np.sin(angle), cfg, N)
+            left = np.flatnonzero(~done)
+    for e in left:
+        sc = generate_scenario(config, seeds[e])
         robot_pos[e], robot_goal[e], theta[e] = sc.robot_start, sc.robot_goal, sc.robot_theta
         human_pos[e], human_goal[e] = sc.human_start, sc.human_goal
         human_radius[e], human_v_pref[e] = sc.human_radius, sc.human_v_pref
