@@ -46,6 +46,7 @@ def config_vector(config: SimConfig) -> np.ndarray:
     return v
 
 
+@functools.lru_cache(maxsize=32)
 def orca_scalars(params) -> tuple:
     """(range_sq, max_neighbors, 1 / time_horizon, 1 / time_step) as orca.crowd_orca_velocities passes them."""
     return (np.float32(params.neighbor_dist) * np.float32(params.neighbor_dist), int(params.max_neighbors),
