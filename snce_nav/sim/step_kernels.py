@@ -24,6 +24,9 @@ from snce_nav.sim import orca, orca_aot
 from snce_nav.sim.config import Reward, SimConfig
 
 _KERNELS: dict = {}
+# helpers numba inlines into their callers (a call passing some twenty arrays costs more than its body; the
+# same arithmetic either way)
+_INLINE = {"_scratch", "_humans_next", "_advance", "_finite_state", "_robot_orca"}
 
 # cfg vector layout (config_vector)
 _DT, _TIMEOUT_AT, _DISCOMFORT, _DISCOMFORT_FACTOR, _SUCCESS, _COLLISION, _SAFETY, _ALPHA, _DENSE, _VISIBLE = range(10)
@@ -410,7 +413,9 @@ def use_jit(cache: bool = True) -> None:
     if cache not in _JIT:
         from numba import njit
 
-        _JIT[cache] = {name: njit(cache=cache, error_model="numpy")(func) for name, func in _KERNELS.items()}
+        _JIT[cache] = {name: njit(cache=cache, error_model="numpy",
+                                  inline="always" if name in _INLINE else "never")(func)
+                       for name, func in _KERNELS.items()}
     globals().update(_JIT[cache])
     KERNEL = "jit"
 
