@@ -11,12 +11,12 @@ from typing import Sequence
 
 import numpy as np
 
-from snce_nav.sim import rules
+from snce_nav.sim import rules, step_kernels
 from snce_nav.sim.config import Kinematics, SimConfig
 from snce_nav.sim.episode import Outcome
 from snce_nav.sim.errors import ActionError, SimError
 from snce_nav.sim.orca import OrcaParams, crowd_orca_velocities
-from snce_nav.sim.scenarios import generate_scenario
+from snce_nav.sim.scenarios import start_arrays
 
 
 @dataclass
@@ -103,14 +103,18 @@ def human_velocities(
 
 
 class CrowdSim:
-    """B CrowdSim episodes at once. ``reset(seeds)`` starts them; ``step(actions)`` advances them."""
+    """B CrowdSim episodes at once. ``reset(seeds)`` starts them; ``step(actions)`` advances them.
 
-    def __init__(self, config: SimConfig | None = None) -> None:
+    ``compiled``: a holonomic robot's step runs as one compiled call (step_kernels: the same episodes to the bit);
+    False, or a unicycle robot, or no compiled kernels: the numpy step below."""
+
+    def __init__(self, config: SimConfig | None = None, compiled: bool = True) -> None:
         self.config = config or SimConfig()
         c = self.config
         self.orca_params = OrcaParams(c.orca_neighbor_dist, c.orca_max_neighbors, c.orca_time_horizon,
                                       c.orca_time_horizon_obst, c.dt)
         self.holonomic = c.kinematics is Kinematics.HOLONOMIC
+        self.compiled = bool(compiled) and self.holonomic and step_kernels.compiled()
         self.batch_size = 0
 
     # ------------------------------------------------------------------ reset
@@ -147,17 +151,17 @@ class CrowdSim:
         seeds = np.asarray(seeds, dtype=np.int64).reshape(-1)
         if len(idx) != len(seeds):
             raise ValueError(f"reset_episodes: {len(idx)} indices but {len(seeds)} seeds")
-        for b, seed in zip(idx, seeds):
-            sc = generate_scenario(self.config, int(seed))
-            self.seeds[b] = seed
-            self.robot_pos[b] = sc.robot_start
-            self.robot_goal[b] = sc.robot_goal
-            self.robot_theta[b] = sc.robot_theta
-            self.human_pos[b] = sc.human_start
-            self.human_starts[b] = sc.human_start
-            self.human_goal[b] = sc.human_goal
-            self.human_radius[b] = sc.human_radius
-            self.human_v_pref[b] = sc.human_v_pref
+        (robot_pos, robot_goal, _, _, human_pos, human_goal, human_radius, human_v_pref, _), theta = start_arrays(
+            self.config, seeds)  # generate_scenario's cases, placed together
+        self.seeds[idx] = seeds
+        self.robot_pos[idx] = robot_pos
+        self.robot_goal[idx] = robot_goal
+        self.robot_theta[idx] = theta
+        self.human_pos[idx] = human_pos
+        self.human_starts[idx] = human_pos
+        self.human_goal[idx] = human_goal
+        self.human_radius[idx] = human_radius
+        self.human_v_pref[idx] = human_v_pref
         self.robot_vel[idx] = 0.0
         self.human_vel[idx] = 0.0
         self.time[idx] = 0.0
@@ -178,10 +182,12 @@ class CrowdSim:
                                self.robot_pos[idx], self.robot_vel[idx], self.robot_goal[idx],
                                self.robot_radius[idx], self.robot_v_pref[idx], self.orca_params)
         if not np.isfinite(new).all():
-            bad = np.arange(self.batch_size)[idx][~np.isfinite(new).all(axis=(1, 2))]
-            raise SimError(f"ORCA gave a non-finite human velocity in episode(s) at batch index {bad.tolist()[:10]} "
-                           f"(seeds {self.seeds[bad].tolist()[:10]})")
+            self._orca_error(np.arange(self.batch_size)[idx][~np.isfinite(new).all(axis=(1, 2))])
         self.human_next_vel[idx] = new
+
+    def _orca_error(self, bad: np.ndarray):
+        raise SimError(f"ORCA gave a non-finite human velocity in episode(s) at batch index {bad.tolist()[:10]} "
+                       f"(seeds {self.seeds[bad].tolist()[:10]})")
 
     # ------------------------------------------------------------------ step
     def step(self, actions: np.ndarray) -> tuple[CrowdObservation, StepInfo]:
@@ -196,6 +202,12 @@ class CrowdSim:
         if actions.shape != (B, 2):
             raise ActionError(f"actions must have shape ({B}, 2), got {actions.shape}")
         run = ~self.done
+        if self.compiled:
+            reward, d_min = np.empty(B), np.empty(B)
+            if self._compiled_step(actions, reward, d_min, None):
+                return self.observe(), StepInfo(reward=reward, done=self.done.copy(), outcome=self.outcome.copy(),
+                                                d_min=d_min, stepped=run)
+            # a non-finite action or state: nothing changed; the numpy step below raises the error
         bad = run & ~np.isfinite(actions).all(axis=1)
         if bad.any():
             where = np.flatnonzero(bad)
@@ -237,6 +249,40 @@ class CrowdSim:
         info = StepInfo(reward=reward, done=self.done.copy(), outcome=self.outcome.copy(), d_min=d_min,
                         stepped=stepped)
         return self.observe(), info
+
+    def _compiled_step(self, actions: np.ndarray, reward: np.ndarray, d_min: np.ndarray, flat) -> bool:
+        """The compiled step (step_kernels.sim_step); False, having changed nothing, where the numpy step must
+        raise an error."""
+        bad = np.empty(self.batch_size, dtype=bool)
+        try:
+            status = step_kernels.sim_step(self, np.ascontiguousarray(actions), reward, d_min, bad, flat)
+        except TypeError:  # a state array replaced from outside by one of another type: the numpy step
+            return False
+        if status == step_kernels.BAD_ORCA:
+            self._orca_error(np.flatnonzero(bad))
+        return status == step_kernels.OK
+
+    def step_arrays(self, actions: np.ndarray, reward: np.ndarray, d_min: np.ndarray, flat: np.ndarray) -> None:
+        """``step`` without building its observation and info: reward and d_min (B,) and every episode's flat
+        observation after the step (B, 9 + 5 N; gym_env.flatten_observation's layout) are written into the
+        given float64 arrays; done, outcome and the state are the simulator's own. The gymnasium environments'
+        step; the same episodes as ``step``, and the same errors."""
+        actions = np.asarray(actions, dtype=np.float64)
+        if self.compiled and actions.shape == (self.batch_size, 2) and self._compiled_step(actions, reward, d_min,
+                                                                                            flat):
+            return
+        _, info = self.step(actions)
+        reward[:], d_min[:] = info.reward, info.d_min
+        flat[:] = self.flat_observations(np.arange(self.batch_size))
+
+    def flat_observations(self, idx: np.ndarray) -> np.ndarray:
+        """(len(idx), 9 + 5 N): the episodes' observations as gym_env.flatten_observation lays them out (the
+        robot [px, py, vx, vy, r, gx, gy, v_pref, theta], then each human [px, py, vx, vy, r])."""
+        robot = np.concatenate([self.robot_pos[idx], self.robot_vel[idx], self.robot_radius[idx, None],
+                                self.robot_goal[idx], self.robot_v_pref[idx, None], self.robot_theta[idx, None]],
+                               axis=1)
+        humans = np.concatenate([self.human_pos[idx], self.human_vel[idx], self.human_radius[idx][..., None]], axis=2)
+        return np.concatenate([robot, humans.reshape(len(robot), -1)], axis=1)
 
     def _check_state(self, run: np.ndarray) -> None:
         """A non-finite state (set from outside, or a broken solver) is an error, never propagated."""

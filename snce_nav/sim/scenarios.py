@@ -40,17 +40,17 @@ def _norm(x: float, y: float) -> float:
 
 
 class _UniformStream:
-    """The case's stream of U[0, 1) draws, read in blocks (same values as one call at a time)."""
+    """The case's stream of U[0, 1) draws, read in blocks (same values as one call at a time), as Python floats."""
 
     def __init__(self, seed: int, rs: np.random.RandomState, block: int = 64) -> None:
         rs.seed(int(seed))  # re-seeding one generator is ~100x cheaper than constructing one
         self._rs, self._block = rs, block
-        self._buf = rs.random_sample(block)
+        self._buf = rs.random_sample(block).tolist()
         self._i = 0
 
-    def take(self, n: int) -> np.ndarray:
+    def take(self, n: int) -> list[float]:
         if self._i + n > len(self._buf):
-            self._buf = np.concatenate([self._buf[self._i:], self._rs.random_sample(self._block + n)])
+            self._buf = self._buf[self._i:] + self._rs.random_sample(self._block + n).tolist()
             self._i = 0
         out = self._buf[self._i:self._i + n]
         self._i += n
@@ -93,7 +93,8 @@ def generate_scenario(config: SimConfig, seed: int) -> EpisodeInit:
                 collide = False
                 for apx, apy, agx, agy, ar in placed:
                     min_dist = radius + ar + config.discomfort_dist
-                    if _norm(px - apx, py - apy) < min_dist or _norm(px - agx, py - agy) < min_dist:
+                    dx, dy, ex, ey = px - apx, py - apy, px - agx, py - agy  # _norm, inlined
+                    if math.sqrt(dx * dx + dy * dy) < min_dist or math.sqrt(ex * ex + ey * ey) < min_dist:
                         collide = True
                         break
                 if not collide:
@@ -130,3 +131,42 @@ def generate_scenario(config: SimConfig, seed: int) -> EpisodeInit:
         human_radius=np.array(radii, dtype=np.float64).reshape(n),
         human_v_pref=np.array(v_prefs, dtype=np.float64).reshape(n),
     )
+
+
+def start_arrays(config: SimConfig, seeds) -> tuple[tuple, np.ndarray]:
+    """The start states of the cases ``seeds`` as CrowdSim.reset sets them: (step_kernels.orca_rollout's state
+    arguments: robot_pos, robot_goal (E, 2), robot_radius, robot_v_pref (E,), human_pos, human_goal (E, N, 2),
+    human_radius, human_v_pref (E, N), human_mask (E, N)), and the robot's headings (E,). The humans are placed
+    by the compiled loop of scenario_kernel where it is compiled, else (and for a case needing more draws than
+    it reads) by generate_scenario: the same values."""
+    seeds = [int(s) for s in seeds]
+    E, N, R = len(seeds), config.human_num, float(config.circle_radius)
+    robot_pos, robot_goal = np.tile([0.0, -R], (E, 1)), np.tile([0.0, R], (E, 1))
+    theta = np.full(E, np.pi / 2)
+    human_pos, human_goal = np.zeros((E, N, 2)), np.zeros((E, N, 2))
+    human_radius, human_v_pref = np.zeros((E, N)), np.zeros((E, N))
+    left = range(E)
+    if E and N:
+        from snce_nav.sim import scenario_kernel
+
+        K = 16 + 36 * N  # draws read per case (one human never needs more than the placement bound)
+        if scenario_kernel.KERNEL != "python" and K <= MAX_PLACEMENT_DRAWS:
+            draws = np.empty((E, K))
+            for e, seed in enumerate(seeds):
+                _RS.seed(seed)
+                draws[e] = _RS.random_sample(K)
+            circle = config.scenario is Scenario.CIRCLE_CROSSING
+            angle = draws * np.pi * 2 if circle else np.empty((0, 0))
+            cfg = np.array([1.0 if circle else 0.0, R, config.square_width, config.human_radius, config.human_v_pref,
+                            1.0 if config.randomize_attributes else 0.0, config.robot_radius, config.discomfort_dist],
+                           dtype=np.float64)
+            done, human_pos, human_goal, human_radius, human_v_pref = scenario_kernel.place(
+                draws, np.cos(angle), np.sin(angle), cfg, N)
+            left = np.flatnonzero(~done)
+    for e in left:
+        sc = generate_scenario(config, seeds[e])
+        robot_pos[e], robot_goal[e], theta[e] = sc.robot_start, sc.robot_goal, sc.robot_theta
+        human_pos[e], human_goal[e] = sc.human_start, sc.human_goal
+        human_radius[e], human_v_pref[e] = sc.human_radius, sc.human_v_pref
+    return (robot_pos, robot_goal, np.full(E, float(config.robot_radius)), np.full(E, float(config.robot_v_pref)),
+            human_pos, human_goal, human_radius, human_v_pref, np.ones((E, N), dtype=bool)), theta
