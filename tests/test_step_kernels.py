@@ -22,8 +22,9 @@ FIELDS = ("robot_path", "human_paths", "rewards", "d_min", "actions", "robot_vel
 
 def digest(records) -> list[tuple]:
     """Everything a record holds, as bytes where it is an array (NaN payloads and signed zeros included)."""
-    return [(r.seed, r.outcome, r.time, r.ret, r.robot_radius, r.v_pref, r.dt, r.phase, r.labels is None,
-             r.extra["human_v_pref"].tobytes()) + tuple(getattr(r, f).tobytes() for f in FIELDS) for r in records]
+    return [(r.seed, r.outcome, r.time, r.ret, r.min_separation, r.robot_radius, r.v_pref, r.dt, r.phase,
+             r.labels is None, r.extra["human_v_pref"].tobytes()) + tuple(getattr(r, f).tobytes() for f in FIELDS)
+            for r in records]
 
 
 def todays(config: SimConfig, seeds) -> list[tuple]:

@@ -127,7 +127,8 @@ def run_batch(
 
 def _compiled_episodes(config: SimConfig, seeds: Sequence[int], whole: tuple, phase: str) -> list[EpisodeRecord] | None:
     """run_batch's records of the policy whose (ORCA parameters, safety space) are ``whole``, every episode
-    played in one compiled call (step_kernels.orca_rollout); None where the numpy path must raise an error."""
+    played in one compiled call (step_kernels.orca_rollout); None where the numpy path must raise an error.
+    A record's arrays are views of the batch's buffers (one region each, never shared between records)."""
     start, theta = start_arrays(config, seeds)
     goal, radius, v_pref = start[1].copy(), start[2].copy(), start[3].copy()
     human_goal, human_radius, human_v_pref = start[5].copy(), start[6].copy(), start[7].copy()
@@ -135,20 +136,25 @@ def _compiled_episodes(config: SimConfig, seeds: Sequence[int], whole: tuple, ph
     out = step_kernels.orca_rollout(config, human_params, whole[0], whole[1], *start)
     if out is None:
         return None
+    steps, T = out["steps"], config.max_steps
+    # discounted_return's weights gamma^(t dt v_pref), once per v_pref (the same values it computes per episode)
+    weights = {v: np.power(config.gamma, np.arange(T) * config.dt * v) for v in set(v_pref.tolist())}
+    # EpisodeRecord's min_separation (the smallest d_min), for every episode at once
+    min_sep = np.where(np.arange(T) < steps[:, None], out["d_min"], np.inf).min(axis=1, initial=np.inf)
+    outcomes = tuple(Outcome)
     records = []
     for b, seed in enumerate(seeds):
-        n = int(out["steps"][b])
-        r = out["rewards"][b, :n].copy()
+        n, v = int(steps[b]), float(v_pref[b])
+        r = out["rewards"][b, :n]
         records.append(EpisodeRecord(
-            seed=int(seed), outcome=Outcome(int(out["outcome"][b])), time=float(out["time"][b]),
-            ret=discounted_return(r, config.gamma, config.dt, float(v_pref[b])), rewards=r,
-            d_min=out["d_min"][b, :n].copy(), robot_path=out["robot_pos"][b, :n + 1].copy(),
-            human_paths=out["human_pos"][b, :n + 1].copy(), human_goals=human_goal[b].copy(),
-            robot_goal=goal[b].copy(), robot_radius=float(radius[b]), human_radius=human_radius[b].copy(),
-            dt=config.dt, v_pref=float(v_pref[b]), robot_vel=out["robot_vel"][b, :n + 1].copy(),
-            robot_theta=np.full(n + 1, theta[b]), human_vel=out["human_vel"][b, :n + 1].copy(),
-            actions=out["actions"][b, :n].copy(), labels=None, phase=phase,
-            extra={"human_v_pref": human_v_pref[b].copy()}))
+            seed=int(seed), outcome=outcomes[int(out["outcome"][b])], time=float(out["time"][b]),
+            ret=float(np.sum(weights[v][:n] * r)), rewards=r, d_min=out["d_min"][b, :n],
+            robot_path=out["robot_pos"][b, :n + 1], human_paths=out["human_pos"][b, :n + 1],
+            human_goals=human_goal[b], robot_goal=goal[b], robot_radius=float(radius[b]),
+            human_radius=human_radius[b], dt=config.dt, v_pref=v, robot_vel=out["robot_vel"][b, :n + 1],
+            robot_theta=np.full(n + 1, theta[b]), human_vel=out["human_vel"][b, :n + 1],
+            actions=out["actions"][b, :n], labels=None, phase=phase, min_separation=float(min_sep[b]),
+            extra={"human_v_pref": human_v_pref[b]}))
     return records
 
 
