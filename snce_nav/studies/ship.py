@@ -300,6 +300,7 @@ def _made_by(best: Candidate, old_card: dict) -> dict:
                                f"loop (DAgger, snce_nav/learn/dagger.py), stage {stage['stage']} of "
                                f"{len(d['stages']) - 1}",
                 "command": d["command"], "config": {**d["args"], "method": d["args"]["method"]},
+                "machine": d.get("machine"),
                 "data": {"bag": d["args"]["data"], **meta, "demos": d["args"]["demos"],
                          "queried_episodes": stage["episodes"] - d["stages"][0]["episodes"],
                          "samples": stage["samples"]},
@@ -309,7 +310,8 @@ def _made_by(best: Candidate, old_card: dict) -> dict:
         return {"description": f"{KIND_TEXT[d['args']['method']]} imitation policy: SARL-style attention encoder + "
                                "velocity head (snce_nav/policies/bc_policy.py), trained by behavioral cloning on "
                                "SARL demonstrations",
-                "command": _training_command(d), "config": d["args"], "data": {"bag": d["args"]["data"], **meta},
+                "command": _training_command(d), "config": d["args"], "machine": d.get("machine"),
+                "data": {"bag": d["args"]["data"], **meta},
                 **({"trained_in": d["trained_in"], "evaluated_by": d.get("command", "")} if d.get("trained_in") else {})}
     run = d.get("run", d)
     keep = {k: run[k] for k in ("description", "command", "config", "network", "sim_config", "data", "validation",
@@ -345,7 +347,12 @@ def _bag_meta(bag: str) -> dict:
         meta = read_metadata(bag)
     except (OSError, ValueError, SnceNavError):
         return {"policy": "sarl"}
-    return {k: meta[k] for k in ("generator", "policy", "noise", "phase", "seeds") if k in meta}
+    out = {k: meta[k] for k in ("generator", "policy", "noise", "phase", "seeds") if k in meta}
+    if meta.get("generator") == "snce-nav collect" and "seeds" in meta:  # the command that collects it again
+        out["collect_command"] = (f"snce-nav collect --policy {meta.get('policy')} --episodes "
+                                  f"{meta['seeds'].get('count')} --noise {meta.get('noise', 0)} --phase "
+                                  f"{meta.get('phase', 'train')}")
+    return out
 
 
 def shipped_table(dest: Path = CHECKPOINT_DIR) -> str:
