@@ -149,3 +149,31 @@ def test_ownership_rules_in_process():
     now[0] = 31.0
     assert owners.expire() == [0, 1] and owners.figures()["owners"] == [None, None]
     assert owners.claim(0, gid[("bbbb", "client")]) is None
+    now[0] = 62.0
+    assert owners.expire() == [0, 1]
+
+
+def test_a_reset_that_comes_before_its_token_still_owns_for_the_same_client():
+    """A loaded machine: the client's first reset reaches the serve before its liveliness tokens, so the lane
+    is owned by the bare gid; once the tokens arrive the same client's next reset and commands are its own,
+    another client is still refused, and the session leaving frees the lanes."""
+    from snce_nav.zenoh.ownership import Graph, Ownership
+
+    graph = Graph()
+    keys = {kind: (zd.client_token if kind == "client" else zd.publisher_token)(
+        domain_id=0, zid="cccc", node_id=0, entity_id=i + 1, node_name="snce_nav_evaluator",
+        name="crowd/reset" if kind == "client" else "cmd_vel",
+        ros_type="snce_nav_msgs/srv/ResetEpisode" if kind == "client" else "geometry_msgs/msg/Twist")
+        for i, kind in enumerate(("client", "publisher"))}
+    other = zd.client_token(domain_id=0, zid="dddd", node_id=0, entity_id=9, node_name="snce_nav_evaluator",
+                            name="crowd/reset", ros_type="snce_nav_msgs/srv/ResetEpisode")
+    owners = Ownership(1, graph)
+    reset_gid = zd.entity_gid(keys["client"])
+    assert owners.claim(0, reset_gid) is None and owners.owner() == reset_gid.hex()  # no token yet
+    for key in (*keys.values(), other):
+        graph.put(key)
+    assert owners.claim(0, reset_gid) is None and owners.owner() == "cccc"
+    assert owners.accepts(0, zd.entity_gid(keys["publisher"]))
+    assert owners.claim(0, zd.entity_gid(other)).startswith("lane in use")
+    graph.delete(keys["client"])
+    assert graph.delete(keys["publisher"]) == "cccc" and owners.release("cccc") == [0]

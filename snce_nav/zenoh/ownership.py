@@ -10,7 +10,9 @@ the owner (``OWNED``), and a command (cmd_vel) counts only when it comes from th
 a stock rmw_zenoh node), else the bare gid (a client whose gids are random: its reset and its commands cannot
 be tied to one another, so such an owner's lane takes commands only from senders no token names). Ownership
 ends when every token of the owner's session is gone (it finished, or its session died) or after ``timeout``
-seconds without a reset or command from it, so a crashed client never blocks a serve for long.
+seconds without a reset or command from it, so a crashed client never blocks a serve for long. A client's
+first reset may arrive before its tokens do (a loaded machine): it is owned by the bare gid until the token
+arrives, then by the token's session, so the same client's next reset is not refused.
 
 Thread-safe (the bridge calls it from Zenoh's and its reset workers' threads).
 """
@@ -96,6 +98,7 @@ class _Owner:
     identity: str
     verified: bool  # identity is a zid (its gids are its tokens'), not a bare gid
     last_seen: float
+    gid: bytes = b""  # the gid of the reset that made it the owner
 
 
 @dataclass
@@ -128,19 +131,29 @@ class Ownership:
             self._clients[identity] = {"resets": 0, "commands": [0] * self.lanes}
         return self._clients[identity]
 
+    def _resolved_owner(self) -> _Owner | None:
+        """The owner, its identity settled: an owner whose reset came before its token reached this side was
+        named by the bare gid; once the token is here it is the token's session (under the lock)."""
+        owner = self._owner
+        if owner is not None and not owner.verified:
+            identity, verified = self.graph.identity(owner.gid)
+            if verified:
+                owner.identity, owner.verified = identity, True
+        return owner
+
     def claim(self, lane: int, gid: bytes) -> str | None:
         """A reset of ``lane`` from ``gid``: None when it may go on (the lane is now its), else the refusal."""
         identity, verified = self.graph.identity(gid)
         now = self.clock()
         with self._lock:
-            owner = self._owner
+            owner = self._resolved_owner()
             if owner is not None and owner.identity != identity:
                 self._lanes[lane].refused_resets += 1
                 return (f"{OWNED}: lane {lane} is owned by client {owner.identity} (an evaluation of another client "
                         f"is running; ownership ends when that client finishes, its session closes, or after "
                         f"{self.timeout:g} s without a reset or command from it)")
             if owner is None:
-                self._owner = _Owner(identity, verified, now)
+                self._owner = _Owner(identity, verified, now, bytes(gid))
                 for figures in self._lanes:
                     figures.owners += 1
             else:
@@ -152,7 +165,7 @@ class Ownership:
         """A command on ``lane`` from ``gid``: whether it may step the lane (the owner's, or no owner)."""
         identity, verified = self.graph.identity(gid)
         with self._lock:
-            owner = self._owner
+            owner = self._resolved_owner()
             ok = owner is None or (owner.identity == identity if owner.verified else not verified)
             if not ok:
                 self._lanes[lane].foreign_commands += 1
@@ -169,7 +182,8 @@ class Ownership:
     def release(self, identity: str) -> list[int]:
         """The session ``identity`` left: if it owned the lanes, they are free (their numbers returned)."""
         with self._lock:
-            if self._owner is None or self._owner.identity != identity:
+            owner = self._resolved_owner()
+            if owner is None or owner.identity != identity:
                 return []
             self._owner = None
         return list(range(self.lanes))
