@@ -13,6 +13,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from snce_nav.policies import single
 from snce_nav.policies.base import decide_with_crowd
 from snce_nav.policies.layers import load_checked_state_dict, mlp
 from snce_nav.policies.registry import CHECKPOINT_DIR, register_policy
@@ -227,11 +228,14 @@ class ImitationPolicy:
 
     privileged = False
 
-    def __init__(self, model: ImitationNetwork, name: str = "bc", kinematics: Kinematics | None = None) -> None:
+    def __init__(self, model: ImitationNetwork, name: str = "bc", kinematics: Kinematics | None = None,
+                 frozen: bool = False) -> None:
         self.model = model.eval()
         self.name = name
         self.kinematics = kinematics  # what it was trained for (None: take the configuration's, for "bc")
         self.config: SimConfig | None = None
+        # weights that never change (a loaded checkpoint): one observation goes through policies.single
+        self.single = single.Weights(model) if frozen and model.encoder_kind == "sarl" else None
 
     def reset(self, config: SimConfig, batch_size: int) -> None:
         if self.kinematics is not None and config.kinematics is not self.kinematics:
@@ -250,10 +254,13 @@ class ImitationPolicy:
             raise RuntimeError(f"{self.name}: act called before reset(config, batch_size)")
         return decide_with_crowd(obs, self.config, self._decide)
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def _decide(self, obs: CrowdObservation) -> np.ndarray:
         unicycle = self.config.kinematics is Kinematics.UNICYCLE
-        if self.model.encoder_kind == "world":
+        if self.single is not None and obs.batch_size == 1:
+            v = single.imitation_velocity(self.single, self.model.head_kind, *single.observation_inputs(obs, unicycle))
+            world = from_goal_frame(v.numpy().astype(np.float64), *goal_frame(obs.robot_pos, obs.robot_goal))
+        elif self.model.encoder_kind == "world":
             state = world_joint_state(obs.robot_pos, obs.robot_vel, obs.robot_goal, obs.human_pos, obs.human_vel)
             v, _ = self.model(torch.as_tensor(state), torch.as_tensor(obs.human_mask))
             world = v.numpy().astype(np.float64)
@@ -297,7 +304,7 @@ def load_imitation_policy(checkpoint: Path | str | None, name: str) -> Imitation
         raise ImitationCheckpointError(f"policy '{name}' needs --checkpoint PATH (an epoch_*.pt of snce-nav train-bc)")
     path = Path(checkpoint) if checkpoint is not None else CHECKPOINT_DIR / f"{name}.pt"
     kinematics = None if name == "bc" else (Kinematics.UNICYCLE if name.endswith("-unicycle") else Kinematics.HOLONOMIC)
-    return ImitationPolicy(load_imitation_network(path), name=name, kinematics=kinematics)
+    return ImitationPolicy(load_imitation_network(path), name=name, kinematics=kinematics, frozen=True)
 
 
 # "bc" takes any imitation checkpoint (--checkpoint); the shipped names only once their state_dict exists.

@@ -13,10 +13,11 @@ import numpy as np
 import torch
 
 from snce_nav.errors import SnceNavError
+from snce_nav.policies import single
 from snce_nav.policies.base import decide_with_crowd
 from snce_nav.policies.layers import load_checked_state_dict
 from snce_nav.policies.registry import CHECKPOINT_DIR, register_policy
-from snce_nav.policies.sarl import observation_state
+from snce_nav.policies.sarl import NUM_ACTIONS, observation_state
 from snce_nav.policies.rainbow_net import RainbowNetwork, world_actions
 from snce_nav.sim.config import Kinematics, SimConfig
 from snce_nav.sim.crowd_sim import CrowdObservation
@@ -37,12 +38,15 @@ class RainbowPolicy:
 
     privileged = False
 
-    def __init__(self, model: RainbowNetwork, name: str = "rainbow", explore: bool = False, seed: int = 0) -> None:
+    def __init__(self, model: RainbowNetwork, name: str = "rainbow", explore: bool = False, seed: int = 0,
+                 frozen: bool = False) -> None:
         self.model = model.train(explore)
         self.name = name
         self.explore = explore
         self.generator = torch.Generator().manual_seed(seed)
         self.config: SimConfig | None = None
+        # weights that never change (a loaded checkpoint, greedy): one observation goes through policies.single
+        self.single = single.Weights(model) if frozen and not explore else None
 
     def reset(self, config: SimConfig, batch_size: int) -> None:
         if config.kinematics is not Kinematics.HOLONOMIC:
@@ -57,6 +61,13 @@ class RainbowPolicy:
         return decide_with_crowd(obs, self.config, self._decide)
 
     def _decide(self, obs: CrowdObservation) -> np.ndarray:
+        if self.single is not None and obs.batch_size == 1:
+            if not obs.active[0]:
+                return np.zeros((1, 2))
+            with torch.inference_mode():
+                q = single.rainbow_q_values(self.single, self.model.config.atoms, NUM_ACTIONS, self.model.support,
+                                            *single.observation_inputs(obs))
+            return world_actions(q.argmax(1).numpy(), obs.robot_pos, obs.robot_goal, obs.robot_v_pref)
         out = np.zeros((obs.batch_size, 2))
         active = np.flatnonzero(obs.active)
         if len(active):
@@ -79,7 +90,8 @@ def load_rainbow_network(checkpoint: Path | str) -> RainbowNetwork:
 
 def _factory(name: str):
     def make(checkpoint: Path | None) -> RainbowPolicy:
-        return RainbowPolicy(load_rainbow_network(checkpoint or CHECKPOINT_DIR / SHIPPED[name]), name=name)
+        return RainbowPolicy(load_rainbow_network(checkpoint or CHECKPOINT_DIR / SHIPPED[name]), name=name,
+                             frozen=True)
     return make
 
 

@@ -11,6 +11,7 @@ which need only the current state.
 """
 from __future__ import annotations
 
+import functools
 from enum import Enum
 from pathlib import Path
 
@@ -33,7 +34,10 @@ ROTATION_SAMPLES = 16
 NUM_ACTIONS = 1 + SPEED_SAMPLES * ROTATION_SAMPLES  # stop + speeds x headings = 81
 DEFAULT_CHECKPOINT = CHECKPOINT_DIR / "sarl.pt"
 UNICYCLE_CHECKPOINT = CHECKPOINT_DIR / "sarl-unicycle.pt"
-_LOOKAHEAD_CHUNK = 16384  # candidate states per value-network call (bounds memory at large B)
+# candidate states per value-network call: chunks of about 1,024 states keep each layer's activations in the
+# cache (2.4x faster at B = 500 than 16,384; benchmarks/sarl_chunks.py: the values move in float32's last digits,
+# no decision changes); a batch is cut into equal chunks, so no chunk is a small remainder
+_LOOKAHEAD_CHUNK = 1024
 
 
 class LookaheadMode(str, Enum):
@@ -127,12 +131,18 @@ def _speeds() -> np.ndarray:
 def holonomic_actions(v_pref: np.ndarray | float) -> np.ndarray:
     """CrowdNav's 81 holonomic actions, world frame: stop, then for each heading k*2pi/16 the 5 speeds
     (e^((i+1)/5) - 1)/(e - 1) * v_pref. v_pref: (...,) -> (..., 81, 2)."""
-    v_pref = np.asarray(v_pref, dtype=np.float64)
+    return _unit_holonomic_actions() * np.asarray(v_pref, dtype=np.float64)[..., None, None]
+
+
+@functools.lru_cache(maxsize=1)
+def _unit_holonomic_actions() -> np.ndarray:
+    """The 81 holonomic actions at v_pref 1 (81, 2), computed once (read-only)."""
     speeds = _speeds()  # (5,) at v_pref 1
     headings = np.linspace(0, 2 * np.pi, ROTATION_SAMPLES, endpoint=False)  # (16,)
     unit = np.stack([np.outer(np.cos(headings), speeds), np.outer(np.sin(headings), speeds)], axis=-1)
     unit = np.concatenate([np.zeros((1, 2)), unit.reshape(-1, 2)], axis=0)  # heading-major, as itertools.product
-    return unit * v_pref[..., None, None]
+    unit.flags.writeable = False
+    return unit
 
 
 def unicycle_actions(v_pref: np.ndarray | float, rotation_limit: float) -> np.ndarray:
@@ -266,8 +276,10 @@ class SarlPolicy:
         states = torch.from_numpy(next_state.reshape(B * A, N, JOINT_STATE_DIM))
         masks = torch.from_numpy(np.repeat(obs.human_mask, A, axis=0))
         with torch.inference_mode():
-            next_value = torch.cat([self.model(states[i:i + _LOOKAHEAD_CHUNK], masks[i:i + _LOOKAHEAD_CHUNK])
-                                    for i in range(0, B * A, _LOOKAHEAD_CHUNK)]) if B else torch.zeros(0)
+            pieces = max(1, round(B * A / _LOOKAHEAD_CHUNK))
+            next_value = torch.cat([self.model(s, m) for s, m in zip(torch.tensor_split(states, pieces),
+                                                                    torch.tensor_split(masks, pieces))]) \
+                if B else torch.zeros(0)
         discount = np.power(c.gamma, c.dt * obs.robot_v_pref)[:, None]  # (B, 1)
         return reward + discount * next_value.double().numpy().reshape(B, A), actions
 

@@ -1,0 +1,111 @@
+"""The one-observation decisions (snce_nav/policies/single.py) against torch's, on the 500 test cases.
+
+For each shipped imitation and Rainbow policy: the 500 test cases played one episode at a time (B = 1, what a
+ROS lane and a gymnasium user run), once with the one-observation path and once with the module forward it replaces, in
+process. Prints per policy whether every episode is the same (outcome, steps, return to 1e-9), the largest
+difference of an action, the metrics against the model card's test figures, and the decision latency of both
+paths (p50 / p99 over every decision of the first 10 cases, after 20 decisions not counted). Exits 1 if an
+episode differs or the metrics are not the card's.
+
+    python benchmarks/single_decisions.py --json docs/results/single-decisions.json
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+from snce_nav.eval.metrics import summarize  # noqa: E402
+from snce_nav.eval.rollout import run_batch  # noqa: E402
+from snce_nav.policies.registry import make_policy  # noqa: E402
+from snce_nav.sim.config import SimConfig, phase_seeds  # noqa: E402
+from snce_nav.sim.crowd_sim import CrowdSim  # noqa: E402
+
+NAMES = ("bc-snce", "bc-vanilla", "bc-random", "rainbow", "rainbow-snce")
+KEYS = ("success_rate", "collision_rate", "timeout_rate", "nav_time", "reward_mean")
+
+
+def one_at_a_time(policy, config: SimConfig, seeds) -> list:
+    return [run_batch(policy, config, [seed])[0] for seed in seeds]
+
+
+def latency(policy, config: SimConfig, episodes: int = 10) -> dict:
+    sim = CrowdSim(config)
+    policy.reset(config, 1)
+    obs = sim.reset([1000])
+    for _ in range(20):
+        policy.act(obs)
+    waits = []
+    for seed in phase_seeds("test", episodes):
+        obs = sim.reset([seed])
+        while not sim.done[0]:
+            t0 = time.perf_counter()
+            action = policy.act(obs)
+            waits.append(time.perf_counter() - t0)
+            obs, _ = sim.step(action)
+    return {"p50_ms": round(float(np.percentile(waits, 50)) * 1e3, 4),
+            "p99_ms": round(float(np.percentile(waits, 99)) * 1e3, 4), "decisions": len(waits)}
+
+
+def compare(name: str, episodes: int) -> dict:
+    config, seeds = SimConfig(), phase_seeds("test", episodes)
+    policy = make_policy(name)
+    if getattr(policy, "single", None) is None:
+        return {"name": name, "ok": False, "error": "no one-observation path"}
+    fast = one_at_a_time(policy, config, seeds)
+    fast_latency = latency(policy, config)
+    layers, policy.single = policy.single, None
+    slow = one_at_a_time(policy, config, seeds)
+    torch_latency = latency(policy, config)
+    policy.single = layers
+    same = sum(a.outcome == b.outcome and a.steps == b.steps and abs(a.ret - b.ret) < 1e-9
+               for a, b in zip(fast, slow))
+    action_diff = max(float(np.abs(np.asarray(a.actions) - np.asarray(b.actions)).max())
+                      for a, b in zip(fast, slow) if a.steps == b.steps and a.steps > 0)
+    figures = {k: summarize(fast).get(k) for k in KEYS}
+    card = json.loads((REPO / "snce_nav" / "checkpoints" / f"{name}.json").read_text())["metrics"].get("test_500", {})
+    card = {k: card.get(k) for k in KEYS}
+    as_card = episodes == 500 and all(
+        card[k] is not None and (figures[k] == card[k] if k.endswith("_rate") else abs(figures[k] - card[k]) < 1e-6)
+        for k in KEYS)
+    return {"name": name, "episodes": episodes, "same_episodes": same, "largest_action_difference": action_diff,
+            "metrics": figures, "card": card, "as_card": as_card, "single_decision": fast_latency,
+            "torch_decision": torch_latency, "ok": same == episodes and (as_card or episodes != 500)}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("names", nargs="*", help=f"policies (default: {' '.join(NAMES)})")
+    ap.add_argument("--episodes", type=int, default=500)
+    ap.add_argument("--json", type=Path, default=None)
+    args = ap.parse_args()
+    results = []
+    for name in args.names or NAMES:
+        r = compare(name, args.episodes)
+        results.append(r)
+        if "error" in r:
+            print(f"{name}: {r['error']}", flush=True)
+            continue
+        print(f"{name}: {r['same_episodes']}/{r['episodes']} episodes the same as torch's (largest action difference "
+              f"{r['largest_action_difference']:.1e}); success {r['metrics']['success_rate']:.3f} collision "
+              f"{r['metrics']['collision_rate']:.3f} reward {r['metrics']['reward_mean']:.4f}"
+              f"{' = card' if r['as_card'] else ' (card: ' + json.dumps(r['card']) + ')'}; decision p50/p99 "
+              f"one-observation path {r['single_decision']['p50_ms']:.3f}/{r['single_decision']['p99_ms']:.3f} ms, torch "
+              f"{r['torch_decision']['p50_ms']:.3f}/{r['torch_decision']['p99_ms']:.3f} ms", flush=True)
+    if args.json is not None:
+        args.json.write_text(json.dumps({"command": "python benchmarks/single_decisions.py" + f" --json {args.json}",
+                                         "load_average": [round(x, 2) for x in os.getloadavg()],
+                                         "results": results}, indent=1) + "\n")
+    return 0 if all(r["ok"] for r in results) else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

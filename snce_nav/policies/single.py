@@ -1,0 +1,114 @@
+"""One observation at a time (B = 1): the deployable networks' forward passes without the module machinery.
+
+A robot, a ROS lane and a gymnasium user decide one observation at a time. There most of a decision's time
+goes to the framework, not to arithmetic (the imitation network is some 20,000 multiply-adds): each
+``nn.Module`` call, each ``Sequential`` step and the numpy broadcasting that builds the joint state of one row.
+This module runs the same torch operations, in the same order and on the same shapes, as the modules'
+``forward`` (so the same kernels: the outputs are equal to the bit, and so are the episodes), called directly
+on weight tensors fetched once (``Weights``); the rotated joint state is built with the float64 operations of
+``sarl.rotate_joint_state`` on one row (the same values to the bit). tests/test_single.py checks both;
+``python benchmarks/single_decisions.py`` plays the 500 test cases both ways.
+
+Only for weights that do not change (a loaded checkpoint): the tensors are the module's own, so a module
+trained in place afterwards would be read as it is then, but its structure is fixed here.
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch.nn import functional as F
+
+from snce_nav.policies.sarl import SELF_STATE_DIM
+
+
+class Weights:
+    """A module's parameters by name (noisy layers: their means, what evaluation applies)."""
+
+    def __init__(self, module: torch.nn.Module) -> None:
+        self.tensors = {}
+        for key, value in module.state_dict().items():
+            layer, _, kind = key.rpartition(".")
+            kind = {"weight_mu": "weight", "bias_mu": "bias"}.get(kind, kind)
+            if kind in ("weight", "bias"):
+                self.tensors[f"{layer}.{kind}"] = value
+
+    def linear(self, name: str, x: torch.Tensor) -> torch.Tensor:
+        return F.linear(x, self.tensors[name + ".weight"], self.tensors.get(name + ".bias"))
+
+    def relu(self, name: str, x: torch.Tensor) -> torch.Tensor:
+        return torch.relu(self.linear(name, x))
+
+
+def joint_state(robot_pos, robot_vel, robot_goal, robot_radius, robot_v_pref, human_pos, human_vel,
+                human_radius, human_mask, robot_theta=None) -> np.ndarray:
+    """``rotate_joint_state`` of one observation: robot arrays (2,) and scalars, human arrays (N, 2) / (N,)
+    -> (N, 13) float32, the same values to the bit (the same float64 operations, on one row)."""
+    to_goal = robot_goal - robot_pos
+    rot = np.arctan2(to_goal[1:2], to_goal[0:1])  # (1,): numpy's own trigonometry, as the batched path
+    cos, sin = np.cos(rot), np.sin(rot)
+    dg = np.hypot(to_goal[0:1], to_goal[1:2])
+    vx = robot_vel[0] * cos + robot_vel[1] * sin
+    vy = robot_vel[1] * cos - robot_vel[0] * sin
+    rel = human_pos - robot_pos
+    out = np.empty((len(human_pos), 13))
+    out[:, 0] = dg
+    out[:, 1] = robot_v_pref
+    out[:, 2] = 0.0 if robot_theta is None else robot_theta - rot
+    out[:, 3] = robot_radius
+    out[:, 4] = vx
+    out[:, 5] = vy
+    out[:, 6] = rel[:, 0] * cos + rel[:, 1] * sin
+    out[:, 7] = rel[:, 1] * cos - rel[:, 0] * sin
+    out[:, 8] = human_vel[:, 0] * cos + human_vel[:, 1] * sin
+    out[:, 9] = human_vel[:, 1] * cos - human_vel[:, 0] * sin
+    out[:, 10] = human_radius
+    out[:, 11] = np.hypot(rel[:, 0], rel[:, 1])
+    out[:, 12] = robot_radius + human_radius
+    out[~human_mask, 6:] = 0.0
+    return out.astype(np.float32)
+
+
+def observation_inputs(obs, unicycle: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+    """Episode 0 of a CrowdObservation as the networks' inputs: state (1, N, 13) and mask (1, N)."""
+    state = joint_state(obs.robot_pos[0], obs.robot_vel[0], obs.robot_goal[0], obs.robot_radius[0],
+                        obs.robot_v_pref[0], obs.human_pos[0], obs.human_vel[0], obs.human_radius[0],
+                        obs.human_mask[0], robot_theta=obs.robot_theta[0] if unicycle else None)
+    return torch.from_numpy(state[None]), torch.from_numpy(obs.human_mask[:1])
+
+
+def _present_mean(e: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    present = mask.unsqueeze(-1).to(e.dtype)
+    return (e * present).sum(1) / present.sum(1).clamp(min=1.0), present
+
+
+def _masked_softmax(scores: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    return torch.softmax(scores.masked_fill(~mask, -1e9), dim=1) * mask.to(scores.dtype)
+
+
+def imitation_velocity(w: Weights, head: str, state: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """``ImitationNetwork(encoder="sarl")`` forward's velocity (1, 2) (SocialAttentionEncoder, then the head)."""
+    e = w.relu("encoder.mlp1.2", w.relu("encoder.mlp1.0", state))
+    mean, _ = _present_mean(e, mask)
+    hidden = torch.relu(w.linear("encoder.attention_e", e) + w.linear("encoder.attention_g", mean).unsqueeze(1))
+    weights = _masked_softmax(w.linear("encoder.attention_out", hidden).squeeze(-1), mask)
+    social = (weights.unsqueeze(-1) * w.relu("encoder.mlp2.0", e)).sum(1)
+    h = torch.cat([social, w.relu("encoder.robot.0", state[:, 0, :SELF_STATE_DIM])], dim=-1)
+    return w.linear("head.2", w.relu("head.0", h)) if head == "mlp" else w.linear("head.0", h)
+
+
+def rainbow_q_values(w: Weights, atoms: int, actions: int, support: torch.Tensor, state: torch.Tensor,
+                     mask: torch.Tensor) -> torch.Tensor:
+    """``RainbowNetwork.q_values`` in evaluation (mean weights): (1, actions)."""
+    e = w.relu("interaction.mlp1.2", w.relu("interaction.mlp1.0", state))
+    mean, _ = _present_mean(e, mask)
+    first_w, first_b = w.tensors["interaction.attention.0.weight"], w.tensors["interaction.attention.0.bias"]
+    width = e.shape[-1]
+    hidden = F.linear(e, first_w[:, :width], first_b) + F.linear(mean, first_w[:, width:]).unsqueeze(1)
+    scores = w.linear("interaction.attention.4", w.relu("interaction.attention.2", torch.relu(hidden))).squeeze(-1)
+    weights = _masked_softmax(scores, mask)
+    attended = (weights.unsqueeze(-1) * w.linear("interaction.mlp2.2", w.relu("interaction.mlp2.0", e))).sum(1)
+    h = torch.relu(w.linear("feature", torch.cat([state[:, 0, :SELF_STATE_DIM], attended], dim=1)))
+    value = w.linear("value.1", w.relu("value.0", h)).view(-1, 1, atoms)
+    advantage = w.linear("advantage.1", w.relu("advantage.0", h)).view(-1, actions, atoms)
+    log_p = F.log_softmax(value + advantage - advantage.mean(1, keepdim=True), dim=-1)
+    return (log_p.exp() * support).sum(-1)

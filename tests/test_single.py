@@ -1,0 +1,74 @@
+"""The one-observation decisions (snce_nav/policies/single.py) equal the modules' own, to the bit."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from snce_nav.policies import single
+from snce_nav.policies.bc_policy import ImitationNetwork, ImitationPolicy
+from snce_nav.policies.rainbow_net import RainbowNetwork
+from snce_nav.policies.rainbow_policy import RainbowPolicy
+from snce_nav.policies.registry import make_policy
+from snce_nav.policies.sarl import rotate_joint_state
+from snce_nav.sim.config import Kinematics, SimConfig, phase_seeds
+from snce_nav.sim.crowd_sim import CrowdSim
+
+
+def test_the_joint_state_of_one_row_is_the_batched_one_to_the_bit():
+    rng = np.random.default_rng(3)
+    for k in range(300):
+        n = int(rng.integers(1, 8))
+        robot = [rng.normal(0, 4, 2), rng.normal(0, 1, 2), rng.normal(0, 4, 2), rng.uniform(0.1, 0.5),
+                 rng.uniform(0.5, 1.5)]
+        humans = [rng.normal(0, 4, (n, 2)), rng.normal(0, 1, (n, 2)), rng.uniform(0.1, 0.5, n), rng.random(n) < 0.8]
+        theta = rng.uniform(-4, 4) if k % 2 else None
+        batched = rotate_joint_state(*[np.asarray(a)[None] for a in robot + humans],
+                                     robot_theta=None if theta is None else np.array([theta]))[0]
+        one = single.joint_state(*robot, *humans, robot_theta=theta)
+        assert one.dtype == np.float32 and one.tobytes() == batched.tobytes()
+
+
+def _play(policy, config: SimConfig, seeds) -> list[np.ndarray]:
+    """Every action of the episodes of ``seeds``, one observation at a time."""
+    actions = []
+    for seed in seeds:
+        sim = CrowdSim(config)
+        policy.reset(config, 1)
+        obs = sim.reset([seed])
+        while not sim.done[0]:
+            action = policy.act(obs)
+            actions.append(action)
+            obs, _ = sim.step(action)
+    return actions
+
+
+def _same_with_and_without(policy, config: SimConfig, seeds) -> None:
+    assert policy.single is not None
+    fast = _play(policy, config, seeds)
+    layers, policy.single = policy.single, None
+    slow = _play(policy, config, seeds)
+    policy.single = layers
+    assert len(fast) == len(slow) and all(a.tobytes() == b.tobytes() for a, b in zip(fast, slow))
+
+
+@pytest.mark.parametrize("head, unicycle", [("mlp", False), ("linear", False), ("mlp", True)])
+def test_an_imitation_network_decides_one_observation_as_its_module_does(head, unicycle):
+    torch.manual_seed(0)
+    kinematics = Kinematics.UNICYCLE if unicycle else Kinematics.HOLONOMIC
+    policy = ImitationPolicy(ImitationNetwork("sarl", head), name="bc", frozen=True)
+    _same_with_and_without(policy, SimConfig(kinematics=kinematics), phase_seeds("val", 3))
+
+
+def test_the_shipped_policies_decide_one_observation_as_their_modules_do():
+    for name in ("bc-snce", "rainbow-snce"):
+        _same_with_and_without(make_policy(name), SimConfig(), phase_seeds("val", 2))
+
+
+def test_a_rainbow_network_decides_one_observation_as_its_module_does_and_only_when_frozen():
+    torch.manual_seed(1)
+    model = RainbowNetwork().eval()
+    _same_with_and_without(RainbowPolicy(model, frozen=True), SimConfig(), phase_seeds("val", 2))
+    assert RainbowPolicy(model).single is None  # a network being trained is read through its module
+    assert RainbowPolicy(model, explore=True, frozen=True).single is None  # noisy exploration: the module's noise
+    assert ImitationPolicy(ImitationNetwork("world"), frozen=True).single is None  # other encoders: the module
