@@ -55,6 +55,9 @@ def test_queried_samples_carry_labels_but_no_social_nce_keys(demo_bag, tmp_path)
     assert sum(queried.values()) == args.queries
     data = stage_samples(args, 1, (1, 2, 3, 4))
     first = stage_samples(args, 0, (1, 2, 3, 4))
+    appended = stage_samples(args, 1, (1, 2, 3, 4), first)  # what a run going on from stage 0 trains on
+    assert all(getattr(appended, k).equal(getattr(data, k)) for k in ("state", "label", "future_mask", "episode"))
+    assert appended.episodes == data.episodes
     n = len(first)
     assert len(data) > n
     assert first.future_mask.any() and data.future_mask[:n].equal(first.future_mask)

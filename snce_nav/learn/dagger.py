@@ -147,10 +147,9 @@ def query_expert(args: DaggerArgs, model, stage: int, config: SimConfig) -> tupl
     if bag.exists() and not (bag / "metadata.yaml").is_file():
         shutil.rmtree(bag)
     seeds = query_seeds(args, stage)
-    counts = {"success": 0, "collision": 0, "timeout": 0}
     if (bag / "metadata.yaml").is_file():
-        counts = read_metadata(bag)["learner_outcomes"]
-        return bag, counts
+        return bag, read_metadata(bag)["learner_outcomes"]
+    counts = {"success": 0, "collision": 0, "timeout": 0}
     learner = ImitationPolicy(model, name=f"dagger-stage-{stage - 1}")
     expert = make_policy(args.expert)
     records = list(iter_episodes(learner, config, seeds, phase="train", labeler=expert, progress=args.progress))
@@ -169,8 +168,12 @@ def query_expert(args: DaggerArgs, model, stage: int, config: SimConfig) -> tupl
     return bag, counts
 
 
-def stage_samples(args: DaggerArgs, stage: int, horizons: tuple[int, ...]) -> DemoTensors:
-    """The samples stage ``stage`` trains on: the demonstrations and every queried bag so far."""
+def stage_samples(args: DaggerArgs, stage: int, horizons: tuple[int, ...],
+                  previous: DemoTensors | None = None) -> DemoTensors:
+    """The samples stage ``stage`` trains on: the demonstrations and every queried bag so far. ``previous``:
+    stage ``stage - 1``'s samples, to which only this stage's bag is added (else every bag is read)."""
+    if previous is not None and stage > 0:
+        return joined([previous, unkeyed(load_demonstrations(args.out / f"queries_{stage:02d}", None, horizons))])
     parts = [load_demonstrations(args.data, args.demos, horizons, successful_only=True)]
     for i in range(1, stage + 1):
         queried = load_demonstrations(args.out / f"queries_{i:02d}", None, horizons)
@@ -248,13 +251,14 @@ def train_dagger(args: DaggerArgs) -> dict:
     done, stages = load_state(args, model, snce, optimizer, gen)
     if done >= 0:
         print(f"{args.out}: resuming after stage {done} of {args.iterations}", flush=True)
+    data = None  # the samples of the stage before (read from every bag in the first stage run here)
     for stage in range(done + 1, args.iterations + 1):
         t0 = time.perf_counter()
         learner_outcomes = None
         if stage > 0:
             _, learner_outcomes = query_expert(args, model, stage, config)
         t_query = time.perf_counter() - t0
-        data = stage_samples(args, stage, horizons)
+        data = stage_samples(args, stage, horizons, data)
         epochs = args.first_epochs if stage == 0 else args.epochs
         _restart_schedule(optimizer, args.lr)
         scheduler = lr_scheduler(optimizer, replace(bc, epochs=epochs))
