@@ -89,25 +89,22 @@ def analyse(runs: dict[str, list[dict]], tests: dict[str, list[dict]]) -> dict[s
             "test": summary(tests[method]) if method in tests else None}
     if "social" in runs and "vanilla" in runs:
         diffs = []
-        for phase in ("val", "test"):
+        for metric in ("collision", "reward"):  # validation: every stage
+            for i in range(len(runs["social"][0]["stages"])):
+                a = _cases([r["stages"][i]["val"] for r in runs["social"]], metric)
+                b = _cases([r["stages"][i]["val"] for r in runs["vanilla"]], metric)
+                diffs.append(_difference("val", i, metric, a, b))
+        if "social" in tests and "vanilla" in tests:  # test: the chosen stages only
             for metric in ("collision", "reward"):
-                if phase == "test":
-                    if "social" not in tests or "vanilla" not in tests:
-                        continue
-                    a, b = _cases(tests["social"], metric), _cases(tests["vanilla"], metric)
-                    stage = "chosen"
-                    iv = paired_difference(a, b)
-                    diffs.append({"phase": phase, "stage": stage, "metric": metric, "difference": iv.mean,
-                                  "ci95": [iv.lo, iv.hi]})
-                    continue
-                for i in range(len(runs["social"][0]["stages"])):
-                    a = _cases([r["stages"][i]["val"] for r in runs["social"]], metric)
-                    b = _cases([r["stages"][i]["val"] for r in runs["vanilla"]], metric)
-                    iv = paired_difference(a, b)
-                    diffs.append({"phase": phase, "stage": i, "metric": metric, "difference": iv.mean,
-                                  "ci95": [iv.lo, iv.hi]})
+                a, b = _cases(tests["social"], metric), _cases(tests["vanilla"], metric)
+                diffs.append(_difference("test", "chosen", metric, a, b))
         out["differences"] = diffs
     return out
+
+
+def _difference(phase: str, stage, metric: str, a, b) -> dict:
+    iv = paired_difference(a, b)
+    return {"phase": phase, "stage": stage, "metric": metric, "difference": iv.mean, "ci95": [iv.lo, iv.hi]}
 
 
 def _pct(s: dict) -> str:
