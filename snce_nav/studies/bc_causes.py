@@ -34,8 +34,8 @@ from snce_nav.learn.bc_config import BCArgs
 from snce_nav.studies.args import CAUSES, ReproduceArgs
 from snce_nav.studies.bc import collect_if_missing
 from snce_nav.studies.bc_causes_report import write_causes_report
-from snce_nav.studies.index import write_index
-from snce_nav.studies.results import (check_run, inside, kept_results, read_result, result_saver, run_all,
+from snce_nav.studies.index import show_report
+from snce_nav.studies.results import (check_run, kept_results, read_result, result_saver, run_all,
                                       save_result, save_run_result)
 from snce_nav.studies.specs import Spec, train_command
 
@@ -233,10 +233,7 @@ def reproduce_causes(experiment: str, args: ReproduceArgs, ray: str | None = Non
             provenance[what] = read_result(path)
     md = write_causes_report(experiment, conds, args.seeds, names, runs, provenance, command_line(experiment, args),
                              results, keep_date=args.report_only)
-    print(md.read_text())
-    if inside(results, Path(args.index)):
-        print(f"wrote {write_index(Path(args.index), args.index)}", flush=True)
-    return 0
+    return show_report(md, results, args.index)
 
 
 __all__ = ["CAUSES", "Condition", "PAPER_DEMOS", "check_causes_options", "command_line", "conditions", "expert_bag",

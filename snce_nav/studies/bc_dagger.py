@@ -26,8 +26,8 @@ from snce_nav.learn.dagger import evaluate_stage
 from snce_nav.learn.demos import bag_sim_config
 from snce_nav.studies.args import ReproduceArgs
 from snce_nav.studies.bc import collect_if_missing
-from snce_nav.studies.index import write_index
-from snce_nav.studies.results import inside, run_all, save_result, saved_results
+from snce_nav.studies.index import show_report
+from snce_nav.studies.results import run_all, save_result, saved_results
 
 METHODS = ("vanilla", "social")
 LABEL = {"vanilla": "Vanilla", "random": "Random", "social": "Social-NCE"}
@@ -215,11 +215,7 @@ def reproduce_bc_dagger(args: ReproduceArgs, ray: str | None = None) -> int:
                + (f" --eval-episodes {args.eval_episodes}" if args.eval_episodes != 500 else "")
                + (f" --data {args.data}" if args.data != "data/demos/sarl_train_10k" else "")
                + (f" --results {args.results}" if args.results != "docs/results" else ""))
-    md = write_report(analyse(runs, tests), command, Path(args.results))
-    print(md.read_text())
-    if inside(Path(args.results), Path(args.index)):
-        print(f"wrote {write_index(Path(args.index), args.index)}", flush=True)
-    return 0
+    return show_report(write_report(analyse(runs, tests), command, Path(args.results)), args.results, args.index)
 
 
 __all__ = ["METHODS", "analyse", "choose_stage", "reproduce_bc_dagger", "run_name", "summary", "train_command",

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from snce_nav.eval.protocol import EPISODES, PHASE
 from snce_nav.studies.bc_report import checkpoints_per_seed, fmt
+from snce_nav.studies.results import inside
 from snce_nav.studies.specs import Spec, describe
 
 INDEX = "README.md"  # in the results directory: one row per report below it
@@ -99,3 +100,12 @@ def write_index(root: Path, shown_as: str | None = None) -> Path:
 
 
 __all__ = ["INDEX", "index_markdown", "write_index"]
+
+
+def show_report(md: Path, results: Path | str, index: str) -> int:
+    """A study's last step: print its report, and rewrite the results index ``index`` when the report is
+    inside it; the job's exit code."""
+    print(md.read_text())
+    if inside(Path(results), Path(index)):
+        print(f"wrote {write_index(Path(index), index)}", flush=True)
+    return 0

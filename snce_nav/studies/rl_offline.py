@@ -21,8 +21,8 @@ import numpy as np
 
 from snce_nav.eval.stats import mean_interval, student_t_quantile, welch_interval
 from snce_nav.studies.args import ReproduceArgs
-from snce_nav.studies.index import write_index
-from snce_nav.studies.results import inside, run_all, save_result, saved_results
+from snce_nav.studies.index import show_report
+from snce_nav.studies.results import run_all, save_result, saved_results
 from snce_nav.studies.rl_online import FAILS, HOLDS, LABEL, VARIANTS, spread, verdict
 
 FRACTIONS = (1.0, 0.5, 0.25, 0.1)  # share of the dataset's experiences (paper: 100 / 50 / 25 / 10 %)
@@ -205,10 +205,7 @@ def _offline_report(args: ReproduceArgs, names: dict, online_name: str, referenc
                + (f" --eval-episodes {args.eval_episodes}" if args.eval_episodes != 500 else "")
                + (f" --results {args.results}" if args.results != "docs/results" else ""))
     md = _write_offline_report(result, command, ks, results)
-    print(md.read_text())
-    if inside(results, Path(args.index)):
-        print(f"wrote {write_index(Path(args.index), args.index)}", flush=True)
-    return 0
+    return show_report(md, results, args.index)
 
 
 def offline_claims(result: dict[str, Any], variants: list[str]) -> list[dict]:

@@ -32,8 +32,8 @@ import numpy as np
 
 from snce_nav.eval.stats import mean_interval, welch_interval
 from snce_nav.studies.args import ReproduceArgs
-from snce_nav.studies.index import write_index
-from snce_nav.studies.results import inside, run_all, save_result, saved_results
+from snce_nav.studies.index import show_report
+from snce_nav.studies.results import run_all, save_result, saved_results
 
 VARIANTS = ("none", "random", "social")
 LABEL = {"none": "Vanilla", "random": "Random", "social": "Social-NCE"}
@@ -289,11 +289,7 @@ def reproduce_rl_online(args: ReproduceArgs, ray: str | None = None) -> int:
                + (f" --rl-sim-config {sim_config}" if sim_config else "")
                + (f" --eval-episodes {args.eval_episodes}" if args.eval_episodes != 500 else "")
                + (f" --results {args.results}" if args.results != "docs/results" else ""))
-    md = write_report(analyse(runs, episodes), command, Path(args.results))
-    print(md.read_text())
-    if inside(Path(args.results), Path(args.index)):
-        print(f"wrote {write_index(Path(args.index), args.index)}", flush=True)
-    return 0
+    return show_report(write_report(analyse(runs, episodes), command, Path(args.results)), args.results, args.index)
 
 
 __all__ = ["FAILS", "FINAL", "HOLDS", "IN_MEANS", "LABEL", "TEST_KEYS", "THRESHOLD", "VARIANTS", "WINDOW", "analyse",
