@@ -13,12 +13,17 @@ from snce_nav.learn.bc_config import BCArgs
 from snce_nav.studies.ship import ShipError, evaluate_policy, ranking, ship, shipped_table
 
 
+def _tiny_checkpoint(orca_demos, tmp_path_factory, epochs: int, seed: int):
+    """The last checkpoint of a train-bc run of ``epochs`` epochs on 20 ORCA demonstrations."""
+    out = tmp_path_factory.mktemp("bc") / "run"
+    result = train(BCArgs(data=orca_demos(30), method="social", demos=20, epochs=epochs, checkpoint_every=epochs,
+                          seed=seed, out=out, eval_last=0, progress=False))
+    return result.checkpoints[-1]
+
+
 @pytest.fixture(scope="module")
 def checkpoint(orca_demos, tmp_path_factory):
-    out = tmp_path_factory.mktemp("bc") / "run"
-    result = train(BCArgs(data=orca_demos(30), method="social", demos=20, epochs=1, checkpoint_every=1, seed=1,
-                          out=out, eval_last=0, progress=False))
-    return result.checkpoints[-1]
+    return _tiny_checkpoint(orca_demos, tmp_path_factory, epochs=1, seed=1)
 
 
 def _bc_result(out, method, figures):
@@ -38,10 +43,7 @@ def _dagger_result(out, method, figures):
 
 @pytest.fixture(scope="module")
 def second_checkpoint(orca_demos, tmp_path_factory):
-    out = tmp_path_factory.mktemp("bc2") / "run"
-    result = train(BCArgs(data=orca_demos(30), method="social", demos=20, epochs=2, checkpoint_every=2, seed=5,
-                          out=out, eval_last=0, progress=False))
-    return result.checkpoints[-1]
+    return _tiny_checkpoint(orca_demos, tmp_path_factory, epochs=2, seed=5)
 
 
 @pytest.fixture(scope="module")
