@@ -72,3 +72,30 @@ def test_a_rainbow_network_decides_one_observation_as_its_module_does_and_only_w
     assert RainbowPolicy(model).single is None  # a network being trained is read through its module
     assert RainbowPolicy(model, explore=True, frozen=True).single is None  # noisy exploration: the module's noise
     assert ImitationPolicy(ImitationNetwork("world"), frozen=True).single is None  # other encoders: the module
+
+
+def test_observations_with_people_out_of_view_and_finished_episodes_decide_as_the_modules_do():
+    """Absent humans (masked), one person in view, nobody in view (the goal action) and a finished episode."""
+    config = SimConfig()
+    sim = CrowdSim(config)
+    policies = [make_policy("bc-snce"), make_policy("rainbow-snce")]
+    for policy in policies:
+        policy.reset(config, 1)
+    obs = sim.reset([phase_seeds("val", 1)[0]])
+    for _ in range(6):
+        obs, _ = sim.step(policies[0].act(obs))
+    cases = []
+    for absent in ([1, 3], [0, 1, 2, 3], [0, 1, 2, 3, 4]):
+        masked = obs.select(np.array([0]))
+        masked.human_mask[0, absent] = False
+        cases.append(masked)
+    finished = obs.select(np.array([0]))
+    finished.active[0] = False
+    cases.append(finished)
+    for policy in policies:
+        for case in cases:
+            fast = policy.act(case)
+            layers, policy.single = policy.single, None
+            slow = policy.act(case)
+            policy.single = layers
+            assert fast.tobytes() == slow.tobytes()

@@ -252,14 +252,32 @@ class ImitationPolicy:
         path to the goal."""
         if self.config is None:
             raise RuntimeError(f"{self.name}: act called before reset(config, batch_size)")
+        if (self.single is not None and obs.batch_size == 1 and self.config.kinematics is Kinematics.HOLONOMIC
+                and obs.human_mask[0].any()):
+            return self._decide_one(obs)
         return decide_with_crowd(obs, self.config, self._decide)
+
+    @torch.inference_mode()
+    def _decide_one(self, obs: CrowdObservation) -> np.ndarray:
+        """``_decide`` of one observation of a holonomic robot with people in view (policies.single): the same
+        operations on one row, so the same action to the bit."""
+        if not obs.active[0]:
+            return np.zeros((1, 2))
+        state, mask, cos, sin = single.observation_inputs(obs)
+        vx, vy = single.imitation_velocity(self.single, self.model.head_kind, state, mask)[0].tolist()
+        wx, wy = vx * cos - vy * sin, vx * sin + vy * cos  # from_goal_frame's operations on floats
+        if self.model.clip_speed:
+            scale = min(1.0, float(obs.robot_v_pref[0]) / max(float(np.hypot(wx, wy)), 1e-12))
+            wx, wy = wx * scale, wy * scale
+        return np.array([[wx, wy]])
 
     @torch.inference_mode()
     def _decide(self, obs: CrowdObservation) -> np.ndarray:
         unicycle = self.config.kinematics is Kinematics.UNICYCLE
         if self.single is not None and obs.batch_size == 1:
-            v = single.imitation_velocity(self.single, self.model.head_kind, *single.observation_inputs(obs, unicycle))
-            world = from_goal_frame(v.numpy().astype(np.float64), *goal_frame(obs.robot_pos, obs.robot_goal))
+            state, mask, cos, sin = single.observation_inputs(obs, unicycle)
+            vx, vy = single.imitation_velocity(self.single, self.model.head_kind, state, mask)[0].tolist()
+            world = single.to_world(vx, vy, cos, sin)
         elif self.model.encoder_kind == "world":
             state = world_joint_state(obs.robot_pos, obs.robot_vel, obs.robot_goal, obs.human_pos, obs.human_vel)
             v, _ = self.model(torch.as_tensor(state), torch.as_tensor(obs.human_mask))

@@ -17,7 +17,7 @@ from snce_nav.policies import single
 from snce_nav.policies.base import decide_with_crowd
 from snce_nav.policies.layers import load_checked_state_dict
 from snce_nav.policies.registry import CHECKPOINT_DIR, register_policy
-from snce_nav.policies.sarl import NUM_ACTIONS, observation_state
+from snce_nav.policies.sarl import NUM_ACTIONS, holonomic_actions, observation_state
 from snce_nav.policies.rainbow_net import RainbowNetwork, world_actions
 from snce_nav.sim.config import Kinematics, SimConfig
 from snce_nav.sim.crowd_sim import CrowdObservation
@@ -64,10 +64,12 @@ class RainbowPolicy:
         if self.single is not None and obs.batch_size == 1:
             if not obs.active[0]:
                 return np.zeros((1, 2))
+            state, mask, cos, sin = single.observation_inputs(obs)
             with torch.inference_mode():
                 q = single.rainbow_q_values(self.single, self.model.config.atoms, NUM_ACTIONS, self.model.support,
-                                            *single.observation_inputs(obs))
-            return world_actions(q.argmax(1).numpy(), obs.robot_pos, obs.robot_goal, obs.robot_v_pref)
+                                            state, mask)
+            vx, vy = holonomic_actions(obs.robot_v_pref[0])[int(q.argmax())]  # world_actions' operations
+            return single.to_world(vx, vy, cos, sin)
         out = np.zeros((obs.batch_size, 2))
         active = np.flatnonzero(obs.active)
         if len(active):

@@ -43,20 +43,26 @@ def joint_state(robot_pos, robot_vel, robot_goal, robot_radius, robot_v_pref, hu
                 human_radius, human_mask, robot_theta=None) -> np.ndarray:
     """``rotate_joint_state`` of one observation: robot arrays (2,) and scalars, human arrays (N, 2) / (N,)
     -> (N, 13) float32, the same values to the bit (the same float64 operations, on one row)."""
+    return framed_joint_state(robot_pos, robot_vel, robot_goal, robot_radius, robot_v_pref, human_pos, human_vel,
+                              human_radius, human_mask, robot_theta)[0]
+
+
+def framed_joint_state(robot_pos, robot_vel, robot_goal, robot_radius, robot_v_pref, human_pos, human_vel,
+                       human_radius, human_mask, robot_theta=None) -> tuple[np.ndarray, float, float]:
+    """``joint_state`` and the goal frame's cos and sin (``sarl.goal_frame``'s values, as floats).
+
+    The robot's entries are float64 scalars (Python floats are IEEE doubles: the same products and sums as
+    numpy's elementwise ones); the trigonometry and ``hypot`` are numpy's, as in the batched path."""
     to_goal = robot_goal - robot_pos
     rot = np.arctan2(to_goal[1:2], to_goal[0:1])  # (1,): numpy's own trigonometry, as the batched path
-    cos, sin = np.cos(rot), np.sin(rot)
-    dg = np.hypot(to_goal[0:1], to_goal[1:2])
-    vx = robot_vel[0] * cos + robot_vel[1] * sin
-    vy = robot_vel[1] * cos - robot_vel[0] * sin
+    cos, sin = float(np.cos(rot)[0]), float(np.sin(rot)[0])
+    rvx, rvy = robot_vel.tolist()
+    theta = 0.0 if robot_theta is None else float(robot_theta - rot[0])
+    robot = [float(np.hypot(to_goal[0], to_goal[1])), float(robot_v_pref), theta, float(robot_radius),
+             rvx * cos + rvy * sin, rvy * cos - rvx * sin]
     rel = human_pos - robot_pos
     out = np.empty((len(human_pos), 13))
-    out[:, 0] = dg
-    out[:, 1] = robot_v_pref
-    out[:, 2] = 0.0 if robot_theta is None else robot_theta - rot
-    out[:, 3] = robot_radius
-    out[:, 4] = vx
-    out[:, 5] = vy
+    out[:, :6] = robot
     out[:, 6] = rel[:, 0] * cos + rel[:, 1] * sin
     out[:, 7] = rel[:, 1] * cos - rel[:, 0] * sin
     out[:, 8] = human_vel[:, 0] * cos + human_vel[:, 1] * sin
@@ -64,33 +70,48 @@ def joint_state(robot_pos, robot_vel, robot_goal, robot_radius, robot_v_pref, hu
     out[:, 10] = human_radius
     out[:, 11] = np.hypot(rel[:, 0], rel[:, 1])
     out[:, 12] = robot_radius + human_radius
-    out[~human_mask, 6:] = 0.0
-    return out.astype(np.float32)
+    if not human_mask.all():
+        out[~human_mask, 6:] = 0.0
+    return out.astype(np.float32), cos, sin
 
 
-def observation_inputs(obs, unicycle: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
-    """Episode 0 of a CrowdObservation as the networks' inputs: state (1, N, 13) and mask (1, N)."""
-    state = joint_state(obs.robot_pos[0], obs.robot_vel[0], obs.robot_goal[0], obs.robot_radius[0],
-                        obs.robot_v_pref[0], obs.human_pos[0], obs.human_vel[0], obs.human_radius[0],
-                        obs.human_mask[0], robot_theta=obs.robot_theta[0] if unicycle else None)
-    return torch.from_numpy(state[None]), torch.from_numpy(obs.human_mask[:1])
+def observation_inputs(obs, unicycle: bool = False) -> tuple[torch.Tensor, torch.Tensor, float, float]:
+    """Episode 0 of a CrowdObservation as the networks' inputs, state (1, N, 13) and mask (1, N), and the cos
+    and sin of its goal frame."""
+    state, cos, sin = framed_joint_state(obs.robot_pos[0], obs.robot_vel[0], obs.robot_goal[0], obs.robot_radius[0],
+                                         obs.robot_v_pref[0], obs.human_pos[0], obs.human_vel[0],
+                                         obs.human_radius[0], obs.human_mask[0],
+                                         robot_theta=obs.robot_theta[0] if unicycle else None)
+    return torch.from_numpy(state[None]), torch.from_numpy(obs.human_mask[:1]), cos, sin
 
 
-def _present_mean(e: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def to_world(vx: float, vy: float, cos: float, sin: float) -> np.ndarray:
+    """``sarl.from_goal_frame`` of one goal-frame vector, (1, 2): the same float64 operations on scalars."""
+    return np.array([[vx * cos - vy * sin, vx * sin + vy * cos]])
+
+
+def _present_mean(e: torch.Tensor, mask: torch.Tensor, everyone: bool) -> torch.Tensor:
+    """The mean of the present humans' embeddings. With everyone present the mask multiplies by 1 and divides
+    by N: the same sums without those operations (x * 1 is x, and the sum runs over the same values)."""
+    if everyone:
+        return e.sum(1) / float(e.shape[1])
     present = mask.unsqueeze(-1).to(e.dtype)
-    return (e * present).sum(1) / present.sum(1).clamp(min=1.0), present
+    return (e * present).sum(1) / present.sum(1).clamp(min=1.0)
 
 
-def _masked_softmax(scores: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+def _masked_softmax(scores: torch.Tensor, mask: torch.Tensor, everyone: bool) -> torch.Tensor:
+    if everyone:  # nothing to fill, and the weights times 1
+        return torch.softmax(scores, dim=1)
     return torch.softmax(scores.masked_fill(~mask, -1e9), dim=1) * mask.to(scores.dtype)
 
 
 def imitation_velocity(w: Weights, head: str, state: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """``ImitationNetwork(encoder="sarl")`` forward's velocity (1, 2) (SocialAttentionEncoder, then the head)."""
+    everyone = bool(mask.all())
     e = w.relu("encoder.mlp1.2", w.relu("encoder.mlp1.0", state))
-    mean, _ = _present_mean(e, mask)
+    mean = _present_mean(e, mask, everyone)
     hidden = torch.relu(w.linear("encoder.attention_e", e) + w.linear("encoder.attention_g", mean).unsqueeze(1))
-    weights = _masked_softmax(w.linear("encoder.attention_out", hidden).squeeze(-1), mask)
+    weights = _masked_softmax(w.linear("encoder.attention_out", hidden).squeeze(-1), mask, everyone)
     social = (weights.unsqueeze(-1) * w.relu("encoder.mlp2.0", e)).sum(1)
     h = torch.cat([social, w.relu("encoder.robot.0", state[:, 0, :SELF_STATE_DIM])], dim=-1)
     return w.linear("head.2", w.relu("head.0", h)) if head == "mlp" else w.linear("head.0", h)
@@ -99,13 +120,14 @@ def imitation_velocity(w: Weights, head: str, state: torch.Tensor, mask: torch.T
 def rainbow_q_values(w: Weights, atoms: int, actions: int, support: torch.Tensor, state: torch.Tensor,
                      mask: torch.Tensor) -> torch.Tensor:
     """``RainbowNetwork.q_values`` in evaluation (mean weights): (1, actions)."""
+    everyone = bool(mask.all())
     e = w.relu("interaction.mlp1.2", w.relu("interaction.mlp1.0", state))
-    mean, _ = _present_mean(e, mask)
+    mean = _present_mean(e, mask, everyone)
     first_w, first_b = w.tensors["interaction.attention.0.weight"], w.tensors["interaction.attention.0.bias"]
     width = e.shape[-1]
     hidden = F.linear(e, first_w[:, :width], first_b) + F.linear(mean, first_w[:, width:]).unsqueeze(1)
     scores = w.linear("interaction.attention.4", w.relu("interaction.attention.2", torch.relu(hidden))).squeeze(-1)
-    weights = _masked_softmax(scores, mask)
+    weights = _masked_softmax(scores, mask, everyone)
     attended = (weights.unsqueeze(-1) * w.linear("interaction.mlp2.2", w.relu("interaction.mlp2.0", e))).sum(1)
     h = torch.relu(w.linear("feature", torch.cat([state[:, 0, :SELF_STATE_DIM], attended], dim=1)))
     value = w.linear("value.1", w.relu("value.0", h)).view(-1, 1, atoms)
