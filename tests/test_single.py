@@ -99,3 +99,18 @@ def test_observations_with_people_out_of_view_and_finished_episodes_decide_as_th
             slow = policy.act(case)
             policy.single = layers
             assert fast.tobytes() == slow.tobytes()
+
+
+def test_the_lookahead_value_pass_equals_the_value_network_at_every_batch_size_and_mask():
+    from snce_nav.policies.sarl import SarlValueNetwork
+
+    torch.manual_seed(2)
+    model = SarlValueNetwork().eval()
+    weights = single.Weights(model)
+    rng = np.random.default_rng(4)
+    for batch, humans in ((1, 5), (81, 5), (512, 5), (37, 10), (3, 1)):
+        state = torch.from_numpy(rng.normal(size=(batch, humans, 13)).astype(np.float32))
+        for mask in (torch.ones(batch, humans, dtype=torch.bool), torch.from_numpy(rng.random((batch, humans)) < 0.6),
+                     torch.zeros(batch, humans, dtype=torch.bool)):
+            with torch.inference_mode():
+                assert single.sarl_values(weights, state, mask).numpy().tobytes() == model(state, mask).numpy().tobytes()

@@ -7,6 +7,9 @@ from typing import Callable
 import torch
 from torch import nn
 
+JOINT_STATE_DIM = 13  # the rotated joint state's row: [dg, v_pref, theta, r, vx, vy, px1, py1, vx1, vy1, r1, da, r + r1]
+SELF_STATE_DIM = 6  # the robot's part: the first 6 entries
+
 
 def mlp(in_dim: int, dims: list[int], last_relu: bool = False) -> nn.Sequential:
     """Linear layers of the given widths with ReLU between them (and after the last when ``last_relu``)."""

@@ -21,23 +21,22 @@ from torch import nn
 from torch.nn import functional as F
 
 from snce_nav.policies.base import decide_with_crowd
-from snce_nav.policies.layers import load_checked_state_dict, mlp
+from snce_nav.policies import single
+from snce_nav.policies.layers import JOINT_STATE_DIM, SELF_STATE_DIM, load_checked_state_dict, mlp
 from snce_nav.policies.registry import CHECKPOINT_DIR, register_policy
 from snce_nav.sim import rules
 from snce_nav.sim.config import Kinematics, SimConfig
 from snce_nav.sim.crowd_sim import CrowdObservation
 
-JOINT_STATE_DIM = 13  # [dg, v_pref, theta, r, vx, vy, px1, py1, vx1, vy1, r1, da, r + r1]
-SELF_STATE_DIM = 6  # the robot's part: the first 6 entries
 SPEED_SAMPLES = 5
 ROTATION_SAMPLES = 16
 NUM_ACTIONS = 1 + SPEED_SAMPLES * ROTATION_SAMPLES  # stop + speeds x headings = 81
 DEFAULT_CHECKPOINT = CHECKPOINT_DIR / "sarl.pt"
 UNICYCLE_CHECKPOINT = CHECKPOINT_DIR / "sarl-unicycle.pt"
-# candidate states per value-network call: chunks of about 1,024 states keep each layer's activations in the
-# cache (2.4x faster at B = 500 than 16,384; benchmarks/sarl_chunks.py: the values move in float32's last digits,
+# candidate states per value-network call: chunks of about 512 states keep each layer's activations in the
+# cache (2.8x faster at B = 500 than 16,384; benchmarks/sarl_chunks.py: the values move in float32's last digits,
 # no decision changes); a batch is cut into equal chunks, so no chunk is a small remainder
-_LOOKAHEAD_CHUNK = 1024
+_LOOKAHEAD_CHUNK = 512
 
 
 class LookaheadMode(str, Enum):
@@ -237,6 +236,16 @@ class SarlPolicy:
                              f"(kinematics='{self.kinematics.value}'; for {config.kinematics.value} use {other})")
         self.config = config
 
+    def _value_function(self):
+        """V(states, masks) for the lookahead: ``single.sarl_values`` on a SarlValueNetwork's own tensors (an
+        update in place, as the optimizer and load_state_dict make, is seen; read again when ``model`` is another
+        module), any other value module called as it is."""
+        if type(self.model) is not SarlValueNetwork:
+            return self.model
+        if getattr(self, "_weights_of", None) is not self.model:
+            self._weights_of, self._weights = self.model, single.Weights(self.model)
+        return lambda states, masks: single.sarl_values(self._weights, states, masks)
+
     def _require_config(self) -> SimConfig:
         if self.config is None:
             raise RuntimeError("SarlPolicy.act called before reset(config, batch_size)")
@@ -275,10 +284,11 @@ class SarlPolicy:
             obs.human_mask[:, None], robot_theta=next_theta)  # (B, 81, N, 13)
         states = torch.from_numpy(next_state.reshape(B * A, N, JOINT_STATE_DIM))
         masks = torch.from_numpy(np.repeat(obs.human_mask, A, axis=0))
+        value = self._value_function()
         with torch.inference_mode():
             pieces = max(1, round(B * A / _LOOKAHEAD_CHUNK))
-            next_value = torch.cat([self.model(s, m) for s, m in zip(torch.tensor_split(states, pieces),
-                                                                    torch.tensor_split(masks, pieces))]) \
+            next_value = torch.cat([value(s, m) for s, m in zip(torch.tensor_split(states, pieces),
+                                                                torch.tensor_split(masks, pieces))]) \
                 if B else torch.zeros(0)
         discount = np.power(c.gamma, c.dt * obs.robot_v_pref)[:, None]  # (B, 1)
         return reward + discount * next_value.double().numpy().reshape(B, A), actions

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
-from snce_nav.policies.sarl import SELF_STATE_DIM
+from snce_nav.policies.layers import SELF_STATE_DIM
 
 
 class Weights:
@@ -90,6 +90,11 @@ def to_world(vx: float, vy: float, cos: float, sin: float) -> np.ndarray:
     return np.array([[vx * cos - vy * sin, vx * sin + vy * cos]])
 
 
+def _everyone(mask: torch.Tensor) -> bool:
+    """Every human of every state in view (and at least one human slot)."""
+    return mask.shape[-1] > 0 and bool(mask.all())
+
+
 def _present_mean(e: torch.Tensor, mask: torch.Tensor, everyone: bool) -> torch.Tensor:
     """The mean of the present humans' embeddings. With everyone present the mask multiplies by 1 and divides
     by N: the same sums without those operations (x * 1 is x, and the sum runs over the same values)."""
@@ -107,7 +112,7 @@ def _masked_softmax(scores: torch.Tensor, mask: torch.Tensor, everyone: bool) ->
 
 def imitation_velocity(w: Weights, head: str, state: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """``ImitationNetwork(encoder="sarl")`` forward's velocity (1, 2) (SocialAttentionEncoder, then the head)."""
-    everyone = bool(mask.all())
+    everyone = _everyone(mask)
     e = w.relu("encoder.mlp1.2", w.relu("encoder.mlp1.0", state))
     mean = _present_mean(e, mask, everyone)
     hidden = torch.relu(w.linear("encoder.attention_e", e) + w.linear("encoder.attention_g", mean).unsqueeze(1))
@@ -120,7 +125,7 @@ def imitation_velocity(w: Weights, head: str, state: torch.Tensor, mask: torch.T
 def rainbow_q_values(w: Weights, atoms: int, actions: int, support: torch.Tensor, state: torch.Tensor,
                      mask: torch.Tensor) -> torch.Tensor:
     """``RainbowNetwork.q_values`` in evaluation (mean weights): (1, actions)."""
-    everyone = bool(mask.all())
+    everyone = _everyone(mask)
     e = w.relu("interaction.mlp1.2", w.relu("interaction.mlp1.0", state))
     mean = _present_mean(e, mask, everyone)
     first_w, first_b = w.tensors["interaction.attention.0.weight"], w.tensors["interaction.attention.0.bias"]
@@ -134,3 +139,25 @@ def rainbow_q_values(w: Weights, atoms: int, actions: int, support: torch.Tensor
     advantage = w.linear("advantage.1", w.relu("advantage.0", h)).view(-1, actions, atoms)
     log_p = F.log_softmax(value + advantage - advantage.mean(1, keepdim=True), dim=-1)
     return (log_p.exp() * support).sum(-1)
+
+
+def _linear_relu(w: Weights, name: str, x: torch.Tensor) -> torch.Tensor:
+    return torch.relu_(w.linear(name, x))  # in place on the fresh product: the same values, no second tensor
+
+
+def sarl_values(w: Weights, state: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """``SarlValueNetwork.forward`` for inference (no autograd): (B, N, 13), (B, N) -> (B,), equal to the bit.
+
+    The lookahead's value pass at every batch size, not only one observation: the ReLUs in place and, with
+    everyone in view, the mask's operations left out (the same values)."""
+    everyone = _everyone(mask)
+    e = _linear_relu(w, "mlp1.2", _linear_relu(w, "mlp1.0", state))
+    mean = _present_mean(e, mask, everyone)
+    first_w, first_b = w.tensors["attention.0.weight"], w.tensors["attention.0.bias"]
+    width = e.shape[-1]
+    hidden = torch.relu_(F.linear(e, first_w[:, :width], first_b) + F.linear(mean, first_w[:, width:]).unsqueeze(1))
+    scores = w.linear("attention.4", _linear_relu(w, "attention.2", hidden)).squeeze(-1)
+    attended = (_masked_softmax(scores, mask, everyone).unsqueeze(-1) * w.linear("mlp2.2", _linear_relu(w, "mlp2.0", e))).sum(1)
+    x = torch.cat([state[:, 0, :SELF_STATE_DIM], attended], dim=1)
+    x = _linear_relu(w, "mlp3.4", _linear_relu(w, "mlp3.2", _linear_relu(w, "mlp3.0", x)))
+    return w.linear("mlp3.6", x).squeeze(-1)
