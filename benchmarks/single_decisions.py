@@ -15,7 +15,6 @@ import argparse
 import json
 import os
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -25,9 +24,9 @@ sys.path.insert(0, str(REPO))
 
 from snce_nav.eval.metrics import summarize  # noqa: E402
 from snce_nav.eval.rollout import run_batch  # noqa: E402
+from snce_nav.jobs.bench import decision_latency  # noqa: E402
 from snce_nav.policies.registry import make_policy  # noqa: E402
 from snce_nav.sim.config import SimConfig, phase_seeds  # noqa: E402
-from snce_nav.sim.crowd_sim import CrowdSim  # noqa: E402
 
 NAMES = ("bc-snce", "bc-vanilla", "bc-random", "rainbow", "rainbow-snce")
 KEYS = ("success_rate", "collision_rate", "timeout_rate", "nav_time", "reward_mean")
@@ -37,34 +36,16 @@ def one_at_a_time(policy, config: SimConfig, seeds) -> list:
     return [run_batch(policy, config, [seed])[0] for seed in seeds]
 
 
-def latency(policy, config: SimConfig, episodes: int = 10) -> dict:
-    sim = CrowdSim(config)
-    policy.reset(config, 1)
-    obs = sim.reset([1000])
-    for _ in range(20):
-        policy.act(obs)
-    waits = []
-    for seed in phase_seeds("test", episodes):
-        obs = sim.reset([seed])
-        while not sim.done[0]:
-            t0 = time.perf_counter()
-            action = policy.act(obs)
-            waits.append(time.perf_counter() - t0)
-            obs, _ = sim.step(action)
-    return {"p50_ms": round(float(np.percentile(waits, 50)) * 1e3, 4),
-            "p99_ms": round(float(np.percentile(waits, 99)) * 1e3, 4), "decisions": len(waits)}
-
-
 def compare(name: str, episodes: int) -> dict:
     config, seeds = SimConfig(), phase_seeds("test", episodes)
     policy = make_policy(name)
     if getattr(policy, "single", None) is None:
         return {"name": name, "ok": False, "error": "no one-observation path"}
     fast = one_at_a_time(policy, config, seeds)
-    fast_latency = latency(policy, config)
+    fast_latency = decision_latency(policy, config)
     layers, policy.single = policy.single, None
     slow = one_at_a_time(policy, config, seeds)
-    torch_latency = latency(policy, config)
+    torch_latency = decision_latency(policy, config)
     policy.single = layers
     same = sum(a.outcome == b.outcome and a.steps == b.steps and abs(a.ret - b.ret) < 1e-9
                for a, b in zip(fast, slow))

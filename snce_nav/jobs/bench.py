@@ -117,32 +117,39 @@ def run_bench(repeats: int = 3, b1_episodes: int = 50, process_runs: int = 5) ->
 DECISION_POLICIES = {"sarl": "sarl_decision", "bc-snce": "bc_snce_decision", "rainbow-snce": "rainbow_snce_decision"}
 
 
-def decision_figures(episodes: int = 10) -> dict:
-    """Decision latency at B = 1 in process: the wall time of each ``policy.act`` (one observation) along the
-    first ``episodes`` test cases, each policy deciding its own episodes (after 20 decisions not counted);
-    p50 and p99 in ms per shipped policy, keys ``<policy>_decision_p50_ms`` / ``_p99_ms``."""
+def decision_latency(policy, config: SimConfig, episodes: int = 10) -> dict:
+    """The wall time of each ``policy.act`` (one observation, B = 1) along the first ``episodes`` test cases, the
+    policy deciding its own episodes, after 20 decisions not counted: p50 and p99 in ms, and the count."""
     import numpy as np
 
-    from snce_nav.policies.registry import make_policy
     from snce_nav.sim.crowd_sim import CrowdSim
 
-    config, out = SimConfig(), {}
+    sim = CrowdSim(config)
+    policy.reset(config, 1)
+    obs = sim.reset([1000])
+    for _ in range(20):
+        policy.act(obs)
+    waits = []
+    for seed in phase_seeds("test", episodes):
+        obs = sim.reset([seed])
+        while not sim.done[0]:
+            t0 = time.perf_counter()
+            action = policy.act(obs)
+            waits.append(time.perf_counter() - t0)
+            obs, _ = sim.step(action)
+    return {"p50_ms": round(float(np.percentile(waits, 50)) * 1e3, 4),
+            "p99_ms": round(float(np.percentile(waits, 99)) * 1e3, 4), "decisions": len(waits)}
+
+
+def decision_figures(episodes: int = 10) -> dict:
+    """Decision latency at B = 1 in process (``decision_latency``) per shipped policy, keys
+    ``<policy>_decision_p50_ms`` / ``_p99_ms``."""
+    from snce_nav.policies.registry import make_policy
+
+    out = {}
     for name, key in DECISION_POLICIES.items():
-        policy, sim = make_policy(name), CrowdSim(config)
-        policy.reset(config, 1)
-        obs = sim.reset([1000])
-        for _ in range(20):
-            policy.act(obs)
-        waits = []
-        for seed in phase_seeds("test", episodes):
-            obs = sim.reset([seed])
-            while not sim.done[0]:
-                t0 = time.perf_counter()
-                action = policy.act(obs)
-                waits.append(time.perf_counter() - t0)
-                obs, _ = sim.step(action)
-        out[f"{key}_p50_ms"] = round(float(np.percentile(waits, 50)) * 1e3, 4)
-        out[f"{key}_p99_ms"] = round(float(np.percentile(waits, 99)) * 1e3, 4)
+        figures = decision_latency(make_policy(name), SimConfig(), episodes)
+        out[f"{key}_p50_ms"], out[f"{key}_p99_ms"] = figures["p50_ms"], figures["p99_ms"]
     return out
 
 
