@@ -92,26 +92,29 @@ def rotate_joint_state(
     rot = np.arctan2(to_goal[..., 1], to_goal[..., 0])
     cos, sin = np.cos(rot)[..., None], np.sin(rot)[..., None]  # (..., 1): broadcast over humans
     dg = np.hypot(to_goal[..., 0], to_goal[..., 1])
-    v_pref, radius = np.broadcast_to(robot_v_pref, dg.shape), np.broadcast_to(robot_radius, dg.shape)
-    vx = robot_vel[..., 0:1] * cos + robot_vel[..., 1:2] * sin
-    vy = robot_vel[..., 1:2] * cos - robot_vel[..., 0:1] * sin
     rel = human_pos - robot_pos[..., None, :]  # (..., N, 2)
     px1 = rel[..., 0] * cos + rel[..., 1] * sin
-    py1 = rel[..., 1] * cos - rel[..., 0] * sin
-    vx1 = human_vel[..., 0] * cos + human_vel[..., 1] * sin
-    vy1 = human_vel[..., 1] * cos - human_vel[..., 0] * sin
-    da = np.hypot(rel[..., 0], rel[..., 1])
     shape = px1.shape  # (..., N), robot and human leading dims broadcast
-    r1 = np.broadcast_to(human_radius, shape)
-    human = np.stack([px1, py1, vx1, vy1, r1, da, radius[..., None] + r1], axis=-1)
+    # each entry computed in float64 and stored into the float32 rows (the cast of astype, without the float64
+    # copy of the whole state)
+    out = np.empty(shape + (JOINT_STATE_DIM,), dtype=np.float32)
+    out[..., 6] = px1
+    out[..., 7] = rel[..., 1] * cos - rel[..., 0] * sin
+    out[..., 8] = human_vel[..., 0] * cos + human_vel[..., 1] * sin
+    out[..., 9] = human_vel[..., 1] * cos - human_vel[..., 0] * sin
+    out[..., 10] = human_radius
+    out[..., 11] = np.hypot(rel[..., 0], rel[..., 1])
+    radius = np.broadcast_to(robot_radius, dg.shape)
+    out[..., 12] = radius[..., None] + human_radius
     if human_mask is not None:
-        human = np.where(human_mask[..., None], human, 0.0)
-    theta = np.zeros_like(dg) if robot_theta is None else np.broadcast_to(robot_theta, dg.shape) - rot
-    robot = np.stack([dg, v_pref, theta, radius], axis=-1)  # (..., 4)
-    robot = np.concatenate([np.broadcast_to(robot[..., None, :], shape + (4,)),
-                            np.broadcast_to(vx[..., None], shape + (1,)),
-                            np.broadcast_to(vy[..., None], shape + (1,))], axis=-1)
-    return np.concatenate([robot, human], axis=-1).astype(np.float32)
+        out[..., SELF_STATE_DIM:][~np.broadcast_to(human_mask, shape)] = 0.0
+    out[..., 0] = dg[..., None]
+    out[..., 1] = np.broadcast_to(robot_v_pref, dg.shape)[..., None]
+    out[..., 2] = 0.0 if robot_theta is None else (np.broadcast_to(robot_theta, dg.shape) - rot)[..., None]
+    out[..., 3] = radius[..., None]
+    out[..., 4] = robot_vel[..., 0:1] * cos + robot_vel[..., 1:2] * sin
+    out[..., 5] = robot_vel[..., 1:2] * cos - robot_vel[..., 0:1] * sin
+    return out
 
 
 def observation_state(obs: CrowdObservation, unicycle: bool = False) -> tuple[np.ndarray, np.ndarray]:
