@@ -9,8 +9,11 @@ on weight tensors fetched once (``Weights``); the rotated joint state is built w
 ``sarl.rotate_joint_state`` on one row (the same values to the bit). tests/test_single.py checks both;
 ``python benchmarks/single_decisions.py`` plays the 500 test cases both ways.
 
-Only for weights that do not change (a loaded checkpoint): the tensors are the module's own, so a module
-trained in place afterwards would be read as it is then, but its structure is fixed here.
+The tensors are the module's own (``state_dict`` shares their storage), so an update in place, as an optimizer
+or ``load_state_dict`` makes, is seen; a parameter replaced by another tensor is not, which is why the imitation
+and Rainbow policies use this path only for a loaded checkpoint (``frozen``), and the SARL lookahead reads the
+tensors again when its policy is given another module. ``sarl_values`` is the lookahead's value pass at every
+batch size, not only one observation.
 """
 from __future__ import annotations
 
