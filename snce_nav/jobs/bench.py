@@ -107,6 +107,9 @@ def run_bench(repeats: int = 3, b1_episodes: int = 50, process_runs: int = 5) ->
         "machine": platform.machine(),
         "load_average": [round(x, 2) for x in os.getloadavg()],
     }
+    import torch
+
+    result["torch_threads"] = torch.get_num_threads()  # the decision figures' (intra-op threads)
     result.update(gym_figures(repeats))
     result.update(decision_figures())
     if process_runs > 0:
