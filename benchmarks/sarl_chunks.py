@@ -67,7 +67,7 @@ def main() -> int:
     if args.json is not None:
         args.json.write_text(json.dumps({"command": f"python benchmarks/sarl_chunks.py --json {args.json}",
                                          "chosen_chunk_states": chosen, "cpus": os.cpu_count(),
-                                         "load_average": [round(x, 2) for x in os.getloadavg()], "rows": rows},
+                                         "load_average": [round(x, 2) for x in os.getloadavg()], "chunks": rows},
                                         indent=1) + "\n")
     return 0 if same else 1
 
