@@ -263,21 +263,23 @@ class ImitationPolicy:
         operations on one row, so the same action to the bit."""
         if not obs.active[0]:
             return np.zeros((1, 2))
-        state, mask, cos, sin = single.observation_inputs(obs)
-        vx, vy = single.imitation_velocity(self.single, self.model.head_kind, state, mask)[0].tolist()
-        wx, wy = vx * cos - vy * sin, vx * sin + vy * cos  # from_goal_frame's operations on floats
+        wx, wy = self._world_velocity_one(obs, unicycle=False)
         if self.model.clip_speed:
             scale = min(1.0, float(obs.robot_v_pref[0]) / max(float(np.hypot(wx, wy)), 1e-12))
             wx, wy = wx * scale, wy * scale
         return np.array([[wx, wy]])
 
+    def _world_velocity_one(self, obs: CrowdObservation, unicycle: bool) -> tuple[float, float]:
+        """The network's velocity for episode 0, in the world frame (policies.single; under inference mode)."""
+        state, mask, cos, sin = single.observation_inputs(obs, unicycle)
+        vx, vy = single.imitation_velocity(self.single, self.model.head_kind, state, mask)[0].tolist()
+        return single.from_goal_frame(vx, vy, cos, sin)
+
     @torch.inference_mode()
     def _decide(self, obs: CrowdObservation) -> np.ndarray:
         unicycle = self.config.kinematics is Kinematics.UNICYCLE
         if self.single is not None and obs.batch_size == 1:
-            state, mask, cos, sin = single.observation_inputs(obs, unicycle)
-            vx, vy = single.imitation_velocity(self.single, self.model.head_kind, state, mask)[0].tolist()
-            world = single.to_world(vx, vy, cos, sin)
+            world = np.array([self._world_velocity_one(obs, unicycle)])
         elif self.model.encoder_kind == "world":
             state = world_joint_state(obs.robot_pos, obs.robot_vel, obs.robot_goal, obs.human_pos, obs.human_vel)
             v, _ = self.model(torch.as_tensor(state), torch.as_tensor(obs.human_mask))

@@ -69,7 +69,7 @@ class RainbowPolicy:
                 q = single.rainbow_q_values(self.single, self.model.config.atoms, NUM_ACTIONS, self.model.support,
                                             state, mask)
             vx, vy = holonomic_actions(obs.robot_v_pref[0])[int(q.argmax())]  # world_actions' operations
-            return single.to_world(vx, vy, cos, sin)
+            return np.array([single.from_goal_frame(vx, vy, cos, sin)])
         out = np.zeros((obs.batch_size, 2))
         active = np.flatnonzero(obs.active)
         if len(active):

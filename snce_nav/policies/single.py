@@ -88,9 +88,9 @@ def observation_inputs(obs, unicycle: bool = False) -> tuple[torch.Tensor, torch
     return torch.from_numpy(state[None]), torch.from_numpy(obs.human_mask[:1]), cos, sin
 
 
-def to_world(vx: float, vy: float, cos: float, sin: float) -> np.ndarray:
-    """``sarl.from_goal_frame`` of one goal-frame vector, (1, 2): the same float64 operations on scalars."""
-    return np.array([[vx * cos - vy * sin, vx * sin + vy * cos]])
+def from_goal_frame(vx: float, vy: float, cos: float, sin: float) -> tuple[float, float]:
+    """``sarl.from_goal_frame`` of one goal-frame vector: the same float64 operations on scalars."""
+    return vx * cos - vy * sin, vx * sin + vy * cos
 
 
 def _everyone(mask: torch.Tensor) -> bool:
