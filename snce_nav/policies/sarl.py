@@ -231,6 +231,8 @@ class SarlPolicy:
         self.epsilon = epsilon
         self.rng = rng if rng is not None else np.random.default_rng(0)
         self.config: SimConfig | None = None
+        self._weights_of: nn.Module | None = None  # the module whose tensors _weights holds
+        self._weights: single.Weights | None = None
 
     def reset(self, config: SimConfig, batch_size: int) -> None:
         if config.kinematics is not self.kinematics:
@@ -245,7 +247,7 @@ class SarlPolicy:
         module), any other value module called as it is."""
         if type(self.model) is not SarlValueNetwork:
             return self.model
-        if getattr(self, "_weights_of", None) is not self.model:
+        if self._weights_of is not self.model:
             self._weights_of, self._weights = self.model, single.Weights(self.model)
         return lambda states, masks: single.sarl_values(self._weights, states, masks)
 
