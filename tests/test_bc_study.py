@@ -120,11 +120,24 @@ def test_a_saved_result_is_never_replaced_by_its_run_trained_again(demo_bag, tmp
     assert json.loads((results / "bc-table-official.json").read_text())["rows"] == report["rows"]
 
 
-def test_reproduce_ablation_trains_its_rows_on_validation(demo_bag, tmp_path):
+def ablation_args(demo_bag, root):
+    """bc-ablation of vanilla on toy sizes, into ``root``/runs and ``root``/results."""
+    return ["reproduce", "bc-ablation", "--data", str(demo_bag), "--demos", "30", "--epochs", "1", "--seeds", "0",
+            "--eval-episodes", "3", "--runs", str(root / "runs"), "--results", str(root / "results"),
+            "--index", str(root / "results"), "--methods", "vanilla"]
+
+
+@pytest.fixture(scope="module")
+def vanilla_ablation(demo_bag, tmp_path_factory):
+    """One toy bc-ablation run, read by the tests below (the ones that change it work on a copy)."""
+    root = tmp_path_factory.mktemp("ablation")
+    assert main(ablation_args(demo_bag, root)) == 0
+    return root
+
+
+def test_reproduce_ablation_trains_its_rows_on_validation(vanilla_ablation):
+    tmp_path = vanilla_ablation
     results = tmp_path / "results"
-    assert main(["reproduce", "bc-ablation", "--data", str(demo_bag), "--demos", "30", "--epochs", "1",
-                 "--seeds", "0", "--eval-episodes", "3", "--runs", str(tmp_path / "runs"), "--results", str(results),
-                 "--index", str(results), "--methods", "vanilla"]) == 0
     report = json.loads((results / "bc-ablation.json").read_text())
     phases = [r["spec"]["eval_phase"] for r in report["rows"]]
     assert phases.count("test") == 2 and set(phases[:-2]) == {"val"}
@@ -171,17 +184,14 @@ def test_reproduce_bc_weights_runs_ours_with_the_official_weights_on_validation(
     assert "--weight does not go with the presets" in capsys.readouterr().err
 
 
-def test_reuse_results_goes_on_from_the_results_of_another_machine(demo_bag, tmp_path, capsys):
+def test_reuse_results_goes_on_from_the_results_of_another_machine(demo_bag, vanilla_ablation, tmp_path, capsys):
     results, runs = tmp_path / "results", tmp_path / "runs"
-    args = ["reproduce", "bc-ablation", "--data", str(demo_bag), "--demos", "30", "--epochs", "1", "--seeds", "0",
-            "--eval-episodes", "3", "--runs", str(runs), "--results", str(results), "--index", str(results),
-            "--methods", "vanilla"]
-    assert main(args) == 0
+    args = ablation_args(demo_bag, tmp_path)
+    # elsewhere: the results copied, no run directories, and two results missing, one of a row that evaluates the
+    # official test run's checkpoints, one of a row that trains
+    shutil.copytree(vanilla_ablation / "results", results)
     rows = json.loads((results / "bc-ablation.json").read_text())["rows"]
     name = {(r["spec"]["preset"], r["spec"]["steps"], r["spec"]["eval_phase"]): r["runs"][0] for r in rows}
-    # elsewhere: no run directories, and two results missing, one of a row that evaluates the official test run's
-    # checkpoints, one of a row that trains
-    shutil.rmtree(runs)
     for key in (("official", None, "val"), ("official", 2, "val")):
         (results / "runs" / f"{name[key]}.json").unlink()
     capsys.readouterr()

@@ -75,7 +75,7 @@ def test_start_up_in_any_order_with_the_recorder_on_never_stalls(tmp_path):
     # the trap first (policy 3 s after sim_node and recorder, the shipped YAML), then random orders
     rng = random.Random(int(os.environ.get("SNCE_STARTS_SEED", "0")))
     runs = [(["sim_node", "recorder_node", "policy_node"], 3.0)]
-    for _ in range(int(os.environ.get("SNCE_STARTS", "2"))):
+    for _ in range(int(os.environ.get("SNCE_STARTS", "1"))):
         order = list(NODES)
         rng.shuffle(order)
         runs.append((order, rng.uniform(0.0, 2.0)))

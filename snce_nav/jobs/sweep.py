@@ -33,7 +33,7 @@ from typing import Any, Callable
 from snce_nav.errors import SnceNavError
 
 RETRIES = 3  # Ray task attempts after the first when the worker running it dies
-POLL_S = 1.0  # how often the local pool looks at its subprocesses
+POLL_S = 0.05  # how often the local pool looks at its subprocesses (a finished run is followed at once)
 CONNECT_TIMEOUT_S = 10.0  # for the head of a cluster given by address to accept a connection
 
 
