@@ -11,6 +11,7 @@ import sys
 import numpy as np
 import pytest
 
+from snce_nav.cli.main import main
 from snce_nav.eval.stats import mean_interval, student_t_quantile, welch_interval
 from snce_nav.studies.results import portable
 from snce_nav.studies.rl_offline import SHARES, contrast_interval, offline_claims
@@ -36,7 +37,7 @@ def test_saved_results_name_paths_inside_the_checkout_relatively(tmp_path):
                                                 "elsewhere": "/opt/data/x", "name": "runs"}}
 
 
-def test_rl_online_on_a_tiny_configuration(tmp_path):
+def test_rl_online_on_a_tiny_configuration(tmp_path, capsys):
     sim = tmp_path / "sim.yaml"
     sim.write_text("time_limit: 6.0\nhuman_num: 3\n")
     results = tmp_path / "results"
@@ -56,14 +57,14 @@ def test_rl_online_on_a_tiny_configuration(tmp_path):
     md = (results / "rl-online.md").read_text()
     assert "| episodes | Vanilla | Random | Social-NCE |" in md and "Claims of the paper, tested" in md
     assert (results / "rl-online.png").stat().st_size > 10_000
-    second = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
-    assert second.returncode == 0 and "6 of 6 runs already done; 0 to run" in second.stdout
+    # asked again (in this process: the command line was tested above): nothing runs
+    capsys.readouterr()
+    assert main(cmd[3:]) == 0 and "6 of 6 runs already done; 0 to run" in capsys.readouterr().out
     # the report again from the saved results alone, with the runs gone
     assert len(list((results / "runs" / "rl-online").glob("*_s[01]_e12.json"))) == 6
     shutil.rmtree(tmp_path / "runs")
     first = (results / "rl-online.json").read_text()
-    again = subprocess.run(cmd + ["--report-only"], capture_output=True, text=True, timeout=120)
-    assert again.returncode == 0, again.stdout[-2000:] + again.stderr[-2000:]
+    assert main([*cmd[3:], "--report-only"]) == 0
     assert (results / "rl-online.json").read_text() == first
 
 
