@@ -68,7 +68,7 @@ def test_rl_online_on_a_tiny_configuration(tmp_path, capsys):
     assert (results / "rl-online.json").read_text() == first
 
 
-def test_rl_offline_on_a_tiny_configuration(tmp_path):
+def test_rl_offline_on_a_tiny_configuration(tmp_path, capsys):
     sim = tmp_path / "sim.yaml"
     sim.write_text("time_limit: 6.0\nhuman_num: 3\n")
     results = tmp_path / "results"
@@ -103,13 +103,13 @@ def test_rl_offline_on_a_tiny_configuration(tmp_path):
     # the report again from the saved results alone, with the runs gone
     shutil.rmtree(tmp_path / "runs")
     first = (results / "rl-offline.json").read_text()
-    again = subprocess.run(cmd + ["--report-only"], capture_output=True, text=True, timeout=120)
-    assert again.returncode == 0, again.stdout[-2000:] + again.stderr[-2000:]
+    assert main([*cmd[3:], "--report-only"]) == 0  # in this process: the command line was tested above
     assert (results / "rl-offline.json").read_text() == first
     (results / "runs" / "rl-offline" / "social_n50_s0_u4.json").unlink()
-    gone = subprocess.run(cmd + ["--report-only"], capture_output=True, text=True, timeout=120)
-    assert gone.returncode != 0 and "social_n50_s0_u4.json: no result of this run (1 of 7 missing)" in gone.stderr
-    assert "Traceback" not in gone.stderr
+    capsys.readouterr()
+    assert main([*cmd[3:], "--report-only"]) != 0
+    err = capsys.readouterr().err
+    assert "social_n50_s0_u4.json: no result of this run (1 of 7 missing)" in err and "Traceback" not in err
 
 
 # ---------------------------------------------------------------------------------------- the claims' states
