@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from snce_nav.cli.main import main
 from snce_nav.policies.rainbow_policy import load_rainbow_network
 from snce_nav.rl.offline import bag_transitions
 from snce_nav.rl.train import ship
@@ -40,7 +41,7 @@ def _episodes(out: Path) -> list[int]:
             if "outcome" in json.loads(line)]
 
 
-def test_a_killed_run_resumes_from_its_checkpoint_and_a_nan_loss_stops_it(tmp_path):
+def test_a_killed_run_resumes_from_its_checkpoint_and_a_nan_loss_stops_it(tmp_path, capsys):
     out = tmp_path / "run"
     tiny = _tiny(tmp_path)
     bags = tmp_path / "online"  # the run records its episodes: a killed session leaves a cut bag behind
@@ -85,8 +86,8 @@ def test_a_killed_run_resumes_from_its_checkpoint_and_a_nan_loss_stops_it(tmp_pa
 
     # a finished run asked again: nothing retrained or re-evaluated; shipping copies its weights and card
     before = (out / "run.json").read_text()
-    again = subprocess.run(_cli(*tiny, "--out", str(out)), env=ENV, capture_output=True, text=True, timeout=60)
-    assert again.returncode == 0 and (out / "run.json").read_text() == before
+    # (this and the runs below in this process: the command line was tested above)
+    assert main(_cli(*tiny, "--out", str(out))[3:]) == 0 and (out / "run.json").read_text() == before
     shipped = ship(card, "rainbow", tmp_path / "checkpoints")
     assert json.loads(shipped.read_text())["checkpoint"] == "rainbow.pt"
     load_rainbow_network(tmp_path / "checkpoints" / "rainbow.pt")
@@ -96,14 +97,13 @@ def test_a_killed_run_resumes_from_its_checkpoint_and_a_nan_loss_stops_it(tmp_pa
     state["online"]["feature.weight"][0, 0] = float("nan")
     torch.save(state, out / "state.pt")
     updates = state["counters"]["updates"]
-    nan = subprocess.run(_cli(*tiny, "--out", str(out), "--episodes", "48"), env=ENV, capture_output=True,
-                         text=True, timeout=120)
-    assert nan.returncode == 2
-    lines = nan.stderr.strip().splitlines()
-    assert len(lines) == 1 and f"non-finite loss at update {updates + 1}" in lines[0], nan.stderr
+    capsys.readouterr()
+    assert main(_cli(*tiny, "--out", str(out), "--episodes", "48")[3:]) == 2
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and f"non-finite loss at update {updates + 1}" in lines[0], err
 
     # another run's settings in the same directory: refused, naming the file and the setting
-    other = subprocess.run(_cli(*tiny, "--out", str(out), "--n-step", "2"), env=ENV, capture_output=True,
-                           text=True, timeout=60)
-    assert other.returncode == 2 and "n_step" in other.stderr and "state.pt" in other.stderr
-    assert len(other.stderr.strip().splitlines()) == 1
+    assert main(_cli(*tiny, "--out", str(out), "--n-step", "2")[3:]) == 2
+    err = capsys.readouterr().err
+    assert "n_step" in err and "state.pt" in err and len(err.strip().splitlines()) == 1
