@@ -241,6 +241,42 @@ def solve_agent(sx, sy, svx, svy, sr, vmax, prefx, prefy, opos, ovel, orad, oval
 
 
 @_kernel
+def gather_neighbours(opos, ovel, orad, ovalid, pos, vel, radius, valid, e, skip, pad, m):
+    """Agents 0.. of episode e (all but ``skip``, in index order) into an ORCA problem's neighbour arrays from
+    slot m on, in the solver's float32, every radius padded by 0.01 + ``pad``; the next free slot."""
+    for j in range(pos.shape[1]):
+        if j == skip:
+            continue
+        put_neighbour(opos, ovel, orad, ovalid, m, pos[e, j, 0], pos[e, j, 1], vel[e, j, 0], vel[e, j, 1],
+                      radius[e, j] + 0.01 + pad, valid[e, j])
+        m += 1
+    return m
+
+
+@_kernel
+def put_neighbour(opos, ovel, orad, ovalid, m, px, py, vx, vy, padded_radius, present):
+    """One neighbour into slot m of an ORCA problem's arrays, in the solver's float32."""
+    opos[m, 0] = np.float32(px)
+    opos[m, 1] = np.float32(py)
+    ovel[m, 0] = np.float32(vx)
+    ovel[m, 1] = np.float32(vy)
+    orad[m] = np.float32(padded_radius)
+    ovalid[m] = present
+
+
+@_kernel
+def towards_goal(px, py, gx, gy):
+    """The preferred velocity from (px, py) towards the goal (gx, gy), clipped to unit length, in double as the
+    reference computes it."""
+    dx = gx - px
+    dy = gy - py
+    speed = np.sqrt(dx * dx + dy * dy)
+    if speed > 1.0:
+        return dx / speed, dy / speed
+    return dx, dy
+
+
+@_kernel
 def _orca_kernel(pos, vel, radius, valid, max_speed, pref, range_sq, max_neighbors, inv_th, inv_ts, out):
     P, K = radius.shape
     scratch = np.empty((4, K), dtype=np.float32)
@@ -275,24 +311,8 @@ def _crowd_kernel(pos, vel, goal, radius, valid, solve, max_speed, safety, range
         for i in range(M):
             if not solve[e, i]:
                 continue
-            m = 0
-            for j in range(M):
-                if j == i:
-                    continue
-                opos[m, 0] = np.float32(pos[e, j, 0])
-                opos[m, 1] = np.float32(pos[e, j, 1])
-                ovel[m, 0] = np.float32(vel[e, j, 0])
-                ovel[m, 1] = np.float32(vel[e, j, 1])
-                orad[m] = np.float32(radius[e, j] + 0.01 + safety[e, i])
-                ovalid[m] = valid[e, j]
-                m += 1
-            # preferred velocity towards the goal, clipped to unit length, in double as the reference
-            gx = goal[e, i, 0] - pos[e, i, 0]
-            gy = goal[e, i, 1] - pos[e, i, 1]
-            speed = np.sqrt(gx * gx + gy * gy)
-            if speed > 1.0:
-                gx = gx / speed
-                gy = gy / speed
+            m = gather_neighbours(opos, ovel, orad, ovalid, pos, vel, radius, valid, e, i, safety[e, i], 0)
+            gx, gy = towards_goal(pos[e, i, 0], pos[e, i, 1], goal[e, i, 0], goal[e, i, 1])
             solve_agent(np.float32(pos[e, i, 0]), np.float32(pos[e, i, 1]), np.float32(vel[e, i, 0]),
                         np.float32(vel[e, i, 1]), np.float32(radius[e, i] + 0.01 + safety[e, i]),
                         np.float32(max_speed[e, i]), np.float32(gx), np.float32(gy), opos, ovel, orad, ovalid, m,

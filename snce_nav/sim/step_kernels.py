@@ -79,31 +79,13 @@ def _humans_next(e, robot_pos, robot_vel, robot_goal, robot_radius, human_pos, h
             nv[n, 0] = 0.0
             nv[n, 1] = 0.0
             continue
-        m = 0
-        for j in range(N):
-            if j == n:
-                continue
-            opos[m, 0] = np.float32(human_pos[e, j, 0])
-            opos[m, 1] = np.float32(human_pos[e, j, 1])
-            ovel[m, 0] = np.float32(human_vel[e, j, 0])
-            ovel[m, 1] = np.float32(human_vel[e, j, 1])
-            orad[m] = np.float32(human_radius[e, j] + 0.01 + safety)
-            ovalid[m] = human_mask[e, j]
-            m += 1
+        m = orca.gather_neighbours(opos, ovel, orad, ovalid, human_pos, human_vel, human_radius, human_mask, e, n,
+                                   safety, 0)
         if cfg[9] != 0.0:
-            opos[m, 0] = np.float32(robot_pos[e, 0])
-            opos[m, 1] = np.float32(robot_pos[e, 1])
-            ovel[m, 0] = np.float32(robot_vel[e, 0])
-            ovel[m, 1] = np.float32(robot_vel[e, 1])
-            orad[m] = np.float32(robot_radius[e] + 0.01 + safety)
-            ovalid[m] = True
+            orca.put_neighbour(opos, ovel, orad, ovalid, m, robot_pos[e, 0], robot_pos[e, 1], robot_vel[e, 0],
+                               robot_vel[e, 1], robot_radius[e] + 0.01 + safety, True)
             m += 1
-        gx = human_goal[e, n, 0] - human_pos[e, n, 0]
-        gy = human_goal[e, n, 1] - human_pos[e, n, 1]
-        speed = np.sqrt(gx * gx + gy * gy)
-        if speed > 1.0:
-            gx = gx / speed
-            gy = gy / speed
+        gx, gy = orca.towards_goal(human_pos[e, n, 0], human_pos[e, n, 1], human_goal[e, n, 0], human_goal[e, n, 1])
         orca.solve_agent(np.float32(human_pos[e, n, 0]), np.float32(human_pos[e, n, 1]),
                          np.float32(human_vel[e, n, 0]), np.float32(human_vel[e, n, 1]),
                          np.float32(human_radius[e, n] + 0.01 + safety), np.float32(human_v_pref[e, n]),
@@ -292,20 +274,9 @@ def _robot_orca(e, robot_pos, robot_vel, robot_goal, robot_radius, robot_v_pref,
                 res):
     """OrcaPolicy's velocity for episode e into res: the robot (last, after the humans in index order) solves its
     ORCA problem with every radius padded by ``safety``."""
-    N = human_pos.shape[1]
-    for j in range(N):
-        opos[j, 0] = np.float32(human_pos[e, j, 0])
-        opos[j, 1] = np.float32(human_pos[e, j, 1])
-        ovel[j, 0] = np.float32(human_vel[e, j, 0])
-        ovel[j, 1] = np.float32(human_vel[e, j, 1])
-        orad[j] = np.float32(human_radius[e, j] + 0.01 + safety)
-        ovalid[j] = human_mask[e, j]
-    gx = robot_goal[e, 0] - robot_pos[e, 0]
-    gy = robot_goal[e, 1] - robot_pos[e, 1]
-    speed = np.sqrt(gx * gx + gy * gy)
-    if speed > 1.0:
-        gx = gx / speed
-        gy = gy / speed
+    N = orca.gather_neighbours(opos, ovel, orad, ovalid, human_pos, human_vel, human_radius, human_mask, e, -1,
+                               safety, 0)
+    gx, gy = orca.towards_goal(robot_pos[e, 0], robot_pos[e, 1], robot_goal[e, 0], robot_goal[e, 1])
     orca.solve_agent(np.float32(robot_pos[e, 0]), np.float32(robot_pos[e, 1]), np.float32(robot_vel[e, 0]),
                      np.float32(robot_vel[e, 1]), np.float32(robot_radius[e] + 0.01 + safety),
                      np.float32(robot_v_pref[e]), np.float32(gx), np.float32(gy), opos, ovel, orad, ovalid, N,
