@@ -34,7 +34,7 @@ demo: $(STAMP)
 		--json results/demo.json --record results/demo_bag
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -p no:cacheprovider tests
+	$(BIN)/python -m pytest -q -p no:cacheprovider --durations=30 tests
 
 bench: $(STAMP)
 	$(BIN)/snce-nav bench --json results/bench.json
