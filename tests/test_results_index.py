@@ -8,6 +8,7 @@ import pytest
 
 from snce_nav.cli.main import main
 from snce_nav.eval.protocol import METRICS, mean_std, pool
+from snce_nav.studies.args import CAUSES
 from snce_nav.studies.bc_report import write_report
 from snce_nav.studies.index import index_markdown
 from snce_nav.studies.specs import Spec
@@ -67,7 +68,10 @@ def test_the_committed_index_holds_the_figures_quoted_for_the_bc_table():
 
 
 WINDOWS = sorted(p for p in RESULTS.rglob("*.json") if "pooled" in json.loads(p.read_text()))
-REPORTS = sorted(p for p in RESULTS.rglob("*.json") if "rows" in json.loads(p.read_text()))
+ROWS = sorted(p for p in RESULTS.rglob("*.json") if "rows" in json.loads(p.read_text()))
+# the imitation gap's experiments have their own report writer (bc_causes_report), redrawn below
+REPORTS = [p for p in ROWS if json.loads(p.read_text()).get("experiment") not in CAUSES]
+CAUSE_REPORTS = [p for p in ROWS if p not in REPORTS]
 
 
 @pytest.mark.parametrize("path", WINDOWS, ids=lambda p: str(p.relative_to(RESULTS)))
@@ -92,6 +96,22 @@ def test_the_committed_report_pages_are_what_their_json_makes(path, tmp_path):
     def undated(text):
         return re.sub(r" on \d{4}-\d\d-\d\d;", ";", text)
     assert undated(page) == undated(path.with_suffix(".md").read_text())
+
+
+@pytest.mark.parametrize("path", CAUSE_REPORTS, ids=lambda p: str(p.relative_to(RESULTS)))
+def test_the_committed_gap_reports_are_what_report_only_draws_from_the_committed_runs(path, tmp_path, monkeypatch):
+    # the report's own command with --report-only in a copy of the tree's layout: the committed run results and
+    # the other reports (which the page names when they list the same runs) linked, the page drawn anew
+    results = tmp_path / "docs" / "results"
+    results.mkdir(parents=True)
+    (results / "runs").symlink_to(RESULTS / "runs")
+    for other in RESULTS.glob("*.json"):
+        if other not in CAUSE_REPORTS:
+            (results / other.name).symlink_to(other)
+    monkeypatch.chdir(tmp_path)
+    assert main([*json.loads(path.read_text())["command"].split()[1:], "--report-only"]) == 0
+    for suffix in (".md", ".json"):
+        assert (results / path.name).with_suffix(suffix).read_bytes() == path.with_suffix(suffix).read_bytes()
 
 
 def test_an_experiment_rewrites_the_index_of_the_results_tree_it_reports_into(tmp_path):
