@@ -241,9 +241,10 @@ def solve_agent(sx, sy, svx, svy, sr, vmax, prefx, prefy, opos, ovel, orad, oval
 
 
 @_kernel
-def gather_neighbours(opos, ovel, orad, ovalid, pos, vel, radius, valid, e, skip, pad, m):
+def gather_neighbours(opos, ovel, orad, ovalid, pos, vel, radius, valid, e, skip, pad):
     """Agents 0.. of episode e (all but ``skip``, in index order) into an ORCA problem's neighbour arrays from
-    slot m on, in the solver's float32, every radius padded by 0.01 + ``pad``; the next free slot."""
+    slot 0 on, in the solver's float32, every radius padded by 0.01 + ``pad``; the next free slot."""
+    m = 0
     for j in range(pos.shape[1]):
         if j == skip:
             continue
@@ -311,7 +312,7 @@ def _crowd_kernel(pos, vel, goal, radius, valid, solve, max_speed, safety, range
         for i in range(M):
             if not solve[e, i]:
                 continue
-            m = gather_neighbours(opos, ovel, orad, ovalid, pos, vel, radius, valid, e, i, safety[e, i], 0)
+            m = gather_neighbours(opos, ovel, orad, ovalid, pos, vel, radius, valid, e, i, safety[e, i])
             gx, gy = towards_goal(pos[e, i, 0], pos[e, i, 1], goal[e, i, 0], goal[e, i, 1])
             solve_agent(np.float32(pos[e, i, 0]), np.float32(pos[e, i, 1]), np.float32(vel[e, i, 0]),
                         np.float32(vel[e, i, 1]), np.float32(radius[e, i] + 0.01 + safety[e, i]),

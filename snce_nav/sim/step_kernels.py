@@ -80,7 +80,7 @@ def _humans_next(e, robot_pos, robot_vel, robot_goal, robot_radius, human_pos, h
             nv[n, 1] = 0.0
             continue
         m = orca.gather_neighbours(opos, ovel, orad, ovalid, human_pos, human_vel, human_radius, human_mask, e, n,
-                                   safety, 0)
+                                   safety)
         if cfg[9] != 0.0:
             orca.put_neighbour(opos, ovel, orad, ovalid, m, robot_pos[e, 0], robot_pos[e, 1], robot_vel[e, 0],
                                robot_vel[e, 1], robot_radius[e] + 0.01 + safety, True)
@@ -275,7 +275,7 @@ def _robot_orca(e, robot_pos, robot_vel, robot_goal, robot_radius, robot_v_pref,
     """OrcaPolicy's velocity for episode e into res: the robot (last, after the humans in index order) solves its
     ORCA problem with every radius padded by ``safety``."""
     N = orca.gather_neighbours(opos, ovel, orad, ovalid, human_pos, human_vel, human_radius, human_mask, e, -1,
-                               safety, 0)
+                               safety)
     gx, gy = orca.towards_goal(robot_pos[e, 0], robot_pos[e, 1], robot_goal[e, 0], robot_goal[e, 1])
     orca.solve_agent(np.float32(robot_pos[e, 0]), np.float32(robot_pos[e, 1]), np.float32(robot_vel[e, 0]),
                      np.float32(robot_vel[e, 1]), np.float32(robot_radius[e] + 0.01 + safety),
