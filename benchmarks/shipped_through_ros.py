@@ -5,7 +5,8 @@ POLICY=NAME`` runs: ``snce-nav evaluate --backend ros --policy NAME --episodes 5
 (sim_node and policy_node as processes, lockstep, a private DDS domain on localhost), and compares success,
 collision, timeout, navigation time and reward with the card's test figures (``metrics.test_500``), which
 the in-process evaluation made. Lockstep is exact: the rates must be equal, times and returns equal to 1e-6. Prints one line per policy and
-writes every figure to ``--json``; exits 1 if a policy failed or differs from its card.
+writes every figure to ``--json`` (with names given, their entries replace those of the same names in the file and
+the others stay, each entry dated); exits 1 if a policy failed or differs from its card.
 
     python benchmarks/shipped_through_ros.py --json docs/results/shipped-through-ros.json
 """
@@ -87,11 +88,18 @@ def main() -> int:
         else:
             print(f"{name}: FAILED: {r['error']}", flush=True)
         bad += not r["ok"]
+        r["date"] = time.strftime("%Y-%m-%d %H:%M")
         results.append(r)
     if args.json is not None:
-        args.json.write_text(json.dumps({"command": "python benchmarks/shipped_through_ros.py"
+        # names given: their entries replace the file's ones of the same names, the others are kept (each entry
+        # has its date)
+        kept = []
+        if args.names and args.json.is_file():
+            kept = [r for r in json.loads(args.json.read_text()).get("results", []) if r["name"] not in args.names]
+        args.json.write_text(json.dumps({"command": "python benchmarks/shipped_through_ros.py [NAME ...]"
                                          + (f" --json {args.json}"), "episodes": args.episodes,
-                                         "results": results}, indent=1) + "\n")
+                                         "results": sorted(kept + results, key=lambda r: r["name"])},
+                                        indent=1) + "\n")
     return 1 if bad else 0
 
 

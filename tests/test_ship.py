@@ -5,6 +5,8 @@ import json
 import shutil
 import subprocess
 import sys
+from dataclasses import asdict
+from pathlib import Path
 
 import pytest
 
@@ -164,3 +166,39 @@ def test_the_best_candidates_are_confirmed_on_the_rest_of_the_validation_cases(t
     assert len(conf) == 2 and all(c["confirm_cases"] == [500, 999] for c in conf)
     assert sorted(round(c["all_collision"], 9) for c in conf) == sorted(round(figures[c][1], 9)
                                                                         for c in (checkpoint, second_checkpoint))
+    # a confirmed candidate passed over is named with the reason the figures give: more collisions, or a tie on
+    # them and a lower reward
+    won = next(c for c in conf if c["checkpoint"] == card["shipping"]["chosen"]["checkpoint"])
+    for d in card["shipping"]["passed_over_best"]:
+        mine = next(c for c in conf if c["checkpoint"] == d["checkpoint"])
+        more = mine["all_collision"] > won["all_collision"]
+        assert d["why"].startswith("more collisions" if more else "as few collisions"), (d["why"], mine, won)
+
+
+def test_a_candidate_passed_over_at_confirmation_is_named_with_the_reason_its_figures_give(tmp_path, monkeypatch):
+    """The reason is the rule's: more collisions over the 1,000 validation cases, or as few and a lower reward. The
+    validation figures are given (the rule, not the evaluation, is under test here)."""
+    from snce_nav.studies import ship as ship_module
+    from snce_nav.studies.ship import Candidate, choose
+
+    # confirmation figures per file: a ties b on collisions with a lower reward; c has more collisions
+    rest = {"a.pt": (0.0, 0.340), "b.pt": (0.0, 0.350), "c.pt": (0.002, 0.360)}
+    ranked = []
+    for i, name in enumerate(("c.pt", "a.pt", "b.pt")):  # the first 100 cases rank c, then a, then b
+        (tmp_path / name).write_bytes(bytes([i]))
+        ranked.append(Candidate("shipped", str(tmp_path / name), "shipped", 0.0, 0.36 - 0.01 * i, 1.0, 100, "make"))
+
+    def figures(name, phase, episodes, checkpoint, first=0):
+        collision, reward = rest[Path(checkpoint).name]
+        return {"collision_rate": collision, "reward_mean": reward, "success_rate": 1.0 - collision}
+
+    monkeypatch.setattr(ship_module, "evaluate_policy", figures)
+    best, passed, _ = choose("rainbow-snce", ranked, confirm=3)
+    assert Path(best.checkpoint).name == "b.pt"
+    why = {Path(d["checkpoint"]).name: d["why"] for d in passed}
+    assert why["c.pt"].startswith("more collisions") and why["a.pt"].startswith("as few collisions, a lower reward")
+    # the runners-up list other weights only: the shipped file holding b's weights is not b's runner-up
+    shutil.copyfile(best.checkpoint, tmp_path / "shipped.pt")
+    again = Candidate("shipped", str(tmp_path / "shipped.pt"), "shipped", 0.0, 0.3, 1.0, 100, "make")
+    assert ship_module.runners_up([*ranked, again], ranked[0]) == [asdict(c) for c in (ranked[1], ranked[2], again)]
+    assert ship_module.runners_up([*ranked, again], best) == []

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import itertools
 import json
 import shutil
 from dataclasses import asdict, dataclass, replace
@@ -192,6 +193,20 @@ def ranking(name: str, results: Path, dest: Path = CHECKPOINT_DIR) -> list[Candi
     return sorted(found, key=Candidate.key)
 
 
+def runners_up(ranked: list[Candidate], best: Candidate, count: int = 5) -> list[dict]:
+    """The ``count`` candidates ranked after ``best``, other weights than its (shipping again lists the shipped
+    file, the same weights as its run's checkpoint, once)."""
+    mine = _digest(best.checkpoint)
+    after = (c for c in ranked[ranked.index(best) + 1:] if _digest(c.checkpoint) != mine)
+    return [asdict(c) for c in itertools.islice(after, count)]
+
+
+def _digest(checkpoint: str) -> str | None:
+    """The weights' SHA-256 (the same weights under two names are one candidate); None if the file is not here."""
+    path = Path(checkpoint)
+    return hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else None
+
+
 def _scores_as_recorded(name: str, c: Candidate) -> dict | None:
     """None when the weights at ``c.checkpoint`` give ``c``'s validation figures; else what they give."""
     if c.trainer == "shipped":  # scored here
@@ -219,7 +234,7 @@ def choose(name: str, ranked: list[Candidate], confirm: int = CONFIRM) -> tuple[
         if not Path(c.checkpoint).is_file():
             passed.append({**asdict(c), "why": "weights not on this machine"})
             continue
-        digest = hashlib.sha256(Path(c.checkpoint).read_bytes()).hexdigest()
+        digest = _digest(c.checkpoint)
         if digest in seen:
             continue
         other = _scores_as_recorded(name, c)
@@ -248,8 +263,11 @@ def choose(name: str, ranked: list[Candidate], confirm: int = CONFIRM) -> tuple[
     pick = min(range(len(counted)), key=lambda i: (confirmation[i]["all_collision"], -confirmation[i]["all_reward"],
                                                   counted[i].key()))
     best = counted[pick]
-    passed += [{**asdict(c), "why": "more collisions over all the validation cases (confirmation)"}
-               for c in counted[:pick]]
+    won = confirmation[pick]
+    passed += [{**asdict(c), "why": "more collisions over all the validation cases (confirmation)"
+                if confirmation[i]["all_collision"] > won["all_collision"] else
+                "as few collisions, a lower reward over all the validation cases (confirmation)"}
+               for i, c in enumerate(counted[:pick])]
     order = lambda d: (d["collision"], -d["reward"], d["source"], d["checkpoint"])  # noqa: E731 - Candidate.key
     passed = sorted((d for d in passed if order(d) < best.key()), key=order)  # only those ranked above it
     return best, passed, confirmation
@@ -274,7 +292,7 @@ def ship(name: str, results: Path, produced_by: str, ranked: list[Candidate] | N
             "shipping": {"rule": RULE, "candidates": len(ranked), "validation_episodes": best.episodes,
                          "chosen": asdict(best), "confirmation": confirmation, "passed_over": len(passed_over),
                          "passed_over_best": passed_over[:10],
-                         "runners_up": [asdict(c) for c in ranked[ranked.index(best) + 1:][:5]],
+                         "runners_up": runners_up(ranked, best),
                          "by_trainer": {t: sum(c.trainer == t for c in ranked) for t in sorted({c.trainer
                                                                                               for c in ranked})}},
             "metrics": {**made_by.get("metrics", {}), f"test_{test_episodes}": {k: test[k] for k in (
