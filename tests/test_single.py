@@ -1,4 +1,5 @@
-"""The one-observation decisions (snce_nav/policies/single.py) equal the modules' own, to the bit."""
+"""The one-observation decisions (snce_nav/policies/single.py) equal the modules' own: to the bit (imitation,
+SARL), in the chosen action (Rainbow, whose Q-values equal to float32 rounding)."""
 from __future__ import annotations
 
 import numpy as np
@@ -114,3 +115,32 @@ def test_the_lookahead_value_pass_equals_the_value_network_at_every_batch_size_a
                      torch.zeros(batch, humans, dtype=torch.bool)):
             with torch.inference_mode():
                 assert single.sarl_values(weights, state, mask).numpy().tobytes() == model(state, mask).numpy().tobytes()
+
+
+def test_the_rainbow_arrays_give_the_modules_q_values_to_float32_rounding():
+    """``RainbowArrays`` (numpy, fused layers) against ``RainbowNetwork.q_values`` on random observations with
+    and without absent people: the values within half its tie margin of the module's (values of order
+    0.1-1) and the same greedy action."""
+    rng = np.random.default_rng(5)
+    for name in ("rainbow-snce", "rainbow"):
+        policy = make_policy(name)
+        model = policy.model
+        for k in range(200):
+            n = int(rng.integers(1, 8))
+            state = rng.normal(size=(n, 13)).astype(np.float32)
+            state[:, :6] = state[0, :6]  # the robot's part is the same in every row
+            mask = rng.random(n) < 0.7 if k % 2 else np.ones(n, dtype=bool)
+            mask[int(rng.integers(n))] = True
+            with torch.inference_mode():
+                module = model.q_values(torch.from_numpy(state[None]), torch.from_numpy(mask[None]))[0].numpy()
+            mine = policy.single.q_values(state, mask)
+            assert mine.shape == module.shape and np.abs(mine - module).max() < policy.single.TIE / 2
+            assert policy.single.greedy(state, mask) == int(module.argmax())
+    # near ties go to the module's own operations: with every decision a "tie", the same actions, all counted
+    arrays = make_policy("rainbow-snce").single
+    arrays.TIE = 10.0
+    state = rng.normal(size=(5, 13)).astype(np.float32)
+    with torch.inference_mode():
+        module = make_policy("rainbow-snce").model.q_values(torch.from_numpy(state[None]),
+                                                           torch.ones(1, 5, dtype=torch.bool))[0].numpy()
+    assert arrays.greedy(state, np.ones(5, dtype=bool)) == int(module.argmax()) and arrays.exact_decisions == 1

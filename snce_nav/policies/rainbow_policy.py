@@ -46,7 +46,8 @@ class RainbowPolicy:
         self.generator = torch.Generator().manual_seed(seed)
         self.config: SimConfig | None = None
         # weights that never change (a loaded checkpoint, greedy): one observation goes through policies.single
-        self.single = single.Weights(model) if frozen and not explore else None
+        self.single = (single.RainbowArrays(single.Weights(model), model.config.atoms, NUM_ACTIONS, model.support)
+                       if frozen and not explore else None)
 
     def reset(self, config: SimConfig, batch_size: int) -> None:
         if config.kinematics is not Kinematics.HOLONOMIC:
@@ -64,11 +65,11 @@ class RainbowPolicy:
         if self.single is not None and obs.batch_size == 1:
             if not obs.active[0]:
                 return np.zeros((1, 2))
-            state, mask, cos, sin = single.observation_inputs(obs)
-            with torch.inference_mode():
-                q = single.rainbow_q_values(self.single, self.model.config.atoms, NUM_ACTIONS, self.model.support,
-                                            state, mask)
-            vx, vy = holonomic_actions(obs.robot_v_pref[0])[int(q.argmax())]  # world_actions' operations
+            state, cos, sin = single.framed_joint_state(
+                obs.robot_pos[0], obs.robot_vel[0], obs.robot_goal[0], obs.robot_radius[0], obs.robot_v_pref[0],
+                obs.human_pos[0], obs.human_vel[0], obs.human_radius[0], obs.human_mask[0])
+            best = self.single.greedy(state, obs.human_mask[0])
+            vx, vy = holonomic_actions(obs.robot_v_pref[0])[best]  # world_actions' operations
             return np.array([single.from_goal_frame(vx, vy, cos, sin)])
         out = np.zeros((obs.batch_size, 2))
         active = np.flatnonzero(obs.active)

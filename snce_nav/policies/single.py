@@ -3,17 +3,20 @@
 A robot, a ROS lane and a gymnasium user decide one observation at a time. There most of a decision's time
 goes to the framework, not to arithmetic (the imitation network is some 20,000 multiply-adds): each
 ``nn.Module`` call, each ``Sequential`` step and the numpy broadcasting that builds the joint state of one row.
-This module runs the same torch operations, in the same order and on the same shapes, as the modules'
-``forward`` (so the same kernels: the outputs are equal to the bit, and so are the episodes), called directly
-on weight tensors fetched once (``Weights``); the rotated joint state is built with the float64 operations of
-``sarl.rotate_joint_state`` on one row (the same values to the bit). tests/test_single.py checks both;
+For the imitation network and the SARL value pass this module runs the same torch operations, in the same
+order and on the same shapes, as the modules' ``forward`` (so the same kernels: the outputs are equal to the
+bit, and so are the episodes), called directly on weight tensors fetched once (``Weights``); the rotated joint
+state is built with the float64 operations of ``sarl.rotate_joint_state`` on one row (the same values to the
+bit). The Rainbow agent's greedy choice (``RainbowArrays``) runs in numpy with fused layers instead: its
+Q-values equal the module's to float32 rounding, not to the bit, and where two actions' values are that close
+the module's operations decide, so its action is the module's. tests/test_single.py checks all three;
 ``python benchmarks/single_decisions.py`` plays the 500 test cases both ways.
 
 The tensors are the module's own (``state_dict`` shares their storage), so an update in place, as an optimizer
-or ``load_state_dict`` makes, is seen; a parameter replaced by another tensor is not, which is why the imitation
-and Rainbow policies use this path only for a loaded checkpoint (``frozen``), and the SARL lookahead reads the
-tensors again when its policy is given another module. ``sarl_values`` is the lookahead's value pass at every
-batch size, not only one observation.
+or ``load_state_dict`` makes, is seen; a parameter replaced by another tensor is not (and ``RainbowArrays``
+copies its weights), which is why the imitation and Rainbow policies use this path only for a loaded checkpoint
+(``frozen``), and the SARL lookahead reads the tensors again when its policy is given another module.
+``sarl_values`` is the lookahead's value pass at every batch size, not only one observation.
 """
 from __future__ import annotations
 
@@ -142,6 +145,106 @@ def rainbow_q_values(w: Weights, atoms: int, actions: int, support: torch.Tensor
     advantage = w.linear("advantage.1", w.relu("advantage.0", h)).view(-1, actions, atoms)
     log_p = F.log_softmax(value + advantage - advantage.mean(1, keepdim=True), dim=-1)
     return (log_p.exp() * support).sum(-1)
+
+
+class RainbowArrays:
+    """A frozen ``RainbowNetwork``'s evaluation weights (noisy layers at their means) as float32 numpy arrays, for
+    ``q_values`` of one observation.
+
+    One observation is 5 rows through the interaction module and one through the heads: some 0.5 M multiply-adds,
+    less than the cost of torch's calls around them (docs/figures.md, ``benchmarks/decision_floor.py``). numpy's
+    calls cost less, and the layers that read the same input run as one product: the attention's first layer with
+    the second module's (both read the embedding), the value and advantage heads' first layers (both read h); the
+    attention-weighted sum is taken before the second module's last (linear) layer, as the weights sum to one.
+    The same function as the module's, in another order of float32 sums: the Q-values differ from the module's
+    by a few units in the seventh digit. ``greedy`` takes the best action from them unless the two best are
+    within ``TIE`` of each other; then ``rainbow_q_values`` (the module's own operations, equal to the bit)
+    decides, so the action, hence the episode, is always the module's (``exact_decisions`` counts those).
+    """
+
+    TIE = 1e-5  # some 7x the largest difference to the module's Q-values on the test cases (benchmarks/single_decisions.py)
+
+    def __init__(self, w: Weights, atoms: int, actions: int, support: torch.Tensor) -> None:
+        self.weights, self.support_tensor, self.exact_decisions = w, support, 0
+        t = {k: v.detach().numpy().astype(np.float32) for k, v in w.tensors.items()}
+        width = t["interaction.mlp1.2.weight"].shape[0]
+        first = t["interaction.attention.0.weight"]
+        self.atoms, self.actions, self.width = atoms, actions, width
+        self.w1, self.b1 = t["interaction.mlp1.0.weight"].T.copy(), t["interaction.mlp1.0.bias"]
+        self.w2, self.b2 = t["interaction.mlp1.2.weight"].T.copy(), t["interaction.mlp1.2.bias"]
+        # the embedding's two readers: [attention's embedding half | second module's first layer]
+        self.we = np.concatenate([first[:, :width].T, t["interaction.mlp2.0.weight"].T], axis=1)
+        self.be = np.concatenate([t["interaction.attention.0.bias"], t["interaction.mlp2.0.bias"]])
+        self.wg = first[:, width:].T.copy()  # the mean embedding's half
+        self.wa2, self.ba2 = t["interaction.attention.2.weight"].T.copy(), t["interaction.attention.2.bias"]
+        self.wa4, self.ba4 = t["interaction.attention.4.weight"][0].copy(), float(t["interaction.attention.4.bias"][0])
+        self.wm2, self.bm2 = t["interaction.mlp2.2.weight"].T.copy(), t["interaction.mlp2.2.bias"]
+        self.wf, self.bf = t["feature.weight"].T.copy(), t["feature.bias"]
+        hidden = t["value.0.weight"].shape[0]
+        self.hidden = hidden
+        self.wh = np.concatenate([t["value.0.weight"].T, t["advantage.0.weight"].T], axis=1)
+        self.bh = np.concatenate([t["value.0.bias"], t["advantage.0.bias"]])
+        self.wadv, self.badv = t["advantage.1.weight"].T.copy(), t["advantage.1.bias"]
+        # the dueling offset V(h) - mean_a A(h) in one product on both heads' hidden units: the mean over the
+        # actions of a linear layer is the linear layer of its mean weights
+        adv_w = t["advantage.1.weight"].reshape(actions, atoms, hidden).mean(0)  # (atoms, hidden)
+        adv_b = t["advantage.1.bias"].reshape(actions, atoms).mean(0)
+        self.woffset = np.concatenate([t["value.1.weight"].T, -adv_w.T], axis=0)  # (2 hidden, atoms)
+        self.boffset = t["value.1.bias"] - adv_b
+        # the expectation and the normalization in one product: columns (support, 1)
+        self.support = np.stack([support.numpy().astype(np.float32), np.ones(atoms, dtype=np.float32)], axis=1)
+        self.feature = np.empty(SELF_STATE_DIM + self.wm2.shape[1], dtype=np.float32)
+
+    def greedy(self, state: np.ndarray, mask: np.ndarray) -> int:
+        """The module's greedy action for one observation (``q_values``' arguments)."""
+        q = self.q_values(state, mask)
+        best = int(q.argmax())
+        if np.partition(q, -2)[-2] < q[best] - self.TIE:
+            return best
+        self.exact_decisions += 1  # a near tie: the float32 rounding of the fused layers could decide it
+        with torch.inference_mode():
+            exact = rainbow_q_values(self.weights, self.atoms, self.actions, self.support_tensor,
+                                     torch.from_numpy(state[None]), torch.from_numpy(mask[None]))
+        return int(exact.argmax())
+
+    def q_values(self, state: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """Expected return of every action (actions,) for one observation: ``state`` (N, 13) float32, ``mask`` (N,)
+        with at least one human in view."""
+        rows = state if mask.all() else state[mask]  # the module weighs and averages the present humans only
+        x = rows @ self.w1
+        x += self.b1
+        np.maximum(x, 0, out=x)
+        e = x @ self.w2
+        e += self.b2
+        np.maximum(e, 0, out=e)
+        both = e @ self.we
+        both += self.be
+        both[:, :self.width] += (np.add.reduce(e, axis=0) @ self.wg) * (1.0 / len(e))
+        np.maximum(both, 0, out=both)
+        h = both[:, :self.width] @ self.wa2
+        h += self.ba2
+        np.maximum(h, 0, out=h)
+        scores = h @ self.wa4
+        scores += self.ba4
+        weights = np.exp(scores - scores.max())
+        weights /= weights.sum()
+        feature = self.feature
+        feature[:SELF_STATE_DIM] = state[0, :SELF_STATE_DIM]
+        feature[SELF_STATE_DIM:] = (weights @ both[:, self.width:]) @ self.wm2 + self.bm2
+        f = feature @ self.wf
+        f += self.bf
+        np.maximum(f, 0, out=f)
+        heads = f @ self.wh
+        heads += self.bh
+        np.maximum(heads, 0, out=heads)
+        logits = heads[self.hidden:] @ self.wadv
+        logits += self.badv
+        logits = logits.reshape(self.actions, self.atoms)
+        logits += heads @ self.woffset + self.boffset
+        logits -= np.maximum.reduce(logits, axis=1, keepdims=True)
+        np.exp(logits, out=logits)
+        moments = logits @ self.support
+        return moments[:, 0] / moments[:, 1]
 
 
 def _linear_relu(w: Weights, name: str, x: torch.Tensor) -> torch.Tensor:
