@@ -144,3 +144,20 @@ def test_the_rainbow_arrays_give_the_modules_q_values_to_float32_rounding():
         module = make_policy("rainbow-snce").model.q_values(torch.from_numpy(state[None]),
                                                            torch.ones(1, 5, dtype=torch.bool))[0].numpy()
     assert arrays.greedy(state, np.ones(5, dtype=bool)) == int(module.argmax()) and arrays.exact_decisions == 1
+
+
+def test_an_action_far_below_the_others_keeps_its_q_value():
+    """Every logit of one action some 100 below the rest (its advantage bias lowered in the module and in the
+    arrays alike): the softmax shifted by the largest logit of all would lose it, so it is shifted per action."""
+    policy = make_policy("rainbow-snce")
+    model = policy.model
+    atoms = model.config.atoms
+    with torch.no_grad():
+        model.advantage[1].bias_mu[7 * atoms:8 * atoms] -= 100.0
+    arrays = single.RainbowArrays(single.Weights(model), atoms, 81, model.support)
+    state = np.random.default_rng(6).normal(size=(5, 13)).astype(np.float32)
+    mask = np.ones(5, dtype=bool)
+    with torch.inference_mode():
+        module = model.q_values(torch.from_numpy(state[None]), torch.from_numpy(mask[None]))[0].numpy()
+    mine = arrays.q_values(state, mask)
+    assert np.isfinite(mine).all() and np.abs(mine - module).max() < arrays.TIE / 2

@@ -199,7 +199,9 @@ class RainbowArrays:
         """The module's greedy action for one observation (``q_values``' arguments)."""
         q = self.q_values(state, mask)
         best = int(q.argmax())
-        if np.partition(q, -2)[-2] < q[best] - self.TIE:
+        top = q[best]
+        q[best] = -np.inf
+        if q.max() < top - self.TIE:
             return best
         self.exact_decisions += 1  # a near tie: the float32 rounding of the fused layers could decide it
         with torch.inference_mode():
@@ -241,9 +243,15 @@ class RainbowArrays:
         logits += self.badv
         logits = logits.reshape(self.actions, self.atoms)
         logits += heads @ self.woffset + self.boffset
-        logits -= np.maximum.reduce(logits, axis=1, keepdims=True)
-        np.exp(logits, out=logits)
-        moments = logits @ self.support
+        # softmax over the atoms of each action, shifted by the largest logit of all (exp never overflows); an
+        # action whose every logit lies some 70 below it would lose its precision, and is shifted by its own
+        shifted = logits - logits.max()
+        np.exp(shifted, out=shifted)
+        moments = shifted @ self.support
+        if moments[:, 1].min() < 1e-30:
+            logits -= np.maximum.reduce(logits, axis=1, keepdims=True)
+            np.exp(logits, out=logits)
+            moments = logits @ self.support
         return moments[:, 0] / moments[:, 1]
 
 
