@@ -213,32 +213,19 @@ class RainbowArrays:
         """Expected return of every action (actions,) for one observation: ``state`` (N, 13) float32, ``mask`` (N,)
         with at least one human in view."""
         rows = state if mask.all() else state[mask]  # the module weighs and averages the present humans only
-        x = rows @ self.w1
-        x += self.b1
-        np.maximum(x, 0, out=x)
-        e = x @ self.w2
-        e += self.b2
-        np.maximum(e, 0, out=e)
+        e = _dense_relu(_dense_relu(rows, self.w1, self.b1), self.w2, self.b2)
         both = e @ self.we
         both += self.be
         both[:, :self.width] += (np.add.reduce(e, axis=0) @ self.wg) * (1.0 / len(e))
         np.maximum(both, 0, out=both)
-        h = both[:, :self.width] @ self.wa2
-        h += self.ba2
-        np.maximum(h, 0, out=h)
-        scores = h @ self.wa4
+        scores = _dense_relu(both[:, :self.width], self.wa2, self.ba2) @ self.wa4
         scores += self.ba4
         weights = np.exp(scores - scores.max())
         weights /= weights.sum()
         feature = self.feature
         feature[:SELF_STATE_DIM] = state[0, :SELF_STATE_DIM]
         feature[SELF_STATE_DIM:] = (weights @ both[:, self.width:]) @ self.wm2 + self.bm2
-        f = feature @ self.wf
-        f += self.bf
-        np.maximum(f, 0, out=f)
-        heads = f @ self.wh
-        heads += self.bh
-        np.maximum(heads, 0, out=heads)
+        heads = _dense_relu(_dense_relu(feature, self.wf, self.bf), self.wh, self.bh)
         logits = heads[self.hidden:] @ self.wadv
         logits += self.badv
         logits = logits.reshape(self.actions, self.atoms)
@@ -253,6 +240,13 @@ class RainbowArrays:
             np.exp(logits, out=logits)
             moments = logits @ self.support
         return moments[:, 0] / moments[:, 1]
+
+
+def _dense_relu(x: np.ndarray, weight: np.ndarray, bias: np.ndarray) -> np.ndarray:
+    """relu(x @ weight + bias), in place on the fresh product."""
+    out = x @ weight
+    out += bias
+    return np.maximum(out, 0, out=out)
 
 
 def _linear_relu(w: Weights, name: str, x: torch.Tensor) -> torch.Tensor:
