@@ -51,8 +51,7 @@ def p50_ms(fn, repeats: int) -> float:
 
 def shapes(policy) -> dict[str, tuple[int, int]]:
     """(out, in) of every linear layer of the policy's network (noisy layers: their means)."""
-    module = getattr(policy, "model")
-    return {name[:-len(".weight")]: tuple(t.shape) for name, t in single.Weights(module).tensors.items()
+    return {name[:-len(".weight")]: tuple(t.shape) for name, t in single.Weights(policy.model).tensors.items()
             if name.endswith(".weight")}
 
 

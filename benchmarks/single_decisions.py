@@ -43,7 +43,7 @@ def q_deviation(policy, config: SimConfig, seeds) -> dict:
     numpy Q-values to the module's, and how many decisions had their two best actions within the tie margin."""
     import torch
 
-    from snce_nav.policies.single import framed_joint_state
+    from snce_nav.policies.single import observation_joint_state
 
     largest, ties, decisions = 0.0, 0, 0
     for seed in seeds:
@@ -53,9 +53,7 @@ def q_deviation(policy, config: SimConfig, seeds) -> dict:
         while not sim.done[0]:
             mask = obs.human_mask[0]
             if mask.any():
-                state = framed_joint_state(obs.robot_pos[0], obs.robot_vel[0], obs.robot_goal[0], obs.robot_radius[0],
-                                           obs.robot_v_pref[0], obs.human_pos[0], obs.human_vel[0],
-                                           obs.human_radius[0], mask)[0]
+                state = observation_joint_state(obs)[0]
                 with torch.inference_mode():
                     module = policy.model.q_values(torch.from_numpy(state[None]), torch.from_numpy(mask[None]))[0]
                 module = module.numpy()

@@ -65,9 +65,7 @@ class RainbowPolicy:
         if self.single is not None and obs.batch_size == 1:
             if not obs.active[0]:
                 return np.zeros((1, 2))
-            state, cos, sin = single.framed_joint_state(
-                obs.robot_pos[0], obs.robot_vel[0], obs.robot_goal[0], obs.robot_radius[0], obs.robot_v_pref[0],
-                obs.human_pos[0], obs.human_vel[0], obs.human_radius[0], obs.human_mask[0])
+            state, cos, sin = single.observation_joint_state(obs)
             best = self.single.greedy(state, obs.human_mask[0])
             vx, vy = holonomic_actions(obs.robot_v_pref[0])[best]  # world_actions' operations
             return np.array([single.from_goal_frame(vx, vy, cos, sin)])

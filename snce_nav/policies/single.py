@@ -81,13 +81,17 @@ def framed_joint_state(robot_pos, robot_vel, robot_goal, robot_radius, robot_v_p
     return out.astype(np.float32), cos, sin
 
 
+def observation_joint_state(obs, unicycle: bool = False) -> tuple[np.ndarray, float, float]:
+    """``framed_joint_state`` of episode 0 of a CrowdObservation: (N, 13) float32, the goal frame's cos and sin."""
+    return framed_joint_state(obs.robot_pos[0], obs.robot_vel[0], obs.robot_goal[0], obs.robot_radius[0],
+                              obs.robot_v_pref[0], obs.human_pos[0], obs.human_vel[0], obs.human_radius[0],
+                              obs.human_mask[0], robot_theta=obs.robot_theta[0] if unicycle else None)
+
+
 def observation_inputs(obs, unicycle: bool = False) -> tuple[torch.Tensor, torch.Tensor, float, float]:
     """Episode 0 of a CrowdObservation as the networks' inputs, state (1, N, 13) and mask (1, N), and the cos
     and sin of its goal frame."""
-    state, cos, sin = framed_joint_state(obs.robot_pos[0], obs.robot_vel[0], obs.robot_goal[0], obs.robot_radius[0],
-                                         obs.robot_v_pref[0], obs.human_pos[0], obs.human_vel[0],
-                                         obs.human_radius[0], obs.human_mask[0],
-                                         robot_theta=obs.robot_theta[0] if unicycle else None)
+    state, cos, sin = observation_joint_state(obs, unicycle)
     return torch.from_numpy(state[None]), torch.from_numpy(obs.human_mask[:1]), cos, sin
 
 
