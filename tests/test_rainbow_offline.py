@@ -104,6 +104,25 @@ def test_the_transition_cache_gives_what_the_bags_give(bags, tmp_path):
     assert len(list(tmp_path.iterdir())) == 2
 
 
+def test_a_share_drawn_over_transitions(bags):
+    """--share-over transitions keeps that share of all the rows, from more episodes than the same share of
+    whole episodes, each row as it is in the full dataset; an unknown reading is refused."""
+    args = dict(n=3, horizons=(1, 2, 3, 4), rng=np.random.default_rng(5))
+    full, _, episodes = bag_transitions([bags / "explore"], fraction=1.0, **args)
+    rows = len(full["action"])
+    part, _, used = bag_transitions([bags / "explore"], fraction=0.5, share_over="transitions", **args)
+    assert len(part["action"]) == round(0.5 * rows)
+    assert used == episodes  # 6 episodes of many steps: half their rows touch every one of them
+    whole = {full["state"][i].tobytes(): i for i in range(rows)}
+    picked = [whole[part["state"][i].tobytes()] for i in range(len(part["action"]))]
+    assert len(set(picked)) == len(picked)
+    assert all(np.array_equal(part[k], full[k][picked]) for k in full)
+    with pytest.raises(ValueError, match="--share-over"):
+        bag_transitions([bags / "explore"], fraction=0.5, share_over="steps", **args)
+    with pytest.raises(ValueError, match="--val-episodes"):  # nothing to choose the kept agent on
+        train_offline(OfflineArgs(data=[str(bags / "explore")], val_episodes=0, progress=False))
+
+
 def _killed_at_update(monkeypatch, update):
     """Make the update loop stop (as a kill would) when it is about to make update ``update``."""
     real = offline.update_step

@@ -75,10 +75,17 @@ def test_rl_offline_on_a_tiny_configuration(tmp_path, capsys):
     cmd = [sys.executable, "-m", "snce_nav.cli.main", "reproduce", "rl-offline", "--rl-episodes", "8",
            "--rl-explore-episodes", "2", "--rl-updates", "4", "--seeds", "0", "--rl-variants", "social",
            "--eval-episodes", "2", "--rl-sim-config", str(sim), "--runs", str(tmp_path / "runs"),
-           "--results", str(results), "--index", str(results), "--jobs", "2"]
+           "--results", str(results), "--index", str(results), "--jobs", "2", "--rl-transition-shares", "0.5"]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=400)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
     report = json.loads((results / "rl-offline.json").read_text())
+    # the share drawn over transitions: its own run, next to the episode share in the report
+    [over] = report["transition_shares"]
+    assert (over["variant"], over["data"], over["runs"]) == ("social", "50", ["social_t50_s0_u4"])
+    assert json.loads((tmp_path / "runs" / "rl-offline" / "social_t50_s0_u4" / "run.json").read_text()
+                      )["config"]["share_over"] == "transitions"
+    assert "--rl-transition-shares 0.5" in report["command"]
+    assert "Shares drawn over transitions" in (results / "rl-offline.md").read_text()
     assert set(report["variants"]) == {"social"}
     assert set(report["variants"]["social"]) == {"100", "50", "25", "10"}
     data = sorted(p.name for p in (tmp_path / "runs" / "rl-offline" / "data_e8_x2").iterdir())
@@ -90,7 +97,7 @@ def test_rl_offline_on_a_tiny_configuration(tmp_path, capsys):
     assert run["config"]["fraction"] == 0.25 and run["rainbow"]["weight"] == 0.1
     assert "| Social-NCE |" in (results / "rl-offline.md").read_text()
     saved = sorted(p.name for p in (results / "runs" / "rl-offline").iterdir())
-    runs = [f"social_n{n}_s0_u4.json" for n in (100, 50, 25, 10)]
+    runs = [f"social_n{n}_s0_u4.json" for n in (100, 50, 25, 10)] + ["social_t50_s0_u4.json"]
     assert saved == sorted(["online_e8.json", "random_actions_test2.json", "sarl_test2.json", *runs])
     # the second normalization: the SARL expert's test dense return as 100
     expert = json.loads((results / "runs" / "rl-offline" / "sarl_test2.json").read_text())
@@ -109,7 +116,7 @@ def test_rl_offline_on_a_tiny_configuration(tmp_path, capsys):
     capsys.readouterr()
     assert main([*cmd[3:], "--report-only"]) != 0
     err = capsys.readouterr().err
-    assert "social_n50_s0_u4.json: no result of this run (1 of 7 missing)" in err and "Traceback" not in err
+    assert "social_n50_s0_u4.json: no result of this run (1 of 8 missing)" in err and "Traceback" not in err
 
 
 # ---------------------------------------------------------------------------------------- the claims' states

@@ -15,7 +15,8 @@ An online run's bags (one per session of ``train-rainbow --record-bag``) may inc
 its bag ends mid-file and its episodes after the resumed session's first one are replaced by the
 resumed session's, so no episode counts twice.
 
-``--fraction`` keeps that share of the episodes (a random subset drawn with ``--seed``). Then ``--updates``
+``--fraction`` keeps that share of the episodes (a random subset drawn with ``--seed``), or of the
+transitions with ``--share-over transitions``. Then ``--updates``
 updates on the prioritized replay of all of them, the greedy network on the validation cases every
 ``--val-every`` updates (candidates), the best validation dense return chosen (the later on a tie) and
 evaluated once on the test cases; ``run.json`` is the model card. lambda defaults to 0.1 (the paper's
@@ -51,6 +52,7 @@ from snce_nav.rl.run import (SNCE_CHOICES, RainbowArgs, Run, args_dict, choose_c
 from snce_nav.sim.config import Phase, SimConfig, phase_seeds
 from snce_nav.sim.episode import FINISHED, EpisodeRecord, Outcome
 
+SHARE_OVER = ("episodes", "transitions")
 ACTION_TOLERANCE = 1e-6  # m/s: how far a recorded command may lie from the action it is read as
 
 
@@ -63,7 +65,10 @@ class OfflineArgs:
     data: list[str] = flag(default_factory=list, help="bags of the dataset", nargs="+")
     snce: str = flag("none", "Social-NCE auxiliary task: none | random | social")
     weight: float = flag(0.1, "lambda, weight of the Social-NCE loss (the paper's offline value)")
-    fraction: float = flag(1.0, "share of the episodes used, in (0, 1]")
+    fraction: float = flag(1.0, "share of the dataset used, in (0, 1]")
+    share_over: str = flag("episodes", "what --fraction draws: episodes (whole episodes) | transitions (single "
+                                       "transitions from all episodes, each with its n-step return and futures "
+                                       "computed on its whole episode)")
     seed: int = flag(0, "seed of torch and of the subset")
     updates: int = flag(20000, "gradient updates")
     val_every: int = flag(2000, "updates between validations (candidates)")
@@ -163,11 +168,16 @@ def _rerun_from(metas: Sequence[dict[str, Any]]) -> list[int | None]:
 
 
 def bag_transitions(bags: Sequence[Path], n: int, horizons: Sequence[int], fraction: float,
-                    rng: np.random.Generator, cache: Path | None = None,
+                    rng: np.random.Generator, cache: Path | None = None, share_over: str = "episodes",
                     ) -> tuple[dict[str, np.ndarray], SimConfig, int]:
-    """All transitions of the chosen share of the bags' finished episodes, their simulator settings
-    (one for all bags) and the number of episodes used. The share is drawn over the episodes of all bags
-    together; ``cache`` (a directory) keeps each bag's transitions for the next run on the same bags."""
+    """The transitions of the chosen share of the bags' finished episodes, their simulator settings
+    (one for all bags) and the number of episodes they come from. The share is drawn over the episodes of
+    all bags together (``share_over="episodes"``: every transition of the chosen episodes) or over all their
+    transitions (``"transitions"``: that share of the rows, from any episode; the n-step returns and futures
+    were computed on whole episodes before the draw); ``cache`` (a directory) keeps each bag's transitions
+    for the next run on the same bags."""
+    if share_over not in SHARE_OVER:
+        raise ValueError(f"--share-over must be one of {', '.join(SHARE_OVER)}, got {share_over!r}")
     config, metas = None, [read_metadata(bag) for bag in bags]
     for bag, meta in zip(bags, metas):
         if "sim_config" not in meta:
@@ -191,13 +201,24 @@ def bag_transitions(bags: Sequence[Path], n: int, horizons: Sequence[int], fract
         offset += count
     if offset == 0:
         raise OfflineDataError(f"{bags[0]}: no finished episodes")
-    keep = max(1, int(round(fraction * offset)))
-    chosen = np.zeros(offset, bool)
-    chosen[rng.permutation(offset)[:keep]] = True
-    # transitions stay grouped by episode in the bags' order, as if the chosen episodes were read one by one
-    masks = [(arrays, chosen[episode]) for arrays, episode in per_bag if arrays]
+    per_bag = [(arrays, episode) for arrays, episode in per_bag if arrays]
+    if share_over == "transitions":
+        rows = sum(len(episode) for _, episode in per_bag)
+        chosen = np.zeros(rows, bool)
+        chosen[rng.permutation(rows)[:max(1, int(round(fraction * rows)))]] = True
+        masks, start = [], 0
+        for arrays, episode in per_bag:
+            masks.append((arrays, chosen[start:start + len(episode)]))
+            start += len(episode)
+        used = len(np.unique(np.concatenate([episode[m] for (_, episode), (_, m) in zip(per_bag, masks)])))
+    else:
+        used = max(1, int(round(fraction * offset)))
+        chosen = np.zeros(offset, bool)
+        chosen[rng.permutation(offset)[:used]] = True
+        # transitions stay grouped by episode in the bags' order, as if the chosen episodes were read one by one
+        masks = [(arrays, chosen[episode]) for arrays, episode in per_bag]
     keys = masks[0][0].keys()
-    return {k: np.concatenate([a[k][m] for a, m in masks]) for k in keys}, config, keep
+    return {k: np.concatenate([a[k][m] for a, m in masks]) for k in keys}, config, used
 
 
 def train_offline(args: OfflineArgs) -> dict[str, Any]:
@@ -208,6 +229,9 @@ def train_offline(args: OfflineArgs) -> dict[str, Any]:
         raise ValueError("--data needs at least one bag")
     if not 0 < args.fraction <= 1:
         raise ValueError(f"--fraction must be in (0, 1], got {args.fraction}")
+    if args.val_episodes < 1 or args.val_every < 1 or args.updates < 1:
+        raise ValueError("--val-episodes, --val-every and --updates must be at least 1 (the agent kept is the "
+                         f"candidate chosen on validation), got {args.val_episodes}, {args.val_every}, {args.updates}")
     torch.set_num_threads(args.threads)
     numba.set_num_threads(min(args.threads, numba.config.NUMBA_NUM_THREADS))
     t0 = time.perf_counter()
@@ -215,7 +239,7 @@ def train_offline(args: OfflineArgs) -> dict[str, Any]:
     transitions, config, episodes = bag_transitions([Path(b) for b in args.data], base.n_step,
                                                     tuple(range(1, base.horizons + 1)), args.fraction,
                                                     np.random.default_rng(args.seed),
-                                                    Path(args.cache) if args.cache else None)
+                                                    Path(args.cache) if args.cache else None, args.share_over)
     size = len(transitions["action"])
     rargs = dataclasses.replace(base, snce=args.snce, weight=args.weight, seed=args.seed, out=Path(args.out),
                                 capacity=size, batch_size=args.batch_size, threads=args.threads,

@@ -56,6 +56,11 @@ class ReproduceArgs:
     rl_sim_config: str | None = flag(None, "rl-online: train-rainbow --sim-config of every run (quick checks)")
     rl_explore_episodes: int = flag(5000, "rl-offline: free-exploration episodes of each checkpoint of the dataset")
     rl_updates: int = flag(20000, "rl-offline: updates of every offline run")
+    rl_transition_shares: list[float] = flag(default_factory=list, nargs="+", type=float,
+                                             help="rl-offline: also train at these shares drawn over transitions "
+                                                  "(train-rainbow-offline --share-over transitions; runs named "
+                                                  "<variant>_t<percent>_s<seed>_u<updates>), beside the "
+                                                  "episode shares, and compare the two readings")
     dagger_demos: int = flag(1000, "bc-dagger: initial demonstrations of every run (snce_nav/studies/bc_dagger.py)")
     dagger_iterations: int = flag(5, "bc-dagger: aggregation stages after behavioral cloning")
     dagger_queries: int = flag(500, "bc-dagger: training cases the learner drives in each aggregation stage")

@@ -107,10 +107,11 @@ def reproduce_rl_offline(args: ReproduceArgs, ray: str | None = None) -> int:
     ks = sorted({max(every, int(round(share * online_episodes / every)) * every) for share in CHECKPOINT_SHARES})
     # seed by seed, so a sweep cut short still has whole tables over its first seeds
     names = {(v, f, s): f"{v}_n{int(f * 100)}_s{s}_u{updates}" for s in seeds for f in FRACTIONS for v in variants}
+    tnames = transition_names(args, seeds, variants, updates)
     random_name = f"random_actions_test{args.eval_episodes}"
     expert_name = f"{EXPERT}_test{args.eval_episodes}"
     if args.report_only:
-        return _offline_report(args, names, online.name, (random_name, expert_name), ks)
+        return _offline_report(args, names, online.name, (random_name, expert_name), ks, tnames)
     run_all([(online.name, _cli() + ["train-rainbow", "--snce", "none", "--seed", "0", "--episodes",
                                      str(online_episodes), "--out", str(online), "--record-bag", str(data / "online"),
                                      "--val-every", str(every), "--no-progress", *evals, *sim_flags], online)],
@@ -123,18 +124,30 @@ def reproduce_rl_offline(args: ReproduceArgs, ray: str | None = None) -> int:
         done="metadata.yaml", log_name="collect.log", fresh=True) for i, k in enumerate(ks)]
     run_jobs(collects, args.jobs, ray)
     bags += [c.out for c in collects]
+    planned = sorted([(s, n, v, f, "episodes") for (v, f, s), n in names.items()]
+                     + [(s, n, v, f, "transitions") for (v, f, s), n in tnames.items()], key=lambda r: r[0])
     jobs = [(n, _cli() + ["train-rainbow-offline", "--data", *map(str, bags), "--snce", v, "--fraction", str(f),
-                          "--seed", str(s), "--updates", str(updates), "--val-every", str(max(1, updates // 10)),
-                          "--out", str(root / n), "--cache", str(data / "cache"), "--no-progress", *evals], root / n)
-            for (v, f, s), n in names.items()]
+                          "--share-over", over, "--seed", str(s), "--updates", str(updates), "--val-every",
+                          str(max(1, updates // 10)), "--out", str(root / n), "--cache", str(data / "cache"),
+                          "--no-progress", *evals], root / n)
+            for s, n, v, f, over in planned]  # seed by seed (sorted is stable: episode shares first)
     run_all(jobs, args.jobs, ray)
     saved = Path(args.results) / "runs" / "rl-offline"
-    for n in [online.name, *names.values()]:
+    for n in [online.name, *names.values(), *tnames.values()]:
         save_result(root / n / "run.json", saved / f"{n}.json")
     config = SimConfig() if not args.rl_sim_config else _sim_config(Path(args.rl_sim_config))
     for name, policy in ((random_name, RandomActions()), (expert_name, make_policy(EXPERT))):
         save_result(None, saved / f"{name}.json", reference_result(policy, name, config, args.eval_episodes))
-    return _offline_report(args, names, online.name, (random_name, expert_name), ks)
+    return _offline_report(args, names, online.name, (random_name, expert_name), ks, tnames)
+
+
+def transition_names(args: ReproduceArgs, seeds: list[int], variants: list[str], updates: int) -> dict:
+    """The runs at ``--rl-transition-shares`` (shares drawn over transitions): (variant, share, seed) -> name."""
+    shares = [float(f) for f in args.rl_transition_shares]
+    bad = [f for f in shares if not 0 < f <= 1]
+    if bad:
+        raise ValueError(f"--rl-transition-shares must be in (0, 1], got {bad[0]:g}")
+    return {(v, f, s): f"{v}_t{int(round(f * 100))}_s{s}_u{updates}" for s in seeds for f in shares for v in variants}
 
 
 def _test_metrics(result: dict) -> dict:
@@ -147,11 +160,13 @@ SHARES = tuple(str(int(f * 100)) for f in FRACTIONS)  # the report's keys of FRA
 
 
 def _offline_report(args: ReproduceArgs, names: dict, online_name: str, references: tuple[str, str],
-                    ks: list[int]) -> int:
+                    ks: list[int], tnames: dict | None = None) -> int:
     """rl-offline.{md,json,png} from the saved results alone (``<results>/runs/rl-offline/``)."""
     results = Path(args.results)
     random_name, expert_name = references
-    loaded = saved_results(results / "runs" / "rl-offline", [online_name, *references, *names.values()])
+    tnames = tnames or {}
+    loaded = saved_results(results / "runs" / "rl-offline",
+                           [online_name, *references, *names.values(), *tnames.values()])
     seeds = sorted({s for _, _, s in names})
     variants = list(dict.fromkeys(v for v, _, _ in names))
     random_score = _test_metrics(loaded[random_name])["dense_reward_mean"]
@@ -198,14 +213,55 @@ def _offline_report(args: ReproduceArgs, names: dict, online_name: str, referenc
                                                                     "ci95": [lo * scale, hi * scale]},
                                               "paper": round(paper, 1)})
         result["claims"] = offline_claims(result, variants)
+    if tnames:
+        result["transition_shares"] = transition_shares(result, loaded, tnames)
     command = (f"snce-nav reproduce rl-offline --rl-episodes {args.rl_episodes} --rl-explore-episodes "
                f"{args.rl_explore_episodes} --rl-updates {args.rl_updates} --seeds {' '.join(map(str, seeds))}"
                + (f" --rl-variants {' '.join(variants)}" if args.rl_variants else "")
                + (f" --rl-sim-config {args.rl_sim_config}" if args.rl_sim_config else "")
                + (f" --eval-episodes {args.eval_episodes}" if args.eval_episodes != 500 else "")
+               + (" --rl-transition-shares " + " ".join(f"{f:g}" for f in args.rl_transition_shares)
+                  if args.rl_transition_shares else "")
                + (f" --results {args.results}" if args.results != "docs/results" else ""))
     md = _write_offline_report(result, command, ks, results)
     return show_report(md, results, args.index)
+
+
+def _significance(lo: float, hi: float) -> str:
+    return "above" if lo > 0 else "below" if hi < 0 else "not significant"
+
+
+def transition_shares(result: dict[str, Any], loaded: dict, tnames: dict) -> list[dict]:
+    """The shares drawn over transitions against the same shares drawn over episodes (normalized scores, online
+    best = 100): each variant's two readings, their Welch difference, and whether Social-NCE - vanilla reads the
+    same under both (the sign of its Welch 95 % interval)."""
+    random_score, best = result["random_score"], result["online_best_score"]
+    seeds = result["seeds"]
+    rows = []
+    for f in sorted({f for _, f, _ in tnames}, reverse=True):
+        key = str(int(round(f * 100)))
+        by = {}
+        for v in dict.fromkeys(v for v, g, _ in tnames if g == f):
+            scores = np.array([normalized(_test_metrics(loaded[tnames[v, f, s]])["dense_reward_mean"], random_score,
+                                          best) for s in seeds])
+            mean, half = mean_interval(scores[:, None])
+            row = {"variant": v, "data": key, "runs": [tnames[v, f, s] for s in seeds], "scores": scores.tolist(),
+                   "mean": float(mean[0]), "ci95": float(half[0])}
+            episodes = result["variants"].get(v, {}).get(key)
+            if episodes is not None and len(seeds) > 1:
+                diff, lo, hi = welch_interval(scores, np.array(episodes["scores"]))
+                row["minus_episodes"] = {"difference": diff, "ci95": [lo, hi]}
+            by[v] = row
+            rows.append(row)
+        if {"social", "none"} <= set(by) and len(seeds) > 1:
+            diff, lo, hi = welch_interval(np.array(by["social"]["scores"]), np.array(by["none"]["scores"]))
+            against = {"difference": diff, "ci95": [lo, hi], "reads": _significance(lo, hi)}
+            same = next((d for d in result["differences"] if d["variant"] == "social" and d["data"] == key), None)
+            if same is not None:
+                against["episodes_reads"] = _significance(*same["ci95"])
+                against["same_conclusion"] = against["reads"] == against["episodes_reads"]
+            by["social"]["social_minus_vanilla"] = against
+    return rows
 
 
 def offline_claims(result: dict[str, Any], variants: list[str]) -> list[dict]:
@@ -318,6 +374,22 @@ def _write_offline_report(result: dict[str, Any], command: str, ks: list[int], r
             cells.append(f"{np.mean(val['chosen_dense_return']):.3f} / {np.mean(val['last_dense_return']):.3f} "
                          f"({', '.join(f'{u // 1000}k' for u in val['chosen_update'])})")
         lines.append(f"| {LABEL[v]} | " + " | ".join(cells) + " |")
+    if result.get("transition_shares"):
+        lines += ["", "Shares drawn over transitions (`--share-over transitions`: that share of all the dataset's "
+                  "transitions, from any episode) against the same share drawn over episodes, normalized score "
+                  "(online best = 100), mean ± 95 % over the same seeds; Welch 95 % interval of the difference:",
+                  "", "| variant | data | over episodes | over transitions | transitions - episodes | "
+                  "Social-NCE - vanilla, over transitions (over episodes) |", "|---|---|---|---|---|---|"]
+        for r in result["transition_shares"]:
+            e = result["variants"].get(r["variant"], {}).get(r["data"])
+            d, a = r.get("minus_episodes"), r.get("social_minus_vanilla")
+            lines.append(
+                f"| {LABEL[r['variant']]} | {r['data']} % | {pm(e['mean'], e['ci95'], 1) if e else '-'} | "
+                f"{pm(r['mean'], r['ci95'], 1)} | "
+                + (f"{d['difference']:+.1f} [{d['ci95'][0]:+.1f}, {d['ci95'][1]:+.1f}]" if d else "-") + " | "
+                + (f"{a['difference']:+.1f} [{a['ci95'][0]:+.1f}, {a['ci95'][1]:+.1f}]: {a['reads']} "
+                   f"({a.get('episodes_reads', '-')}; same conclusion: "
+                   f"{'yes' if a.get('same_conclusion') else 'no'})" if a else "") + " |")
     fig, axes = plt.subplots(2, 2, figsize=(11, 8), sharex=True)
     x = np.array([int(s) for s in shares])
     for (i, j), ax in np.ndenumerate(axes):
@@ -352,4 +424,5 @@ def _sim_config(path: Path):
 
 
 __all__ = ["CHECKPOINT_SHARES", "EXPERT", "FRACTIONS", "OFFLINE_KEYS", "PAPER_OFFLINE", "SHARES", "RandomActions",
-           "contrast_interval", "normalized", "offline_claims", "reference_result", "reproduce_rl_offline"]
+           "contrast_interval", "normalized", "offline_claims", "reference_result", "reproduce_rl_offline",
+           "transition_names", "transition_shares"]
