@@ -68,6 +68,23 @@ def test_rl_online_on_a_tiny_configuration(tmp_path, capsys):
     assert (results / "rl-online.json").read_text() == first
 
 
+def test_a_study_cut_short_keeps_its_finished_runs(tmp_path):
+    """A run that fails stops the study with an error, but the runs that finished have their results saved."""
+    sim = tmp_path / "sim.yaml"
+    sim.write_text("time_limit: 6.0\nhuman_num: 3\n")
+    broken = tmp_path / "runs" / "rl-online" / "social_s1_e12"
+    broken.mkdir(parents=True)
+    (broken / "state.pt").write_bytes(b"not a checkpoint")  # its resume fails
+    results = tmp_path / "results"
+    cmd = [sys.executable, "-m", "snce_nav.cli.main", "reproduce", "rl-online", "--rl-episodes", "12", "--seeds",
+           "0", "1", "--rl-variants", "social", "--eval-episodes", "2", "--rl-sim-config", str(sim), "--runs",
+           str(tmp_path / "runs"), "--results", str(results), "--index", str(results), "--jobs", "1"]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert done.returncode != 0 and "social_s1_e12 failed" in done.stderr, done.stdout[-2000:] + done.stderr[-2000:]
+    assert sorted(p.name for p in (results / "runs" / "rl-online").iterdir()) == ["social_s0_e12.json"]
+    assert not (results / "rl-online.json").exists()
+
+
 def test_rl_offline_on_a_tiny_configuration(tmp_path, capsys):
     sim = tmp_path / "sim.yaml"
     sim.write_text("time_limit: 6.0\nhuman_num: 3\n")

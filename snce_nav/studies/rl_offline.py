@@ -112,10 +112,15 @@ def reproduce_rl_offline(args: ReproduceArgs, ray: str | None = None) -> int:
     expert_name = f"{EXPERT}_test{args.eval_episodes}"
     if args.report_only:
         return _offline_report(args, names, online.name, (random_name, expert_name), ks, tnames)
+    saved = Path(args.results) / "runs" / "rl-offline"
+
+    def keep(job) -> None:  # a finished run's result is copied at once: a study cut short keeps what it did
+        save_result(job.out / "run.json", saved / f"{job.name}.json")
+
     run_all([(online.name, _cli() + ["train-rainbow", "--snce", "none", "--seed", "0", "--episodes",
                                      str(online_episodes), "--out", str(online), "--record-bag", str(data / "online"),
                                      "--val-every", str(every), "--no-progress", *evals, *sim_flags], online)],
-            1, ray)
+            1, ray, on_done=keep)
     bags = sorted((data / "online").iterdir())
     collects = [Job(f"explore_{k:05d}", _cli() + [
         "collect", "--policy", "rainbow-explore", "--checkpoint", str(online / "candidates" / f"episode_{k:05d}.pt"),
@@ -131,9 +136,8 @@ def reproduce_rl_offline(args: ReproduceArgs, ray: str | None = None) -> int:
                           str(max(1, updates // 10)), "--out", str(root / n), "--cache", str(data / "cache"),
                           "--no-progress", *evals], root / n)
             for s, n, v, f, over in planned]  # seed by seed (sorted is stable: episode shares first)
-    run_all(jobs, args.jobs, ray)
-    saved = Path(args.results) / "runs" / "rl-offline"
-    for n in [online.name, *names.values(), *tnames.values()]:
+    run_all(jobs, args.jobs, ray, on_done=keep)
+    for n in [online.name, *names.values(), *tnames.values()]:  # again for runs finished before this session
         save_result(root / n / "run.json", saved / f"{n}.json")
     config = SimConfig() if not args.rl_sim_config else _sim_config(Path(args.rl_sim_config))
     for name, policy in ((random_name, RandomActions()), (expert_name, make_policy(EXPERT))):

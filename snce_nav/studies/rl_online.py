@@ -278,7 +278,9 @@ def reproduce_rl_online(args: ReproduceArgs, ray: str | None = None) -> int:
     if not args.report_only:
         jobs = [(d.name, train_command(v, s, episodes, d, args.eval_episodes, sim_config, ups), d)
                 for v in variants for s, d in zip(seeds, dirs[v])]
-        run_all(jobs, args.jobs, ray)
+        # a finished run's result is copied at once (a study cut short keeps what it did), and all again after
+        run_all(jobs, args.jobs, ray, on_done=lambda job: save_result(None, saved / f"{job.name}.json",
+                                                                        run_result(job.out, episodes)))
         for d in (d for v in variants for d in dirs[v]):
             save_result(None, saved / f"{d.name}.json", run_result(d, episodes))
     loaded = saved_results(saved, [d.name for v in variants for d in dirs[v]])
