@@ -55,6 +55,25 @@ def test_an_eval_checkpoints_window_is_listed_with_the_command_that_writes_it(tm
                    "--episodes 100 --phase val --json docs/x/window.json` |")
 
 
+def test_the_rl_reports_are_listed_with_their_scores_and_claims(tmp_path):
+    claims = [{"claim": "random negatives bring no significant gain", "verdict": "holds"}]
+    (tmp_path / "rl-online.json").write_text(json.dumps({
+        "command": "snce-nav reproduce rl-online --seeds 0 1", "episodes": 12, "final_episodes": 6, "claims": claims,
+        "variants": {"none": {"runs": ["a", "b"], "final_mean": 0.5, "final_ci95": 0.04},
+                     "social": {"runs": ["c", "d"], "final_mean": 0.61234, "final_ci95": 0.02}}}))
+    (tmp_path / "rl-online.md").write_text("# rl-online\n")
+    (tmp_path / "rl-offline.json").write_text(json.dumps({
+        "command": "snce-nav reproduce rl-offline --seeds 0", "random_score": -0.1, "seeds": [0], "claims": claims,
+        "variants": {"social": {k: {"mean": m, "ci95": 0.0} for k, m in (("100", 99.96), ("50", 1), ("10", 80.0))}}}))
+    rows = [line for line in index_markdown(tmp_path, "docs/x").splitlines() if line.startswith("| [rl")]
+    assert rows == [
+        "| [rl-offline](rl-offline.json) | 1 seed × 3 shares | Social-NCE | at 100 % and 10 %: 100.0 ± 0.0, 80.0 ± 0.0 | "
+        "random negatives bring no significant gain: **holds** | `snce-nav reproduce rl-offline --seeds 0` |",
+        "| [rl-online](rl-online.md) | 2 seeds × 12 episodes | Vanilla / Social-NCE | final 6 episodes: 0.500 ± 0.040 / "
+        "0.612 ± 0.020 | random negatives bring no significant gain: **holds** | "
+        "`snce-nav reproduce rl-online --seeds 0 1` |"]
+
+
 def test_the_committed_index_is_what_the_generator_makes_of_the_committed_reports():
     assert (RESULTS / "README.md").read_text() == index_markdown(RESULTS, "docs/results"), (
         "docs/results/README.md is out of date: run `snce-nav reproduce report`")

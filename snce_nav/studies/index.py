@@ -29,7 +29,7 @@ def index_markdown(root: Path, shown_as: str | None = None) -> str:
     is written in the commands (default: as given).
     """
     shown = root.as_posix() if shown_as is None else shown_as
-    reports, windows = [], []
+    reports, windows, rl = [], [], []
     for path in sorted(root.rglob("*.json"), key=lambda q: q.relative_to(root).as_posix()):
         data = json.loads(path.read_text())
         rel = path.relative_to(root).as_posix()
@@ -37,6 +37,9 @@ def index_markdown(root: Path, shown_as: str | None = None) -> str:
             reports.append((rel, data))
         elif isinstance(data, dict) and {"epochs", "runs", "pooled"} <= set(data):
             windows.append((rel, data))
+        elif isinstance(data, dict) and {"command", "variants", "claims"} <= set(data) and (
+                "final_episodes" in data or "random_score" in data):
+            rl.append((rel, data))
 
     def link(rel: str) -> str:
         page = rel[:-len(".json")] + ".md"
@@ -87,7 +90,37 @@ def index_markdown(root: Path, shown_as: str | None = None) -> str:
                            + ["--json", f"{shown}/{rel}"])
         lines.append(f"| {link(rel)} | {cases} | {runs} | {fmt(p, 'collision', 100, 2)} | {fmt(p, 'reward')} | "
                      f"`{command}` |")
+    if rl:
+        lines += ["", "## Reinforcement learning (`snce-nav reproduce rl-online`, `rl-offline`)", "",
+                  "Online: each run's dense return over its final training episodes; offline: the normalized score "
+                  "(online best = 100) at 100 / 10 % of the dataset. Mean ± 95 % Student-t half-width over seeds; "
+                  "each paper claim with the verdict its intervals give.", "",
+                  "| report | runs | variants | score | claims | command |", "| --- | --- | --- | --- | --- | --- |"]
+    for rel, data in rl:
+        lines.append(_rl_row(rel, data, link))
     return "\n".join(lines) + "\n"
+
+
+def _rl_row(rel: str, data: dict, link) -> str:
+    """One index row of an rl-online or rl-offline report JSON."""
+    from snce_nav.studies.rl_online import LABEL  # here: rl_online imports this module
+
+    variants = list(data["variants"])
+    names = " / ".join(LABEL[v] for v in variants)
+    if "final_episodes" in data:  # rl-online
+        seeds = len(data["variants"][variants[0]]["runs"])
+        runs = f"{seeds} seed{'s' if seeds != 1 else ''} × {data['episodes']} episodes"
+        score = " / ".join(f"{r['final_mean']:.3f} ± {r['final_ci95']:.3f}" for r in data["variants"].values())
+        score = f"final {data['final_episodes']} episodes: {score}"
+    else:  # rl-offline
+        shares = [k for k in data["variants"][variants[0]] if k in ("100", "10")]
+        seeds = len(data["seeds"])
+        runs = f"{seeds} seed{'s' if seeds != 1 else ''} × {len(data['variants'][variants[0]])} shares"
+        score = " / ".join(", ".join(f"{r[k]['mean']:.1f} ± {r[k]['ci95']:.1f}" for k in shares)
+                           for r in data["variants"].values())
+        score = f"at {' and '.join(k + ' %' for k in shares)}: {score}"
+    claims = "; ".join(f"{c['claim']}: **{c['verdict']}**" for c in data["claims"])
+    return f"| {link(rel)} | {runs} | {names} | {score} | {claims} | `{data['command']}` |"
 
 
 def write_index(root: Path, shown_as: str | None = None) -> Path:
