@@ -10,7 +10,7 @@ from pathlib import Path
 from snce_nav.eval.protocol import EPISODES, PHASE
 from snce_nav.studies.bc_report import checkpoints_per_seed, fmt
 from snce_nav.studies.results import inside
-from snce_nav.studies.specs import Spec, describe
+from snce_nav.studies.specs import VARIANT_LABEL, Spec, describe
 
 INDEX = "README.md"  # in the results directory: one row per report below it
 
@@ -103,10 +103,8 @@ def index_markdown(root: Path, shown_as: str | None = None) -> str:
 
 def _rl_row(rel: str, data: dict, link) -> str:
     """One index row of an rl-online or rl-offline report JSON."""
-    from snce_nav.studies.rl_online import LABEL  # here: rl_online imports this module
-
     variants = list(data["variants"])
-    names = " / ".join(LABEL[v] for v in variants)
+    names = " / ".join(VARIANT_LABEL[v] for v in variants)
     if "final_episodes" in data:  # rl-online
         seeds = len(data["variants"][variants[0]]["runs"])
         runs = f"{seeds} seed{'s' if seeds != 1 else ''} × {data['episodes']} episodes"

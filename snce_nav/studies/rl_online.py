@@ -34,9 +34,10 @@ from snce_nav.eval.stats import mean_interval, welch_interval
 from snce_nav.studies.args import ReproduceArgs
 from snce_nav.studies.index import show_report
 from snce_nav.studies.results import run_all, save_result, saved_results
+from snce_nav.studies.specs import VARIANT_LABEL
 
 VARIANTS = ("none", "random", "social")
-LABEL = {"none": "Vanilla", "random": "Random", "social": "Social-NCE"}
+LABEL = VARIANT_LABEL
 WINDOW = 100  # episodes per point of a curve
 THRESHOLD = 0.6  # the paper's reward level
 PAPER = {"social_before": 2000, "vanilla_after": 4000}  # episodes to reach 0.6 (paper, online RL figure)

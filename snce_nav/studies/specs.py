@@ -13,6 +13,7 @@ from snce_nav.learn.bc_config import BCArgs
 from snce_nav.learn.presets import DEPARTURES, ablation_values, preset_values
 
 METHOD_LABEL = {"vanilla": "Vanilla", "random": "Random", "social": "Social-NCE"}
+VARIANT_LABEL = {"none": "Vanilla", "random": "Random", "social": "Social-NCE"}  # Rainbow's --snce variants
 STEPWISE = ("bc-ablation", "bc-weights")  # each row against the row before of its method, and against vanilla
 # the fields a report's JSON stores only where they are set (reports of before they existed stay as they were)
 OPTIONAL_FIELDS = ("preset_weight", "preset_temperature", "preset_holdout", "preset_sample", "expert")
@@ -237,5 +238,5 @@ def step_count(spec: Spec) -> int:
     return len(DEPARTURES) if spec.preset == "ours" else 0
 
 
-__all__ = ["METHOD_LABEL", "OPTIONAL_FIELDS", "PRESET_FIELDS", "STEPWISE", "Spec", "ablation_specs", "describe", "experiment_specs", "shared_trainings",
+__all__ = ["METHOD_LABEL", "VARIANT_LABEL", "OPTIONAL_FIELDS", "PRESET_FIELDS", "STEPWISE", "Spec", "ablation_specs", "describe", "experiment_specs", "shared_trainings",
            "step_count", "train_command", "weights_specs"]
