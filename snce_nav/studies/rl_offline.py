@@ -151,7 +151,12 @@ def transition_names(args: ReproduceArgs, seeds: list[int], variants: list[str],
     bad = [f for f in shares if not 0 < f <= 1]
     if bad:
         raise ValueError(f"--rl-transition-shares must be in (0, 1], got {bad[0]:g}")
-    return {(v, f, s): f"{v}_t{int(round(f * 100))}_s{s}_u{updates}" for s in seeds for f in shares for v in variants}
+    return {(v, f, s): f"{v}_t{_percent(f)}_s{s}_u{updates}" for s in seeds for f in shares for v in variants}
+
+
+def _percent(share: float) -> str:
+    """A transitions share as its runs' names and the report's keys write it: 0.1 -> "10"."""
+    return str(int(round(share * 100)))
 
 
 def _test_metrics(result: dict) -> dict:
@@ -243,7 +248,7 @@ def transition_shares(result: dict[str, Any], loaded: dict, tnames: dict) -> lis
     seeds = result["seeds"]
     rows = []
     for f in sorted({f for _, f, _ in tnames}, reverse=True):
-        key = str(int(round(f * 100)))
+        key = _percent(f)
         by = {}
         for v in dict.fromkeys(v for v, g, _ in tnames if g == f):
             scores = np.array([normalized(_test_metrics(loaded[tnames[v, f, s]])["dense_reward_mean"], random_score,
@@ -391,9 +396,9 @@ def _write_offline_report(result: dict[str, Any], command: str, ks: list[int], r
                 f"| {LABEL[r['variant']]} | {r['data']} % | {pm(e['mean'], e['ci95'], 1) if e else '-'} | "
                 f"{pm(r['mean'], r['ci95'], 1)} | "
                 + (f"{d['difference']:+.1f} [{d['ci95'][0]:+.1f}, {d['ci95'][1]:+.1f}]" if d else "-") + " | "
-                + (f"{a['difference']:+.1f} [{a['ci95'][0]:+.1f}, {a['ci95'][1]:+.1f}]: {a['reads']} "
-                   f"({a.get('episodes_reads', '-')}; same conclusion: "
-                   f"{'yes' if a.get('same_conclusion') else 'no'})" if a else "") + " |")
+                + (f"{a['difference']:+.1f} [{a['ci95'][0]:+.1f}, {a['ci95'][1]:+.1f}]: {a['reads']}" if a else "")
+                + (f" ({a['episodes_reads']}; same conclusion: {'yes' if a['same_conclusion'] else 'no'})"
+                   if a and "episodes_reads" in a else "") + " |")
     fig, axes = plt.subplots(2, 2, figsize=(11, 8), sharex=True)
     x = np.array([int(s) for s in shares])
     for (i, j), ax in np.ndenumerate(axes):
