@@ -65,8 +65,11 @@ def test_replay_buffer_overwrites_the_oldest_entries_and_samples_shapes():
         ReplayBuffer(3, {"x": ((), torch.float32)}).sample(1)
 
 
-def test_tiny_training_run_reduces_the_loss_and_writes_checkpoint_card_and_plot(tmp_path):
+def test_tiny_training_run_reduces_the_loss_and_writes_checkpoint_card_and_plot(tmp_path, capsys):
     card = train(Args(quick=True, checkpoint=str(tmp_path / "sarl.pt"), il_epochs=3, targets="sample"), progress=False)
+    # without the bars each validation is still printed, one line each
+    printed = [line for line in capsys.readouterr().out.splitlines() if line.startswith("val @ ")]
+    assert len(printed) == len(card["history"]["val"]) > 1
     il = card["history"]["il_loss"]
     assert len(il) == 3 and il[-1] < il[0]
     assert (tmp_path / "sarl.pt").is_file() and (tmp_path / "sarl_curve.png").stat().st_size > 0

@@ -324,10 +324,11 @@ def train(args: Args, config: SimConfig | None = None, progress: bool = True) ->
         history["val"].append({"episode": episode, **{k: summary[k] for k in (
             "success_rate", "collision_rate", "timeout_rate", "nav_time", "reward_mean", "discomfort_frequency")}})
         v = history["val"][-1]
-        if progress:
-            tqdm.write(f"val @ {episode}: success {v['success_rate']:.2f} collision {v['collision_rate']:.2f} "
-                       f"timeout {v['timeout_rate']:.2f} nav_time {v['nav_time'] or float('nan'):.2f} s "
-                       f"return {v['reward_mean']:.4f}")
+        # printed with or without the bars: a long run started with --no-progress still shows its curve
+        tqdm.write(f"val @ {episode}: success {v['success_rate']:.2f} collision {v['collision_rate']:.2f} "
+                   f"timeout {v['timeout_rate']:.2f} nav_time {v['nav_time'] or float('nan'):.2f} s "
+                   f"return {v['reward_mean']:.4f}", file=sys.stdout)
+        sys.stdout.flush()
         t_val += time.perf_counter() - tv
 
     if args.val_episodes:
