@@ -13,7 +13,7 @@ import pytest
 
 from snce_nav.cli.main import main
 from snce_nav.eval.stats import mean_interval, student_t_quantile, welch_interval
-from snce_nav.studies.results import portable
+from snce_nav.studies.results import portable, save_result
 from snce_nav.studies.rl_offline import SHARES, contrast_interval, offline_claims
 from snce_nav.studies.rl_online import FINAL, analyse
 
@@ -35,6 +35,17 @@ def test_saved_results_name_paths_inside_the_checkout_relatively(tmp_path):
                     "record_bag": None, "elsewhere": "/opt/data/x", "name": "runs"}}
     assert portable(run, tmp_path) == {"args": {"out": "runs/a", "cache": ["data/cache"], "record_bag": None,
                                                 "elsewhere": "/opt/data/x", "name": "runs"}}
+
+
+def test_a_saved_result_is_kept_when_a_rerun_differs_only_in_its_timings_and_refused_otherwise(tmp_path):
+    path = tmp_path / "runs" / "r.json"
+    first = {"name": "r", "metrics": {"test_success": 0.9}, "speed": {"session_s": 10.0}, "environment": {"threads": 1}}
+    save_result(None, path, first)
+    save_result(None, path, {**first, "speed": {"session_s": 12.5}, "environment": {"threads": 2}})
+    assert json.loads(path.read_text()) == first  # the first run's file stays as it was
+    with pytest.raises(FileExistsError, match="r.json"):
+        save_result(None, path, {**first, "metrics": {"test_success": 0.8}})
+    assert json.loads(path.read_text()) == first
 
 
 def test_rl_online_on_a_tiny_configuration(tmp_path, capsys):

@@ -34,7 +34,6 @@ from typing import Any, Sequence
 
 import numpy as np
 import torch
-from torch.nn import functional as F
 from tqdm import tqdm
 
 from snce_nav.eval.metrics import summarize
@@ -46,6 +45,7 @@ from snce_nav.policies.orca_policy import OrcaPolicy
 from snce_nav.policies.sarl import (DEFAULT_CHECKPOINT, JOINT_STATE_DIM, UNICYCLE_CHECKPOINT, LookaheadMode,
                                     SarlPolicy, SarlValueNetwork, load_value_network, observation_state)
 from snce_nav.rl.buffer import ReplayBuffer
+from snce_nav.rl.sarl_step import make_step, own_tensors
 from snce_nav.sim.config import Kinematics, Phase, SimConfig, phase_seeds
 from snce_nav.sim.crowd_sim import CrowdSim
 from snce_nav.sim.episode import Outcome
@@ -73,6 +73,9 @@ class Args:
     rl_lr: float = flag(1e-3, "RL learning rate")
     optimizer: str = flag("sgd", "sgd | adam (CrowdNav uses SGD; its maintainers found it more stable)")
     momentum: float = flag(0.9, "SGD momentum (imitation and RL)")
+    update: str = flag("autograd", "how an SGD update is computed: autograd (torch's backward and optimizer) | "
+                                   "fused (a hand-written backward and one flat momentum step, about 1.4x "
+                                   "faster; the same gradients to float rounding, not the same bits)")
     batch_size: int = flag(100, "states per update")
     batches_per_episode: int = flag(20, "updates after each finished RL episode (CrowdNav: 100, 5x the time)")
     targets: str = flag("sample", "when the RL targets r + gamma_bar V_target(s') are computed: sample (at every "
@@ -106,6 +109,10 @@ class Args:
                 parallel_envs=min(args.parallel_envs, 8), capacity=min(args.capacity, 5000))
         if args.optimizer not in ("sgd", "adam"):
             raise ValueError(f"--optimizer must be sgd or adam, got {args.optimizer!r}")
+        if args.update not in ("autograd", "fused"):
+            raise ValueError(f"--update must be autograd or fused, got {args.update!r}")
+        if args.update == "fused" and args.optimizer != "sgd":
+            raise ValueError("--update fused computes SGD steps only; use --optimizer sgd or --update autograd")
         if args.targets not in ("push", "sample"):
             raise ValueError(f"--targets must be push or sample, got {args.targets!r}")
         LookaheadMode(args.lookahead)
@@ -223,26 +230,11 @@ def collect_orca_demonstrations(config: SimConfig, seeds: Sequence[int], memory:
 
 
 # ---------------------------------------------------------------------------------------- updates
-def make_optimizer(model: torch.nn.Module, name: str, lr: float, momentum: float) -> torch.optim.Optimizer:
-    if name == "adam":
-        return torch.optim.Adam(model.parameters(), lr=lr)
-    return torch.optim.SGD(model.parameters(), lr=lr, momentum=momentum)
-
-
 def sampled_targets(target_model: SarlValueNetwork, batch: dict[str, torch.Tensor], gamma_bar: float) -> torch.Tensor:
     """r + gamma_bar V_target(s') of sampled transitions, r alone where terminal: (n,)."""
     with torch.inference_mode():
         next_value = target_model(batch["next_state"], batch["next_mask"])
     return batch["reward"] + gamma_bar * torch.where(batch["done"], 0.0, next_value)
-
-
-def update(model: SarlValueNetwork, optimizer: torch.optim.Optimizer, batch: dict[str, torch.Tensor]) -> float:
-    """One MSE regression step of V(state) onto batch["value"]; returns the loss."""
-    loss = F.mse_loss(model(batch["state"], batch["mask"]), batch["value"])
-    optimizer.zero_grad()
-    loss.backward()
-    optimizer.step()
-    return loss.item()
 
 
 # ---------------------------------------------------------------------------------------- evaluation
@@ -300,21 +292,21 @@ def train(args: Args, config: SimConfig | None = None, progress: bool = True) ->
     if args.il_checkpoint:
         model = load_value_network(args.il_checkpoint).train()
     else:
-        optimizer = make_optimizer(model, "sgd", args.il_lr, args.momentum)
+        il_step = make_step(model, args.update, "sgd", args.il_lr, args.momentum)
         bar = tqdm(range(args.il_epochs), desc="imitation", unit="epoch", disable=not progress)
         for _ in bar:
-            losses = [update(model, optimizer, batch) for batch in memory.epoch(args.batch_size, il_batch_rng)]
+            losses = [il_step(batch) for batch in memory.epoch(args.batch_size, il_batch_rng)]
             history["il_loss"].append(float(np.mean(losses)))
             bar.set_postfix(loss=f"{history['il_loss'][-1]:.5f}")
     if args.save_il:
         Path(args.save_il).parent.mkdir(parents=True, exist_ok=True)
-        torch.save(model.state_dict(), args.save_il)
+        torch.save(own_tensors(model), args.save_il)
     wall["il_train_s"] = time.perf_counter() - t0
 
     # ---- 2. reinforcement learning, parallel_envs episodes at a time
     t0 = time.perf_counter()
     t_val = 0.0
-    optimizer = make_optimizer(model, args.optimizer, args.rl_lr, args.momentum)
+    rl_step = make_step(model, args.update, args.optimizer, args.rl_lr, args.momentum)
     target_model = copy.deepcopy(model)
 
     def validate(episode: int) -> None:
@@ -377,8 +369,8 @@ def train(args: Args, config: SimConfig | None = None, progress: bool = True) ->
                 batches = memory.sample(K * args.batch_size, rl_batch_rng)  # K batches drawn at once
                 if args.targets == "sample" and K:  # one target-network pass for all K batches
                     batches["value"] = sampled_targets(target_model, batches, gbar)
-                losses = [update(model, optimizer, {k: v[i * args.batch_size:(i + 1) * args.batch_size]
-                                                    for k, v in batches.items()}) for i in range(K)]
+                losses = [rl_step({k: v[i * args.batch_size:(i + 1) * args.batch_size] for k, v in batches.items()})
+                          for i in range(K)]
                 t_updates += time.perf_counter() - tu
                 updates += len(losses)
                 finished += 1
@@ -412,7 +404,7 @@ def train(args: Args, config: SimConfig | None = None, progress: bool = True) ->
     wall["training_s"] = time.perf_counter() - t_start
 
     checkpoint.parent.mkdir(parents=True, exist_ok=True)
-    torch.save(model.state_dict(), checkpoint)
+    torch.save(own_tensors(model), checkpoint)
 
     # ---- 3. test evaluation in both lookahead modes
     metrics: dict[str, Any] = {}

@@ -175,10 +175,21 @@ def result_saver(kept: dict, by_name: dict, results: Path) -> Callable[[Job], No
     return saved
 
 
+MEASURED_KEYS = ("speed", "environment")  # how long a run took and where: a rerun measures them anew
+
+
 def save_result(run_json: Path | None, path: Path, data: dict | None = None) -> None:
-    """Copy a run's run.json (or write ``data``) to the results, refusing to replace a different one."""
+    """Copy a run's run.json (or write ``data``) to the results, refusing to replace a different one. A rerun
+    that differs only in ``MEASURED_KEYS`` (its timings and machine) is the same result: the saved file, the
+    first run's, is kept as it is (a study whose runs/ was lost can then regenerate what later runs need)."""
     text = json.dumps(portable(json.loads(run_json.read_text()) if data is None else data), indent=1) + "\n"
-    if path.is_file() and portable(json.loads(path.read_text())) != json.loads(text):
+    if path.is_file():
+        saved, new = portable(json.loads(path.read_text())), json.loads(text)
+        if saved == new:
+            return
+        if {k: v for k, v in saved.items() if k not in MEASURED_KEYS} == \
+                {k: v for k, v in new.items() if k not in MEASURED_KEYS}:
+            return
         raise FileExistsError(f"{path}: holds another result of this run; it is not overwritten (move it away "
                               "to replace it)")
     path.parent.mkdir(parents=True, exist_ok=True)
