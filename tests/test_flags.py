@@ -51,7 +51,9 @@ def test_train_sarl_keeps_its_flags_and_defaults():
         ("--checkpoint",): str(DEFAULT_CHECKPOINT), ("--plot",): None, ("--seed",): 0, ("--threads",): 1,
         ("--il-episodes",): 3000, ("--il-epochs",): 50, ("--il-lr",): 0.01, ("--orca-safety-space",): 0.15,
         ("--il-checkpoint",): None, ("--save-il",): None, ("--rl-episodes",): 10000, ("--rl-lr",): 0.001,
-        ("--optimizer",): "sgd", ("--momentum",): 0.9, ("--batch-size",): 100, ("--batches-per-episode",): 20,
+        ("--optimizer",): "sgd", ("--momentum",): 0.9,
+        ("--update",): "autograd",  # added with the fused update; the default is the shipped expert's
+        ("--batch-size",): 100, ("--batches-per-episode",): 20,
         ("--targets",): "sample", ("--capacity",): 100000, ("--epsilon-start",): 0.5, ("--epsilon-end",): 0.1,
         ("--epsilon-decay-episodes",): 4000, ("--target-update-episodes",): 50, ("--val-every",): 1000,
         ("--val-episodes",): 100, ("--test-episodes",): 500, ("--parallel-envs",): 50, ("--lookahead",): "oracle",
