@@ -6,9 +6,9 @@ gradient and the same SGD-with-momentum step (torch's formula: buf = momentum bu
 being the grad; p -= lr buf) with about half the operations: the forward keeps only what the backward
 needs, ReLU derivatives are masks multiplied in place, mlp2's first layer and the attention's per-human
 layer (both read the mlp1 embedding) are one matrix product, and the parameters are views of one flat
-tensor, so the momentum step is two operations on it. The gradients equal autograd's to float32 rounding (the sums run in another
-order), so a run is bit-reproducible from its command but not bit-identical to ``--update autograd``
-(tests/test_sarl_step.py compares both).
+tensor, so the momentum step is two operations on it. The gradients equal autograd's to float32 rounding
+(the sums run in another order), so a run is bit-reproducible from its command but not bit-identical to
+``--update autograd`` (tests/test_sarl_step.py compares both).
 """
 from __future__ import annotations
 
@@ -34,12 +34,12 @@ class FusedSgdStep:
     (momentum, no dampening, no weight decay, no Nesterov), updating the model's parameters in place."""
 
     def __init__(self, model: SarlValueNetwork, lr: float, momentum: float) -> None:
-        self.model, self.lr, self.momentum = model, float(lr), float(momentum)
+        self.lr, self.momentum = float(lr), float(momentum)
         m = model
         self.linears = [m.mlp1[0], m.mlp1[2], m.mlp2[0], m.mlp2[2], m.attention[0], m.attention[2],
                         m.attention[4], m.mlp3[0], m.mlp3[2], m.mlp3[4], m.mlp3[6]]
         self.params = [p for layer in self.linears for p in (layer.weight, layer.bias)]
-        # the parameters become views of one flat tensor, so the momentum step is three operations
+        # the parameters become views of one flat tensor, so the momentum step is two operations
         self.flat = torch.cat([p.detach().reshape(-1) for p in self.params])
         self.flat_grad = torch.zeros_like(self.flat)
         self.grad_views: list[torch.Tensor] = []
@@ -74,13 +74,14 @@ class FusedSgdStep:
         # ---- forward, keeping the activations the backward reads
         h1 = torch.addmm(l1.bias, x, l1.weight.t()).clamp_(min=0)  # (BN, 150)
         e = torch.addmm(l2.bias, h1, l2.weight.t()).clamp_(min=0)  # (BN, 100)
+        H2 = m21.out_features  # mlp2's hidden width: the joint product's first H2 columns
         w_joint = torch.cat([m21.weight, a1.weight[:, :EMBED]])  # (200, 100): mlp2's first and attention's e_i part
         b_joint = torch.cat([m21.bias, a1.bias])
         u = torch.addmm(b_joint, e, w_joint.t())  # (BN, 200)
         g = torch.bmm(present.unsqueeze(1), e.view(B, N, EMBED)).squeeze(1) / count  # (B, 100) mean of present
-        f1 = u[:, :100].clamp(min=0)  # (BN, 100)
+        f1 = u[:, :H2].clamp(min=0)  # (BN, 100)
         f = torch.addmm(m22.bias, f1, m22.weight.t())  # (BN, 50)
-        s1 = (u[:, 100:].view(B, N, -1) + (g @ a1.weight[:, EMBED:].t()).unsqueeze(1)).clamp_(min=0)
+        s1 = (u[:, H2:].view(B, N, -1) + (g @ a1.weight[:, EMBED:].t()).unsqueeze(1)).clamp_(min=0)
         s1 = s1.view(B * N, -1)  # (BN, 100)
         s2 = torch.addmm(a2.bias, s1, a2.weight.t()).clamp_(min=0)  # (BN, 100)
         scores = torch.addmm(a3.bias, s2, a3.weight.t()).view(B, N)
@@ -98,46 +99,47 @@ class FusedSgdStep:
         # ---- backward
         grads = self.grad_views
 
-        def linear_back(k: int, layer, dy: torch.Tensor, xin: torch.Tensor) -> None:
+        def linear_back(k: int, dy: torch.Tensor, xin: torch.Tensor) -> None:
+            """The k-th linear layer's weight and bias gradients from its output's gradient and its input."""
             torch.mm(dy.t(), xin, out=grads[2 * k])
             torch.sum(dy, 0, out=grads[2 * k + 1])
 
         dv = (diff * (2.0 / B)).unsqueeze(1)  # (B, 1)
-        linear_back(10, l34, dv, z3)
+        linear_back(10, dv, z3)
         dz = _relu_back(dv @ l34.weight, z3)
-        linear_back(9, l33, dz, z2)
+        linear_back(9, dz, z2)
         dz = _relu_back(dz @ l33.weight, z2)
-        linear_back(8, l32, dz, z1)
+        linear_back(8, dz, z1)
         dz = _relu_back(dz @ l32.weight, z1)
-        linear_back(7, l31, dz, z0)
+        linear_back(7, dz, z0)
         d_att = dz @ l31.weight[:, SELF_STATE_DIM:]  # (B, 50)
         # attended = sum_n w_n f_n
         df = (w.unsqueeze(2) * d_att.unsqueeze(1)).view(B * N, -1)  # (BN, 50)
         dw = torch.bmm(f3, d_att.unsqueeze(2)).squeeze(2) * present  # (B, N)
         d_scores = p * (dw - (p * dw).sum(1, keepdim=True))  # softmax's backward; 0 where masked
         ds = d_scores.view(B * N, 1)
-        linear_back(6, a3, ds, s2)
+        linear_back(6, ds, s2)
         ds = _relu_back(ds @ a3.weight, s2)
-        linear_back(5, a2, ds, s1)
+        linear_back(5, ds, s1)
         ds = _relu_back(ds @ a2.weight, s1)  # (BN, 100): d of the attention's first layer output
-        linear_back(3, m22, df, f1)
+        linear_back(3, df, f1)
         df1 = _relu_back(df @ m22.weight, f1)  # (BN, 100)
         du = torch.cat([df1, ds], dim=1)  # (BN, 200)
         dw_joint = du.t() @ e  # (200, 100)
         db_joint = du.sum(0)
         d_global = ds.view(B, N, -1).sum(1)  # (B, 100): the g term is broadcast over the humans
-        grads[4].copy_(dw_joint[:100])
-        grads[5].copy_(db_joint[:100])
-        grads[8][:, :EMBED].copy_(dw_joint[100:])
+        grads[4].copy_(dw_joint[:H2])
+        grads[5].copy_(db_joint[:H2])
+        grads[8][:, :EMBED].copy_(dw_joint[H2:])
         grads[8][:, EMBED:].copy_(d_global.t() @ g)
-        grads[9].copy_(db_joint[100:])
+        grads[9].copy_(db_joint[H2:])
         de = du @ w_joint  # (BN, 100)
         de_g = (d_global @ a1.weight[:, EMBED:]) / count  # (B, 100), to each present human
         de.view(B, N, -1).addcmul_(present.unsqueeze(2), de_g.unsqueeze(1))
         de = _relu_back(de, e)
-        linear_back(1, l2, de, h1)
+        linear_back(1, de, h1)
         dh = _relu_back(de @ l2.weight, h1)
-        linear_back(0, l1, dh, x)
+        linear_back(0, dh, x)
         return loss
 
 

@@ -184,11 +184,10 @@ def save_result(run_json: Path | None, path: Path, data: dict | None = None) -> 
     first run's, is kept as it is (a study whose runs/ was lost can then regenerate what later runs need)."""
     text = json.dumps(portable(json.loads(run_json.read_text()) if data is None else data), indent=1) + "\n"
     if path.is_file():
-        saved, new = portable(json.loads(path.read_text())), json.loads(text)
-        if saved == new:
-            return
-        if {k: v for k, v in saved.items() if k not in MEASURED_KEYS} == \
-                {k: v for k, v in new.items() if k not in MEASURED_KEYS}:
+        def outcome(result: dict) -> dict:
+            return {k: v for k, v in result.items() if k not in MEASURED_KEYS}
+
+        if outcome(portable(json.loads(path.read_text()))) == outcome(json.loads(text)):
             return
         raise FileExistsError(f"{path}: holds another result of this run; it is not overwritten (move it away "
                               "to replace it)")
