@@ -33,8 +33,11 @@ demo: $(STAMP)
 	$(BIN)/snce-nav evaluate --backend ros --policy $(POLICY) --episodes $(EPISODES) --phase test \
 		--json results/demo.json --record results/demo_bag
 
+# The suite on TEST_WORKERS pytest-xdist workers, a test file per worker at a time (module fixtures are made
+# once); every DDS graph claims a domain of its own host-wide, so workers never see each other's traffic.
+TEST_WORKERS ?= 2
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -p no:cacheprovider --durations=30 tests
+	$(BIN)/python -m pytest -q -p no:cacheprovider --durations=30 -n $(TEST_WORKERS) --dist loadfile tests
 
 bench: $(STAMP)
 	$(BIN)/snce-nav bench --json results/bench.json

@@ -12,10 +12,12 @@ import dataclasses
 import json
 import os
 import secrets
+import shutil
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -44,9 +46,11 @@ def _free_port() -> int:
 
 
 @pytest.fixture(scope="module")
-def cluster(tmp_path_factory):
-    """(address, environment of a driver) of a 2-CPU Ray head on 127.0.0.1, stopped at the end."""
-    root = tmp_path_factory.mktemp("ray")
+def cluster():
+    """(address, environment of a driver) of a 2-CPU Ray head on 127.0.0.1, stopped at the end. Its temp
+    directory is a short one of its own: Ray's socket paths under it must fit AF_UNIX's 107 bytes, which a
+    pytest-xdist worker's base temp directory leaves too little room for."""
+    root = Path(tempfile.mkdtemp(prefix="ray-"))
     (root / "token").write_text(secrets.token_hex(32))
     env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0", RAY_AUTH_TOKEN_PATH=str(root / "token"),
                RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0")  # "0": Ray takes 127.0.0.1, not the LAN address, as its own
@@ -71,6 +75,7 @@ def cluster(tmp_path_factory):
             time.sleep(1.0)
         head.wait(10)
         log.close()
+        shutil.rmtree(root, ignore_errors=True)
 
 
 @pytest.fixture(scope="module")

@@ -69,3 +69,27 @@ def test_node_processes_bind_dds_sockets_on_loopback_only(tmp_path):
             bound = bound_addresses(proc.pid)
             assert bound, proc.name
             assert all(addr == "127.0.0.1" for _, addr, _ in bound), (proc.name, bound)
+
+
+def test_private_domains_are_claimed_host_wide_and_freed_when_their_process_ends():
+    """Two processes picking private domains at once never get the same one (the flock claim), a process
+    does not hand out its own latest claims twice, and a claim ends with the process that held it."""
+    import subprocess
+    import sys
+
+    from snce_nav.ros import processes
+
+    child = subprocess.Popen([sys.executable, "-c", "import sys\nfrom snce_nav.ros.processes import random_domain_id\n"
+                              "print(*[random_domain_id() for _ in range(10)], flush=True)\nsys.stdin.read()"],
+                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        theirs = [int(x) for x in child.stdout.readline().split()]
+        assert len(set(theirs)) == 10
+        ours = [processes.random_domain_id() for _ in range(processes.MAX_DOMAIN_ID - 10)]
+        assert not set(ours) & set(theirs)
+        kept = processes.CLAIMS_KEPT
+        assert all(len(set(ours[i:i + kept])) == kept for i in range(len(ours) - kept))
+        assert not processes._claim(theirs[0])  # held by the child
+    finally:
+        child.communicate("", timeout=30)
+    assert processes._claim(theirs[0])  # freed with the child

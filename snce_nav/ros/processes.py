@@ -5,11 +5,14 @@ tests start their node processes through it.
 """
 from __future__ import annotations
 
+import collections
+import fcntl
 import os
 import random
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import IO, Any, Mapping, Sequence
@@ -24,9 +27,45 @@ DISCOVERY_RANGE = "ROS_AUTOMATIC_DISCOVERY_RANGE"
 MAX_DOMAIN_ID = 101
 
 
+# A private graph's domain is claimed host-wide by an flock on a file per id, so two evaluations (or two test
+# workers) started at once on one machine never share a domain; the kernel drops the lock when the claiming
+# process ends, however it ends. A process keeps its latest claims (a graph it started may still be running)
+# and lets older ones go.
+CLAIMS_KEPT = 16
+_claims: collections.deque = collections.deque()  # (domain id, open lock file) of this process, oldest first
+
+
+def _claim_dir() -> Path:
+    path = Path(tempfile.gettempdir()) / f"snce_nav-domains-{os.getuid()}"
+    path.mkdir(mode=0o700, exist_ok=True)
+    return path
+
+
+def _claim(domain_id: int) -> bool:
+    handle = open(_claim_dir() / f"{domain_id}.lock", "a")
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        handle.close()
+        return False
+    _claims.append((domain_id, handle))
+    while len(_claims) > CLAIMS_KEPT:
+        _claims.popleft()[1].close()
+    return True
+
+
 def random_domain_id(rng: random.Random | None = None) -> int:
-    """A ROS_DOMAIN_ID in 1..101 for a private graph (0 is the default everybody else is on)."""
-    return (rng or random.SystemRandom()).randint(1, MAX_DOMAIN_ID)
+    """A ROS_DOMAIN_ID in 1..101 for a private graph (0 is the default everybody else is on), one that no
+    other snce_nav process of this user holds and that this process has not handed out among its latest
+    claims. If every id is held (over a hundred graphs at once) it falls back to a random one."""
+    rng = rng or random.SystemRandom()
+    ids = list(range(1, MAX_DOMAIN_ID + 1))
+    rng.shuffle(ids)
+    held = {domain_id for domain_id, _ in _claims}
+    for domain_id in ids:
+        if domain_id not in held and _claim(domain_id):
+            return domain_id
+    return ids[0]
 
 
 # Fast DDS's variables naming a profiles file (the second is the deprecated name Fast DDS 3 still reads).
