@@ -1,5 +1,6 @@
-"""The fused SARL update (``train-sarl --update fused``): its gradients and steps against torch's autograd
-and SGD, the flat parameters it leaves behind, and a fused training run repeated bit for bit."""
+"""The fused SARL update (``train-sarl --update fused`` and ``--update onednn``): its gradients and steps against
+torch's autograd and SGD, the flat parameters it leaves behind, oneDNN's products against torch's, and a fused
+training run repeated bit for bit."""
 from __future__ import annotations
 
 import copy
@@ -8,9 +9,10 @@ import pytest
 import torch
 from torch.nn import functional as F
 
+from snce_nav.policies import layers
 from snce_nav.policies.sarl import SarlValueNetwork
 from snce_nav.rl.sarl import Args, train
-from snce_nav.rl.sarl_step import FusedSgdStep, make_optimizer, update
+from snce_nav.rl.sarl_step import FusedSgdStep, make_optimizer, target_pass, update
 
 torch.set_num_threads(1)
 
@@ -20,17 +22,19 @@ def _batch(gen: torch.Generator, B: int = 24, N: int = 5, drop: float = 0.0) -> 
     return {"state": torch.randn(B, N, 13, generator=gen), "mask": mask, "value": torch.randn(B, generator=gen)}
 
 
+# 24 states: every product through torch's BLAS; 200: the per-human ones large enough for oneDNN
+@pytest.mark.parametrize("products,B", [("torch", 24), ("onednn", 200)])
 @pytest.mark.parametrize("drop", [0.0, 0.3])
-def test_fused_gradients_equal_autograds_with_absent_humans_and_an_empty_state(drop):
+def test_fused_gradients_equal_autograds_with_absent_humans_and_an_empty_state(drop, products, B):
     torch.manual_seed(0)
     model = SarlValueNetwork()
-    batch = _batch(torch.Generator().manual_seed(1), drop=drop)
+    batch = _batch(torch.Generator().manual_seed(1), B=B, drop=drop)
     batch["mask"][5] = False  # a state without any human: all attention weights 0
     loss = F.mse_loss(model(batch["state"], batch["mask"]), batch["value"])
     model.zero_grad()
     loss.backward()
     expected = {name: p.grad.clone() for name, p in model.named_parameters()}
-    step = FusedSgdStep(model, lr=0.01, momentum=0.9)
+    step = FusedSgdStep(model, lr=0.01, momentum=0.9, products=products)
     fused_loss = step.gradients(batch["state"], batch["mask"], batch["value"])
     assert fused_loss == pytest.approx(loss.item(), rel=1e-6)
     names = [name for name, _ in model.named_parameters()]
@@ -61,6 +65,27 @@ def test_fused_steps_follow_torch_sgd_with_momentum_to_float_rounding():
                                rtol=1e-4, atol=1e-5)
 
 
+def test_onednn_products_agree_with_torchs_and_take_only_the_large_ones():
+    assert layers.onednn_available()  # the pinned torch has oneDNN's linear op
+    gen = torch.Generator().manual_seed(3)
+    for rows, inner, out in [(2560, 150, 100), (500, 100, 200), (3, 13, 150), (500, 100, 1)]:
+        x, w, b = torch.randn(rows, inner, generator=gen), torch.randn(out, inner, generator=gen), torch.randn(out)
+        assert layers._onednn_takes(rows, inner, out) == (rows >= layers.ONEDNN_MIN_ROWS and out >= 8)
+        torch.testing.assert_close(layers.onednn_linear(x, w, b), F.linear(x, w, b), rtol=1e-5, atol=1e-4)
+        torch.testing.assert_close(layers.onednn_linear(x.view(rows, 1, inner), w[:, :inner]),
+                                   F.linear(x.view(rows, 1, inner), w), rtol=1e-5, atol=1e-4)
+        torch.testing.assert_close(layers.onednn_mm(x.t(), x), x.t() @ x, rtol=1e-5, atol=1e-2)
+    # the target pass through oneDNN computes the network's values, and follows copies into the network
+    model, target = SarlValueNetwork(), SarlValueNetwork()
+    value = target_pass(target, "onednn")
+    assert target_pass(target, "fused") is target
+    batch = _batch(gen, B=300, drop=0.2)
+    target.load_state_dict(model.state_dict())
+    with torch.inference_mode():
+        torch.testing.assert_close(value(batch["state"], batch["mask"]), model(batch["state"], batch["mask"]),
+                                   rtol=1e-5, atol=1e-5)
+
+
 def test_a_fused_training_run_repeats_bit_for_bit_and_saves_compact_checkpoints(tmp_path):
     common = dict(quick=True, il_epochs=2, rl_episodes=12, val_episodes=0, test_episodes=0, update="fused")
     train(Args(checkpoint=str(tmp_path / "a.pt"), **common), progress=False)
@@ -75,8 +100,19 @@ def test_a_fused_training_run_repeats_bit_for_bit_and_saves_compact_checkpoints(
     assert plain["config"]["update"] == "autograd"
 
 
-def test_fused_update_is_refused_with_adam_and_unknown_names():
-    with pytest.raises(ValueError, match="--update fused"):
-        Args(update="fused", optimizer="adam").resolved()
+def test_an_onednn_training_run_repeats_bit_for_bit(tmp_path):
+    common = dict(quick=True, il_epochs=2, rl_episodes=12, val_episodes=0, test_episodes=0, update="onednn",
+                  parallel_envs=8)
+    train(Args(checkpoint=str(tmp_path / "a.pt"), **common), progress=False)
+    card = train(Args(checkpoint=str(tmp_path / "b.pt"), **common), progress=False)
+    a, b = (torch.load(tmp_path / name, weights_only=True) for name in ("a.pt", "b.pt"))
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert card["config"]["update"] == "onednn" and "--update onednn" in card["command"]
+
+
+@pytest.mark.parametrize("how", ["fused", "onednn"])
+def test_fused_update_is_refused_with_adam_and_unknown_names(how):
+    with pytest.raises(ValueError, match=f"--update {how}"):
+        Args(update=how, optimizer="adam").resolved()
     with pytest.raises(ValueError, match="--update must be"):
         Args(update="jit").resolved()

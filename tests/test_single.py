@@ -117,6 +117,36 @@ def test_the_lookahead_value_pass_equals_the_value_network_at_every_batch_size_a
                 assert single.sarl_values(weights, state, mask).numpy().tobytes() == model(state, mask).numpy().tobytes()
 
 
+
+def test_the_lookahead_multiplies_through_onednn_from_500_rows_and_not_for_one_observation(monkeypatch):
+    """One observation's lookahead (81 states x 5 humans = 405 rows) keeps F.linear's products, so its values
+    are the module's bits; a batch of episodes goes through oneDNN (``layers._ONEDNN_LINEAR`` called), its
+    values within float32 rounding of F.linear's and the same best action."""
+    from torch.nn import functional as F
+
+    from snce_nav.policies import layers, sarl
+
+    assert sarl.LOOKAHEAD_PRODUCT is layers.onednn_linear
+    oned = layers._ONEDNN_LINEAR
+    config = SimConfig()
+    model = sarl.load_value_network()
+    calls = []
+    monkeypatch.setattr(layers, "_ONEDNN_LINEAR", lambda *args: calls.append(1) or oned(*args))
+    for batch, used in ((1, False), (8, True)):
+        calls.clear()
+        obs = CrowdSim(config).reset(phase_seeds("test", batch))
+        fast, plain = sarl.SarlPolicy(model), sarl.SarlPolicy(model, product=F.linear)
+        for policy in (fast, plain):
+            policy.reset(config, batch)
+        got, _ = fast.action_values(obs)
+        assert bool(calls) == used
+        want, _ = plain.action_values(obs)
+        if batch == 1:
+            assert got.tobytes() == want.tobytes()
+        else:  # on this machine even bit for bit, which oneDNN does not promise
+            np.testing.assert_allclose(got, want, rtol=0, atol=1e-6)
+            assert (got.argmax(1) == want.argmax(1)).all()
+
 def test_the_rainbow_arrays_give_the_modules_q_values_to_float32_rounding():
     """``RainbowArrays`` (numpy, fused layers) against ``RainbowNetwork.q_values`` on random observations with
     and without absent people: the values within half its tie margin of the module's (values of order

@@ -55,3 +55,46 @@ def load_checked_state_dict(path: Path | str, model: nn.Module | Callable[[dict]
             raise error(f"{path}: {key} has shape {got}, expected {shape}")
     model.load_state_dict(state)
     return model
+
+
+# ---------------------------------------------------------------------------------------- oneDNN products
+# torch's fp32 F.linear multiplies through MKL's BLAS, which on this project's AMD machine runs its generic code
+# path; oneDNN's matmul (the op torch's own compiler emits for a linear layer on CPU) dispatches by instruction
+# set and is 1.5-2.2x as fast on products of thousands of rows (benchmarks/onednn_products.py), with a higher
+# fixed cost per call, so it only takes products of at least ONEDNN_MIN_ROWS rows: the batched lookahead, the
+# training's updates and target passes, not one observation's decision (405 rows). F.linear's bits are not
+# promised (its sums may run in another order), only float32 rounding. No autograd through it.
+_ONEDNN_LINEAR = getattr(torch.ops.mkldnn, "_linear_pointwise", None) if torch.backends.mkldnn.is_available() else None
+ONEDNN_MIN_ROWS = 500
+ONEDNN_MIN_WIDTH = 8
+
+
+def onednn_available() -> bool:
+    return _ONEDNN_LINEAR is not None
+
+
+def _onednn_takes(rows: int, inner: int, out: int) -> bool:
+    return _ONEDNN_LINEAR is not None and rows >= ONEDNN_MIN_ROWS and min(inner, out) >= ONEDNN_MIN_WIDTH
+
+
+def _dense(t: torch.Tensor) -> torch.Tensor:
+    """``t``, or a contiguous copy where it is neither contiguous nor a contiguous matrix transposed: oneDNN
+    multiplies such a slice (a block of columns, say) on a reference path some thousand times slower."""
+    if t.is_contiguous() or (t.dim() == 2 and t.t().is_contiguous()):
+        return t
+    return t.contiguous()
+
+
+def onednn_linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None = None) -> torch.Tensor:
+    """``F.linear(x, weight, bias)`` through oneDNN when the product is large enough, else F.linear itself."""
+    rows = x.numel() // x.shape[-1] if x.numel() else 0
+    if not _onednn_takes(rows, weight.shape[1], weight.shape[0]):
+        return torch.nn.functional.linear(x, weight, bias)
+    return _ONEDNN_LINEAR(x.contiguous(), _dense(weight), bias, "none", [], "")
+
+
+def onednn_mm(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """``a @ b`` of two matrices through oneDNN when the product is large enough, else torch.mm."""
+    if not _onednn_takes(a.shape[0], a.shape[1], b.shape[1]):
+        return torch.mm(a, b)
+    return _ONEDNN_LINEAR(_dense(a), _dense(b.t()), None, "none", [], "")

@@ -14,6 +14,7 @@ from __future__ import annotations
 import functools
 from enum import Enum
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import torch
@@ -22,7 +23,8 @@ from torch.nn import functional as F
 
 from snce_nav.policies.base import decide_with_crowd
 from snce_nav.policies import single
-from snce_nav.policies.layers import JOINT_STATE_DIM, SELF_STATE_DIM, load_checked_state_dict, mlp
+from snce_nav.policies.layers import (JOINT_STATE_DIM, SELF_STATE_DIM, load_checked_state_dict, mlp, onednn_available,
+                                     onednn_linear)
 from snce_nav.policies.registry import CHECKPOINT_DIR, register_policy
 from snce_nav.sim import rules
 from snce_nav.sim.config import Kinematics, SimConfig
@@ -37,6 +39,10 @@ UNICYCLE_CHECKPOINT = CHECKPOINT_DIR / "sarl-unicycle.pt"
 # cache (2.8x faster at B = 500 than 16,384; benchmarks/sarl_chunks.py: the values move in float32's last digits,
 # no decision changes); a batch is cut into equal chunks, so no chunk is a small remainder
 _LOOKAHEAD_CHUNK = 512
+# the value pass's linear layers: oneDNN's product from 500 rows (layers.onednn_linear: a 1.3-1.4x faster batched
+# lookahead here, no episode changed on the cases of benchmarks/onednn_products.py; one observation's 405 rows
+# keep F.linear), F.linear where torch has no oneDNN
+LOOKAHEAD_PRODUCT: Callable = onednn_linear if onednn_available() else F.linear
 
 
 class LookaheadMode(str, Enum):
@@ -219,8 +225,10 @@ class SarlPolicy:
 
     def __init__(self, model: SarlValueNetwork, mode: LookaheadMode | str = LookaheadMode.ORACLE,
                  epsilon: float | np.ndarray = 0.0, rng: np.random.Generator | None = None,
-                 kinematics: Kinematics | str = Kinematics.HOLONOMIC, name: str | None = None) -> None:
+                 kinematics: Kinematics | str = Kinematics.HOLONOMIC, name: str | None = None,
+                 product: Callable | None = None) -> None:
         self.model = model
+        self.product = product or LOOKAHEAD_PRODUCT  # the value pass's linear layers
         self.mode = LookaheadMode(mode)
         self.kinematics = Kinematics(kinematics)
         default = "sarl" if self.mode is LookaheadMode.ORACLE else "sarl-cv"
@@ -248,7 +256,7 @@ class SarlPolicy:
         if type(self.model) is not SarlValueNetwork:
             return self.model
         if self._weights_of is not self.model:
-            self._weights_of, self._weights = self.model, single.Weights(self.model)
+            self._weights_of, self._weights = self.model, single.Weights(self.model, self.product)
         return lambda states, masks: single.sarl_values(self._weights, states, masks)
 
     def _require_config(self) -> SimConfig:

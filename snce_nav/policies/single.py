@@ -20,6 +20,8 @@ copies its weights), which is why the imitation and Rainbow policies use this pa
 """
 from __future__ import annotations
 
+from typing import Callable
+
 import numpy as np
 import torch
 from torch.nn import functional as F
@@ -30,7 +32,8 @@ from snce_nav.policies.layers import SELF_STATE_DIM
 class Weights:
     """A module's parameters by name (noisy layers: their means, what evaluation applies)."""
 
-    def __init__(self, module: torch.nn.Module) -> None:
+    def __init__(self, module: torch.nn.Module, product: Callable = F.linear) -> None:
+        self.product = product  # F.linear, or a function computing the same (layers.onednn_linear)
         self.tensors = {}
         for key, value in module.state_dict().items():
             layer, _, kind = key.rpartition(".")
@@ -39,7 +42,7 @@ class Weights:
                 self.tensors[f"{layer}.{kind}"] = value
 
     def linear(self, name: str, x: torch.Tensor) -> torch.Tensor:
-        return F.linear(x, self.tensors[name + ".weight"], self.tensors.get(name + ".bias"))
+        return self.product(x, self.tensors[name + ".weight"], self.tensors.get(name + ".bias"))
 
     def relu(self, name: str, x: torch.Tensor) -> torch.Tensor:
         return torch.relu(self.linear(name, x))
@@ -267,7 +270,7 @@ def sarl_values(w: Weights, state: torch.Tensor, mask: torch.Tensor) -> torch.Te
     mean = _present_mean(e, mask, everyone)
     first_w, first_b = w.tensors["attention.0.weight"], w.tensors["attention.0.bias"]
     width = e.shape[-1]
-    hidden = torch.relu_(F.linear(e, first_w[:, :width], first_b) + F.linear(mean, first_w[:, width:]).unsqueeze(1))
+    hidden = torch.relu_(w.product(e, first_w[:, :width], first_b) + w.product(mean, first_w[:, width:]).unsqueeze(1))
     scores = w.linear("attention.4", _linear_relu(w, "attention.2", hidden)).squeeze(-1)
     attended = (_masked_softmax(scores, mask, everyone).unsqueeze(-1) * w.linear("mlp2.2", _linear_relu(w, "mlp2.0", e))).sum(1)
     x = torch.cat([state[:, 0, :SELF_STATE_DIM], attended], dim=1)

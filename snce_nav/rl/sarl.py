@@ -34,6 +34,7 @@ from typing import Any, Sequence
 
 import numpy as np
 import torch
+from torch.nn import functional as F
 from tqdm import tqdm
 
 from snce_nav.eval.metrics import summarize
@@ -41,11 +42,13 @@ from snce_nav.eval.plot import plot_training_curves
 from snce_nav.eval.rollout import run_episodes
 from snce_nav.flags import add_flags, flag, flag_name, flag_values
 from snce_nav.machine import environment
+from snce_nav.policies.layers import onednn_available, onednn_linear
 from snce_nav.policies.orca_policy import OrcaPolicy
 from snce_nav.policies.sarl import (DEFAULT_CHECKPOINT, JOINT_STATE_DIM, UNICYCLE_CHECKPOINT, LookaheadMode,
                                     SarlPolicy, SarlValueNetwork, load_value_network, observation_state)
 from snce_nav.rl.buffer import ReplayBuffer
-from snce_nav.rl.sarl_step import make_step, own_tensors
+from snce_nav.rl.sarl_step import (discounted_returns, make_step, own_tensors, sampled_targets,  # noqa: F401
+                                   target_pass, td_targets)
 from snce_nav.sim.config import Kinematics, Phase, SimConfig, phase_seeds
 from snce_nav.sim.crowd_sim import CrowdSim
 from snce_nav.sim.episode import Outcome
@@ -75,7 +78,10 @@ class Args:
     momentum: float = flag(0.9, "SGD momentum (imitation and RL)")
     update: str = flag("autograd", "how an SGD update is computed: autograd (torch's backward and optimizer) | "
                                    "fused (a hand-written backward and one flat momentum step, about 1.4x "
-                                   "faster; the same gradients to float rounding, not the same bits)")
+                                   "faster; the same gradients to float rounding, not the same bits) | onednn "
+                                   "(fused, with oneDNN's large matrix products in the updates, the target "
+                                   "passes and the training episodes' lookahead; validation and test keep "
+                                   "torch's, so their figures are those `snce-nav evaluate` gives)")
     batch_size: int = flag(100, "states per update")
     batches_per_episode: int = flag(20, "updates after each finished RL episode (CrowdNav: 100, 5x the time)")
     targets: str = flag("sample", "when the RL targets r + gamma_bar V_target(s') are computed: sample (at every "
@@ -109,10 +115,12 @@ class Args:
                 parallel_envs=min(args.parallel_envs, 8), capacity=min(args.capacity, 5000))
         if args.optimizer not in ("sgd", "adam"):
             raise ValueError(f"--optimizer must be sgd or adam, got {args.optimizer!r}")
-        if args.update not in ("autograd", "fused"):
-            raise ValueError(f"--update must be autograd or fused, got {args.update!r}")
-        if args.update == "fused" and args.optimizer != "sgd":
-            raise ValueError("--update fused computes SGD steps only; use --optimizer sgd or --update autograd")
+        if args.update not in ("autograd", "fused", "onednn"):
+            raise ValueError(f"--update must be autograd, fused or onednn, got {args.update!r}")
+        if args.update != "autograd" and args.optimizer != "sgd":
+            raise ValueError(f"--update {args.update} computes SGD steps only; use --optimizer sgd or --update autograd")
+        if args.update == "onednn" and not onednn_available():
+            raise ValueError("--update onednn: this torch build has no oneDNN (torch.backends.mkldnn); use fused")
         if args.targets not in ("push", "sample"):
             raise ValueError(f"--targets must be push or sample, got {args.targets!r}")
         LookaheadMode(args.lookahead)
@@ -146,29 +154,6 @@ def command_line(args: Args, outputs: bool = False) -> str:
 
 
 # ---------------------------------------------------------------------------------------- targets
-def discounted_returns(rewards: np.ndarray, gamma_bar: float) -> np.ndarray:
-    """Imitation targets: value_i = sum_{t>=i} gamma_bar^(t-i) r_t. rewards: (T,) -> (T,)."""
-    out = np.zeros(len(rewards))
-    acc = 0.0
-    for i in range(len(rewards) - 1, -1, -1):
-        acc = rewards[i] + gamma_bar * acc
-        out[i] = acc
-    return out
-
-
-def td_targets(target_model: SarlValueNetwork, states: torch.Tensor, masks: torch.Tensor, rewards: np.ndarray,
-               gamma_bar: float) -> torch.Tensor:
-    """RL targets of one episode: r_i + gamma_bar V_target(s_{i+1}), r_i at the last step.
-
-    states: (T, N, 13), masks: (T, N), rewards: (T,) -> (T,).
-    """
-    targets = torch.as_tensor(rewards, dtype=torch.float32).clone()
-    if len(targets) > 1:
-        with torch.inference_mode():
-            targets[:-1] += gamma_bar * target_model(states[1:], masks[1:])
-    return targets
-
-
 def gamma_bar(config: SimConfig, v_pref: float | None = None) -> float:
     """One step's discount gamma^(dt v_pref)."""
     return float(config.gamma ** (config.dt * (config.robot_v_pref if v_pref is None else v_pref)))
@@ -227,14 +212,6 @@ def collect_orca_demonstrations(config: SimConfig, seeds: Sequence[int], memory:
                           r, discounted_returns(r, gamma_bar(config, sim.robot_v_pref[b])))
             counts["stored_states"] += T
     return counts
-
-
-# ---------------------------------------------------------------------------------------- updates
-def sampled_targets(target_model: SarlValueNetwork, batch: dict[str, torch.Tensor], gamma_bar: float) -> torch.Tensor:
-    """r + gamma_bar V_target(s') of sampled transitions, r alone where terminal: (n,)."""
-    with torch.inference_mode():
-        next_value = target_model(batch["next_state"], batch["next_mask"])
-    return batch["reward"] + gamma_bar * torch.where(batch["done"], 0.0, next_value)
 
 
 # ---------------------------------------------------------------------------------------- evaluation
@@ -308,6 +285,9 @@ def train(args: Args, config: SimConfig | None = None, progress: bool = True) ->
     t_val = 0.0
     rl_step = make_step(model, args.update, args.optimizer, args.rl_lr, args.momentum)
     target_model = copy.deepcopy(model)
+    # --update onednn: the target passes and the training episodes' lookahead multiply through oneDNN
+    product = onednn_linear if args.update == "onednn" else F.linear
+    target_value = target_pass(target_model, args.update)
 
     def validate(episode: int) -> None:
         nonlocal t_val
@@ -336,7 +316,8 @@ def train(args: Args, config: SimConfig | None = None, progress: bool = True) ->
         obs = sim.reset([SEED0 + i for i in range(P)])
         env_epsilon = np.array([epsilon_at(args, i) for i in range(P)])
         started = P
-        policy = SarlPolicy(model, mode=args.lookahead, epsilon=env_epsilon, rng=rng, kinematics=config.kinematics)
+        policy = SarlPolicy(model, mode=args.lookahead, epsilon=env_epsilon, rng=rng, kinematics=config.kinematics,
+                            product=product)
         policy.reset(config, P)
         traj_state = np.zeros((P, T_max, N, JOINT_STATE_DIM), dtype=np.float32)
         traj_mask = np.zeros((P, T_max, N), dtype=bool)
@@ -363,12 +344,12 @@ def train(args: Args, config: SimConfig | None = None, progress: bool = True) ->
                 if outcome in (Outcome.SUCCESS, Outcome.COLLISION):
                     s, m = torch.from_numpy(traj_state[b, :T]), torch.from_numpy(traj_mask[b, :T])
                     store_episode(memory, traj_state[b, :T], traj_mask[b, :T], traj_reward[b, :T],
-                                  td_targets(target_model, s, m, traj_reward[b, :T], gbar))
+                                  td_targets(target_value, s, m, traj_reward[b, :T], gbar))
                 tu = time.perf_counter()
                 K = args.batches_per_episode
                 batches = memory.sample(K * args.batch_size, rl_batch_rng)  # K batches drawn at once
                 if args.targets == "sample" and K:  # one target-network pass for all K batches
-                    batches["value"] = sampled_targets(target_model, batches, gbar)
+                    batches["value"] = sampled_targets(target_value, batches, gbar)
                 losses = [rl_step({k: v[i * args.batch_size:(i + 1) * args.batch_size] for k, v in batches.items()})
                           for i in range(K)]
                 t_updates += time.perf_counter() - tu
