@@ -80,8 +80,8 @@ class Args:
                                    "fused (a hand-written backward and one flat momentum step, about 1.4x "
                                    "faster; the same gradients to float rounding, not the same bits) | onednn "
                                    "(fused, with oneDNN's large matrix products in the updates, the target "
-                                   "passes and the training episodes' lookahead; validation and test keep "
-                                   "torch's, so their figures are those `snce-nav evaluate` gives)")
+                                   "passes and the training episodes' lookahead; validation and test use "
+                                   "the products of `snce-nav evaluate`, so their figures are the ones it gives)")
     batch_size: int = flag(100, "states per update")
     batches_per_episode: int = flag(20, "updates after each finished RL episode (CrowdNav: 100, 5x the time)")
     targets: str = flag("sample", "when the RL targets r + gamma_bar V_target(s') are computed: sample (at every "
@@ -285,7 +285,8 @@ def train(args: Args, config: SimConfig | None = None, progress: bool = True) ->
     t_val = 0.0
     rl_step = make_step(model, args.update, args.optimizer, args.rl_lr, args.momentum)
     target_model = copy.deepcopy(model)
-    # --update onednn: the target passes and the training episodes' lookahead multiply through oneDNN
+    # --update onednn: the target passes and the training episodes' lookahead multiply through oneDNN; the other
+    # updates keep F.linear there, so their recipes repeat the bits they were recorded with
     product = onednn_linear if args.update == "onednn" else F.linear
     target_value = target_pass(target_model, args.update)
 

@@ -30,7 +30,8 @@ MAX_DOMAIN_ID = 101
 # A private graph's domain is claimed host-wide by an flock on a file per id, so two evaluations (or two test
 # workers) started at once on one machine never share a domain; the kernel drops the lock when the claiming
 # process ends, however it ends. A process keeps its latest claims (a graph it started may still be running)
-# and lets older ones go.
+# and lets older ones go. flock locks belong to the open file, so a claim this process holds also refuses a
+# second claim of the same id from it.
 CLAIMS_KEPT = 16
 _claims: collections.deque = collections.deque()  # (domain id, open lock file) of this process, oldest first
 
@@ -61,9 +62,8 @@ def random_domain_id(rng: random.Random | None = None) -> int:
     rng = rng or random.SystemRandom()
     ids = list(range(1, MAX_DOMAIN_ID + 1))
     rng.shuffle(ids)
-    held = {domain_id for domain_id, _ in _claims}
     for domain_id in ids:
-        if domain_id not in held and _claim(domain_id):
+        if _claim(domain_id):
             return domain_id
     return ids[0]
 
